@@ -1,0 +1,1 @@
+"""visirl_dynamics: learned dynamics in keypoint space (issue 5)."""

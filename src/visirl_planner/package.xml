@@ -1,0 +1,21 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>visirl_planner</name>
+  <version>0.1.0</version>
+  <description>Gradient-based visual MPC, learned costs, bi-level IRL, AIRL with TD-MPC, the MPC and trainer nodes.</description>
+  <maintainer email="dev@visirl.invalid">visirl developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>visirl_msgs</exec_depend>
+  <exec_depend>visirl_tools</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,1 @@
+"""Command-line verbs behind `./visirl` (topic, bag and the job verbs)."""

@@ -1,0 +1,49 @@
+"""`python -m visirl_tools.cli <verb> ...` — what `./visirl` runs after bootstrapping."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from visirl_tools.cli import bag, topic
+
+# Verbs that later stages of the project fill in; until then they say what is missing.
+_PENDING = {
+    "pipeline": "the main job (demos -> keypoints -> dynamics -> IRL -> evaluation report) is not built yet: "
+                "it needs the simulator, perception, dynamics and IRL stages (issues 3-6)",
+    "demos": "recording expert demonstrations needs the simulator and expert nodes (issue 3)",
+    "collect": "recording exploration data needs the simulator and expert nodes (issue 3)",
+    "train": "training needs the perception, dynamics and IRL stages (issues 4-6)",
+    "eval": "evaluation needs trained policies (issue 6)",
+    "bench": "benchmarks arrive with the stages they measure (issues 3-6)",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="./visirl", description="visirl command-line tools")
+    verbs = parser.add_subparsers(dest="verb", required=True, metavar="<verb>")
+    topic.add_parser(verbs)
+    bag.add_parser(verbs)
+    for name, why in _PENDING.items():
+        p = verbs.add_parser(name, help=f"(not yet available) {why}", description=f"Not yet available: {why}.")
+        p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+        p.set_defaults(func=lambda args, why=why, name=name: _pending(name, why))
+    return parser
+
+
+def _pending(name: str, why: str) -> int:
+    print(f"visirl {name}: not available yet: {why}.", file=sys.stderr)
+    return 3
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,130 @@
+"""What every visirl ROS shell shares: start-up under the network rule, the Jazzy main() pattern,
+QoS matched to the publishers of a topic, waiting on the graph, and log-once for bad input."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Callable, Sequence
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from visirl_tools.ros_env import apply_network_defaults
+
+
+def init(args: Sequence[str] | None = None, context: Context | None = None,
+         signal_handlers: bool = True) -> None:
+    """`rclpy.init` after applying the network rule (LOCALHOST discovery, a domain id)."""
+    apply_network_defaults()
+    rclpy.init(
+        args=list(args) if args is not None else None,
+        context=context,
+        signal_handler_options=SignalHandlerOptions.ALL if signal_handlers else SignalHandlerOptions.NO,
+    )
+
+
+def main_for(node_factory: Callable[[], Node]) -> Callable[[Sequence[str] | None], int]:
+    """A console-script `main(argv)` for a node class, in the Jazzy shape.
+
+    init, build the node, spin; KeyboardInterrupt (Ctrl-C) and ExternalShutdownException (SIGTERM) end
+    the spin quietly; finally destroy the node and `try_shutdown`. A `ValueError`/`FileNotFoundError`
+    raised while building the node (bad parameter, missing checkpoint) is printed as one line, exit 2.
+    """
+
+    def main(argv: Sequence[str] | None = None) -> int:
+        init(sys.argv if argv is None else argv)
+        node = None
+        code = 0
+        try:
+            node = node_factory()
+            rclpy.spin(node)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except (ValueError, FileNotFoundError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            code = 2
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+        return code
+
+    return main
+
+
+def qos_matching_publishers(node: Node, topic: str, depth: int = 10) -> QoSProfile:
+    """A subscription QoS that matches every current publisher of `topic` (as ros2 topic echo does).
+
+    Reliable only if all publishers are reliable (a reliable reader never matches a best-effort writer);
+    transient-local only if all are (then late joiners still get latched data such as camera_info).
+    """
+    infos = node.get_publishers_info_by_topic(topic)
+    reliable = bool(infos) and all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+    latched = bool(infos) and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+def spin_for(executor, seconds: float, step: float = 0.05) -> None:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=min(step, max(0.0, deadline - time.monotonic())))
+
+
+def wait_for_topic(node: Node, topic: str, timeout: float, executor=None) -> list[str]:
+    """Spin until `topic` has a publisher (or `timeout` passes); returns its type names ([] if none)."""
+    executor = executor or node.executor or _own_executor(node)
+    deadline = time.monotonic() + timeout
+    while True:
+        types = dict(node.get_topic_names_and_types()).get(topic, [])
+        if types and node.count_publishers(topic) > 0:
+            return list(types)
+        if time.monotonic() >= deadline:
+            return list(types)
+        executor.spin_once(timeout_sec=0.05)
+
+
+def discover(node: Node, max_seconds: float, settle: float = 0.4, executor=None) -> list[tuple[str, list[str]]]:
+    """Spin until the topic graph has stopped changing for `settle` s (at most `max_seconds`)."""
+    executor = executor or node.executor or _own_executor(node)
+    deadline = time.monotonic() + max_seconds
+    last, last_change = None, time.monotonic()
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+        now = sorted((n, sorted(t)) for n, t in node.get_topic_names_and_types())
+        others = [n for n in node.get_node_names() if n != node.get_name()]
+        if now != last:
+            last, last_change = now, time.monotonic()
+        elif others and time.monotonic() - last_change >= settle:
+            break
+    return sorted((n, sorted(t)) for n, t in node.get_topic_names_and_types())
+
+
+def _own_executor(node: Node) -> SingleThreadedExecutor:
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    return executor
+
+
+class LogOnce:
+    """Logs each kind of problem once (then counts silently), so a stream of bad messages cannot flood
+    the log while every drop stays visible in `counts`."""
+
+    def __init__(self, logger):
+        self._logger = logger
+        self.counts: dict[str, int] = {}
+
+    def __call__(self, kind: str, text: str, level: str = "warning") -> None:
+        n = self.counts.get(kind, 0) + 1
+        self.counts[kind] = n
+        if n == 1:
+            getattr(self._logger, level)(f"{text} (further '{kind}' problems are counted, not logged)")
