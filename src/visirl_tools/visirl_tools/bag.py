@@ -231,11 +231,13 @@ class BagReader:
 
     @property
     def end_ns(self) -> int:
-        return int(self._reader.end_time) if self.message_count else 0
+        """Timestamp of the last message (rosbags' end_time is one past it)."""
+        return int(self._reader.end_time) - 1 if self.message_count else 0
 
     @property
     def duration_ns(self) -> int:
-        return int(self._reader.duration) if self.message_count else 0
+        """Last minus first message timestamp, as ros2 bag info reports it."""
+        return self.end_ns - self.start_ns
 
     def topics(self) -> dict[str, TopicInfo]:
         out: dict[str, TopicInfo] = {}

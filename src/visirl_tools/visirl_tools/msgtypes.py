@@ -152,12 +152,54 @@ def set_message_fields(msg: Any, values: dict[str, Any] | None, clock_now: float
                     raise MessageTypeError(f"field '{name}' of {type_name_of(msg)} needs a list")
                 setattr(msg, name, [set_message_fields(nested(), v, now) for v in value])
             else:
-                setattr(msg, name, value)
+                setattr(msg, name, _coerce(value, ftype))
         except (TypeError, ValueError, AssertionError) as exc:
             raise MessageTypeError(
                 f"bad value {value!r} for field '{name}' ({ftype}) of {type_name_of(msg)}: {exc}"
             ) from None
     return msg
+
+
+_INT_RANGES = {
+    "int8": (-2**7, 2**7), "uint8": (0, 2**8), "int16": (-2**15, 2**15), "uint16": (0, 2**16),
+    "int32": (-2**31, 2**31), "uint32": (0, 2**32), "int64": (-2**63, 2**63), "uint64": (0, 2**64),
+    "octet": (0, 2**8), "char": (0, 2**8), "byte": (0, 2**8),
+}
+
+
+def _coerce(value: Any, ftype: str) -> Any:
+    """Check and convert a YAML value for a primitive field (or a sequence/array of them).
+
+    The generated setters only check types when ROS_PYTHON_CHECK_FIELDS=1, so we check here: a
+    string given for an integer must be an error, not a message that fails later in serialisation.
+    """
+    match = re.match(r"^(?:sequence<([a-z0-9_]+)(?:, \d+)?>|([a-z0-9_]+)\[\d*\])$", ftype)
+    if match:
+        inner = match.group(1) or match.group(2)
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"a list is needed for {ftype}")
+        return [_coerce(v, inner) for v in value]
+    base = re.sub(r"<=?\d+$", "", ftype.replace("string<", "string").rstrip(">"))
+    if base in _INT_RANGES:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"an integer is needed for {ftype}")
+        lo, hi = _INT_RANGES[base]
+        if not lo <= value < hi:
+            raise ValueError(f"{value} is out of range for {ftype}")
+        return value
+    if base in ("float", "double"):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"a number is needed for {ftype}")
+        return float(value)
+    if base == "boolean":
+        if not isinstance(value, bool):
+            raise ValueError(f"true or false is needed for {ftype}")
+        return value
+    if base in ("string", "wstring"):
+        if not isinstance(value, str):
+            raise ValueError(f"a string is needed for {ftype}")
+        return value
+    return value
 
 
 def _sequence_element_class(msg: Any, name: str, ftype: str) -> type | None:
