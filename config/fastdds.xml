@@ -1,5 +1,5 @@
 <?xml version="1.0" encoding="UTF-8"?>
-<!-- Fast DDS participant defaults for visirl (FASTDDS_DEFAULT_PROFILES_FILE, set by ./visirl).
+<!-- Fast DDS participant defaults for visirl (FASTRTPS_DEFAULT_PROFILES_FILE, set by ./visirl; Fast DDS 2.14 reads that name).
      Only discovery timing changes: a participant re-announces itself every 250 ms instead of 3 s, so a
      tool that joins a running graph (topic list/echo, bag record) matches in well under a second.
      Transports are not touched; ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST still keeps traffic on this machine. -->
