@@ -1,16 +1,12 @@
-"""Fixtures for the cross-package and whole-graph tests.
+"""Fixtures for the cross-package and whole-graph tests (and, via the root conftest.py, every package's).
 
-They live in visirl_tools.testing so that every package's own test/ folder can use the same ones:
-a ROS_DOMAIN_ID per test session (with LOCALHOST discovery), a fresh rclpy.Context per test
-(`ros_context`), an executor bound to it (`executor`), nodes in it (`make_node`), `spin_until`
-(spin until a predicate holds or a deadline passes, never a fixed sleep) and `ros_subprocess_env`.
+They live in visirl_tools.testing, registered as a pytest plugin by the root conftest.py, so that each
+package's test/ folder uses the same ones:
+
+- a ROS_DOMAIN_ID per test session, with LOCALHOST discovery, set before any context exists;
+- `ros_context`: a fresh rclpy.Context per test, shut down after it;
+- `executor`: a SingleThreadedExecutor bound to that context; `make_node(name)` builds nodes in it;
+- `spin_until(predicate, timeout=10)`: spin until the predicate holds or the deadline passes (never a
+  fixed sleep); returns whether it held;
+- `ros_subprocess_env`: the environment for child processes (same domain, so they see the test's nodes).
 """
-
-from visirl_tools.testing import (  # noqa: F401  (fixtures and hooks are found by name)
-    executor,
-    make_node,
-    pytest_configure,
-    ros_context,
-    ros_subprocess_env,
-    spin_until_fixture,
-)

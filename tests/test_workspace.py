@@ -1,0 +1,71 @@
+"""The workspace as ROS tools see it: packages in the ament index, executables where `ros2 run` looks."""
+
+import configparser
+import os
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+ROOT = Path(__file__).resolve().parents[1]
+PYTHON_PACKAGES = ["visirl_tools", "visirl_sim", "visirl_perception", "visirl_dynamics", "visirl_planner"]
+
+
+@pytest.mark.parametrize("pkg", PYTHON_PACKAGES)
+def test_python_package_layout(pkg):
+    src = ROOT / "src" / pkg
+    manifest = ET.parse(src / "package.xml").getroot()
+    assert manifest.findtext("name") == pkg
+    assert manifest.find("export/build_type").text == "ament_python"
+    cfg = configparser.ConfigParser()
+    cfg.read(src / "setup.cfg")
+    assert cfg["develop"]["script_dir"] == f"$base/lib/{pkg}"
+    assert cfg["install"]["install_scripts"] == f"$base/lib/{pkg}"
+    assert (src / "resource" / pkg).is_file() and (src / "test").is_dir()
+    # Installed and found through the ament index, as ros2 run would find it.
+    assert Path(get_package_prefix(pkg)) == ROOT / "install" / pkg
+    assert (Path(get_package_share_directory(pkg)) / "package.xml").is_file()
+
+
+def test_messages_are_installed_with_their_definitions():
+    from visirl_msgs.msg import EpisodeStatus, Keypoints, Metric, TrainingProgress
+
+    share = Path(get_package_share_directory("visirl_msgs"))
+    for cls in (Keypoints, EpisodeStatus, Metric, TrainingProgress):
+        assert (share / "msg" / f"{cls.__name__}.msg").is_file()
+    assert set(Keypoints.get_fields_and_field_types()) == {"header", "width", "height", "x", "y", "intensity"}
+    assert {"episode", "seed", "step", "phase", "done", "success"} <= set(EpisodeStatus.get_fields_and_field_types())
+    assert {"stage", "iteration", "total", "loss", "metrics"} <= set(TrainingProgress.get_fields_and_field_types())
+
+
+def test_executables_installed_where_ros2_run_looks():
+    exe = Path(get_package_prefix("visirl_tools")) / "lib" / "visirl_tools" / "synthetic_keypoints"
+    assert exe.is_file() and os.access(exe, os.X_OK)
+
+
+def test_network_rule_in_test_environment():
+    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert 1 <= int(os.environ["ROS_DOMAIN_ID"]) <= 101
+
+
+def test_network_rule_overrides_subnet():
+    from visirl_tools.ros_env import apply_network_defaults
+
+    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "VISIRL_ROOT": "/x"}
+    apply_network_defaults(env)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env["ROS_DOMAIN_ID"]
+    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF", "ROS_DOMAIN_ID": "7"}
+    apply_network_defaults(env)
+    assert env == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF", "ROS_DOMAIN_ID": "7"}
+
+
+def test_checkout_domain_id_agrees_with_the_script():
+    import subprocess
+
+    from visirl_tools.ros_env import checkout_domain_id
+
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    out = subprocess.run(["bash", "-c", 'eval "$(./visirl env)" && echo $ROS_DOMAIN_ID'], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert int(out.stdout.strip().splitlines()[-1]) == checkout_domain_id(str(ROOT))
