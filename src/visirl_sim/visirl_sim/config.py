@@ -1,0 +1,114 @@
+"""Configuration of the pick-and-place world. One dataclass, validated on construction.
+
+ROS parameters (sim_node), YAML files (config/sim.yaml) and CLI flags map onto these fields by name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from visirl_tools.configs import from_mapping
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The PyBullet Panda pick-and-place scene, its camera and its timing."""
+
+    image_size: int = 64
+    """Camera image width = height in pixels (64-128 is what CPU training is designed for)."""
+    camera_eye: tuple[float, float, float] = (1.2, 0.9, 1.0)
+    """Camera position in the world frame (m); the robot base is at the origin."""
+    camera_target: tuple[float, float, float] = (0.41, -0.03, 0.28)
+    """Point the camera looks at (m)."""
+    camera_fov_deg: float = 44.0
+    """Vertical field of view (degrees)."""
+    camera_near: float = 0.05
+    """Near clipping plane (m)."""
+    camera_far: float = 4.0
+    """Far clipping plane (m)."""
+    render_depth: bool = False
+    """Also return a depth image (metres) with each observation."""
+    render_segmentation: bool = False
+    """Also return a segmentation image (body id per pixel, -1 = background)."""
+    shadows: bool = False
+    """Render shadows (about 1.7x slower with TinyRenderer)."""
+    low_poly: bool = True
+    """Render the Panda with its collision meshes as visuals: 5-10x faster, physics unchanged."""
+
+    physics_hz: int = 240
+    """Physics steps per second."""
+    control_hz: int = 30
+    """Control (command, camera and joint-state) rate; physics_hz must be a multiple of it."""
+    learning_hz: int = 5
+    """Rate of the learning data (downsampled from control_hz; control_hz must be a multiple of it)."""
+    max_steps: int = 480
+    """Episode length limit in control steps (16 s at 30 Hz)."""
+
+    small_cube_size: float = 0.05
+    """Edge of the small cube to pick (m)."""
+    small_cube_mass: float = 0.1
+    """Mass of the small cube (kg)."""
+    big_cube_size: float = 0.09
+    """Edge of the stationary target cube (m)."""
+    big_cube_xy: tuple[float, float] = (0.5, 0.0)
+    """Centre of the target cube on the ground (m)."""
+    region_x: tuple[float, float] = (0.32, 0.68)
+    """Range of the small cube's spawn x (m)."""
+    region_y: tuple[float, float] = (-0.28, 0.28)
+    """Range of the small cube's spawn y (m)."""
+    min_cube_distance: float = 0.14
+    """Minimum spawn distance between the cube centres (m)."""
+    max_yaw_deg: float = 45.0
+    """The small cube's yaw is uniform in [-max_yaw_deg, max_yaw_deg]."""
+    friction: float = 1.0
+    """Lateral friction of the cubes and the fingers (PyBullet multiplies the two; < 0.5 lets cubes slip)."""
+    finger_force: float = 40.0
+    """Maximum finger force (N)."""
+    home_joints: tuple[float, ...] = (0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785)
+    """Arm joint positions at reset (rad), gripper above the workspace pointing down."""
+
+    def __post_init__(self) -> None:
+        def check(cond: bool, text: str) -> None:
+            if not cond:
+                raise ValueError(f"SimConfig: {text}")
+
+        check(16 <= self.image_size <= 512, f"image_size must be in [16, 512], got {self.image_size}")
+        check(0 < self.camera_fov_deg < 180, "camera_fov_deg must be in (0, 180)")
+        check(0 < self.camera_near < self.camera_far, "need 0 < camera_near < camera_far")
+        check(self.physics_hz > 0 and self.control_hz > 0 and self.learning_hz > 0, "rates must be positive")
+        check(self.physics_hz % self.control_hz == 0, "physics_hz must be a multiple of control_hz")
+        check(self.control_hz % self.learning_hz == 0, "control_hz must be a multiple of learning_hz")
+        check(self.max_steps > 0, "max_steps must be positive")
+        check(0.01 <= self.small_cube_size <= 0.08, "small_cube_size must be in [0.01, 0.08] (the gripper opens 8 cm)")
+        check(self.big_cube_size > self.small_cube_size, "big_cube_size must exceed small_cube_size")
+        check(self.small_cube_mass > 0, "small_cube_mass must be positive")
+        check(self.region_x[0] < self.region_x[1] and self.region_y[0] < self.region_y[1], "empty spawn region")
+        check(self.min_cube_distance >= 0, "min_cube_distance must be >= 0")
+        check(0 <= self.max_yaw_deg <= 180, "max_yaw_deg must be in [0, 180]")
+        check(self.friction > 0 and self.finger_force > 0, "friction and finger_force must be positive")
+        check(len(self.home_joints) == 7, "home_joints needs 7 values")
+        # The spawn region must admit a cube far enough from the target.
+        far = max(math.hypot(x - self.big_cube_xy[0], y - self.big_cube_xy[1])
+                  for x in self.region_x for y in self.region_y)
+        check(far > self.min_cube_distance, "no spawn position is min_cube_distance away from the big cube")
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control step."""
+        return self.physics_hz // self.control_hz
+
+    @property
+    def downsample(self) -> int:
+        """Control steps per learning step (30 Hz -> 5 Hz: 6)."""
+        return self.control_hz // self.learning_hz
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> "SimConfig":
+        """Build from a dict (YAML, ROS parameters); unknown keys are an error naming them."""
+        return from_mapping(cls, values)
+
+    def replace(self, **changes: Any) -> "SimConfig":
+        return dataclasses.replace(self, **changes)

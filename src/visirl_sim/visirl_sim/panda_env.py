@@ -1,0 +1,265 @@
+"""PyBullet Panda pick-and-place (no rclpy): pick the small cube off the ground, place it on the big cube.
+
+Time: physics at `physics_hz` (240), control at `control_hz` (30): each `step()` applies one joint command,
+runs `substeps` physics steps and renders one camera frame. Learning data is the 30 Hz stream
+downsampled to 5 Hz (`SimConfig.downsample`).
+
+Observations hold what a real robot has (camera image, joint state); `privileged()` holds what only the
+simulator knows (object poses, gripper pose, their image projections) for evaluation and bags only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+import pybullet_data
+from visirl_sim.config import SimConfig
+from visirl_sim.robot import (ARM_EFFORT, ARM_INDICES, COMMAND_VEL_LIMIT, FINGER_INDICES, GRASP_LINK,
+                              clamp_command, connect, load_panda, normalize_command)
+
+
+@dataclass
+class Observation:
+    """What the robot senses at one control step."""
+
+    rgb: np.ndarray | None
+    """(H, W, 3) uint8 camera image, None when rendering was skipped."""
+    joint_position: np.ndarray
+    """(9,) rad for panda_joint1..7, m for the two fingers."""
+    joint_velocity: np.ndarray
+    """(9,) rad/s and m/s."""
+    step: int
+    """Control step within the episode."""
+    depth: np.ndarray | None = None
+    """(H, W) float32 metres along the view axis, when SimConfig.render_depth."""
+    segmentation: np.ndarray | None = None
+    """(H, W) int32 body id per pixel (-1 background), when SimConfig.render_segmentation."""
+
+
+@dataclass
+class Privileged:
+    """Ground truth for evaluation and bags; never a policy input."""
+
+    small_cube_pose: np.ndarray  # (7,) x y z qx qy qz qw
+    big_cube_pose: np.ndarray  # (7,)
+    gripper_pose: np.ndarray  # (7,) grasp frame (between the fingertips)
+    finger_opening: float  # m, distance between the fingers (0 .. 0.08)
+    pixels: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (u, v) px of small/big cube, gripper
+
+
+@dataclass
+class Outcome:
+    """The task's state after a step."""
+
+    success: bool
+    done: bool
+    reason: str  # empty while running and on success
+
+
+class PandaPickPlaceEnv:
+    """The pick-and-place world. `reset(seed)` is deterministic: the same seed gives the same episode."""
+
+    def __init__(self, config: SimConfig | None = None):
+        self.config = config or SimConfig()
+        self.client = connect()
+        self.robot = self.small_cube = self.big_cube = -1
+        self.seed: int | None = None
+        self.step_count = 0
+        self._success_streak = 0
+        self._command = np.zeros(8)
+        self._view, self._proj = self._camera_matrices()
+        self._rng = np.random.default_rng(0)
+
+    # --- scene ---------------------------------------------------------------------------
+
+    def reset(self, seed: int, small_cube_xy_yaw: tuple[float, float, float] | None = None) -> Observation:
+        """Rebuild the scene (resetSimulation + reload gives bit-identical episodes) with the small cube
+        placed from `seed`, or exactly at `small_cube_xy_yaw` (x m, y m, yaw rad) when given."""
+        cfg, c = self.config, self.client
+        self.seed = int(seed)
+        self._rng = np.random.default_rng(self.seed)
+        c.resetSimulation()
+        c.setPhysicsEngineParameter(fixedTimeStep=1.0 / cfg.physics_hz, numSolverIterations=50,
+                                    deterministicOverlappingPairs=1)
+        c.setGravity(0, 0, -9.81)
+        c.setAdditionalSearchPath(pybullet_data.getDataPath())
+        plane = c.loadURDF("plane.urdf")
+        # A plain grey ground: the checker texture costs render time and is clutter for keypoints.
+        c.changeVisualShape(plane, -1, textureUniqueId=-1, rgbaColor=[0.55, 0.55, 0.52, 1])
+        self.robot = load_panda(c, cfg.low_poly, cfg.friction)
+        x, y, yaw = small_cube_xy_yaw if small_cube_xy_yaw is not None else self.sample_small_cube(self._rng)
+        half_b, half_s = cfg.big_cube_size / 2, cfg.small_cube_size / 2
+        self.big_cube = self._box(half_b, 0.0, (0.2, 0.35, 0.85, 1), (*cfg.big_cube_xy, half_b), 0.0)
+        self.small_cube = self._box(half_s, cfg.small_cube_mass, (0.9, 0.15, 0.1, 1), (x, y, half_s), yaw)
+        for i, q in zip(ARM_INDICES, cfg.home_joints):
+            c.resetJointState(self.robot, i, q)
+        for j in FINGER_INDICES:
+            c.resetJointState(self.robot, j, 0.04)
+        self._command = np.concatenate([cfg.home_joints, [0.04]])
+        self._apply(self._command)
+        self.step_count = 0
+        self._success_streak = 0
+        return self.observe()
+
+    def sample_small_cube(self, rng: np.random.Generator) -> tuple[float, float, float]:
+        """A spawn pose (x, y, yaw) uniform in the region, at least min_cube_distance from the big cube."""
+        cfg = self.config
+        while True:
+            x = rng.uniform(*cfg.region_x)
+            y = rng.uniform(*cfg.region_y)
+            if math.hypot(x - cfg.big_cube_xy[0], y - cfg.big_cube_xy[1]) >= cfg.min_cube_distance:
+                yaw = math.radians(rng.uniform(-cfg.max_yaw_deg, cfg.max_yaw_deg))
+                return float(x), float(y), float(yaw)
+
+    def _box(self, half: float, mass: float, rgba, pos, yaw: float) -> int:
+        c = self.client
+        col = c.createCollisionShape(pb.GEOM_BOX, halfExtents=[half] * 3)
+        vis = c.createVisualShape(pb.GEOM_BOX, halfExtents=[half] * 3, rgbaColor=rgba)
+        body = c.createMultiBody(mass, col, vis, basePosition=list(pos),
+                                 baseOrientation=pb.getQuaternionFromEuler([0, 0, yaw]))
+        c.changeDynamics(body, -1, lateralFriction=self.config.friction, spinningFriction=0.001,
+                         rollingFriction=0.0001)
+        return body
+
+    # --- control -------------------------------------------------------------------------
+
+    def step(self, command=None, render: bool = True) -> tuple[Observation, Outcome]:
+        """Apply a joint command (8 or 9 values, see visirl_sim.robot), advance one control step.
+
+        The command is clamped to the joint position limits; joint speeds are limited to the URDF's
+        velocity limits by the motors. None repeats the last command. ValueError for a wrong length,
+        NaN or inf (nothing is applied then).
+        """
+        if command is not None:
+            self._command, _ = clamp_command(normalize_command(command))
+            self._apply(self._command)
+        for _ in range(self.config.substeps):
+            self.client.stepSimulation()
+        self.step_count += 1
+        return self.observe(render), self.outcome()
+
+    def _apply(self, cmd: np.ndarray) -> None:
+        c = self.client
+        for i in ARM_INDICES:
+            c.setJointMotorControl2(self.robot, i, pb.POSITION_CONTROL, targetPosition=float(cmd[i]),
+                                    force=float(ARM_EFFORT[i]), maxVelocity=float(COMMAND_VEL_LIMIT[i]))
+        for j in FINGER_INDICES:
+            c.setJointMotorControl2(self.robot, j, pb.POSITION_CONTROL, targetPosition=float(cmd[7]),
+                                    force=self.config.finger_force, maxVelocity=float(COMMAND_VEL_LIMIT[7]))
+
+    @property
+    def last_command(self) -> np.ndarray:
+        """The clamped command in effect (8,)."""
+        return self._command.copy()
+
+    # --- sensing -------------------------------------------------------------------------
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        states = self.client.getJointStates(self.robot, ARM_INDICES + FINGER_INDICES)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    def observe(self, render: bool = True) -> Observation:
+        pos, vel = self.joint_state()
+        obs = Observation(None, pos, vel, self.step_count)
+        if render:
+            obs.rgb, obs.depth, obs.segmentation = self.render()
+        return obs
+
+    def _camera_matrices(self):
+        cfg = self.config
+        view = pb.computeViewMatrix(cfg.camera_eye, cfg.camera_target, [0, 0, 1])
+        proj = pb.computeProjectionMatrixFOV(cfg.camera_fov_deg, 1.0, cfg.camera_near, cfg.camera_far)
+        return view, proj
+
+    def render(self):
+        """(rgb (H, W, 3) uint8, depth (H, W) m or None, segmentation (H, W) or None) with TinyRenderer."""
+        cfg = self.config
+        n = cfg.image_size
+        flags = 0 if cfg.render_segmentation else pb.ER_NO_SEGMENTATION_MASK
+        _w, _h, rgba, depth_buf, seg = self.client.getCameraImage(
+            n, n, self._view, self._proj, renderer=pb.ER_TINY_RENDERER, shadow=int(cfg.shadows), flags=flags,
+            lightDirection=[0.6, 0.4, 1.0])
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(n, n, 4)[:, :, :3].copy()
+        depth = None
+        if cfg.render_depth:
+            z = np.asarray(depth_buf, dtype=np.float32).reshape(n, n)
+            near, far = cfg.camera_near, cfg.camera_far
+            depth = (far * near / (far - (far - near) * z)).astype(np.float32)
+        segm = np.asarray(seg, dtype=np.int32).reshape(n, n) if cfg.render_segmentation else None
+        return rgb, depth, segm
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """World points (N, 3) m -> pixel coordinates (N, 2) (u right, v down) in the camera image."""
+        view = np.asarray(self._view).reshape(4, 4).T
+        proj = np.asarray(self._proj).reshape(4, 4).T
+        pts = np.concatenate([np.asarray(points, dtype=np.float64).reshape(-1, 3),
+                              np.ones((len(np.atleast_2d(points)), 1))], axis=1)
+        clip = (proj @ view @ pts.T).T
+        ndc = clip[:, :2] / clip[:, 3:4]
+        n = self.config.image_size
+        return np.stack([(ndc[:, 0] + 1) * 0.5 * n, (1 - ndc[:, 1]) * 0.5 * n], axis=1)
+
+    def privileged(self) -> Privileged:
+        c = self.client
+        small = np.concatenate(c.getBasePositionAndOrientation(self.small_cube))
+        big = np.concatenate(c.getBasePositionAndOrientation(self.big_cube))
+        link = c.getLinkState(self.robot, GRASP_LINK, computeForwardKinematics=True)
+        grip = np.concatenate([link[4], link[5]])
+        fingers = [s[0] for s in c.getJointStates(self.robot, FINGER_INDICES)]
+        pix = self.project(np.stack([small[:3], big[:3], grip[:3]]))
+        return Privileged(small, big, grip, float(sum(fingers)),
+                          {"small_cube": pix[0], "big_cube": pix[1], "gripper": pix[2]})
+
+    # --- task ----------------------------------------------------------------------------
+
+    def is_success(self) -> bool:
+        """Small cube resting on top of the big cube, inside its footprint, released (no robot contact)."""
+        cfg, c = self.config, self.client
+        pos, _ = c.getBasePositionAndOrientation(self.small_cube)
+        lin, ang = c.getBaseVelocity(self.small_cube)
+        top = cfg.big_cube_size
+        on_top = pos[2] > top + cfg.small_cube_size / 2 - 0.01
+        half = cfg.big_cube_size / 2
+        inside = abs(pos[0] - cfg.big_cube_xy[0]) <= half and abs(pos[1] - cfg.big_cube_xy[1]) <= half
+        at_rest = np.linalg.norm(lin) < 0.02 and np.linalg.norm(ang) < 0.5
+        released = len(c.getContactPoints(self.robot, self.small_cube)) == 0
+        return bool(on_top and inside and at_rest and released)
+
+    def outcome(self, settle_steps: int = 5) -> Outcome:
+        """Success once `is_success` has held for `settle_steps` control steps; failure at max_steps."""
+        self._success_streak = self._success_streak + 1 if self.is_success() else 0
+        if self._success_streak >= settle_steps:
+            return Outcome(True, True, "")
+        if self.step_count >= self.config.max_steps:
+            return Outcome(False, True, self.failure_reason())
+        return Outcome(False, False, "")
+
+    def failure_reason(self) -> str:
+        """Why the task is not (yet) done, in a few words."""
+        cfg, c = self.config, self.client
+        pos, _ = c.getBasePositionAndOrientation(self.small_cube)
+        held = len(c.getContactPoints(self.robot, self.small_cube)) > 0
+        half = cfg.big_cube_size / 2
+        inside = abs(pos[0] - cfg.big_cube_xy[0]) <= half and abs(pos[1] - cfg.big_cube_xy[1]) <= half
+        if pos[2] > cfg.big_cube_size + cfg.small_cube_size / 2 - 0.01 and inside:
+            return "cube on target but still held" if held else "cube on target but moving"
+        if held:
+            return "cube still in the gripper" if pos[2] > cfg.small_cube_size else "gripper touching the cube"
+        if pos[2] < cfg.small_cube_size:
+            moved = math.hypot(pos[0] - cfg.big_cube_xy[0], pos[1] - cfg.big_cube_xy[1]) < cfg.big_cube_size
+            return "cube dropped beside the target" if moved else "cube on the ground"
+        return "cube leaning on the target"
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.disconnect()
+            self.client = None
+
+    def __enter__(self) -> "PandaPickPlaceEnv":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
