@@ -4,13 +4,16 @@ project(visirl_msgs)
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
+find_package(geometry_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Keypoints.msg"
   "msg/EpisodeStatus.msg"
   "msg/Metric.msg"
   "msg/TrainingProgress.msg"
-  DEPENDENCIES std_msgs
+  "msg/PrivilegedState.msg"
+  "srv/ResetEpisode.srv"
+  DEPENDENCIES std_msgs geometry_msgs
 )
 
 # The ROS 2 wheels from PyPI export CMake targets whose include directories point at the wheel

@@ -22,6 +22,9 @@ setup(
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "sim_node = visirl_sim.sim_node:main",
+            "expert_node = visirl_sim.expert_node:main",
+        ],
     },
 )

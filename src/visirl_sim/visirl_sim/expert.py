@@ -56,6 +56,8 @@ class ExpertConfig:
     """Std (rad) of white noise on the arm joint targets (0 = off; 0.02 already costs success)."""
     excursion_prob: float = 0.0
     """Probability of a random gripper excursion before approaching (exploration data)."""
+    randomize_noise: bool = False
+    """Scale every noise std by a factor drawn uniformly in [0, 1] per episode (diverse exploration data)."""
     seed: int = 0
     """Seed of the expert's own noise (combined with the episode seed)."""
 
@@ -106,6 +108,7 @@ class ScriptedExpert:
               episode_seed: int = 0) -> None:
         cfg, sim = self.config, self.sim
         self.rng = np.random.default_rng([cfg.seed, int(episode_seed) & 0xFFFFFFFF])
+        self.noise_scale = float(self.rng.uniform()) if cfg.randomize_noise else 1.0
         self.phase = "approach"
         self.phase_step = 0
         self.target, _ = self.kin.fk(joint_position[:7])
@@ -115,7 +118,8 @@ class ScriptedExpert:
         home_yaw = _yaw_of_down_quaternion(home_quat)
         cube_xy = small_cube_pose[:2]
         self.yaw = grasp_yaw(_yaw_of(small_cube_pose[3:]), cube_xy, big_cube_pose[:2], home_yaw)
-        noise = (lambda: self.rng.normal(0, cfg.waypoint_noise_std, 2)) if cfg.waypoint_noise_std else (lambda: 0.0)
+        wp_std = cfg.waypoint_noise_std * self.noise_scale
+        noise = (lambda: self.rng.normal(0, wp_std, 2)) if wp_std else (lambda: 0.0)
         grasp_z = sim.small_cube_size / 2 - cfg.grasp_depth
         self.grasp_point = np.array([*(cube_xy + noise()), max(0.012, grasp_z)])
         place_z = sim.big_cube_size + cfg.place_clearance + sim.small_cube_size / 2 - cfg.grasp_depth
@@ -187,12 +191,13 @@ class ScriptedExpert:
                 self._advance()
         if cfg.target_noise_std:
             rho = cfg.target_noise_corr
-            self.offset = rho * self.offset + math.sqrt(1 - rho**2) * self.rng.normal(0, cfg.target_noise_std, 3)
+            std = cfg.target_noise_std * self.noise_scale
+            self.offset = rho * self.offset + math.sqrt(1 - rho**2) * self.rng.normal(0, std, 3)
         goal = self.target + self.offset
         goal[2] = max(goal[2], 0.01)
         arm = self.kin.ik(joint_position, goal, self.yaw)
         if cfg.joint_noise_std:
-            arm = arm + self.rng.normal(0, cfg.joint_noise_std, 7)
+            arm = arm + self.rng.normal(0, cfg.joint_noise_std * self.noise_scale, 7)
         return np.concatenate([arm, [self.fingers]])
 
     @property

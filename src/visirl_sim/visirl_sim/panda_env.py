@@ -31,6 +31,8 @@ class Observation:
     """(9,) rad for panda_joint1..7, m for the two fingers."""
     joint_velocity: np.ndarray
     """(9,) rad/s and m/s."""
+    joint_effort: np.ndarray
+    """(9,) applied motor torque (N m) / finger force (N)."""
     step: int
     """Control step within the episode."""
     depth: np.ndarray | None = None
@@ -157,13 +159,14 @@ class PandaPickPlaceEnv:
 
     # --- sensing -------------------------------------------------------------------------
 
-    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, velocity, applied effort), each (9,): arm joints then the two fingers."""
         states = self.client.getJointStates(self.robot, ARM_INDICES + FINGER_INDICES)
-        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+        return tuple(np.array([s[k] for s in states]) for k in (0, 1, 3))
 
     def observe(self, render: bool = True) -> Observation:
-        pos, vel = self.joint_state()
-        obs = Observation(None, pos, vel, self.step_count)
+        pos, vel, eff = self.joint_state()
+        obs = Observation(None, pos, vel, eff, self.step_count)
         if render:
             obs.rgb, obs.depth, obs.segmentation = self.render()
         return obs

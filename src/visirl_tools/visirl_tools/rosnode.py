@@ -32,7 +32,7 @@ def main_for(node_factory: Callable[[], Node]) -> Callable[[Sequence[str] | None
     """A console-script `main(argv)` for a node class, in the Jazzy shape.
 
     init, build the node, spin; KeyboardInterrupt (Ctrl-C) and ExternalShutdownException (SIGTERM) end
-    the spin quietly; finally destroy the node and `try_shutdown`. A `ValueError`/`FileNotFoundError`
+    the spin quietly, as does a callback failing because the context was shut down under it; finally destroy the node and `try_shutdown`. A `ValueError`/`FileNotFoundError`
     raised while building the node (bad parameter, missing checkpoint) is printed as one line, exit 2.
     """
 
@@ -48,6 +48,11 @@ def main_for(node_factory: Callable[[], Node]) -> Callable[[Sequence[str] | None
         except (ValueError, FileNotFoundError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             code = 2
+        except Exception:
+            # A SIGTERM/SIGINT shuts the context down under a running callback (its publish then fails):
+            # that is a normal stop. Anything else is a real error.
+            if rclpy.ok():
+                raise
         finally:
             if node is not None:
                 node.destroy_node()

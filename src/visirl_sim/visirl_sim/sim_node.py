@@ -1,0 +1,195 @@
+"""sim_node: the PyBullet pick-and-place world on the ROS graph.
+
+Publishes (reliable; every step unless noted)
+  /camera/image_raw      sensor_msgs/Image rgb8, image_size x image_size
+  /camera/camera_info    sensor_msgs/CameraInfo (transient local, once)
+  /joint_states          sensor_msgs/JointState, 9 joints (panda_joint1..7, panda_finger_joint1..2)
+  /clock                 rosgraph_msgs/Clock, sim time (when publish_clock)
+  /visirl/episode        visirl_msgs/EpisodeStatus
+  /visirl/privileged     visirl_msgs/PrivilegedState: cube and gripper poses, for evaluation and bags only
+Subscribes
+  /joint_commands        std_msgs/Float64MultiArray: 8 values (7 arm rad + finger m) or 9 (both fingers),
+                         ros2_control forward-position-controller style; clamped to the joint limits
+  /visirl/expert_phase   std_msgs/String: the controller's phase, copied into EpisodeStatus.phase
+Service
+  /sim/reset             visirl_msgs/srv/ResetEpisode (seed < 0: next seed)
+
+Modes (parameter `mode`): realtime (steps at control_hz wall clock), fast (as fast as possible, applies
+the latest command), lockstep (after each step waits for a command, up to lockstep_timeout s, so a
+controller in another process is in the loop at full speed: what demos and evaluation use).
+Every field of SimConfig is a parameter too (see config/sim.yaml).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Float64MultiArray, String
+
+from visirl_msgs.msg import EpisodeStatus, PrivilegedState
+from visirl_msgs.srv import ResetEpisode
+from visirl_sim.config import SimConfig
+from visirl_sim.messages import camera_info_msg, joint_state_msg, privileged_msg
+from visirl_sim.panda_env import Outcome, PandaPickPlaceEnv
+from visirl_sim.robot import clamp_command, normalize_command
+from visirl_tools.convert import ns_to_stamp, rgb_to_image_msg
+from visirl_tools.params import declare, declare_config
+from visirl_tools.rosnode import LogOnce, main_for
+
+MODES = ("realtime", "fast", "lockstep")
+RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class SimNode(Node):
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("sim_node", **node_kwargs)
+        self.config = declare_config(self, SimConfig)
+        self.mode = declare(self, "mode", "realtime", "realtime | fast | lockstep (see the node's docstring)")
+        if self.mode not in MODES:
+            raise ValueError(f"sim_node: mode must be one of {', '.join(MODES)}, got '{self.mode}'")
+        self.next_seed = int(declare(self, "seed", 0, "seed of the first episode (then +1 per reset)"))
+        self.publish_clock = bool(declare(self, "publish_clock", True,
+                                          "publish /clock and stamp everything with sim time (else wall time)"))
+        self.lockstep_timeout = float(declare(self, "lockstep_timeout", 1.0,
+                                              "lockstep: seconds to wait for a command before stepping anyway "
+                                              "(0: wait until a command or a reset comes)"))
+        self.auto_reset = bool(declare(self, "auto_reset", False,
+                                       "start the next episode by itself once one is done and the controller says done"))
+        self.frame_id = str(declare(self, "camera_frame_id", "camera", "frame_id of the image and camera_info"))
+        if self.lockstep_timeout < 0:
+            raise ValueError("sim_node: lockstep_timeout must be >= 0")
+
+        self.bad = LogOnce(self.get_logger())
+        self.pub_image = self.create_publisher(Image, "/camera/image_raw", RELIABLE)
+        self.pub_info = self.create_publisher(CameraInfo, "/camera/camera_info", LATCHED)
+        self.pub_joints = self.create_publisher(JointState, "/joint_states", RELIABLE)
+        self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE) if self.publish_clock else None
+        self.pub_episode = self.create_publisher(EpisodeStatus, "/visirl/episode", RELIABLE)
+        self.pub_privileged = self.create_publisher(PrivilegedState, "/visirl/privileged", RELIABLE)
+        self.create_subscription(Float64MultiArray, "/joint_commands", self.on_command, RELIABLE)
+        self.create_subscription(String, "/visirl/expert_phase", self.on_phase, RELIABLE)
+        self.create_service(ResetEpisode, "/sim/reset", self.on_reset)
+
+        self.env = PandaPickPlaceEnv(self.config)
+        self.dt_ns = 1_000_000_000 // self.config.control_hz
+        self.total_steps = 0  # sim time = total_steps * dt, monotonic across episodes
+        self.episode = -1
+        self.phase = "running"
+        self.pending_command: np.ndarray | None = None
+        self.fresh_command = False
+        self.waiting_since = time.monotonic()
+        self.start_episode(self.next_seed)
+        self.pub_info.publish(self._camera_info())
+
+        period = 1.0 / self.config.control_hz if self.mode == "realtime" else 0.0
+        if self.mode == "lockstep":
+            self.timer = self.create_timer(0.005, self.on_lockstep_watchdog)
+        else:
+            self.timer = self.create_timer(period, self.step_once)
+        self.get_logger().info(
+            f"sim_node: {self.mode} mode, {self.config.image_size}px camera at {self.config.control_hz} Hz, "
+            f"episode {self.episode} seed {self.seed}")
+
+    # --- episodes ------------------------------------------------------------------------
+
+    def start_episode(self, seed: int) -> None:
+        self.seed = int(seed)
+        self.next_seed = self.seed + 1
+        self.episode += 1
+        self.obs = self.env.reset(self.seed)
+        self.outcome = Outcome(False, False, "")
+        self.phase = "running"
+        self.pending_command = None
+        self.publish_step()
+
+    def on_reset(self, request, response):
+        seed = int(request.seed) if request.seed >= 0 else self.next_seed
+        try:
+            self.start_episode(seed)
+        except Exception as exc:  # a reset must answer, whatever PyBullet says
+            response.success, response.message = False, f"reset failed: {exc}"
+            return response
+        response.success, response.message = True, ""
+        response.episode, response.seed = self.episode, self.seed
+        return response
+
+    # --- commands ------------------------------------------------------------------------
+
+    def on_command(self, msg: Float64MultiArray) -> None:
+        try:
+            cmd = normalize_command(msg.data)
+        except ValueError as exc:
+            kind = "nan" if "NaN" in str(exc) else "length"
+            self.bad(kind, f"dropped a joint command: {exc}")
+            return
+        clamped, changed = clamp_command(cmd)
+        if changed:
+            self.bad("clamped", "a joint command was outside the joint limits and was clamped", "info")
+        self.pending_command = clamped
+        self.fresh_command = True
+        if self.mode == "lockstep":
+            self.step_once()
+
+    def on_phase(self, msg: String) -> None:
+        self.phase = msg.data or "running"
+        if self.auto_reset and self.outcome.done and self.phase == "done":
+            self.start_episode(self.next_seed)
+
+    def on_lockstep_watchdog(self) -> None:
+        if self.lockstep_timeout and time.monotonic() - self.waiting_since > self.lockstep_timeout:
+            self.bad("lockstep_timeout", f"no command within {self.lockstep_timeout:g} s: stepping anyway", "info")
+            self.step_once()
+
+    # --- stepping ------------------------------------------------------------------------
+
+    def step_once(self) -> None:
+        command, self.fresh_command = self.pending_command, False
+        self.obs, outcome = self.env.step(command)
+        self.pending_command = None if self.mode == "lockstep" else self.pending_command
+        self.total_steps += 1
+        if not self.outcome.done:
+            self.outcome = outcome  # the first end of an episode sticks until the next reset
+        self.publish_step()
+
+    def _stamp(self):
+        if self.publish_clock:
+            return ns_to_stamp(self.total_steps * self.dt_ns)
+        return self.get_clock().now().to_msg()
+
+    def _camera_info(self) -> CameraInfo:
+        info = camera_info_msg(self.config, self.frame_id)
+        info.header.stamp = self._stamp()
+        return info
+
+    def publish_step(self) -> None:
+        """Publish the current step; joint_states go last (a controller acts when it has them all)."""
+        stamp = self._stamp()
+        if self.pub_clock is not None:
+            self.pub_clock.publish(Clock(clock=stamp))
+        priv = privileged_msg(self.env.privileged())
+        priv.header.stamp, priv.header.frame_id = stamp, "world"
+        self.pub_privileged.publish(priv)
+        status = EpisodeStatus(episode=self.episode, seed=self.seed, step=self.env.step_count, phase=self.phase,
+                               done=self.outcome.done, success=self.outcome.success, reason=self.outcome.reason)
+        status.header.stamp, status.header.frame_id = stamp, "world"
+        self.pub_episode.publish(status)
+        image = rgb_to_image_msg(self.obs.rgb)
+        image.header.stamp, image.header.frame_id = stamp, self.frame_id
+        self.pub_image.publish(image)
+        joints = joint_state_msg(self.obs.joint_position, self.obs.joint_velocity, self.obs.joint_effort)
+        joints.header.stamp = stamp
+        self.pub_joints.publish(joints)
+        self.waiting_since = time.monotonic()
+
+    def destroy_node(self) -> None:
+        self.env.close()
+        super().destroy_node()
+
+
+main = main_for(SimNode)
