@@ -16,7 +16,8 @@ Service
 
 Modes (parameter `mode`): realtime (steps at control_hz wall clock), fast (as fast as possible, applies
 the latest command), lockstep (after each step waits for a command, up to lockstep_timeout s, so a
-controller in another process is in the loop at full speed: what demos and evaluation use).
+controller in another process is in the loop at full speed: what demos and evaluation use; the first
+episode starts with the first /sim/reset call).
 Every field of SimConfig is a parameter too (see config/sim.yaml).
 """
 
@@ -84,7 +85,14 @@ class SimNode(Node):
         self.pending_command: np.ndarray | None = None
         self.fresh_command = False
         self.waiting_since = time.monotonic()
-        self.start_episode(self.next_seed)
+        # Lockstep runs are orchestrated: the first episode starts with the first /sim/reset, so no command
+        # meant for an earlier episode can step a new one.
+        if self.mode == "lockstep":
+            self.obs = self.env.reset(self.next_seed)
+            self.outcome = Outcome(False, False, "")
+            self.seed = self.next_seed
+        else:
+            self.start_episode(self.next_seed)
         self.pub_info.publish(self._camera_info())
 
         period = 1.0 / self.config.control_hz if self.mode == "realtime" else 0.0
@@ -102,6 +110,8 @@ class SimNode(Node):
         self.seed = int(seed)
         self.next_seed = self.seed + 1
         self.episode += 1
+        if self.episode > 0:
+            self.total_steps += 1  # every published step has its own stamp, across episodes too
         self.obs = self.env.reset(self.seed)
         self.outcome = Outcome(False, False, "")
         self.phase = "running"
@@ -128,6 +138,9 @@ class SimNode(Node):
             kind = "nan" if "NaN" in str(exc) else "length"
             self.bad(kind, f"dropped a joint command: {exc}")
             return
+        if self.episode < 0:
+            self.bad("not_started", "command before the first /sim/reset (lockstep): ignored", "info")
+            return
         clamped, changed = clamp_command(cmd)
         if changed:
             self.bad("clamped", "a joint command was outside the joint limits and was clamped", "info")
@@ -142,6 +155,8 @@ class SimNode(Node):
             self.start_episode(self.next_seed)
 
     def on_lockstep_watchdog(self) -> None:
+        if self.episode < 0:
+            return  # lockstep before the first reset
         if self.lockstep_timeout and time.monotonic() - self.waiting_since > self.lockstep_timeout:
             self.bad("lockstep_timeout", f"no command within {self.lockstep_timeout:g} s: stepping anyway", "info")
             self.step_once()

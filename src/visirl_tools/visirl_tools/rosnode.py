@@ -79,6 +79,23 @@ def qos_matching_publishers(node: Node, topic: str, depth: int = 10) -> QoSProfi
     )
 
 
+#: Default deadline for waiting on the graph; discovery of a newcomer takes up to ~0.8 s with our
+#: Fast DDS profile and ~3.5 s without, so this leaves a wide margin.
+DEFAULT_TIMEOUT_S = 10.0
+
+
+def spin_until(executor, predicate: Callable[[], bool], timeout: float = DEFAULT_TIMEOUT_S,
+               step: float = 0.02) -> bool:
+    """Spin `executor` until `predicate()` is true; False if `timeout` seconds pass first."""
+    deadline = time.monotonic() + timeout
+    while True:
+        if predicate():
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        executor.spin_once(timeout_sec=step)
+
+
 def spin_for(executor, seconds: float, step: float = 0.05) -> None:
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:

@@ -18,13 +18,9 @@ from typing import Callable
 
 import pytest
 
+from visirl_tools.rosnode import DEFAULT_TIMEOUT_S, spin_until  # noqa: F401  (re-exported)
 from visirl_tools.ros_env import (DISCOVERY_RANGE_VAR, DOMAIN_ID_VAR, apply_network_defaults,
                                   checkout_domain_id, session_domain_id)
-
-#: Default deadline for waiting on the graph; discovery of a newcomer takes up to ~0.35 s with our
-#: Fast DDS profile and ~2.6 s without, so this leaves a wide margin.
-DEFAULT_TIMEOUT_S = 10.0
-
 
 def pytest_configure(config) -> None:
     domain = os.environ.get("VISIRL_TEST_DOMAIN_ID")
@@ -36,18 +32,6 @@ def pytest_configure(config) -> None:
     os.environ[DOMAIN_ID_VAR] = domain
     os.environ[DISCOVERY_RANGE_VAR] = "LOCALHOST"
     apply_network_defaults()
-
-
-def spin_until(executor, predicate: Callable[[], bool], timeout: float = DEFAULT_TIMEOUT_S,
-               step: float = 0.02) -> bool:
-    """Spin `executor` until `predicate()` is true; False if `timeout` seconds pass first."""
-    deadline = time.monotonic() + timeout
-    while True:
-        if predicate():
-            return True
-        if time.monotonic() >= deadline:
-            return False
-        executor.spin_once(timeout_sec=step)
 
 
 @pytest.fixture

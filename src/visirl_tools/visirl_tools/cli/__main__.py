@@ -11,8 +11,6 @@ from visirl_tools.cli import bag, topic
 _PENDING = {
     "pipeline": "the main job (demos -> keypoints -> dynamics -> IRL -> evaluation report) is not built yet: "
                 "it needs the simulator, perception, dynamics and IRL stages (issues 3-6)",
-    "demos": "recording expert demonstrations needs the simulator and expert nodes (issue 3)",
-    "collect": "recording exploration data needs the simulator and expert nodes (issue 3)",
     "train": "training needs the perception, dynamics and IRL stages (issues 4-6)",
     "eval": "evaluation needs trained policies (issue 6)",
     "bench": "benchmarks arrive with the stages they measure (issues 3-6)",
@@ -24,6 +22,9 @@ def build_parser() -> argparse.ArgumentParser:
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="<verb>")
     topic.add_parser(verbs)
     bag.add_parser(verbs)
+    from visirl_sim import record  # job verbs of the stage packages
+
+    record.add_parsers(verbs)
     for name, why in _PENDING.items():
         p = verbs.add_parser(name, help=f"(not yet available) {why}", description=f"Not yet available: {why}.")
         p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)

@@ -1,0 +1,290 @@
+"""Record episodes of the live graph as rosbag2 bags: `./visirl demos` and `./visirl collect`.
+
+Starts sim_node (lockstep, so the expert in another process is in the loop at full speed) and
+expert_node as their own processes, records their topics at 30 Hz into one bag per episode
+(`<out>/<prefix>_<NNN>/`), resets the simulator through /sim/reset for each episode, and writes
+`<out>/episodes.yaml` (seed, steps, success, reason, bag of each episode) when it is done.
+
+demos:   the noise-free expert; only successful episodes count (a failed seed is logged and skipped).
+collect: the noisy expert (correlated target noise, perturbed waypoints, joint noise, random excursions,
+         noise scale drawn per episode) for keypoint and dynamics training; every episode is kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+#: Topics in every episode bag.
+TOPICS = {
+    "/camera/image_raw": "sensor_msgs/msg/Image",
+    "/camera/camera_info": "sensor_msgs/msg/CameraInfo",
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/joint_commands": "std_msgs/msg/Float64MultiArray",
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "/visirl/episode": "visirl_msgs/msg/EpisodeStatus",
+    "/visirl/privileged": "visirl_msgs/msg/PrivilegedState",
+    "/visirl/expert_phase": "std_msgs/msg/String",
+}
+
+#: Expert settings for exploration data (`collect`).
+COLLECT_EXPERT = {
+    "target_noise_std": 0.015, "waypoint_noise_std": 0.01, "joint_noise_std": 0.01,
+    "excursion_prob": 0.5, "randomize_noise": True,
+}
+
+
+@dataclass
+class EpisodeRecord:
+    index: int
+    seed: int
+    steps: int
+    success: bool
+    reason: str
+    bag: str
+    seconds: float
+
+
+def _ros_args(params: dict) -> list[str]:
+    out = ["--ros-args"]
+    for k, v in params.items():
+        if isinstance(v, bool):
+            v = "true" if v else "false"
+        elif isinstance(v, (list, tuple)):
+            v = "[" + ",".join(str(x) for x in v) + "]"
+        out += ["-p", f"{k}:={v}"]
+    return out
+
+
+def _executable(pkg: str, exe: str) -> str:
+    from ament_index_python.packages import get_package_prefix
+
+    return str(Path(get_package_prefix(pkg)) / "lib" / pkg / exe)
+
+
+class Recorder:
+    """The recording node: raw KEEP_ALL subscriptions into the bag of the current episode."""
+
+    def __init__(self, node, storage: str):
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
+
+        from visirl_msgs.srv import ResetEpisode
+        from visirl_tools.msgtypes import get_message_class
+
+        self.node, self.storage = node, storage
+        self.bag = None
+        self.last_rx = time.monotonic()
+        self.phase = ""
+        self.status = None
+        self.reset_client = node.create_client(ResetEpisode, "/sim/reset")
+        for topic, type_name in TOPICS.items():
+            latched = topic == "/camera/camera_info"
+            qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+            node.create_subscription(get_message_class(type_name), topic,
+                                     lambda data, info, t=topic: self.on_raw(t, data, info), qos, raw=True)
+        self.camera_info: bytes | None = None
+
+    def on_raw(self, topic: str, data: bytes, info) -> None:
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import String
+
+        from visirl_msgs.msg import EpisodeStatus
+
+        self.last_rx = time.monotonic()
+        if topic == "/camera/camera_info":
+            self.camera_info = data
+        elif topic == "/visirl/expert_phase":
+            self.phase = deserialize_message(data, String).data
+        elif topic == "/visirl/episode":
+            self.status = deserialize_message(data, EpisodeStatus)
+        if self.bag is not None:
+            self.bag.write(topic, info["received_timestamp"], data)
+
+    def open(self, path: Path) -> None:
+        from visirl_tools.bag import BagWriter, make_qos
+
+        self.bag = BagWriter(path, self.storage)
+        for topic, type_name in TOPICS.items():
+            self.bag.add_topic(topic, type_name, [make_qos(True, topic == "/camera/camera_info", 100)])
+        if self.camera_info is not None:  # latched: written once at the start of every episode bag
+            self.bag.write("/camera/camera_info", time.time_ns(), self.camera_info)
+
+    def close(self) -> dict[str, int]:
+        counts = dict(self.bag.counts)
+        self.bag.close()
+        self.bag = None
+        return counts
+
+
+def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str, storage: str = "mcap",
+                    expert_params: dict | None = None, max_attempts: int | None = None,
+                    progress: bool = True) -> list[EpisodeRecord]:
+    """Record `count` episodes (kind 'demo': successful ones only) into `out`; returns their records."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from tqdm import tqdm
+
+    from visirl_tools import rosnode
+    from visirl_tools.rosnode import spin_until
+    from visirl_tools.ros_env import session_domain_id
+
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise FileExistsError(f"{out}: exists and is not empty; choose a new output folder")
+    out.mkdir(parents=True, exist_ok=True)
+    # A domain of our own: a live graph in the user's domain cannot mix into the recording.
+    os.environ["ROS_DOMAIN_ID"] = str(session_domain_id())
+    env = dict(os.environ)
+    max_steps = 480
+    sim_params = {"mode": "lockstep", "lockstep_timeout": 0.0, "seed": seed, "image_size": image_size,
+                  "max_steps": max_steps}
+    procs = [
+        subprocess.Popen([_executable("visirl_sim", "sim_node"), *_ros_args(sim_params)], env=env,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True),
+        subprocess.Popen([_executable("visirl_sim", "expert_node"), *_ros_args(expert_params or {})], env=env,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True),
+    ]
+    rosnode.init([])
+    node = rclpy.create_node(f"_visirl_recorder_{os.getpid()}")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    rec = Recorder(node, storage)
+    records: list[EpisodeRecord] = []
+    attempts = max_attempts or (count * 2 if kind == "demo" else count)
+    prefix = "demo" if kind == "demo" else "explore"
+    bar = tqdm(total=count, desc=f"recording {kind}s", unit="ep", disable=not progress, file=sys.stderr)
+    try:
+        def alive() -> bool:
+            for p in procs:
+                if p.poll() is not None:
+                    raise RuntimeError(f"a node exited early: {p.stderr.read().strip().splitlines()[-1:]}")
+            return True
+
+        if not spin_until(executor, lambda: alive() and rec.reset_client.service_is_ready()
+                          and node.count_publishers("/joint_commands") > 0
+                          and all(node.count_subscribers(t) >= 2 for t in
+                                  ("/visirl/episode", "/joint_states", "/visirl/privileged")), 60.0):
+            raise RuntimeError("sim_node / expert_node did not come up within 60 s")
+        episode_seed = seed
+        for attempt in range(attempts):
+            if len(records) >= count:
+                break
+            name = f"{prefix}_{len(records):03d}"
+            t0 = time.monotonic()
+            rec.open(out / name)
+            rec.phase, rec.status = "", None
+            from visirl_msgs.srv import ResetEpisode
+
+            future = rec.reset_client.call_async(ResetEpisode.Request(seed=episode_seed))
+            if not spin_until(executor, lambda: future.done(), 30.0) or not future.result().success:
+                raise RuntimeError(f"reset to seed {episode_seed} failed")
+            episode = future.result().episode
+
+            def finished() -> bool:
+                alive()
+                st = rec.status
+                # The expert always reaches "done" (every phase has a timeout); the step cap is a safety net.
+                return st is not None and st.episode == episode and (
+                    rec.phase == "done" or st.step >= max_steps + 300)
+
+            if not spin_until(executor, finished, 120.0):
+                raise RuntimeError(f"episode with seed {episode_seed} did not finish within 120 s")
+            # Drain what is still in flight, then complete the bag.
+            spin_until(executor, lambda: time.monotonic() - rec.last_rx > 0.15, 5.0)
+            st = rec.status
+            counts = rec.close()
+            record = EpisodeRecord(len(records), episode_seed, int(st.step), bool(st.success), st.reason, name,
+                                   round(time.monotonic() - t0, 3))
+            episode_seed += 1
+            if kind == "demo" and not record.success:
+                import shutil
+
+                shutil.rmtree(out / name)
+                print(f"seed {record.seed}: expert failed ({record.reason}); skipped", file=sys.stderr)
+                continue
+            records.append(record)
+            bar.update(1)
+            bar.set_postfix(seed=record.seed, steps=record.steps, images=counts.get("/camera/image_raw", 0))
+        if len(records) < count:
+            raise RuntimeError(f"only {len(records)} of {count} episodes succeeded in {attempts} attempts")
+    finally:
+        bar.close()
+        if rec.bag is not None:
+            rec.close()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    index = {"kind": kind, "image_size": image_size, "storage": storage, "first_seed": seed,
+             "expert": expert_params or {}, "control_hz": 30, "learning_hz": 5,
+             "episodes": [vars(r) for r in records]}
+    tmp = out / "episodes.yaml.tmp"
+    tmp.write_text(yaml.safe_dump(index, sort_keys=False))
+    os.replace(tmp, out / "episodes.yaml")
+    return records
+
+
+def _add_common(p: argparse.ArgumentParser, default_seed: int) -> None:
+    p.add_argument("--out", required=True, type=Path, help="output folder (new or empty)")
+    p.add_argument("--seed", type=int, default=default_seed, help="seed of the first episode (default %(default)s)")
+    p.add_argument("--image-size", type=int, default=64, help="camera image size in px (default %(default)s)")
+    p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap", help="bag storage (default mcap)")
+
+
+def add_parsers(verbs) -> None:
+    p = verbs.add_parser("demos", help="record expert demonstrations as bags (sim + expert nodes)",
+                         description="Record successful demonstrations of the scripted expert as rosbag2 bags, "
+                                     "one per episode, at 30 Hz (downsampled to 5 Hz when loaded).")
+    p.add_argument("--n", type=int, default=20, help="number of demonstrations (default %(default)s)")
+    _add_common(p, 0)
+    p.set_defaults(func=_cmd_demos)
+    p = verbs.add_parser("collect", help="record exploration data (noisy expert, random motions) as bags",
+                         description="Record exploration episodes of the noisy expert (target, waypoint and joint "
+                                     "noise, random excursions) for keypoint and dynamics training.")
+    p.add_argument("--episodes", type=int, default=100, help="number of episodes (default %(default)s)")
+    _add_common(p, 1000)
+    p.set_defaults(func=_cmd_collect)
+
+
+def _run(args, kind: str, count: int, expert: dict) -> int:
+    from visirl_tools.bag import BagError
+
+    if count < 1:
+        print("error: the number of episodes must be >= 1", file=sys.stderr)
+        return 1
+    t0 = time.monotonic()
+    try:
+        records = record_episodes(args.out, count, args.seed, args.image_size, kind, args.storage, expert)
+    except (FileExistsError, RuntimeError, BagError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    dt = time.monotonic() - t0
+    ok = sum(r.success for r in records)
+    steps = sum(r.steps for r in records)
+    print(f"{kind}s: {len(records)} episodes ({ok} successful, {steps} steps at 30 Hz) in {dt:.1f} s "
+          f"({60 * len(records) / dt:.1f} episodes/min) -> {args.out}")
+    return 0
+
+
+def _cmd_demos(args) -> int:
+    return _run(args, "demo", args.n, {})
+
+
+def _cmd_collect(args) -> int:
+    return _run(args, "explore", args.episodes, dict(COLLECT_EXPERT, seed=args.seed))
