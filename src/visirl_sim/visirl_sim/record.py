@@ -277,7 +277,8 @@ def _run(args, kind: str, count: int, expert: dict) -> int:
     dt = time.monotonic() - t0
     ok = sum(r.success for r in records)
     steps = sum(r.steps for r in records)
-    print(f"{kind}s: {len(records)} episodes ({ok} successful, {steps} steps at 30 Hz) in {dt:.1f} s "
+    label = "demonstrations" if kind == "demo" else "exploration episodes"
+    print(f"{label}: {len(records)} episodes ({ok} successful, {steps} steps at 30 Hz) in {dt:.1f} s "
           f"({60 * len(records) / dt:.1f} episodes/min) -> {args.out}")
     return 0
 

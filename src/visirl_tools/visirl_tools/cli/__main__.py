@@ -13,7 +13,6 @@ _PENDING = {
                 "it needs the simulator, perception, dynamics and IRL stages (issues 3-6)",
     "train": "training needs the perception, dynamics and IRL stages (issues 4-6)",
     "eval": "evaluation needs trained policies (issue 6)",
-    "bench": "benchmarks arrive with the stages they measure (issues 3-6)",
 }
 
 
@@ -25,6 +24,12 @@ def build_parser() -> argparse.ArgumentParser:
     from visirl_sim import record  # job verbs of the stage packages
 
     record.add_parsers(verbs)
+    bench = verbs.add_parser("bench", help="benchmarks that print measured figures",
+                             description="Benchmarks: each prints the figures it measures on this machine.")
+    bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim>")
+    from visirl_sim.bench import add_bench_parser
+
+    add_bench_parser(bench_verbs)
     for name, why in _PENDING.items():
         p = verbs.add_parser(name, help=f"(not yet available) {why}", description=f"Not yet available: {why}.")
         p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
