@@ -142,20 +142,24 @@ def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str
         raise FileExistsError(f"{out}: exists and is not empty; choose a new output folder")
     out.mkdir(parents=True, exist_ok=True)
     # A domain of our own: a live graph in the user's domain cannot mix into the recording.
-    os.environ["ROS_DOMAIN_ID"] = str(session_domain_id())
     env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(session_domain_id(os.getpid() + 37))
     max_steps = 480
-    sim_params = {"mode": "lockstep", "lockstep_timeout": 0.0, "seed": seed, "image_size": image_size,
-                  "max_steps": max_steps}
+    sim_params = {"mode": "lockstep", "lockstep_timeout": 0.0, "lockstep_wait_subscribers": 2,  # expert + us
+                  "seed": seed, "image_size": image_size, "max_steps": max_steps}
     procs = [
         subprocess.Popen([_executable("visirl_sim", "sim_node"), *_ros_args(sim_params)], env=env,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True),
         subprocess.Popen([_executable("visirl_sim", "expert_node"), *_ros_args(expert_params or {})], env=env,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True),
     ]
-    rosnode.init([])
-    node = rclpy.create_node(f"_visirl_recorder_{os.getpid()}")
-    executor = SingleThreadedExecutor()
+    from rclpy.context import Context
+
+    context = Context()
+    rosnode.apply_network_defaults()
+    rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
+    node = rclpy.create_node(f"_visirl_recorder_{os.getpid()}", context=context)
+    executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     rec = Recorder(node, storage)
     records: list[EpisodeRecord] = []
@@ -222,7 +226,7 @@ def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str
             rec.close()
         executor.shutdown()
         node.destroy_node()
-        rclpy.try_shutdown()
+        context.try_shutdown()
         for p in procs:
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)

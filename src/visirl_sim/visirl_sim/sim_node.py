@@ -63,6 +63,11 @@ class SimNode(Node):
         self.auto_reset = bool(declare(self, "auto_reset", False,
                                        "start the next episode by itself once one is done and the controller says done"))
         self.frame_id = str(declare(self, "camera_frame_id", "camera", "frame_id of the image and camera_info"))
+        self.wait_subscribers = int(declare(
+            self, "lockstep_wait_subscribers", 1,
+            "lockstep: after a reset, publish the first step only once /joint_states, /visirl/episode and "
+            "/visirl/privileged have this many matched subscriptions, the image one, and /joint_commands a "
+            "matched publisher (so nobody misses it)"))
         if self.lockstep_timeout < 0:
             raise ValueError("sim_node: lockstep_timeout must be >= 0")
 
@@ -73,7 +78,7 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE) if self.publish_clock else None
         self.pub_episode = self.create_publisher(EpisodeStatus, "/visirl/episode", RELIABLE)
         self.pub_privileged = self.create_publisher(PrivilegedState, "/visirl/privileged", RELIABLE)
-        self.create_subscription(Float64MultiArray, "/joint_commands", self.on_command, RELIABLE)
+        self.sub_cmd = self.create_subscription(Float64MultiArray, "/joint_commands", self.on_command, RELIABLE)
         self.create_subscription(String, "/visirl/expert_phase", self.on_phase, RELIABLE)
         self.create_service(ResetEpisode, "/sim/reset", self.on_reset)
 
@@ -83,6 +88,7 @@ class SimNode(Node):
         self.episode = -1
         self.phase = "running"
         self.pending_command: np.ndarray | None = None
+        self.first_step_pending = False
         self.fresh_command = False
         self.waiting_since = time.monotonic()
         # Lockstep runs are orchestrated: the first episode starts with the first /sim/reset, so no command
@@ -116,7 +122,16 @@ class SimNode(Node):
         self.outcome = Outcome(False, False, "")
         self.phase = "running"
         self.pending_command = None
-        self.publish_step()
+        if self.mode == "lockstep" and not self._peers_matched():
+            self.first_step_pending = True  # published by the watchdog once everyone is matched
+        else:
+            self.publish_step()
+
+    def _peers_matched(self) -> bool:
+        pubs = (self.pub_joints, self.pub_episode, self.pub_privileged)
+        return (all(p.get_subscription_count() >= self.wait_subscribers for p in pubs)
+                and self.pub_image.get_subscription_count() >= min(1, self.wait_subscribers)
+                and self.sub_cmd.get_publisher_count() >= 1)
 
     def on_reset(self, request, response):
         seed = int(request.seed) if request.seed >= 0 else self.next_seed
@@ -157,6 +172,11 @@ class SimNode(Node):
     def on_lockstep_watchdog(self) -> None:
         if self.episode < 0:
             return  # lockstep before the first reset
+        if self.first_step_pending:
+            if self._peers_matched():
+                self.first_step_pending = False
+                self.publish_step()
+            return
         if self.lockstep_timeout and time.monotonic() - self.waiting_since > self.lockstep_timeout:
             self.bad("lockstep_timeout", f"no command within {self.lockstep_timeout:g} s: stepping anyway", "info")
             self.step_once()

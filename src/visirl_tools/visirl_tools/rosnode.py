@@ -14,7 +14,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from visirl_tools.ros_env import apply_network_defaults
+from visirl_tools.ros_env import apply_network_defaults  # noqa: F401  (re-exported for shells)
 
 
 def init(args: Sequence[str] | None = None, context: Context | None = None,
@@ -149,4 +149,11 @@ class LogOnce:
         n = self.counts.get(kind, 0) + 1
         self.counts[kind] = n
         if n == 1:
-            getattr(self._logger, level)(f"{text} (further '{kind}' problems are counted, not logged)")
+            text = f"{text} (further '{kind}' problems are counted, not logged)"
+            # One call site per severity: rclpy refuses one site logging at several severities.
+            if level == "info":
+                self._logger.info(text)
+            elif level == "error":
+                self._logger.error(text)
+            else:
+                self._logger.warning(text)

@@ -1,0 +1,156 @@
+"""The pick-and-place world: determinism, the success predicate, commands and their limits, the camera."""
+
+import math
+
+import numpy as np
+import pytest
+
+from visirl_sim.config import SimConfig
+from visirl_sim.expert import ScriptedExpert
+from visirl_sim.panda_env import PandaPickPlaceEnv
+from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = PandaPickPlaceEnv(SimConfig(render_segmentation=True))
+    yield e
+    e.close()
+
+
+def _rollout(env, seed, steps=20):
+    obs = env.reset(seed)
+    images, joints = [obs.rgb], [obs.joint_position]
+    cmd = env.last_command
+    for k in range(steps):
+        cmd = cmd + np.array([0.01, -0.01, 0.01, 0.01, 0, 0.01, 0, -0.001])
+        obs, _ = env.step(cmd)
+        images.append(obs.rgb)
+        joints.append(obs.joint_position)
+    return np.stack(images), np.stack(joints), env.privileged().small_cube_pose
+
+
+def test_same_seed_same_episode(env):
+    a = _rollout(env, 3)
+    b = _rollout(env, 3)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    c = _rollout(env, 4)
+    assert not np.array_equal(a[2], c[2])  # another seed: the cube is elsewhere
+
+
+def test_same_seed_across_instances():
+    e1, e2 = PandaPickPlaceEnv(), PandaPickPlaceEnv()
+    try:
+        for x, y in zip(_rollout(e1, 9, 10), _rollout(e2, 9, 10)):
+            np.testing.assert_array_equal(x, y)
+    finally:
+        e1.close()
+        e2.close()
+
+
+def test_spawn_region_and_distance(env):
+    cfg = env.config
+    for seed in range(30):
+        env.reset(seed)
+        x, y, z = env.privileged().small_cube_pose[:3]
+        assert cfg.region_x[0] <= x <= cfg.region_x[1] and cfg.region_y[0] <= y <= cfg.region_y[1]
+        assert math.hypot(x - cfg.big_cube_xy[0], y - cfg.big_cube_xy[1]) >= cfg.min_cube_distance
+        assert z == pytest.approx(cfg.small_cube_size / 2, abs=1e-3)
+
+
+def _place_cube(env, xyz):
+    env.client.resetBasePositionAndOrientation(env.small_cube, list(xyz), [0, 0, 0, 1])
+    env.client.resetBaseVelocity(env.small_cube, [0, 0, 0], [0, 0, 0])
+    for _ in range(20):
+        _, outcome = env.step(None, render=False)
+    return outcome
+
+
+def test_success_when_resting_on_top(env):
+    env.reset(0)
+    cfg = env.config
+    top = cfg.big_cube_size + cfg.small_cube_size / 2 + 0.002
+    outcome = _place_cube(env, (cfg.big_cube_xy[0] + 0.01, cfg.big_cube_xy[1] - 0.01, top))
+    assert env.is_success() and outcome.success and outcome.done
+
+
+def test_no_success_beside_the_target(env):
+    env.reset(0)
+    cfg = env.config
+    outcome = _place_cube(env, (cfg.big_cube_xy[0] + 0.12, cfg.big_cube_xy[1], cfg.small_cube_size / 2))
+    assert not env.is_success() and not outcome.success
+    assert env.failure_reason() in ("cube dropped beside the target", "cube on the ground")
+
+
+def test_no_success_while_still_held(env):
+    """Carried by the expert and held above/on the target: not a success until released."""
+    obs = env.reset(1)
+    pv = env.privileged()
+    expert = ScriptedExpert(env.config)
+    expert.reset(obs.joint_position, pv.small_cube_pose, pv.big_cube_pose, 1)
+    while expert.phase != "release":
+        obs, outcome = env.step(expert.act(obs.joint_position), render=False)
+        assert not outcome.success, expert.phase
+    assert env.privileged().small_cube_pose[2] > env.config.big_cube_size  # above the target, in the grip
+    assert not env.is_success()
+    assert "held" in env.failure_reason() or "gripper" in env.failure_reason()
+
+
+@pytest.mark.parametrize("seed", [0, 7, 12345])
+def test_expert_succeeds(env, seed):
+    obs = env.reset(seed)
+    pv = env.privileged()
+    expert = ScriptedExpert(env.config)
+    expert.reset(obs.joint_position, pv.small_cube_pose, pv.big_cube_pose, seed)
+    phases = []
+    while not expert.done:
+        obs, outcome = env.step(expert.act(obs.joint_position), render=False)
+        phases.append(expert.phase)
+        assert env.step_count < env.config.max_steps
+    assert env.is_success()
+    assert [p for k, p in enumerate(phases) if k == 0 or phases[k - 1] != p][:4] == [
+        "approach", "descend", "close", "lift"]
+
+
+def test_commands_are_validated_and_clamped(env):
+    env.reset(0)
+    with pytest.raises(ValueError, match="8 values"):
+        env.step([0.0] * 5)
+    with pytest.raises(ValueError, match="NaN"):
+        env.step([float("nan")] * 8)
+    env.step([10.0] * 8, render=False)
+    np.testing.assert_array_equal(env.last_command, np.minimum(10.0, COMMAND_UPPER))
+    env.step([-10.0] * 9, render=False)  # 9 values: both fingers
+    np.testing.assert_array_equal(env.last_command, np.maximum(-10.0, COMMAND_LOWER))
+
+
+def test_joint_speed_limited(env):
+    """A far target is approached no faster than the URDF velocity limits."""
+    env.reset(0)
+    target = env.last_command
+    target[0] += 2.0
+    obs, _ = env.step(target, render=False)
+    assert abs(obs.joint_velocity[0]) <= 2.175 * 1.05
+
+
+def test_camera_and_projection(env):
+    obs = env.reset(5)
+    n = env.config.image_size
+    assert obs.rgb.shape == (n, n, 3) and obs.rgb.dtype == np.uint8
+    pv = env.privileged()
+    for name, body in (("small_cube", env.small_cube), ("big_cube", env.big_cube)):
+        u, v = pv.pixels[name]
+        ys, xs = np.nonzero(obs.segmentation == body)
+        assert len(xs) > 0, f"{name} not visible"
+        assert abs(u - xs.mean()) < 2.0 and abs(v - ys.mean()) < 2.0, (name, u, v, xs.mean(), ys.mean())
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="multiple of control_hz"):
+        SimConfig(physics_hz=250)
+    with pytest.raises(ValueError, match="image_size"):
+        SimConfig(image_size=4)
+    with pytest.raises(ValueError, match="unknown field"):
+        SimConfig.from_mapping({"image_sise": 64})
+    assert SimConfig.from_mapping({"image_size": 96, "big_cube_xy": [0.5, 0.1]}).big_cube_xy == (0.5, 0.1)

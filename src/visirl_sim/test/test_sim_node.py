@@ -1,0 +1,116 @@
+"""sim_node in-process: images and joint states on the wire, commands move the arm, reset, bad input."""
+
+import numpy as np
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import Float64MultiArray
+
+from visirl_msgs.msg import EpisodeStatus, PrivilegedState
+from visirl_msgs.srv import ResetEpisode
+from visirl_sim.robot import COMMAND_UPPER, JOINT_NAMES
+from visirl_sim.sim_node import SimNode
+from visirl_tools.convert import image_msg_to_rgb, stamp_to_ns
+
+
+def _sim(make_node, mode="fast", **params):
+    overrides = [Parameter("mode", value=mode)] + [Parameter(k, value=v) for k, v in params.items()]
+    return make_node(cls=SimNode, parameter_overrides=overrides)
+
+
+def _collect(make_node, *topics):
+    node = make_node("probe")
+    got = {t: [] for t, _ in topics}
+    for topic, cls in topics:
+        node.create_subscription(cls, topic, got[topic].append, 100)
+    return node, got
+
+
+def test_images_and_joint_states_arrive_with_encoding_size_and_stamps(make_node, spin_until):
+    sim = _sim(make_node, image_size=64)
+    _, got = _collect(make_node, ("/camera/image_raw", Image), ("/joint_states", JointState))
+    assert spin_until(lambda: len(got["/camera/image_raw"]) >= 5 and len(got["/joint_states"]) >= 5)
+    img = got["/camera/image_raw"][-1]
+    assert (img.encoding, img.width, img.height, img.step) == ("rgb8", 64, 64, 192)
+    assert image_msg_to_rgb(img).shape == (64, 64, 3)
+    js = got["/joint_states"][-1]
+    assert list(js.name) == JOINT_NAMES and len(js.position) == len(js.velocity) == len(js.effort) == 9
+    image_stamps = [stamp_to_ns(m.header.stamp) for m in got["/camera/image_raw"]]
+    joint_stamps = {stamp_to_ns(m.header.stamp) for m in got["/joint_states"]}
+    assert set(image_stamps[:3]) <= joint_stamps  # image and joint state of a step share the stamp
+    periods = np.diff(image_stamps)
+    assert np.all(periods == 1_000_000_000 // 30), periods[:5]  # sim time, 30 Hz
+
+
+def test_command_moves_the_arm(make_node, spin_until):
+    sim = _sim(make_node)
+    probe, got = _collect(make_node, ("/joint_states", JointState))
+    pub = probe.create_publisher(Float64MultiArray, "/joint_commands", 10)
+    assert spin_until(lambda: got["/joint_states"])
+    start = np.array(got["/joint_states"][-1].position)
+    target = np.concatenate([start[:7], [0.04]])
+    target[0] += 0.3
+    pub.publish(Float64MultiArray(data=target.tolist()))
+    assert spin_until(lambda: abs(got["/joint_states"][-1].position[0] - target[0]) < 0.01, 10.0)
+
+
+def test_reset_service(make_node, spin_until):
+    sim = _sim(make_node)
+    probe, got = _collect(make_node, ("/visirl/episode", EpisodeStatus), ("/visirl/privileged", PrivilegedState))
+    client = probe.create_client(ResetEpisode, "/sim/reset")
+    assert spin_until(client.service_is_ready)
+    future = client.call_async(ResetEpisode.Request(seed=5))
+    assert spin_until(future.done)
+    res = future.result()
+    assert res.success and res.seed == 5 and res.episode == 1
+    assert spin_until(lambda: any(s.seed == 5 for s in got["/visirl/episode"]))
+    first = next(s for s in got["/visirl/episode"] if s.seed == 5)
+    assert first.step == 0 and first.episode == 1 and not first.done
+    x, y, _ = sim.env.sample_small_cube(np.random.default_rng(5))
+    assert spin_until(lambda: any(p.header.stamp == first.header.stamp for p in got["/visirl/privileged"]))
+    priv = next(p for p in got["/visirl/privileged"] if p.header.stamp == first.header.stamp)
+    assert abs(priv.poses[0].position.x - x) < 1e-6 and abs(priv.poses[0].position.y - y) < 1e-6
+    future = client.call_async(ResetEpisode.Request(seed=-1))  # next seed
+    assert spin_until(future.done) and future.result().seed == 6
+
+
+def test_bad_commands_are_dropped_or_clamped_and_the_sim_keeps_running(make_node, spin_until):
+    sim = _sim(make_node)
+    probe, got = _collect(make_node, ("/joint_states", JointState))
+    pub = probe.create_publisher(Float64MultiArray, "/joint_commands", 10)
+    assert spin_until(lambda: pub.get_subscription_count() > 0 and got["/joint_states"])
+    before = sim.env.last_command
+    for data in ([0.1] * 3, [float("nan")] * 8, [float("inf")] * 9):
+        pub.publish(Float64MultiArray(data=data))
+    assert spin_until(lambda: sim.bad.counts.get("length", 0) == 1 and sim.bad.counts.get("nan", 0) == 2)
+    np.testing.assert_array_equal(sim.env.last_command, before)  # nothing applied
+    pub.publish(Float64MultiArray(data=[100.0] * 8))
+    assert spin_until(lambda: sim.bad.counts.get("clamped", 0) == 1)
+    assert spin_until(lambda: np.array_equal(sim.env.last_command, np.minimum(100.0, COMMAND_UPPER)))
+    n = len(got["/joint_states"])
+    assert spin_until(lambda: len(got["/joint_states"]) > n + 10)  # still running
+
+
+def test_lockstep_steps_once_per_command(make_node, spin_until):
+    sim = _sim(make_node, mode="lockstep", lockstep_timeout=0.0, lockstep_wait_subscribers=0)
+    probe, got = _collect(make_node, ("/visirl/episode", EpisodeStatus))
+    pub = probe.create_publisher(Float64MultiArray, "/joint_commands", 10)
+    client = probe.create_client(ResetEpisode, "/sim/reset")
+    assert spin_until(lambda: client.service_is_ready() and pub.get_subscription_count() > 0)
+    spin_until(lambda: False, 0.3)
+    assert got["/visirl/episode"] == []  # lockstep: nothing before the first reset
+    future = client.call_async(ResetEpisode.Request(seed=1))
+    assert spin_until(lambda: future.done() and got["/visirl/episode"])
+    for k in range(3):
+        pub.publish(Float64MultiArray(data=sim.env.last_command.tolist()))
+        assert spin_until(lambda: len(got["/visirl/episode"]) == k + 2)
+    spin_until(lambda: False, 0.3)
+    assert [s.step for s in got["/visirl/episode"]] == [0, 1, 2, 3]
+
+
+def test_invalid_parameter_is_a_clear_error(make_node):
+    import pytest
+
+    with pytest.raises(ValueError, match="mode must be one of"):
+        _sim(make_node, mode="warp")
+    with pytest.raises(ValueError, match="image_size"):
+        _sim(make_node, image_size=3)
