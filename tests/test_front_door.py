@@ -18,7 +18,7 @@ def visirl(*args, timeout=120, env=None):
 @pytest.mark.parametrize("verb", [[], ["setup"], ["build"], ["env"], ["run"], ["test"], ["topic"],
                                   ["topic", "list"], ["topic", "info"], ["topic", "echo"], ["topic", "hz"],
                                   ["topic", "pub"], ["bag"], ["bag", "record"], ["bag", "info"], ["bag", "play"],
-                                  ["pipeline"]])
+                                  ["demos"], ["collect"], ["bench"], ["bench", "sim"], ["pipeline"]])
 def test_every_verb_has_help(verb):
     res = visirl(*verb, "--help")
     assert res.returncode == 0, res.stderr
@@ -35,6 +35,7 @@ def test_every_verb_has_help(verb):
     (["topic", "info", "/no_such_topic", "--spin-time", "0.5"], "/no_such_topic"),
     (["bag", "info", "/no/such/bag"], "/no/such/bag"),
     (["bag", "play", str(ROOT / "src")], str(ROOT / "src")),
+    (["demos", "--n", "1", "--out", str(ROOT / "src")], str(ROOT / "src")),
 ])
 def test_bad_input_is_one_line_naming_it(args, names, ros_subprocess_env):
     res = visirl(*args, env=ros_subprocess_env)

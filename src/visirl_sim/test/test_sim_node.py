@@ -114,3 +114,19 @@ def test_invalid_parameter_is_a_clear_error(make_node):
         _sim(make_node, mode="warp")
     with pytest.raises(ValueError, match="image_size"):
         _sim(make_node, image_size=3)
+
+
+def test_runtime_parameter_change_refused_and_sim_keeps_running(make_node, spin_until):
+    sim = _sim(make_node)
+    _, got = _collect(make_node, ("/joint_states", JointState))
+    results = sim.set_parameters([Parameter("image_size", value=96)])
+    assert not results[0].successful and "start-up" in results[0].reason
+    assert sim.config.image_size == 64
+    assert spin_until(lambda: len(got["/joint_states"]) > 5)
+
+
+def test_unknown_parameter_override_is_reported(make_node):
+    from visirl_tools.params import warn_unknown_overrides
+
+    sim = _sim(make_node, image_sise=96)
+    assert warn_unknown_overrides(sim) == ["image_sise"]

@@ -20,7 +20,7 @@ from visirl_sim.expert import ExpertConfig, ScriptedExpert
 from visirl_sim.messages import pose_array
 from visirl_sim.robot import JOINT_NAMES
 from visirl_tools.convert import MessageError, joint_state_to_arrays, stamp_to_ns
-from visirl_tools.params import declare_config
+from visirl_tools.params import declare_config, freeze_parameters, warn_unknown_overrides
 from visirl_tools.rosnode import LogOnce, main_for
 from visirl_tools.sync import ExactTimeSync
 
@@ -31,6 +31,8 @@ class ExpertNode(Node):
     def __init__(self, **node_kwargs) -> None:
         super().__init__("expert_node", **node_kwargs)
         self.config = declare_config(self, ExpertConfig)
+        warn_unknown_overrides(self)
+        freeze_parameters(self)
         self.expert = ScriptedExpert(config=self.config)
         self.bad = LogOnce(self.get_logger())
         self.episode = None

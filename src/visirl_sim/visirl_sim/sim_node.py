@@ -39,7 +39,7 @@ from visirl_sim.messages import camera_info_msg, joint_state_msg, privileged_msg
 from visirl_sim.panda_env import Outcome, PandaPickPlaceEnv
 from visirl_sim.robot import clamp_command, normalize_command
 from visirl_tools.convert import ns_to_stamp, rgb_to_image_msg
-from visirl_tools.params import declare, declare_config
+from visirl_tools.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
 from visirl_tools.rosnode import LogOnce, main_for
 
 MODES = ("realtime", "fast", "lockstep")
@@ -71,6 +71,8 @@ class SimNode(Node):
         if self.lockstep_timeout < 0:
             raise ValueError("sim_node: lockstep_timeout must be >= 0")
 
+        warn_unknown_overrides(self)
+        freeze_parameters(self)
         self.bad = LogOnce(self.get_logger())
         self.pub_image = self.create_publisher(Image, "/camera/image_raw", RELIABLE)
         self.pub_info = self.create_publisher(CameraInfo, "/camera/camera_info", LATCHED)

@@ -36,3 +36,24 @@ def declare_config(node, cls: type[T], prefix: str = "", exclude: tuple[str, ...
 def declare(node, name: str, default: Any, description: str) -> Any:
     """Declare one node parameter with a description; returns its value."""
     return node.declare_parameter(name, default, ParameterDescriptor(description=description)).value
+
+
+def warn_unknown_overrides(node) -> list[str]:
+    """Log (once) parameter overrides that name no declared parameter, e.g. a typo in -p or a YAML file."""
+    declared = set(node._parameters)  # rclpy keeps declared parameters here
+    unknown = sorted(n for n in getattr(node, "_parameter_overrides", {}) if n not in declared)
+    if unknown:
+        node.get_logger().warning(f"ignoring unknown parameter(s): {', '.join(unknown)}")
+    return unknown
+
+
+def freeze_parameters(node) -> None:
+    """Reject parameter changes after start-up with a reason (the config is built once, at start-up)."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    def refuse(params):
+        names = ", ".join(p.name for p in params)
+        node.get_logger().warning(f"refused to change {names}: parameters are read at start-up; restart the node")
+        return SetParametersResult(successful=False, reason="parameters are read at start-up; restart the node")
+
+    node.add_on_set_parameters_callback(refuse)
