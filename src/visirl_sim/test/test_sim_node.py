@@ -130,3 +130,12 @@ def test_unknown_parameter_override_is_reported(make_node):
 
     sim = _sim(make_node, image_sise=96)
     assert warn_unknown_overrides(sim) == ["image_sise"]
+
+
+def test_depth_image_when_asked(make_node, spin_until):
+    sim = _sim(make_node, render_depth=True)
+    _, got = _collect(make_node, ("/camera/depth/image_raw", Image))
+    assert spin_until(lambda: got["/camera/depth/image_raw"])
+    d = got["/camera/depth/image_raw"][-1]
+    depth = np.frombuffer(bytes(d.data), dtype=np.float32).reshape(d.height, d.width)
+    assert d.encoding == "32FC1" and 0.5 < float(np.median(depth)) < 4.0  # metres from the camera

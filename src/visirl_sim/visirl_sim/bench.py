@@ -62,6 +62,21 @@ def bench_ours(image_size: int, seeds: int, episodes: int) -> dict:
     out["episode_real_time_factor"] = round(steps / cfg.control_hz / wall, 1)
     out["episode_steps_per_s"] = round(steps / wall)
     out["episode_seconds"] = round(wall / episodes, 3)
+    # The simulator alone: the same kind of episode replayed from recorded commands (no IK in the loop).
+    commands = []
+    obs = env.reset(10_000)
+    pv = env.privileged()
+    expert.reset(obs.joint_position, pv.small_cube_pose, pv.big_cube_pose, 10_000)
+    while not expert.done:
+        commands.append(expert.act(obs.joint_position))
+        obs, _ = env.step(commands[-1], render=False)
+    t0 = time.perf_counter()
+    for _ in range(3):
+        env.reset(10_000)
+        for cmd in commands:
+            env.step(cmd, render=True)
+    wall = time.perf_counter() - t0
+    out["sim_only_real_time_factor"] = round(3 * len(commands) / cfg.control_hz / wall, 1)
     # Expert success over many random scenes (no rendering: it does not change the physics).
     ok = 0
     t0 = time.perf_counter()
@@ -166,6 +181,7 @@ def format_report(r: dict) -> str:
         ("episode steps/s, camera every step", f"{v['episode_steps_per_s']}", f"{pg['episode_steps_per_s']}" if pg else "-"),
         ("episode real-time factor, camera every step", f"{v['episode_real_time_factor']} (30 Hz)",
          f"{pg['episode_real_time_factor']} ({pg['control_hz']:g} Hz)" if pg else "-"),
+        ("  the same, simulator alone (commands replayed)", f"{v['sim_only_real_time_factor']}", ""),
         ("RSS while running (MiB)", f"{v['rss_running_mb']}", f"{pg['rss_running_mb']}" if pg else "-"),
     ]
     w = max(len(a) for a, _, _ in rows)

@@ -3,6 +3,7 @@
 Publishes (reliable; every step unless noted)
   /camera/image_raw      sensor_msgs/Image rgb8, image_size x image_size
   /camera/camera_info    sensor_msgs/CameraInfo (transient local, once)
+  /camera/depth/image_raw  sensor_msgs/Image 32FC1, metres (only with render_depth)
   /joint_states          sensor_msgs/JointState, 9 joints (panda_joint1..7, panda_finger_joint1..2)
   /clock                 rosgraph_msgs/Clock, sim time (when publish_clock)
   /visirl/episode        visirl_msgs/EpisodeStatus
@@ -76,6 +77,8 @@ class SimNode(Node):
         self.bad = LogOnce(self.get_logger())
         self.pub_image = self.create_publisher(Image, "/camera/image_raw", RELIABLE)
         self.pub_info = self.create_publisher(CameraInfo, "/camera/camera_info", LATCHED)
+        self.pub_depth = (self.create_publisher(Image, "/camera/depth/image_raw", RELIABLE)
+                          if self.config.render_depth else None)
         self.pub_joints = self.create_publisher(JointState, "/joint_states", RELIABLE)
         self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE) if self.publish_clock else None
         self.pub_episode = self.create_publisher(EpisodeStatus, "/visirl/episode", RELIABLE)
@@ -219,6 +222,11 @@ class SimNode(Node):
         image = rgb_to_image_msg(self.obs.rgb)
         image.header.stamp, image.header.frame_id = stamp, self.frame_id
         self.pub_image.publish(image)
+        if self.pub_depth is not None and self.obs.depth is not None:
+            depth = Image(height=self.obs.depth.shape[0], width=self.obs.depth.shape[1], encoding="32FC1",
+                          is_bigendian=0, step=self.obs.depth.shape[1] * 4, data=self.obs.depth.tobytes())
+            depth.header = image.header
+            self.pub_depth.publish(depth)
         joints = joint_state_msg(self.obs.joint_position, self.obs.joint_velocity, self.obs.joint_effort)
         joints.header.stamp = stamp
         self.pub_joints.publish(joints)
