@@ -1,0 +1,142 @@
+"""Unsupervised keypoints: a Transporter-style autoencoder with a keypoint bottleneck (torch, no rclpy).
+
+KeypointDetector (the part that runs on the robot): image -> K heatmaps -> spatial softmax -> soft-argmax
+(x, y) in pixels + an intensity in [0, 1] (the heatmap's expected sigmoid activation under its own softmax:
+near 1 for a sharp confident peak, near 0 for a flat map, i.e. "the keypoint exists").
+Transporter (training only, Kulkarni et al. 2019): features of a source frame are transported to where the
+target frame's keypoints are (Gaussian maps), and a decoder reconstructs the target frame from them.
+Shapes: images (B, 3, H, W) float in [0, 1]; keypoints (B, K, 3) = (x px, y px, intensity).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+@dataclass(frozen=True)
+class KeypointConfig:
+    """Architecture of the keypoint autoencoder."""
+
+    num_keypoints: int = 10
+    """K, the number of keypoints."""
+    image_size: int = 64
+    """Input image width = height in pixels (the camera's size)."""
+    channels: int = 32
+    """Width of the first convolution block (the second block has twice this)."""
+    feature_channels: int = 32
+    """Channels of the transported feature map."""
+    gaussian_std: float = 0.1
+    """Std of the Gaussian keypoint maps in normalised [-1, 1] coordinates (0.05 froze keypoints here)."""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.num_keypoints <= 64:
+            raise ValueError("KeypointConfig: num_keypoints must be in [1, 64]")
+        if self.image_size % 4 or not 16 <= self.image_size <= 256:
+            raise ValueError("KeypointConfig: image_size must be a multiple of 4 in [16, 256]")
+        if self.channels < 4 or self.feature_channels < 4:
+            raise ValueError("KeypointConfig: channels and feature_channels must be >= 4")
+        if not 0 < self.gaussian_std < 1:
+            raise ValueError("KeypointConfig: gaussian_std must be in (0, 1)")
+
+    @property
+    def map_size(self) -> int:
+        """Side of the heatmaps and feature maps (a quarter of the image)."""
+        return self.image_size // 4
+
+
+def _conv(cin: int, cout: int, k: int, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, k, stride, k // 2), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+def _encoder(cfg: KeypointConfig, out_channels: int) -> nn.Sequential:
+    c = cfg.channels
+    return nn.Sequential(_conv(3, c, 5, 2), _conv(c, c, 3), _conv(c, 2 * c, 3, 2), _conv(2 * c, 2 * c, 3),
+                         nn.Conv2d(2 * c, out_channels, 1))
+
+
+class KeypointDetector(nn.Module):
+    """image (B, 3, H, W) in [0, 1] -> keypoints (B, K, 3): x, y in pixels, intensity in [0, 1]."""
+
+    def __init__(self, cfg: KeypointConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.net = _encoder(cfg, cfg.num_keypoints)
+        n = cfg.map_size
+        # Pixel centres of the heatmap cells, in image pixels.
+        centres = (torch.arange(n, dtype=torch.float32) + 0.5) * (cfg.image_size / n)
+        self.register_buffer("grid", centres, persistent=False)
+
+    def heatmaps(self, images: torch.Tensor) -> torch.Tensor:
+        """Raw heatmap logits (B, K, n, n)."""
+        return self.net(images)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.keypoints_from_heatmaps(self.heatmaps(images))
+
+    def keypoints_from_heatmaps(self, logits: torch.Tensor) -> torch.Tensor:
+        b, k, n, _ = logits.shape
+        flat = logits.reshape(b, k, n * n)
+        prob = F.softmax(flat, dim=-1).reshape(b, k, n, n)
+        x = (prob.sum(dim=2) * self.grid).sum(dim=-1)  # marginal over rows -> columns
+        y = (prob.sum(dim=3) * self.grid).sum(dim=-1)
+        intensity = (prob * torch.sigmoid(logits)).sum(dim=(2, 3))
+        return torch.stack([x, y, intensity], dim=-1)
+
+
+class Transporter(nn.Module):
+    """The training autoencoder: reconstruct a target frame from a source frame and both frames' keypoints."""
+
+    def __init__(self, cfg: KeypointConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.detector = KeypointDetector(cfg)
+        self.features = _encoder(cfg, cfg.feature_channels)
+        c = cfg.channels
+        self.decoder = nn.Sequential(
+            _conv(cfg.feature_channels, 2 * c, 3), nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False),
+            _conv(2 * c, c, 3), nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False),
+            _conv(c, c, 3), nn.Conv2d(c, 3, 3, padding=1),
+        )
+
+    def gaussian_maps(self, keypoints: torch.Tensor) -> torch.Tensor:
+        """(B, K, 3) keypoints -> (B, K, n, n) Gaussian maps (peak 1) at their positions."""
+        cfg = self.cfg
+        n = cfg.map_size
+        coords = (torch.arange(n, dtype=keypoints.dtype, device=keypoints.device) + 0.5) / n * 2 - 1
+        kx = keypoints[..., 0] / cfg.image_size * 2 - 1
+        ky = keypoints[..., 1] / cfg.image_size * 2 - 1
+        gx = torch.exp(-((coords[None, None, :] - kx[..., None]) ** 2) / (2 * cfg.gaussian_std**2))
+        gy = torch.exp(-((coords[None, None, :] - ky[..., None]) ** 2) / (2 * cfg.gaussian_std**2))
+        return gy[..., :, None] * gx[..., None, :]
+
+    def forward(self, source: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """Reconstruction of `target` (B, 3, H, W) and intermediate tensors (keypoints, maps)."""
+        both = torch.cat([source, target], dim=0)
+        kp = self.detector(both)
+        feats = self.features(both)
+        b = source.shape[0]
+        kp_s, kp_t = kp[:b], kp[b:]
+        g_s, g_t = self.gaussian_maps(kp_s), self.gaussian_maps(kp_t)
+        f_s, f_t = feats[:b], feats[b:]
+        keep = torch.prod(1 - g_s, dim=1, keepdim=True) * torch.prod(1 - g_t, dim=1, keepdim=True)
+        moved = (g_t[:, :, None] * f_t[:, None]).sum(dim=1)  # target features at target keypoints
+        transported = keep * f_s + moved
+        recon = torch.sigmoid(self.decoder(transported))
+        return recon, {"keypoints_source": kp_s, "keypoints_target": kp_t}
+
+    def loss(self, source: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        recon, info = self(source, target)
+        loss = F.mse_loss(recon, target)
+        return loss, {"loss_recon": float(loss.detach())}
+
+
+def images_to_tensor(images) -> torch.Tensor:
+    """(B, H, W, 3) uint8 numpy -> (B, 3, H, W) float32 tensor in [0, 1]."""
+    t = torch.as_tensor(images)
+    if t.ndim == 3:
+        t = t[None]
+    return t.permute(0, 3, 1, 2).float().div_(255.0)

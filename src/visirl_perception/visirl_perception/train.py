@@ -1,0 +1,252 @@
+"""Training of the keypoint autoencoder on recorded frames (no rclpy): `./visirl train keypoints`.
+
+Frame pairs (source, target): half from one episode (the arm moves, the scene stays), half from any two
+frames (the small cube is elsewhere: within-episode pairs alone rarely put a keypoint on it, since it does
+not move until grasped). Batches are drawn from a generator seeded by (seed, iteration), so a run stopped
+and resumed from its checkpoint draws the same batches and ends with the same weights.
+Outputs beside the checkpoint: <stem>.json (config, curves), <stem>_loss.png, <stem>_keypoints.png.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from visirl_perception.keypoint_net import KeypointConfig, Transporter, images_to_tensor
+from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
+
+CHECKPOINT_KIND = "keypoints"
+
+
+@dataclass(frozen=True)
+class TrainKeypointsConfig:
+    """Optimisation settings of keypoint training."""
+
+    iterations: int = 2500
+    """Optimiser steps."""
+    batch_size: int = 16
+    """Frame pairs per step."""
+    lr: float = 1e-3
+    """Adam learning rate (a quarter of it for the last quarter of the steps)."""
+    cross_episode_fraction: float = 0.5
+    """Fraction of pairs drawn across episodes (the rest within one episode)."""
+    frame_rate_hz: int = 10
+    """Rate at which frames are taken from the 30 Hz bags."""
+    val_fraction: float = 0.15
+    """Fraction of episodes held out for the validation loss (the last ones)."""
+    checkpoint_every: int = 250
+    """Steps between checkpoints (and validation losses)."""
+    threads: int = 2
+    """torch CPU threads."""
+    seed: int = 0
+    """Seed of the initial weights and of every batch."""
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1 or self.batch_size < 1 or self.checkpoint_every < 1:
+            raise ValueError("TrainKeypointsConfig: iterations, batch_size, checkpoint_every must be >= 1")
+        if not 0 < self.lr < 1 or not 0 <= self.cross_episode_fraction <= 1 or not 0 <= self.val_fraction < 1:
+            raise ValueError("TrainKeypointsConfig: lr in (0, 1), fractions in [0, 1]")
+        if 30 % self.frame_rate_hz:
+            raise ValueError("TrainKeypointsConfig: frame_rate_hz must divide 30")
+
+
+def load_frames(data_dirs: list[str | Path], rate_hz: int) -> list[np.ndarray]:
+    """Per-episode frame arrays (T, H, W, 3) uint8 from `demos`/`collect` folders."""
+    from visirl_sim.dataset import load_dataset
+
+    episodes = []
+    for d in data_dirs:
+        episodes += [e.images for e in load_dataset(d, rate_hz=rate_hz)]
+    return episodes
+
+
+class PairSampler:
+    """Draws (source, target) frame batches; the same (seed, step) always gives the same batch."""
+
+    def __init__(self, episodes: list[np.ndarray], cross_fraction: float, seed: int):
+        self.episodes = episodes
+        self.offsets = np.cumsum([0] + [len(e) for e in episodes])
+        self.all = np.concatenate(episodes)
+        self.cross = cross_fraction
+        self.seed = seed
+
+    def batch(self, step: int, size: int) -> tuple[np.ndarray, np.ndarray]:
+        rng = np.random.default_rng([self.seed, step])
+        src, tgt = np.empty(size, dtype=np.int64), np.empty(size, dtype=np.int64)
+        for i in range(size):
+            if rng.random() < self.cross:
+                src[i], tgt[i] = rng.integers(0, len(self.all), 2)
+            else:
+                e = rng.integers(0, len(self.episodes))
+                src[i], tgt[i] = self.offsets[e] + rng.integers(0, len(self.episodes[e]), 2)
+        return self.all[src], self.all[tgt]
+
+
+def _lr_at(cfg: TrainKeypointsConfig, step: int) -> float:
+    return cfg.lr * (0.25 if step >= 0.75 * cfg.iterations else 1.0)
+
+
+def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: KeypointConfig,
+                    cfg: TrainKeypointsConfig, resume: bool = True, progress: bool = True) -> dict:
+    """Train (or resume) and write the checkpoint, its JSON record and the PNGs; returns the record."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    torch.set_num_threads(cfg.threads)
+    if len(episodes) < 2:
+        raise ValueError("need at least 2 episodes (one is held out for validation)")
+    size = episodes[0].shape[1]
+    if size != model_cfg.image_size or any(e.shape[1:] != (size, size, 3) for e in episodes):
+        raise ValueError(f"frames must all be {model_cfg.image_size}x{model_cfg.image_size} RGB "
+                         f"(got {sorted({e.shape[1:] for e in episodes})})")
+    n_val = max(1, int(round(cfg.val_fraction * len(episodes)))) if cfg.val_fraction else 0
+    train_eps, val_eps = episodes[: len(episodes) - n_val], episodes[len(episodes) - n_val:]
+    torch.manual_seed(cfg.seed)
+    model = Transporter(model_cfg)
+    optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    record = {"model": asdict(model_cfg), "train": asdict(cfg), "curve": [], "val_curve": [],
+              "frames_train": int(sum(len(e) for e in train_eps)), "frames_val": int(sum(len(e) for e in val_eps))}
+    step = 0
+    if resume and out.exists():
+        tensors, meta = load_checkpoint(out, CHECKPOINT_KIND)
+        if meta["config"]["model"] != asdict(model_cfg):
+            raise CheckpointError(f"{out}: was trained with another model config; use a new --out")
+        step = restore(tensors, meta, model, optim)
+        record = meta["extra"]["record"]
+        print(f"resuming {out} at step {step}/{cfg.iterations}", file=sys.stderr)
+    sampler = PairSampler(train_eps, cfg.cross_episode_fraction, cfg.seed)
+    val_sampler = PairSampler(val_eps, cfg.cross_episode_fraction, cfg.seed + 1) if val_eps else None
+    bar = tqdm(total=cfg.iterations, initial=step, desc="train keypoints", unit="it", disable=not progress,
+               file=sys.stderr)
+    t0 = time.monotonic()
+    model.train()
+    while step < cfg.iterations:
+        for g in optim.param_groups:
+            g["lr"] = _lr_at(cfg, step)
+        src, tgt = sampler.batch(step, cfg.batch_size)
+        loss, info = model.loss(images_to_tensor(src), images_to_tensor(tgt))
+        if not math.isfinite(info["loss_recon"]):
+            raise FloatingPointError(f"loss became {info['loss_recon']} at step {step}; lower --lr")
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+        step += 1
+        if step % 10 == 0 or step == cfg.iterations:
+            record["curve"].append([step, info["loss_recon"]])
+        bar.update(1)
+        bar.set_postfix(loss=f"{info['loss_recon']:.5f}")
+        if step % cfg.checkpoint_every == 0 or step == cfg.iterations:
+            if val_sampler is not None:
+                record["val_curve"].append([step, validation_loss(model, val_sampler, cfg.batch_size)])
+            record["seconds"] = record.get("seconds", 0.0) + time.monotonic() - t0
+            t0 = time.monotonic()
+            save_checkpoint(out, CHECKPOINT_KIND, model, {"model": asdict(model_cfg), "train": asdict(cfg)}, step,
+                            optim, extra={"record": record})
+    bar.close()
+    write_record(out, record)
+    plot_loss(out, record)
+    plot_keypoint_grid(out, model, val_eps or train_eps)
+    return record
+
+
+@torch.no_grad()
+def validation_loss(model: Transporter, sampler: PairSampler, batch_size: int, batches: int = 8) -> float:
+    model.eval()
+    losses = [float(model.loss(images_to_tensor(s), images_to_tensor(t))[0])
+              for s, t in (sampler.batch(10_000_000 + i, batch_size) for i in range(batches))]
+    model.train()
+    return float(np.mean(losses))
+
+
+def write_record(out: Path, record: dict) -> None:
+    path = out.with_suffix(".json")
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(record, indent=1))
+    os.replace(tmp, path)
+
+
+def plot_loss(out: Path, record: dict) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=120)
+    curve = np.asarray(record["curve"])
+    if len(curve):
+        ax.plot(curve[:, 0], curve[:, 1], lw=0.8, label="train (batch)")
+    val = np.asarray(record["val_curve"])
+    if len(val):
+        ax.plot(val[:, 0], val[:, 1], "o-", label="held-out episodes")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("reconstruction MSE")
+    ax.set_yscale("log")
+    ax.set_title("keypoint autoencoder")
+    ax.legend()
+    fig.tight_layout()
+    path = out.with_name(out.stem + "_loss.png")
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+@torch.no_grad()
+def plot_keypoint_grid(out: Path, model: Transporter, episodes: list[np.ndarray], n: int = 6) -> Path:
+    """Frames with their keypoints beside the reconstruction of each from the episode's first frame."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    model.eval()
+    ep = episodes[0]
+    idx = np.linspace(0, len(ep) - 1, n).astype(int)
+    target = images_to_tensor(ep[idx])
+    source = images_to_tensor(np.repeat(ep[:1], n, axis=0))
+    recon, info = model(source, target)
+    kp = info["keypoints_target"].numpy()
+    fig, axes = plt.subplots(2, n, figsize=(2 * n, 4.2), dpi=110)
+    colors = plt.cm.tab20(np.linspace(0, 1, kp.shape[1]))
+    for j in range(n):
+        axes[0, j].imshow(ep[idx[j]])
+        axes[0, j].scatter(kp[j, :, 0] - 0.5, kp[j, :, 1] - 0.5, s=30 * kp[j, :, 2] + 4, c=colors,
+                           edgecolors="white", linewidths=0.5)
+        axes[0, j].set_title(f"frame {idx[j]}", fontsize=8)
+        axes[1, j].imshow(recon[j].permute(1, 2, 0).numpy())
+        for ax in axes[:, j]:
+            ax.axis("off")
+    axes[1, 0].set_title("reconstruction", fontsize=8, loc="left")
+    fig.tight_layout()
+    path = out.with_name(out.stem + "_keypoints.png")
+    fig.savefig(path)
+    plt.close(fig)
+    model.train()
+    return path
+
+
+def load_detector(path: str | Path):
+    """The KeypointDetector of a keypoint checkpoint, in eval mode; CheckpointError if unusable."""
+    from visirl_perception.keypoint_net import KeypointDetector
+
+    tensors, meta = load_checkpoint(path, CHECKPOINT_KIND)
+    try:
+        cfg = KeypointConfig(**meta["config"]["model"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: bad model config in checkpoint ({exc})") from None
+    detector = KeypointDetector(cfg)
+    prefix = "model/detector."
+    state = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+    try:
+        detector.load_state_dict(state)
+    except RuntimeError as exc:
+        raise CheckpointError(f"{path}: weights do not fit the detector ({str(exc).splitlines()[0]})") from None
+    detector.eval()
+    return detector
