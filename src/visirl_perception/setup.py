@@ -22,6 +22,8 @@ setup(
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "keypoint_node = visirl_perception.keypoint_node:main",
+        ],
     },
 )

@@ -95,8 +95,12 @@ def _lr_at(cfg: TrainKeypointsConfig, step: int) -> float:
 
 
 def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: KeypointConfig,
-                    cfg: TrainKeypointsConfig, resume: bool = True, progress: bool = True) -> dict:
-    """Train (or resume) and write the checkpoint, its JSON record and the PNGs; returns the record."""
+                    cfg: TrainKeypointsConfig, resume: bool = True, progress: bool = True,
+                    stop_after: int | None = None) -> dict:
+    """Train (or resume) and write the checkpoint, its JSON record and the PNGs; returns the record.
+
+    stop_after: end this call after that many steps (checkpointed), as if interrupted there.
+    """
     from tqdm import tqdm
 
     out = Path(out)
@@ -128,7 +132,8 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
                file=sys.stderr)
     t0 = time.monotonic()
     model.train()
-    while step < cfg.iterations:
+    end = cfg.iterations if stop_after is None else min(cfg.iterations, stop_after)
+    while step < end:
         for g in optim.param_groups:
             g["lr"] = _lr_at(cfg, step)
         src, tgt = sampler.batch(step, cfg.batch_size)
@@ -143,7 +148,7 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
             record["curve"].append([step, info["loss_recon"]])
         bar.update(1)
         bar.set_postfix(loss=f"{info['loss_recon']:.5f}")
-        if step % cfg.checkpoint_every == 0 or step == cfg.iterations:
+        if step % cfg.checkpoint_every == 0 or step == end:
             if val_sampler is not None:
                 record["val_curve"].append([step, validation_loss(model, val_sampler, cfg.batch_size)])
             record["seconds"] = record.get("seconds", 0.0) + time.monotonic() - t0
@@ -151,6 +156,8 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
             save_checkpoint(out, CHECKPOINT_KIND, model, {"model": asdict(model_cfg), "train": asdict(cfg)}, step,
                             optim, extra={"record": record})
     bar.close()
+    if step < cfg.iterations:
+        return record
     write_record(out, record)
     plot_loss(out, record)
     plot_keypoint_grid(out, model, val_eps or train_eps)

@@ -165,7 +165,7 @@ def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str
     records: list[EpisodeRecord] = []
     attempts = max_attempts or (count * 2 if kind == "demo" else count)
     prefix = "demo" if kind == "demo" else "explore"
-    bar = tqdm(total=count, desc=f"recording {kind}s", unit="ep", disable=not progress, file=sys.stderr)
+    bar = tqdm(total=count, desc="recording demos" if kind == "demo" else "recording exploration", unit="ep", disable=not progress, file=sys.stderr)
     try:
         def alive() -> bool:
             for p in procs:

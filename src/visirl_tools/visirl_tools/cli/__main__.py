@@ -11,7 +11,6 @@ from visirl_tools.cli import bag, topic
 _PENDING = {
     "pipeline": "the main job (demos -> keypoints -> dynamics -> IRL -> evaluation report) is not built yet: "
                 "it needs the simulator, perception, dynamics and IRL stages (issues 3-6)",
-    "train": "training needs the perception, dynamics and IRL stages (issues 4-6)",
     "eval": "evaluation needs trained policies (issue 6)",
 }
 
@@ -30,6 +29,12 @@ def build_parser() -> argparse.ArgumentParser:
     from visirl_sim.bench import add_bench_parser
 
     add_bench_parser(bench_verbs)
+    train = verbs.add_parser("train", help="train a stage (keypoints; dynamics and IRL to come)",
+                             description="Train a stage of the pipeline from recorded bags.")
+    train_verbs = train.add_subparsers(dest="train_verb", required=True, metavar="<keypoints>")
+    from visirl_perception.cli import add_train_parser
+
+    add_train_parser(train_verbs)
     for name, why in _PENDING.items():
         p = verbs.add_parser(name, help=f"(not yet available) {why}", description=f"Not yet available: {why}.")
         p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)

@@ -1,0 +1,128 @@
+"""The keypoint autoencoder: shapes and ranges, gradients, learning on moving squares, checkpoints."""
+
+import numpy as np
+import pytest
+import torch
+
+from visirl_perception.keypoint_net import KeypointConfig, KeypointDetector, Transporter, images_to_tensor
+from visirl_perception.train import PairSampler, TrainKeypointsConfig, load_detector, train_keypoints
+from visirl_tools.checkpoint import CheckpointError
+
+SMALL = KeypointConfig(num_keypoints=4, image_size=32, channels=16, feature_channels=16, gaussian_std=0.15)
+
+
+def squares(n_episodes=6, length=12, size=32, seed=0):
+    """Episodes of two coloured squares (red moving, blue still per episode) on grey: (T, H, W, 3) uint8."""
+    rng = np.random.default_rng(seed)
+    episodes, centres = [], []
+    for _ in range(n_episodes):
+        blue = rng.integers(6, size - 6, 2)
+        start, end = rng.integers(6, size - 6, 2), rng.integers(6, size - 6, 2)
+        frames, cs = [], []
+        for t in np.linspace(0, 1, length):
+            red = np.round(start + t * (end - start)).astype(int)
+            img = np.full((size, size, 3), 90, np.uint8)
+            img[red[1] - 3:red[1] + 3, red[0] - 3:red[0] + 3] = (230, 30, 30)
+            img[blue[1] - 3:blue[1] + 3, blue[0] - 3:blue[0] + 3] = (30, 30, 230)
+            frames.append(img)
+            cs.append([red, blue])
+        episodes.append(np.stack(frames))
+        centres.append(np.array(cs, dtype=np.float32))
+    return episodes, centres
+
+
+def test_shapes_and_ranges():
+    det = KeypointDetector(SMALL).eval()
+    imgs = images_to_tensor(np.random.default_rng(0).integers(0, 255, (5, 32, 32, 3), dtype=np.uint8))
+    kp = det(imgs)
+    assert kp.shape == (5, 4, 3)
+    assert torch.all((kp[..., :2] >= 0) & (kp[..., :2] <= 32))
+    assert torch.all((kp[..., 2] >= 0) & (kp[..., 2] <= 1))
+    with pytest.raises(ValueError):
+        KeypointConfig(image_size=30)
+
+
+def test_detector_is_a_pure_function_of_one_image():
+    det = KeypointDetector(SMALL).eval()
+    imgs = images_to_tensor(np.random.default_rng(1).integers(0, 255, (3, 32, 32, 3), dtype=np.uint8))
+    with torch.no_grad():
+        batch = det(imgs)
+        single = torch.cat([det(imgs[i:i + 1]) for i in range(3)])
+    torch.testing.assert_close(batch, single)
+
+
+def test_gradients_reach_every_parameter():
+    model = Transporter(SMALL)
+    episodes, _ = squares(2)
+    src, tgt = images_to_tensor(episodes[0][:4]), images_to_tensor(episodes[1][:4])
+    loss, _ = model.loss(src, tgt)
+    loss.backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
+    assert not missing, missing
+
+
+def test_training_on_squares_lowers_the_loss_and_finds_the_squares(tmp_path):
+    episodes, centres = squares(8, seed=3)
+    cfg = TrainKeypointsConfig(iterations=300, batch_size=16, lr=2e-3, checkpoint_every=150, frame_rate_hz=10,
+                               val_fraction=0.25, threads=1, seed=0)
+    record = train_keypoints(episodes, tmp_path / "kp.safetensors", SMALL, cfg, progress=False)
+    curve = np.array(record["curve"])
+    assert curve[-5:, 1].mean() < 0.5 * curve[:5, 1].mean()
+    det = load_detector(tmp_path / "kp.safetensors")
+    frames = np.concatenate(episodes[-2:])
+    truth = np.concatenate(centres[-2:])  # (N, 2 squares, 2)
+    with torch.no_grad():
+        kp = det(images_to_tensor(frames)).numpy()
+    # For each square, the best keypoint tracks it within 3 px on held-out episodes.
+    for s in range(2):
+        err = np.linalg.norm(kp[:, :, None, :2] - truth[:, None, s:s + 1], axis=-1)[..., 0]  # (N, K)
+        assert err.mean(axis=0).min() < 3.0, (s, err.mean(axis=0))
+    for suffix in ("_loss.png", "_keypoints.png", ".json"):
+        assert (tmp_path / f"kp{suffix}").stat().st_size > 0
+
+
+def test_resume_gives_the_same_weights(tmp_path):
+    episodes, _ = squares(4, seed=5)
+    cfg = TrainKeypointsConfig(iterations=20, batch_size=4, checkpoint_every=10, val_fraction=0.25, threads=1)
+    train_keypoints(episodes, tmp_path / "full.safetensors", SMALL, cfg, progress=False)
+    train_keypoints(episodes, tmp_path / "resumed.safetensors", SMALL, cfg, progress=False, stop_after=13)
+    train_keypoints(episodes, tmp_path / "resumed.safetensors", SMALL, cfg, progress=False)  # resumes at 13
+    a, b = load_detector(tmp_path / "full.safetensors"), load_detector(tmp_path / "resumed.safetensors")
+    for (na, pa), (nb, pb) in zip(a.state_dict().items(), b.state_dict().items()):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0, msg=na)
+
+
+def test_checkpoint_round_trip_is_exact(tmp_path):
+    from visirl_tools.checkpoint import load_checkpoint, restore, save_checkpoint
+
+    model = Transporter(SMALL)
+    opt = torch.optim.Adam(model.parameters())
+    model.loss(images_to_tensor(squares(1)[0][0][:2]), images_to_tensor(squares(1)[0][0][2:4]))[0].backward()
+    opt.step()
+    save_checkpoint(tmp_path / "c.safetensors", "keypoints", model, {"x": 1}, 7, opt)
+    other = Transporter(SMALL)
+    other_opt = torch.optim.Adam(other.parameters())
+    tensors, meta = load_checkpoint(tmp_path / "c.safetensors", "keypoints")
+    assert restore(tensors, meta, other, other_opt) == 7
+    for (k, a), b in zip(model.state_dict().items(), other.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=k)
+    sa, sb = opt.state_dict()["state"], other_opt.state_dict()["state"]
+    for i in sa:
+        torch.testing.assert_close(sa[i]["exp_avg"], sb[i]["exp_avg"], rtol=0, atol=0)
+
+
+def test_missing_and_corrupt_checkpoints_name_the_file(tmp_path):
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_detector(tmp_path / "nope.safetensors")
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"\x00garbage" * 10)
+    with pytest.raises(CheckpointError, match=str(bad)):
+        load_detector(bad)
+
+
+def test_pair_sampler_is_deterministic():
+    episodes, _ = squares(3)
+    s = PairSampler(episodes, 0.5, seed=1)
+    a, b = s.batch(5, 8), s.batch(5, 8)
+    np.testing.assert_array_equal(a[0], b[0])
+    assert not np.array_equal(s.batch(6, 8)[0], a[0])
