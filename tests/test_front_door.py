@@ -18,7 +18,8 @@ def visirl(*args, timeout=120, env=None):
 @pytest.mark.parametrize("verb", [[], ["setup"], ["build"], ["env"], ["run"], ["test"], ["topic"],
                                   ["topic", "list"], ["topic", "info"], ["topic", "echo"], ["topic", "hz"],
                                   ["topic", "pub"], ["bag"], ["bag", "record"], ["bag", "info"], ["bag", "play"],
-                                  ["demos"], ["collect"], ["bench"], ["bench", "sim"], ["pipeline"]])
+                                  ["demos"], ["collect"], ["bench"], ["bench", "sim"], ["bench", "keypoints"],
+                                  ["train"], ["train", "keypoints"], ["pipeline"]])
 def test_every_verb_has_help(verb):
     res = visirl(*verb, "--help")
     assert res.returncode == 0, res.stderr
@@ -36,6 +37,9 @@ def test_every_verb_has_help(verb):
     (["bag", "info", "/no/such/bag"], "/no/such/bag"),
     (["bag", "play", str(ROOT / "src")], str(ROOT / "src")),
     (["demos", "--n", "1", "--out", str(ROOT / "src")], str(ROOT / "src")),
+    (["train", "keypoints", "--data", "/no/data", "--out", "/tmp/x.safetensors"], "/no/data"),
+    (["run", "visirl_perception", "keypoint_node", "--ros-args", "-p", "checkpoint:=/no/ckpt.safetensors"],
+     "/no/ckpt.safetensors"),
 ])
 def test_bad_input_is_one_line_naming_it(args, names, ros_subprocess_env):
     res = visirl(*args, env=ros_subprocess_env)

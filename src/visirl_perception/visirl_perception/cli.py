@@ -7,8 +7,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from visirl_perception.keypoint_net import KeypointConfig
-from visirl_perception.train import TrainKeypointsConfig, load_frames, train_keypoints
+from visirl_perception.config import KeypointConfig, TrainKeypointsConfig
 from visirl_tools.configs import field_docs, from_mapping
 
 
@@ -40,6 +39,7 @@ def add_train_parser(train_verbs) -> None:
 
 
 def cmd_train_keypoints(args) -> int:
+    from visirl_perception.train import load_frames, train_keypoints  # torch: only when training
     from visirl_tools.bag import BagError
     from visirl_tools.checkpoint import CheckpointError
 

@@ -10,42 +10,11 @@ Shapes: images (B, 3, H, W) float in [0, 1]; keypoints (B, K, 3) = (x px, y px, 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-
-@dataclass(frozen=True)
-class KeypointConfig:
-    """Architecture of the keypoint autoencoder."""
-
-    num_keypoints: int = 10
-    """K, the number of keypoints."""
-    image_size: int = 64
-    """Input image width = height in pixels (the camera's size)."""
-    channels: int = 32
-    """Width of the first convolution block (the second block has twice this)."""
-    feature_channels: int = 32
-    """Channels of the transported feature map."""
-    gaussian_std: float = 0.1
-    """Std of the Gaussian keypoint maps in normalised [-1, 1] coordinates (0.05 froze keypoints here)."""
-
-    def __post_init__(self) -> None:
-        if not 1 <= self.num_keypoints <= 64:
-            raise ValueError("KeypointConfig: num_keypoints must be in [1, 64]")
-        if self.image_size % 4 or not 16 <= self.image_size <= 256:
-            raise ValueError("KeypointConfig: image_size must be a multiple of 4 in [16, 256]")
-        if self.channels < 4 or self.feature_channels < 4:
-            raise ValueError("KeypointConfig: channels and feature_channels must be >= 4")
-        if not 0 < self.gaussian_std < 1:
-            raise ValueError("KeypointConfig: gaussian_std must be in (0, 1)")
-
-    @property
-    def map_size(self) -> int:
-        """Side of the heatmaps and feature maps (a quarter of the image)."""
-        return self.image_size // 4
+from visirl_perception.config import KeypointConfig
 
 
 def _conv(cin: int, cout: int, k: int, stride: int = 1) -> nn.Sequential:

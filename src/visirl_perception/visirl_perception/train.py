@@ -14,48 +14,17 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from visirl_perception.keypoint_net import KeypointConfig, Transporter, images_to_tensor
+from visirl_perception.config import KeypointConfig, TrainKeypointsConfig
+from visirl_perception.keypoint_net import Transporter, images_to_tensor
 from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
 
 CHECKPOINT_KIND = "keypoints"
-
-
-@dataclass(frozen=True)
-class TrainKeypointsConfig:
-    """Optimisation settings of keypoint training."""
-
-    iterations: int = 2500
-    """Optimiser steps."""
-    batch_size: int = 16
-    """Frame pairs per step."""
-    lr: float = 1e-3
-    """Adam learning rate (a quarter of it for the last quarter of the steps)."""
-    cross_episode_fraction: float = 0.5
-    """Fraction of pairs drawn across episodes (the rest within one episode)."""
-    frame_rate_hz: int = 10
-    """Rate at which frames are taken from the 30 Hz bags."""
-    val_fraction: float = 0.15
-    """Fraction of episodes held out for the validation loss (the last ones)."""
-    checkpoint_every: int = 250
-    """Steps between checkpoints (and validation losses)."""
-    threads: int = 2
-    """torch CPU threads."""
-    seed: int = 0
-    """Seed of the initial weights and of every batch."""
-
-    def __post_init__(self) -> None:
-        if self.iterations < 1 or self.batch_size < 1 or self.checkpoint_every < 1:
-            raise ValueError("TrainKeypointsConfig: iterations, batch_size, checkpoint_every must be >= 1")
-        if not 0 < self.lr < 1 or not 0 <= self.cross_episode_fraction <= 1 or not 0 <= self.val_fraction < 1:
-            raise ValueError("TrainKeypointsConfig: lr in (0, 1), fractions in [0, 1]")
-        if 30 % self.frame_rate_hz:
-            raise ValueError("TrainKeypointsConfig: frame_rate_hz must divide 30")
 
 
 def load_frames(data_dirs: list[str | Path], rate_hz: int) -> list[np.ndarray]:

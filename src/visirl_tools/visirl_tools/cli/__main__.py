@@ -25,10 +25,12 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_parsers(verbs)
     bench = verbs.add_parser("bench", help="benchmarks that print measured figures",
                              description="Benchmarks: each prints the figures it measures on this machine.")
-    bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim>")
+    bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim|keypoints>")
+    from visirl_perception.bench import add_bench_parser as add_keypoints_bench
     from visirl_sim.bench import add_bench_parser
 
     add_bench_parser(bench_verbs)
+    add_keypoints_bench(bench_verbs)
     train = verbs.add_parser("train", help="train a stage (keypoints; dynamics and IRL to come)",
                              description="Train a stage of the pipeline from recorded bags.")
     train_verbs = train.add_subparsers(dest="train_verb", required=True, metavar="<keypoints>")

@@ -1,0 +1,86 @@
+"""keypoint_node in-process: a real rendered image in, a Keypoints message out; bad images dropped."""
+
+import numpy as np
+import pytest
+import torch
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+
+from visirl_msgs.msg import Keypoints
+from visirl_perception.keypoint_net import KeypointConfig, Transporter
+from visirl_perception.keypoint_node import KeypointNode
+from visirl_perception.train import CHECKPOINT_KIND
+from visirl_sim.panda_env import PandaPickPlaceEnv
+from visirl_tools.checkpoint import save_checkpoint
+from visirl_tools.convert import rgb_to_image_msg
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    cfg = KeypointConfig(num_keypoints=6, image_size=64)
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("kp") / "kp.safetensors"
+    from dataclasses import asdict
+
+    save_checkpoint(path, CHECKPOINT_KIND, Transporter(cfg), {"model": asdict(cfg), "train": {}}, 0)
+    return path
+
+
+@pytest.fixture(scope="module")
+def frame():
+    with PandaPickPlaceEnv() as env:
+        return env.reset(3).rgb
+
+
+def _setup(make_node, checkpoint):
+    node = make_node(cls=KeypointNode, parameter_overrides=[Parameter("checkpoint", value=str(checkpoint))])
+    probe = make_node("probe")
+    got = []
+    probe.create_subscription(Keypoints, "/keypoints", got.append, 10)
+    pub = probe.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+    return node, probe, pub, got
+
+
+def test_rendered_image_becomes_keypoints(make_node, spin_until, checkpoint, frame):
+    node, probe, pub, got = _setup(make_node, checkpoint)
+    msg = rgb_to_image_msg(frame)
+    msg.header.frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec = "camera", 12, 345
+    assert spin_until(lambda: pub.get_subscription_count() > 0 and probe.count_publishers("/keypoints") > 0)
+
+    def publish_and_check():
+        pub.publish(msg)
+        return bool(got)
+
+    assert spin_until(publish_and_check)
+    kp = got[0]
+    assert (kp.width, kp.height) == (64, 64) and len(kp.x) == len(kp.y) == len(kp.intensity) == 6
+    assert kp.header.frame_id == "camera" and (kp.header.stamp.sec, kp.header.stamp.nanosec) == (12, 345)
+    assert all(0 <= v <= 64 for v in list(kp.x) + list(kp.y)) and all(0 <= i <= 1 for i in kp.intensity)
+    np.testing.assert_allclose(np.stack([kp.x, kp.y, kp.intensity], 1), node.detect(frame), rtol=1e-5)
+
+
+def test_bad_images_are_dropped_once_logged_and_bgr_is_converted(make_node, spin_until, checkpoint, frame):
+    node, probe, pub, got = _setup(make_node, checkpoint)
+    assert spin_until(lambda: pub.get_subscription_count() > 0)
+    bad = [
+        Image(height=64, width=64, encoding="yuv422", step=128, data=bytes(64 * 128)),
+        Image(height=32, width=32, encoding="rgb8", step=96, data=bytes(32 * 96)),
+        Image(height=64, width=64, encoding="rgb8", step=192, data=bytes(100)),
+    ]
+    bgr = Image(height=64, width=64, encoding="bgr8", step=192, data=frame[:, :, ::-1].tobytes())
+
+    for m, kind in zip(bad, ["encoding", "size", "truncated"]):
+        # Best-effort (sensor-data) delivery: publish until this kind has been seen and dropped.
+        assert spin_until(lambda m=m, kind=kind: pub.publish(m) or node.bad.counts.get(kind, 0) >= 1), kind
+    assert not got  # nothing was published for them
+    assert spin_until(lambda: pub.publish(bgr) or bool(got))  # and the node still works
+    assert set(node.bad.counts) == {"encoding", "size", "truncated"}
+    np.testing.assert_allclose(np.stack([got[-1].x, got[-1].y, got[-1].intensity], 1), node.detect(frame), rtol=1e-5)
+
+
+def test_missing_checkpoint_is_a_clear_error(make_node, tmp_path):
+    with pytest.raises(ValueError, match="nope.safetensors"):
+        make_node(cls=KeypointNode, parameter_overrides=[Parameter("checkpoint", value=str(tmp_path / "nope.safetensors"))])
+    with pytest.raises(ValueError, match="checkpoint"):
+        make_node(cls=KeypointNode)

@@ -1,0 +1,237 @@
+"""`./visirl bench keypoints`: keypoint quality on held-out episodes, detector speed, node latency.
+
+Quality (labels used only to measure): (a) a linear probe (ridge least squares) from the K keypoints to
+privileged state: small-cube position, gripper position, finger opening; R^2 and mean error, fitted on
+the probe-training episodes and scored on held-out ones; (b) jitter: std (px) of each keypoint on a static
+scene under camera noise; (c) which keypoints follow which object: mean distance (px) of each keypoint to
+the image projection of the small cube, the big cube and the gripper.
+Speed: detector frames/s at batch 1 on 1 and 2 threads; image -> keypoints latency through keypoint_node
+in its own process (p50/p95).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+OBJECTS = ("small_cube", "big_cube", "gripper")
+
+
+def detect_all(detector, images: np.ndarray, batch: int = 256) -> np.ndarray:
+    import torch
+
+    from visirl_perception.keypoint_net import images_to_tensor
+
+    with torch.no_grad():
+        return np.concatenate([detector(images_to_tensor(images[i:i + batch])).numpy()
+                               for i in range(0, len(images), batch)])
+
+
+def _features(kp: np.ndarray) -> np.ndarray:
+    """(N, K, 3) -> (N, 3K + 1) linear-probe features (x, y, intensity of every keypoint, and a bias)."""
+    return np.concatenate([kp.reshape(len(kp), -1), np.ones((len(kp), 1))], axis=1)
+
+
+def linear_probe(train_x, train_y, test_x, test_y, ridge: float = 1e-3) -> dict:
+    """Ridge fit train -> R^2 per output column and mean Euclidean error on test."""
+    mu, sd = train_x.mean(0), train_x.std(0) + 1e-8
+    sd[-1], mu[-1] = 1.0, 0.0
+    a, b = (train_x - mu) / sd, (test_x - mu) / sd
+    w = np.linalg.solve(a.T @ a + ridge * len(a) * np.eye(a.shape[1]), a.T @ train_y)
+    pred = b @ w
+    ss_res = ((test_y - pred) ** 2).sum(0)
+    ss_tot = ((test_y - test_y.mean(0)) ** 2).sum(0)
+    r2 = 1 - ss_res / np.maximum(ss_tot, 1e-12)
+    err = np.linalg.norm(test_y - pred, axis=1) if test_y.shape[1] > 1 else np.abs(test_y - pred)[:, 0]
+    return {"r2": [round(float(v), 4) for v in r2], "mean_error": float(err.mean()), "median_error": float(np.median(err))}
+
+
+def quality(detector, train_eps, test_eps) -> dict:
+    from visirl_sim.dataset import Episode  # noqa: F401  (type of the episodes)
+
+    def stack(eps, fn):
+        return np.concatenate([fn(e) for e in eps])
+
+    kp_train = detect_all(detector, stack(train_eps, lambda e: e.images))
+    kp_test = detect_all(detector, stack(test_eps, lambda e: e.images))
+    xtr, xte = _features(kp_train), _features(kp_test)
+    out = {"frames_probe_train": len(xtr), "frames_test": len(xte)}
+    for name, fn, scale in (("small_cube_position", lambda e: e.small_cube[:, :3], 100.0),
+                            ("gripper_position", lambda e: e.gripper[:, :3], 100.0),
+                            ("finger_opening", lambda e: e.finger_opening[:, None], 100.0)):
+        res = linear_probe(xtr, stack(train_eps, fn), xte, stack(test_eps, fn))
+        out[name] = {"r2": res["r2"], "mean_error_cm": round(res["mean_error"] * scale, 2),
+                     "median_error_cm": round(res["median_error"] * scale, 2)}
+    # Which keypoint follows which object: mean pixel distance to each object's projection.
+    pix = stack(test_eps, lambda e: e.pixels)  # (N, 3, 2)
+    dist = np.linalg.norm(kp_test[:, :, None, :2] - pix[:, None, :, :], axis=-1).mean(axis=0)  # (K, 3)
+    assignment = []
+    for k in range(dist.shape[0]):
+        j = int(np.argmin(dist[k]))
+        assignment.append({"keypoint": k, "nearest": OBJECTS[j], "mean_px": round(float(dist[k, j]), 2),
+                           "follows": bool(dist[k, j] < 4.0)})
+    out["keypoint_objects"] = assignment
+    out["objects_followed"] = {o: [a["keypoint"] for a in assignment if a["follows"] and a["nearest"] == o]
+                               for o in OBJECTS}
+    return out
+
+
+def jitter(detector, image_size: int, noise_levels: int = 2, frames: int = 30, seed: int = 0) -> dict:
+    """Std (px) of each keypoint over frames of a static scene with Gaussian pixel noise (std 2 levels)."""
+    from visirl_sim.config import SimConfig
+    from visirl_sim.panda_env import PandaPickPlaceEnv
+
+    rng = np.random.default_rng(seed)
+    with PandaPickPlaceEnv(SimConfig(image_size=image_size)) as env:
+        frame = env.reset(seed).rgb.astype(np.float32)
+    noisy = np.clip(frame[None] + rng.normal(0, noise_levels, (frames, *frame.shape)), 0, 255).astype(np.uint8)
+    kp = detect_all(detector, noisy)
+    std = np.linalg.norm(kp[:, :, :2].std(axis=0), axis=-1)
+    return {"noise_std_levels": noise_levels, "per_keypoint_px": [round(float(v), 3) for v in std],
+            "mean_px": round(float(std.mean()), 3), "max_px": round(float(std.max()), 3)}
+
+
+def detector_speed(detector, image_size: int) -> dict:
+    import torch
+
+    torch.set_grad_enabled(False)
+    x = torch.rand(1, 3, image_size, image_size)
+    out = {}
+    old = torch.get_num_threads()
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        for _ in range(30):
+            detector(x)
+        rates = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for _ in range(300):
+                detector(x)
+            rates.append(300 / (time.perf_counter() - t0))
+        out[f"frames_per_s_{threads}_thread"] = round(statistics.median(rates))
+    torch.set_num_threads(old)
+    return out
+
+
+def node_latency(checkpoint: Path, image_size: int, count: int = 300) -> dict:
+    """keypoint_node in its own process; this process publishes 30 Hz images and times the keypoints."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    from visirl_msgs.msg import Keypoints
+    from visirl_sim.config import SimConfig
+    from visirl_sim.panda_env import PandaPickPlaceEnv
+    from visirl_sim.record import _executable
+    from visirl_tools.convert import rgb_to_image_msg, stamp_to_ns
+    from visirl_tools.ros_env import apply_network_defaults, session_domain_id
+    from visirl_tools.rosnode import spin_until
+
+    with PandaPickPlaceEnv(SimConfig(image_size=image_size)) as env:
+        frames = [env.reset(s).rgb for s in range(10)]
+    env_vars = dict(os.environ, ROS_DOMAIN_ID=str(session_domain_id(os.getpid() + 53)))
+    proc = subprocess.Popen([_executable("visirl_perception", "keypoint_node"), "--ros-args", "-p",
+                             f"checkpoint:={checkpoint}"], env=env_vars, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    apply_network_defaults()
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(env_vars["ROS_DOMAIN_ID"]))
+    node = rclpy.create_node("_visirl_latency_probe", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    latencies: list[float] = []
+    sent: dict[int, int] = {}
+
+    def on_kp(msg: Keypoints) -> None:
+        t = sent.pop(stamp_to_ns(msg.header.stamp), None)
+        if t is not None:
+            latencies.append((time.perf_counter_ns() - t) / 1e6)
+
+    node.create_subscription(Keypoints, "/keypoints", on_kp, 10)
+    pub = node.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+    try:
+        if not spin_until(ex, lambda: pub.get_subscription_count() > 0 and node.count_publishers("/keypoints") > 0,
+                          30.0):
+            raise RuntimeError(f"keypoint_node did not come up: {proc.stderr.read() if proc.poll() is not None else ''}")
+        msgs = [rgb_to_image_msg(f) for f in frames]
+        next_t = time.monotonic()
+        for i in range(count + 30):
+            msg = msgs[i % len(msgs)]
+            msg.header.stamp.sec, msg.header.stamp.nanosec = i, 0
+            if i >= 30:  # the first second warms up
+                sent[i * 1_000_000_000] = time.perf_counter_ns()
+            pub.publish(msg)
+            next_t += 1 / 30
+            spin_until(ex, lambda: time.monotonic() >= next_t, 1.0, step=0.002)
+        spin_until(ex, lambda: not sent, 1.0)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        ctx.try_shutdown()
+        proc.terminate()
+        proc.wait(timeout=10)
+    arr = np.asarray(latencies)
+    return {"received": len(arr), "sent": count, "p50_ms": round(float(np.percentile(arr, 50)), 2),
+            "p95_ms": round(float(np.percentile(arr, 95)), 2), "max_ms": round(float(arr.max()), 2)}
+
+
+def add_bench_parser(bench_verbs) -> None:
+    p = bench_verbs.add_parser("keypoints", help="keypoint quality on held-out episodes, speed, node latency",
+                               description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", required=True, type=Path, help="keypoint checkpoint")
+    p.add_argument("--probe-data", nargs="+", required=True, type=Path,
+                   help="episode folders to fit the linear probe on (e.g. the training data)")
+    p.add_argument("--test-data", nargs="+", required=True, type=Path,
+                   help="held-out episode folders (seeds never used for training)")
+    p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    p.set_defaults(func=cmd_bench_keypoints)
+
+
+def cmd_bench_keypoints(args) -> int:
+    from visirl_perception.train import load_detector
+    from visirl_sim.dataset import load_dataset
+    from visirl_tools.bag import BagError
+
+    try:
+        detector = load_detector(args.checkpoint)
+        probe = [e for d in args.probe_data for e in load_dataset(d, rate_hz=5)]
+        test = [e for d in args.test_data for e in load_dataset(d, rate_hz=5)]
+    except (ValueError, BagError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    size = detector.cfg.image_size
+    result = {"checkpoint": str(args.checkpoint), "num_keypoints": detector.cfg.num_keypoints, "image_size": size,
+              "quality": quality(detector, probe, test), "jitter": jitter(detector, size),
+              "speed": detector_speed(detector, size), "node_latency": node_latency(args.checkpoint, size)}
+    print(format_report(result))
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2))
+    return 0
+
+
+def format_report(r: dict) -> str:
+    q, j, s, n = r["quality"], r["jitter"], r["speed"], r["node_latency"]
+    lines = [f"keypoints: K={r['num_keypoints']}, {r['image_size']}px, probe fitted on {q['frames_probe_train']} "
+             f"frames, scored on {q['frames_test']} held-out frames (5 Hz)"]
+    for name in ("small_cube_position", "gripper_position", "finger_opening"):
+        v = q[name]
+        lines.append(f"  {name:22s} R^2 {' / '.join(f'{x:.3f}' for x in v['r2'])}   "
+                     f"error mean {v['mean_error_cm']} cm, median {v['median_error_cm']} cm")
+    followed = ", ".join(f"{o}: {ks or 'none'}" for o, ks in q["objects_followed"].items())
+    lines.append(f"  keypoints following objects (< 4 px on average): {followed}")
+    lines.append(f"  jitter on a static scene (pixel noise std {j['noise_std_levels']}): mean {j['mean_px']} px, "
+                 f"max {j['max_px']} px")
+    lines.append(f"  detector frames/s at batch 1: {s['frames_per_s_1_thread']} (1 thread), "
+                 f"{s['frames_per_s_2_thread']} (2 threads)")
+    lines.append(f"  image -> keypoints through keypoint_node (2 processes): p50 {n['p50_ms']} ms, p95 {n['p95_ms']} ms "
+                 f"({n['received']}/{n['sent']} received)")
+    return "\n".join(lines)

@@ -1,0 +1,68 @@
+"""Configs of the perception stage (no torch import: the CLI builds its flags from them)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class KeypointConfig:
+    """Architecture of the keypoint autoencoder."""
+
+    num_keypoints: int = 10
+    """K, the number of keypoints."""
+    image_size: int = 64
+    """Input image width = height in pixels (the camera's size)."""
+    channels: int = 32
+    """Width of the first convolution block (the second block has twice this)."""
+    feature_channels: int = 32
+    """Channels of the transported feature map."""
+    gaussian_std: float = 0.1
+    """Std of the Gaussian keypoint maps in normalised [-1, 1] coordinates (0.05 froze keypoints here)."""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.num_keypoints <= 64:
+            raise ValueError("KeypointConfig: num_keypoints must be in [1, 64]")
+        if self.image_size % 4 or not 16 <= self.image_size <= 256:
+            raise ValueError("KeypointConfig: image_size must be a multiple of 4 in [16, 256]")
+        if self.channels < 4 or self.feature_channels < 4:
+            raise ValueError("KeypointConfig: channels and feature_channels must be >= 4")
+        if not 0 < self.gaussian_std < 1:
+            raise ValueError("KeypointConfig: gaussian_std must be in (0, 1)")
+
+    @property
+    def map_size(self) -> int:
+        """Side of the heatmaps and feature maps (a quarter of the image)."""
+        return self.image_size // 4
+
+
+@dataclass(frozen=True)
+class TrainKeypointsConfig:
+    """Optimisation settings of keypoint training."""
+
+    iterations: int = 2500
+    """Optimiser steps."""
+    batch_size: int = 16
+    """Frame pairs per step."""
+    lr: float = 1e-3
+    """Adam learning rate (a quarter of it for the last quarter of the steps)."""
+    cross_episode_fraction: float = 0.5
+    """Fraction of pairs drawn across episodes (the rest within one episode)."""
+    frame_rate_hz: int = 10
+    """Rate at which frames are taken from the 30 Hz bags."""
+    val_fraction: float = 0.15
+    """Fraction of episodes held out for the validation loss (the last ones)."""
+    checkpoint_every: int = 250
+    """Steps between checkpoints (and validation losses)."""
+    threads: int = 2
+    """torch CPU threads."""
+    seed: int = 0
+    """Seed of the initial weights and of every batch."""
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1 or self.batch_size < 1 or self.checkpoint_every < 1:
+            raise ValueError("TrainKeypointsConfig: iterations, batch_size, checkpoint_every must be >= 1")
+        if not 0 < self.lr < 1 or not 0 <= self.cross_episode_fraction <= 1 or not 0 <= self.val_fraction < 1:
+            raise ValueError("TrainKeypointsConfig: lr in (0, 1), fractions in [0, 1]")
+        if 30 % self.frame_rate_hz:
+            raise ValueError("TrainKeypointsConfig: frame_rate_hz must divide 30")
