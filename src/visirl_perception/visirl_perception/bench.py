@@ -34,9 +34,14 @@ def detect_all(detector, images: np.ndarray, batch: int = 256) -> np.ndarray:
                                for i in range(0, len(images), batch)])
 
 
-def _features(kp: np.ndarray) -> np.ndarray:
-    """(N, K, 3) -> (N, 3K + 1) linear-probe features (x, y, intensity of every keypoint, and a bias)."""
-    return np.concatenate([kp.reshape(len(kp), -1), np.ones((len(kp), 1))], axis=1)
+def _features(kp: np.ndarray, quadratic: bool = False) -> np.ndarray:
+    """(N, K, 3) -> probe features: x, y, intensity of every keypoint (+ products of the x, y pairs of each
+    keypoint and their squares when quadratic: a per-keypoint camera calibration), and a bias."""
+    parts = [kp.reshape(len(kp), -1)]
+    if quadratic:
+        x, y = kp[..., 0] / 64.0, kp[..., 1] / 64.0
+        parts += [x * x, y * y, x * y]
+    return np.concatenate(parts + [np.ones((len(kp), 1))], axis=1)
 
 
 def linear_probe(train_x, train_y, test_x, test_y, ridge: float = 1e-3) -> dict:
@@ -61,14 +66,24 @@ def quality(detector, train_eps, test_eps) -> dict:
 
     kp_train = detect_all(detector, stack(train_eps, lambda e: e.images))
     kp_test = detect_all(detector, stack(test_eps, lambda e: e.images))
-    xtr, xte = _features(kp_train), _features(kp_test)
-    out = {"frames_probe_train": len(xtr), "frames_test": len(xte)}
-    for name, fn, scale in (("small_cube_position", lambda e: e.small_cube[:, :3], 100.0),
-                            ("gripper_position", lambda e: e.gripper[:, :3], 100.0),
-                            ("finger_opening", lambda e: e.finger_opening[:, None], 100.0)):
-        res = linear_probe(xtr, stack(train_eps, fn), xte, stack(test_eps, fn))
-        out[name] = {"r2": res["r2"], "mean_error_cm": round(res["mean_error"] * scale, 2),
-                     "median_error_cm": round(res["median_error"] * scale, 2)}
+    targets = (("small_cube_position", lambda e: e.small_cube[:, :3]),
+               ("gripper_position", lambda e: e.gripper[:, :3]),
+               ("finger_opening", lambda e: e.finger_opening[:, None]))
+    out = {"frames_probe_train": len(kp_train), "frames_test": len(kp_test)}
+    on_ground = stack(test_eps, lambda e: e.small_cube[:, 2] < 0.03)
+    for probe, quadratic in (("linear", False), ("quadratic", True)):
+        xtr, xte = _features(kp_train, quadratic), _features(kp_test, quadratic)
+        res_all = {}
+        for name, fn in targets:
+            ytr, yte = stack(train_eps, fn), stack(test_eps, fn)
+            res = linear_probe(xtr, ytr, xte, yte)
+            res_all[name] = {"r2": res["r2"], "mean_error_cm": round(res["mean_error"] * 100, 2),
+                             "median_error_cm": round(res["median_error"] * 100, 2)}
+        # The small cube while it lies on the ground (before the grasp), scored separately.
+        ground = linear_probe(xtr, stack(train_eps, targets[0][1]), xte[on_ground],
+                              stack(test_eps, targets[0][1])[on_ground])
+        res_all["small_cube_on_ground_error_cm"] = round(ground["mean_error"] * 100, 2)
+        out[probe] = res_all
     # Which keypoint follows which object: mean pixel distance to each object's projection.
     pix = stack(test_eps, lambda e: e.pixels)  # (N, 3, 2)
     dist = np.linalg.norm(kp_test[:, :, None, :2] - pix[:, None, :, :], axis=-1).mean(axis=0)  # (K, 3)
@@ -222,10 +237,14 @@ def format_report(r: dict) -> str:
     q, j, s, n = r["quality"], r["jitter"], r["speed"], r["node_latency"]
     lines = [f"keypoints: K={r['num_keypoints']}, {r['image_size']}px, probe fitted on {q['frames_probe_train']} "
              f"frames, scored on {q['frames_test']} held-out frames (5 Hz)"]
-    for name in ("small_cube_position", "gripper_position", "finger_opening"):
-        v = q[name]
-        lines.append(f"  {name:22s} R^2 {' / '.join(f'{x:.3f}' for x in v['r2'])}   "
-                     f"error mean {v['mean_error_cm']} cm, median {v['median_error_cm']} cm")
+    for probe in ("linear", "quadratic"):
+        lines.append(f"  {probe} probe:")
+        for name in ("small_cube_position", "gripper_position", "finger_opening"):
+            v = q[probe][name]
+            lines.append(f"    {name:22s} R^2 {' / '.join(f'{x:.3f}' for x in v['r2'])}   "
+                         f"error mean {v['mean_error_cm']} cm, median {v['median_error_cm']} cm")
+        lines.append(f"    small cube on the ground (before the grasp): mean error "
+                     f"{q[probe]['small_cube_on_ground_error_cm']} cm")
     followed = ", ".join(f"{o}: {ks or 'none'}" for o, ks in q["objects_followed"].items())
     lines.append(f"  keypoints following objects (< 4 px on average): {followed}")
     lines.append(f"  jitter on a static scene (pixel noise std {j['noise_std_levels']}): mean {j['mean_px']} px, "
