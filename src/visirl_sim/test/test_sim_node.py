@@ -26,7 +26,7 @@ def _collect(make_node, *topics):
 
 
 def test_images_and_joint_states_arrive_with_encoding_size_and_stamps(make_node, spin_until):
-    sim = _sim(make_node, image_size=64)
+    _sim(make_node, image_size=64)
     _, got = _collect(make_node, ("/camera/image_raw", Image), ("/joint_states", JointState))
     assert spin_until(lambda: len(got["/camera/image_raw"]) >= 5 and len(got["/joint_states"]) >= 5)
     img = got["/camera/image_raw"][-1]
@@ -42,7 +42,7 @@ def test_images_and_joint_states_arrive_with_encoding_size_and_stamps(make_node,
 
 
 def test_command_moves_the_arm(make_node, spin_until):
-    sim = _sim(make_node)
+    _sim(make_node)
     probe, got = _collect(make_node, ("/joint_states", JointState))
     pub = probe.create_publisher(Float64MultiArray, "/joint_commands", 10)
     assert spin_until(lambda: got["/joint_states"])
@@ -133,7 +133,7 @@ def test_unknown_parameter_override_is_reported(make_node):
 
 
 def test_depth_image_when_asked(make_node, spin_until):
-    sim = _sim(make_node, render_depth=True)
+    _sim(make_node, render_depth=True)
     _, got = _collect(make_node, ("/camera/depth/image_raw", Image))
     assert spin_until(lambda: got["/camera/depth/image_raw"])
     d = got["/camera/depth/image_raw"][-1]

@@ -81,7 +81,7 @@ def load_episode(path: str | Path, rate_hz: float | None = 5.0, control_hz: int 
         missing = [t for t in list(_STAMPED) + ["/joint_commands"] if t not in topics]
         if missing:
             raise BagError(f"{path}: not an episode bag (no {', '.join(missing)})")
-        for name, info in topics.items():
+        for info in topics.values():
             ensure_type(store, info.type)
         for m in bag.messages(list(_STAMPED) + ["/joint_commands"]):
             msg = _decode(store, m.data, m.type)

@@ -179,7 +179,7 @@ def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str
                                   ("/visirl/episode", "/joint_states", "/visirl/privileged")), 60.0):
             raise RuntimeError("sim_node / expert_node did not come up within 60 s")
         episode_seed = seed
-        for attempt in range(attempts):
+        for _attempt in range(attempts):
             if len(records) >= count:
                 break
             name = f"{prefix}_{len(records):03d}"

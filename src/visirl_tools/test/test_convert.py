@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 from sensor_msgs.msg import Image, JointState
-from visirl_msgs.msg import Keypoints
 
 from visirl_tools.convert import (MessageError, arrays_to_joint_state, image_msg_to_rgb, joint_state_to_arrays,
                                   keypoints_to_msg, msg_to_keypoints, ns_to_stamp, rgb_to_image_msg, stamp_to_ns)

@@ -272,7 +272,3 @@ class BagReader:
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
-
-
-def is_bag(path: str | os.PathLike) -> bool:
-    return (Path(path) / "metadata.yaml").is_file()

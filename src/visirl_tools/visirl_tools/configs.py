@@ -10,10 +10,8 @@ import ast
 import dataclasses
 import inspect
 import textwrap
-from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
-import yaml
 
 T = TypeVar("T")
 
@@ -44,23 +42,6 @@ def from_mapping(cls: type[T], values: Mapping[str, Any]) -> T:
             except (TypeError, ValueError):
                 raise ValueError(f"{cls.__name__}.{key}: expected {type(default).__name__}, got {value!r}") from None
     return cls(**kwargs)
-
-
-def load_yaml(cls: type[T], path: str | Path, section: str | None = None) -> T:
-    """Build `cls` from a YAML file (optionally one top-level section of it); one-line errors name the file."""
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such config file") from None
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
-    if section is not None:
-        data = data.get(section, {}) or {}
-    try:
-        return from_mapping(cls, data)
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
 
 
 def to_dict(config: Any) -> dict[str, Any]:

@@ -96,12 +96,6 @@ def spin_until(executor, predicate: Callable[[], bool], timeout: float = DEFAULT
         executor.spin_once(timeout_sec=step)
 
 
-def spin_for(executor, seconds: float, step: float = 0.05) -> None:
-    deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=min(step, max(0.0, deadline - time.monotonic())))
-
-
 def wait_for_topic(node: Node, topic: str, timeout: float, executor=None) -> list[str]:
     """Spin until `topic` has a publisher (or `timeout` passes); returns its type names ([] if none)."""
     executor = executor or node.executor or _own_executor(node)

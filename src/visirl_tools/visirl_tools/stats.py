@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
@@ -16,19 +15,6 @@ def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float
     centre = (p + z * z / (2 * trials)) / denom
     half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
     return max(0.0, centre - half), min(1.0, centre + half)
-
-
-def percentiles(values, qs=(50, 95)) -> dict[str, float]:
-    """{'p50': ..., 'p95': ...} of a sequence of numbers."""
-    arr = np.asarray(list(values), dtype=np.float64)
-    return {f"p{q}": float(np.percentile(arr, q)) for q in qs}
-
-
-def peak_rss_mb() -> float:
-    """Peak resident set size of this process (MiB)."""
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def current_rss_mb() -> float:

@@ -173,7 +173,7 @@ def cmd_info(args) -> int:
         print(f"Start:             {_fmt_time(bag.start_ns)}")
         print(f"End:               {_fmt_time(bag.end_ns)}")
         print(f"Messages:          {bag.message_count}")
-        print(f"Topic information: ", end="")
+        print("Topic information: ", end="")
         for k, t in enumerate(sorted(topics.values(), key=lambda t: t.name)):
             pad = "" if k == 0 else " " * 19
             print(f"{pad}Topic: {t.name} | Type: {t.type} | Count: {t.count} | Serialization Format: cdr")
@@ -249,7 +249,7 @@ def cmd_play(args) -> int:
                 played += 1
             if not args.loop:
                 break
-        for name, p in pubs.items():
+        for p in pubs.values():
             if p.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
                 p.wait_for_all_acked(Duration(seconds=2.0))
     print(f"played {played} messages from {args.bag} in {time.monotonic() - t_start:.2f} s", file=sys.stderr)
