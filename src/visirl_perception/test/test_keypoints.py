@@ -126,3 +126,16 @@ def test_pair_sampler_is_deterministic():
     a, b = s.batch(5, 8), s.batch(5, 8)
     np.testing.assert_array_equal(a[0], b[0])
     assert not np.array_equal(s.batch(6, 8)[0], a[0])
+
+
+def test_foreground_weighting_counts_object_pixels_more():
+    model = Transporter(SMALL)
+    episodes, _ = squares(2)
+    src, tgt = images_to_tensor(episodes[0][:4]), images_to_tensor(episodes[1][:4])
+    background = torch.full((3, 32, 32), 90 / 255.0)
+    plain, info = model.loss(src, tgt)
+    weighted, winfo = model.loss(src, tgt, background, foreground_weight=20.0)
+    assert winfo["loss_recon"] == pytest.approx(info["loss_recon"], rel=1e-5)
+    assert weighted.item() != pytest.approx(plain.item(), rel=1e-3)  # the squares now weigh more
+    with pytest.raises(ValueError):
+        TrainKeypointsConfig(foreground_weight=-1)

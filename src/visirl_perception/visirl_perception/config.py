@@ -48,6 +48,8 @@ class TrainKeypointsConfig:
     """Adam learning rate (a quarter of it for the last quarter of the steps)."""
     cross_episode_fraction: float = 0.5
     """Fraction of pairs drawn across episodes (the rest within one episode)."""
+    foreground_weight: float = 0.0
+    """Extra weight of pixels that differ from the median background frame (0 = plain MSE)."""
     frame_rate_hz: int = 10
     """Rate at which frames are taken from the 30 Hz bags."""
     val_fraction: float = 0.15
@@ -64,5 +66,7 @@ class TrainKeypointsConfig:
             raise ValueError("TrainKeypointsConfig: iterations, batch_size, checkpoint_every must be >= 1")
         if not 0 < self.lr < 1 or not 0 <= self.cross_episode_fraction <= 1 or not 0 <= self.val_fraction < 1:
             raise ValueError("TrainKeypointsConfig: lr in (0, 1), fractions in [0, 1]")
+        if self.foreground_weight < 0:
+            raise ValueError("TrainKeypointsConfig: foreground_weight must be >= 0")
         if 30 % self.frame_rate_hz:
             raise ValueError("TrainKeypointsConfig: frame_rate_hz must divide 30")

@@ -97,10 +97,19 @@ class Transporter(nn.Module):
         recon = torch.sigmoid(self.decoder(transported))
         return recon, {"keypoints_source": kp_s, "keypoints_target": kp_t}
 
-    def loss(self, source: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+    def loss(self, source: torch.Tensor, target: torch.Tensor, background: torch.Tensor | None = None,
+             foreground_weight: float = 0.0) -> tuple[torch.Tensor, dict[str, float]]:
+        """Reconstruction MSE; with a background image (3, H, W) and foreground_weight w > 0, pixels that
+        differ from the background count 1 + w times (small objects then matter as much as the arm)."""
         recon, info = self(source, target)
-        loss = F.mse_loss(recon, target)
-        return loss, {"loss_recon": float(loss.detach())}
+        err = (recon - target) ** 2
+        plain = err.mean()
+        if background is None or foreground_weight <= 0:
+            return plain, {"loss_recon": float(plain.detach())}
+        fg = ((target - background[None]).abs().amax(dim=1, keepdim=True) > 0.1).float()
+        weight = 1 + foreground_weight * fg
+        loss = (err * weight).sum() / (weight.sum() * err.shape[1])
+        return loss, {"loss_recon": float(plain.detach()), "loss_weighted": float(loss.detach())}
 
 
 def images_to_tensor(images) -> torch.Tensor:

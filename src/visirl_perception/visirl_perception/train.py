@@ -96,6 +96,9 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
         record = meta["extra"]["record"]
         print(f"resuming {out} at step {step}/{cfg.iterations}", file=sys.stderr)
     sampler = PairSampler(train_eps, cfg.cross_episode_fraction, cfg.seed)
+    # The scene without the things that move: the per-pixel median of (a sample of) the training frames.
+    sample = sampler.all[:: max(1, len(sampler.all) // 500)]
+    background = images_to_tensor(np.median(sample, axis=0).astype(np.uint8))[0] if cfg.foreground_weight else None
     val_sampler = PairSampler(val_eps, cfg.cross_episode_fraction, cfg.seed + 1) if val_eps else None
     bar = tqdm(total=cfg.iterations, initial=step, desc="train keypoints", unit="it", disable=not progress,
                file=sys.stderr)
@@ -106,7 +109,7 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
         for g in optim.param_groups:
             g["lr"] = _lr_at(cfg, step)
         src, tgt = sampler.batch(step, cfg.batch_size)
-        loss, info = model.loss(images_to_tensor(src), images_to_tensor(tgt))
+        loss, info = model.loss(images_to_tensor(src), images_to_tensor(tgt), background, cfg.foreground_weight)
         if not math.isfinite(info["loss_recon"]):
             raise FloatingPointError(f"loss became {info['loss_recon']} at step {step}; lower --lr")
         optim.zero_grad(set_to_none=True)
