@@ -71,6 +71,7 @@ def quality(detector, train_eps, test_eps) -> dict:
                ("finger_opening", lambda e: e.finger_opening[:, None]))
     out = {"frames_probe_train": len(kp_train), "frames_test": len(kp_test)}
     on_ground = stack(test_eps, lambda e: e.small_cube[:, 2] < 0.03)
+    on_ground_train = stack(train_eps, lambda e: e.small_cube[:, 2] < 0.03)
     for probe, quadratic in (("linear", False), ("quadratic", True)):
         xtr, xte = _features(kp_train, quadratic), _features(kp_test, quadratic)
         res_all = {}
@@ -79,11 +80,24 @@ def quality(detector, train_eps, test_eps) -> dict:
             res = linear_probe(xtr, ytr, xte, yte)
             res_all[name] = {"r2": res["r2"], "mean_error_cm": round(res["mean_error"] * 100, 2),
                              "median_error_cm": round(res["median_error"] * 100, 2)}
-        # The small cube while it lies on the ground (before the grasp), scored separately.
-        ground = linear_probe(xtr, stack(train_eps, targets[0][1]), xte[on_ground],
-                              stack(test_eps, targets[0][1])[on_ground])
+        # The small cube while it lies on the ground (before the grasp), scored separately: with the
+        # all-frames probe, and with a probe fitted on ground frames only (what a grasp needs to know).
+        ytr_c, yte_c = stack(train_eps, targets[0][1]), stack(test_eps, targets[0][1])
+        ground = linear_probe(xtr, ytr_c, xte[on_ground], yte_c[on_ground])
         res_all["small_cube_on_ground_error_cm"] = round(ground["mean_error"] * 100, 2)
+        fit_ground = linear_probe(xtr[on_ground_train], ytr_c[on_ground_train][:, :2], xte[on_ground],
+                                  yte_c[on_ground][:, :2])
+        res_all["small_cube_on_ground_fitted_there"] = {"r2_xy": fit_ground["r2"],
+                                                        "mean_error_cm": round(fit_ground["mean_error"] * 100, 2)}
         out[probe] = res_all
+    # Ceiling: the same probe from the TRUE image projection of the object (a perfect keypoint on it).
+    ceiling = {}
+    for name, j, fn in (("small_cube_position", 0, targets[0][1]), ("gripper_position", 2, targets[1][1])):
+        ptr = np.concatenate([stack(train_eps, lambda e: e.pixels[:, j]), np.ones((len(kp_train), 1))], axis=1)
+        pte = np.concatenate([stack(test_eps, lambda e: e.pixels[:, j]), np.ones((len(kp_test), 1))], axis=1)
+        res = linear_probe(ptr, stack(train_eps, fn), pte, stack(test_eps, fn))
+        ceiling[name] = {"r2": res["r2"], "mean_error_cm": round(res["mean_error"] * 100, 2)}
+    out["true_pixel_probe"] = ceiling
     # Which keypoint follows which object: mean pixel distance to each object's projection.
     pix = stack(test_eps, lambda e: e.pixels)  # (N, 3, 2)
     dist = np.linalg.norm(kp_test[:, :, None, :2] - pix[:, None, :, :], axis=-1).mean(axis=0)  # (K, 3)
@@ -243,8 +257,14 @@ def format_report(r: dict) -> str:
             v = q[probe][name]
             lines.append(f"    {name:22s} R^2 {' / '.join(f'{x:.3f}' for x in v['r2'])}   "
                          f"error mean {v['mean_error_cm']} cm, median {v['median_error_cm']} cm")
+        g = q[probe]["small_cube_on_ground_fitted_there"]
         lines.append(f"    small cube on the ground (before the grasp): mean error "
-                     f"{q[probe]['small_cube_on_ground_error_cm']} cm")
+                     f"{q[probe]['small_cube_on_ground_error_cm']} cm; probe fitted on ground frames: "
+                     f"{g['mean_error_cm']} cm, R^2 xy {' / '.join(f'{x:.3f}' for x in g['r2_xy'])}")
+    c = q["true_pixel_probe"]
+    lines.append(f"  reference, linear probe from the TRUE projections (a perfect keypoint): small cube "
+                 f"{c['small_cube_position']['mean_error_cm']} cm (R^2 {' / '.join(f'{x:.3f}' for x in c['small_cube_position']['r2'])}), "
+                 f"gripper {c['gripper_position']['mean_error_cm']} cm")
     followed = ", ".join(f"{o}: {ks or 'none'}" for o, ks in q["objects_followed"].items())
     lines.append(f"  keypoints following objects (< 4 px on average): {followed}")
     lines.append(f"  jitter on a static scene (pixel noise std {j['noise_std_levels']}): mean {j['mean_px']} px, "
