@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -151,32 +150,20 @@ def detector_speed(detector, image_size: int) -> dict:
 
 def node_latency(checkpoint: Path, image_size: int, count: int = 300) -> dict:
     """keypoint_node in its own process; this process publishes 30 Hz images and times the keypoints."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
 
     from visirl_msgs.msg import Keypoints
     from visirl_sim.config import SimConfig
     from visirl_sim.panda_env import PandaPickPlaceEnv
-    from visirl_sim.record import _executable
     from visirl_tools.convert import rgb_to_image_msg, stamp_to_ns
-    from visirl_tools.ros_env import apply_network_defaults, session_domain_id
-    from visirl_tools.rosnode import spin_until
+    from visirl_tools.launch import check_alive, executable, launched, ros_args
+    from visirl_tools.ros_env import session_domain_id
+    from visirl_tools.rosnode import private_node, spin_until
 
     with PandaPickPlaceEnv(SimConfig(image_size=image_size)) as env:
         frames = [env.reset(s).rgb for s in range(10)]
-    env_vars = dict(os.environ, ROS_DOMAIN_ID=str(session_domain_id(os.getpid() + 53)))
-    proc = subprocess.Popen([_executable("visirl_perception", "keypoint_node"), "--ros-args", "-p",
-                             f"checkpoint:={checkpoint}"], env=env_vars, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
-    apply_network_defaults()
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=int(env_vars["ROS_DOMAIN_ID"]))
-    node = rclpy.create_node("_visirl_latency_probe", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
+    domain = session_domain_id(os.getpid() + 53)
     latencies: list[float] = []
     sent: dict[int, int] = {}
 
@@ -185,12 +172,14 @@ def node_latency(checkpoint: Path, image_size: int, count: int = 300) -> dict:
         if t is not None:
             latencies.append((time.perf_counter_ns() - t) / 1e6)
 
-    node.create_subscription(Keypoints, "/keypoints", on_kp, 10)
-    pub = node.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
-    try:
-        if not spin_until(ex, lambda: pub.get_subscription_count() > 0 and node.count_publishers("/keypoints") > 0,
-                          30.0):
-            raise RuntimeError(f"keypoint_node did not come up: {proc.stderr.read() if proc.poll() is not None else ''}")
+    command = [executable("visirl_perception", "keypoint_node"), *ros_args({"checkpoint": str(checkpoint)})]
+    with launched([command], dict(os.environ, ROS_DOMAIN_ID=str(domain))) as procs, \
+            private_node("_visirl_latency_probe", domain) as (node, ex):
+        node.create_subscription(Keypoints, "/keypoints", on_kp, 10)
+        pub = node.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+        if not spin_until(ex, lambda: check_alive(procs) and pub.get_subscription_count() > 0
+                          and node.count_publishers("/keypoints") > 0, 30.0):
+            raise RuntimeError("keypoint_node did not come up within 30 s")
         msgs = [rgb_to_image_msg(f) for f in frames]
         next_t = time.monotonic()
         for i in range(count + 30):
@@ -200,14 +189,8 @@ def node_latency(checkpoint: Path, image_size: int, count: int = 300) -> dict:
                 sent[i * 1_000_000_000] = time.perf_counter_ns()
             pub.publish(msg)
             next_t += 1 / 30
-            spin_until(ex, lambda: time.monotonic() >= next_t, 1.0, step=0.002)
+            spin_until(ex, lambda t=next_t: time.monotonic() >= t, 1.0, step=0.002)
         spin_until(ex, lambda: not sent, 1.0)
-    finally:
-        ex.shutdown()
-        node.destroy_node()
-        ctx.try_shutdown()
-        proc.terminate()
-        proc.wait(timeout=10)
     arr = np.asarray(latencies)
     return {"received": len(arr), "sent": count, "p50_ms": round(float(np.percentile(arr, 50)), 2),
             "p95_ms": round(float(np.percentile(arr, 95)), 2), "max_ms": round(float(arr.max()), 2)}

@@ -14,8 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
-import subprocess
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -51,23 +50,6 @@ class EpisodeRecord:
     reason: str
     bag: str
     seconds: float
-
-
-def _ros_args(params: dict) -> list[str]:
-    out = ["--ros-args"]
-    for k, v in params.items():
-        if isinstance(v, bool):
-            v = "true" if v else "false"
-        elif isinstance(v, (list, tuple)):
-            v = "[" + ",".join(str(x) for x in v) + "]"
-        out += ["-p", f"{k}:={v}"]
-    return out
-
-
-def _executable(pkg: str, exe: str) -> str:
-    from ament_index_python.packages import get_package_prefix
-
-    return str(Path(get_package_prefix(pkg)) / "lib" / pkg / exe)
 
 
 class Recorder:
@@ -129,112 +111,80 @@ def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str
                     expert_params: dict | None = None, max_attempts: int | None = None,
                     progress: bool = True) -> list[EpisodeRecord]:
     """Record `count` episodes (kind 'demo': successful ones only) into `out`; returns their records."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from tqdm import tqdm
 
-    from visirl_tools import rosnode
-    from visirl_tools.rosnode import spin_until
+    from visirl_msgs.srv import ResetEpisode
+    from visirl_tools.launch import check_alive, executable, launched, ros_args
     from visirl_tools.ros_env import session_domain_id
+    from visirl_tools.rosnode import private_node, spin_until
 
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"{out}: exists and is not empty; choose a new output folder")
     out.mkdir(parents=True, exist_ok=True)
     # A domain of our own: a live graph in the user's domain cannot mix into the recording.
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(session_domain_id(os.getpid() + 37))
+    domain = session_domain_id(os.getpid() + 37)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     max_steps = 480
     sim_params = {"mode": "lockstep", "lockstep_timeout": 0.0, "lockstep_wait_subscribers": 2,  # expert + us
                   "seed": seed, "image_size": image_size, "max_steps": max_steps}
-    procs = [
-        subprocess.Popen([_executable("visirl_sim", "sim_node"), *_ros_args(sim_params)], env=env,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True),
-        subprocess.Popen([_executable("visirl_sim", "expert_node"), *_ros_args(expert_params or {})], env=env,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True),
-    ]
-    from rclpy.context import Context
-
-    context = Context()
-    rosnode.apply_network_defaults()
-    rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
-    node = rclpy.create_node(f"_visirl_recorder_{os.getpid()}", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    rec = Recorder(node, storage)
+    commands = [[executable("visirl_sim", "sim_node"), *ros_args(sim_params)],
+                [executable("visirl_sim", "expert_node"), *ros_args(expert_params or {})]]
     records: list[EpisodeRecord] = []
     attempts = max_attempts or (count * 2 if kind == "demo" else count)
     prefix = "demo" if kind == "demo" else "explore"
-    bar = tqdm(total=count, desc="recording demos" if kind == "demo" else "recording exploration", unit="ep", disable=not progress, file=sys.stderr)
-    try:
-        def alive() -> bool:
-            for p in procs:
-                if p.poll() is not None:
-                    raise RuntimeError(f"a node exited early: {p.stderr.read().strip().splitlines()[-1:]}")
-            return True
+    bar = tqdm(total=count, desc="recording demos" if kind == "demo" else "recording exploration", unit="ep",
+               disable=not progress, file=sys.stderr)
+    with launched(commands, env) as procs, private_node(f"_visirl_recorder_{os.getpid()}", domain) as (node, ex):
+        rec = Recorder(node, storage)
+        try:
+            if not spin_until(ex, lambda: check_alive(procs) and rec.reset_client.service_is_ready()
+                              and node.count_publishers("/joint_commands") > 0
+                              and all(node.count_subscribers(t) >= 2 for t in
+                                      ("/visirl/episode", "/joint_states", "/visirl/privileged")), 60.0):
+                raise RuntimeError("sim_node / expert_node did not come up within 60 s")
+            episode_seed = seed
+            for _attempt in range(attempts):
+                if len(records) >= count:
+                    break
+                name = f"{prefix}_{len(records):03d}"
+                t0 = time.monotonic()
+                rec.open(out / name)
+                rec.phase, rec.status = "", None
+                future = rec.reset_client.call_async(ResetEpisode.Request(seed=episode_seed))
+                if not spin_until(ex, future.done, 30.0) or not future.result().success:
+                    raise RuntimeError(f"reset to seed {episode_seed} failed")
+                episode = future.result().episode
 
-        if not spin_until(executor, lambda: alive() and rec.reset_client.service_is_ready()
-                          and node.count_publishers("/joint_commands") > 0
-                          and all(node.count_subscribers(t) >= 2 for t in
-                                  ("/visirl/episode", "/joint_states", "/visirl/privileged")), 60.0):
-            raise RuntimeError("sim_node / expert_node did not come up within 60 s")
-        episode_seed = seed
-        for _attempt in range(attempts):
-            if len(records) >= count:
-                break
-            name = f"{prefix}_{len(records):03d}"
-            t0 = time.monotonic()
-            rec.open(out / name)
-            rec.phase, rec.status = "", None
-            from visirl_msgs.srv import ResetEpisode
+                def finished(episode=episode) -> bool:
+                    check_alive(procs)
+                    st = rec.status
+                    # The expert always reaches "done" (every phase has a timeout); the step cap is a safety net.
+                    return st is not None and st.episode == episode and (
+                        rec.phase == "done" or st.step >= max_steps + 300)
 
-            future = rec.reset_client.call_async(ResetEpisode.Request(seed=episode_seed))
-            if not spin_until(executor, lambda: future.done(), 30.0) or not future.result().success:
-                raise RuntimeError(f"reset to seed {episode_seed} failed")
-            episode = future.result().episode
-
-            def finished() -> bool:
-                alive()
+                if not spin_until(ex, finished, 120.0):
+                    raise RuntimeError(f"episode with seed {episode_seed} did not finish within 120 s")
+                # Drain what is still in flight, then complete the bag.
+                spin_until(ex, lambda: time.monotonic() - rec.last_rx > 0.15, 5.0)
                 st = rec.status
-                # The expert always reaches "done" (every phase has a timeout); the step cap is a safety net.
-                return st is not None and st.episode == episode and (
-                    rec.phase == "done" or st.step >= max_steps + 300)
-
-            if not spin_until(executor, finished, 120.0):
-                raise RuntimeError(f"episode with seed {episode_seed} did not finish within 120 s")
-            # Drain what is still in flight, then complete the bag.
-            spin_until(executor, lambda: time.monotonic() - rec.last_rx > 0.15, 5.0)
-            st = rec.status
-            counts = rec.close()
-            record = EpisodeRecord(len(records), episode_seed, int(st.step), bool(st.success), st.reason, name,
-                                   round(time.monotonic() - t0, 3))
-            episode_seed += 1
-            if kind == "demo" and not record.success:
-                import shutil
-
-                shutil.rmtree(out / name)
-                print(f"seed {record.seed}: expert failed ({record.reason}); skipped", file=sys.stderr)
-                continue
-            records.append(record)
-            bar.update(1)
-            bar.set_postfix(seed=record.seed, steps=record.steps, images=counts.get("/camera/image_raw", 0))
-        if len(records) < count:
-            raise RuntimeError(f"only {len(records)} of {count} episodes succeeded in {attempts} attempts")
-    finally:
-        bar.close()
-        if rec.bag is not None:
-            rec.close()
-        executor.shutdown()
-        node.destroy_node()
-        context.try_shutdown()
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+                counts = rec.close()
+                record = EpisodeRecord(len(records), episode_seed, int(st.step), bool(st.success), st.reason, name,
+                                       round(time.monotonic() - t0, 3))
+                episode_seed += 1
+                if kind == "demo" and not record.success:
+                    shutil.rmtree(out / name)
+                    print(f"seed {record.seed}: expert failed ({record.reason}); skipped", file=sys.stderr)
+                    continue
+                records.append(record)
+                bar.update(1)
+                bar.set_postfix(seed=record.seed, steps=record.steps, images=counts.get("/camera/image_raw", 0))
+            if len(records) < count:
+                raise RuntimeError(f"only {len(records)} of {count} episodes succeeded in {attempts} attempts")
+        finally:
+            bar.close()
+            if rec.bag is not None:
+                rec.close()
     index = {"kind": kind, "image_size": image_size, "storage": storage, "first_seed": seed,
              "expert": expert_params or {}, "control_hz": 30, "learning_hz": 5,
              "episodes": [vars(r) for r in records]}

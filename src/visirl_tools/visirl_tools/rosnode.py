@@ -3,9 +3,10 @@ QoS matched to the publishers of a topic, waiting on the graph, and log-once for
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import rclpy
 from rclpy.context import Context
@@ -15,6 +16,26 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from visirl_tools.ros_env import apply_network_defaults  # noqa: F401  (re-exported for shells)
+
+
+@contextlib.contextmanager
+def private_node(name: str, domain_id: int | None = None, signal_handlers: bool = False,
+                 **node_kwargs) -> Iterator[tuple[Node, SingleThreadedExecutor]]:
+    """A node in an rclpy Context of its own (in `domain_id` if given) with its executor; all shut down
+    on exit. For tools, recorders and benches that share a process with other rclpy users."""
+    apply_network_defaults()
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id,
+               signal_handler_options=SignalHandlerOptions.ALL if signal_handlers else SignalHandlerOptions.NO)
+    node = rclpy.create_node(name, context=context, **node_kwargs)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        yield node, executor
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        context.try_shutdown()
 
 
 def init(args: Sequence[str] | None = None, context: Context | None = None,

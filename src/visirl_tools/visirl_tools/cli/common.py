@@ -30,23 +30,12 @@ def run_guarded(func, args) -> int:
 
 @contextlib.contextmanager
 def tool_node(name: str, signal_handlers: bool = True) -> Iterator[Any]:
-    """A hidden, short-lived node for a CLI tool (its own init/shutdown under the network rule)."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    """A hidden, short-lived node for a CLI tool, in a context of its own under the network rule."""
+    from visirl_tools.rosnode import private_node
 
-    from visirl_tools import rosnode
-
-    rosnode.init([], signal_handlers=signal_handlers)
-    node = rclpy.create_node(f"_visirl_{name}_{os.getpid()}", enable_rosout=False,
-                             start_parameter_services=False)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
+    with private_node(f"_visirl_{name}_{os.getpid()}", signal_handlers=signal_handlers, enable_rosout=False,
+                      start_parameter_services=False) as (node, _executor):
         yield node
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
 
 
 def absolute_topic(name: str) -> str:
