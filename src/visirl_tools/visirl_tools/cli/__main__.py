@@ -10,7 +10,7 @@ from visirl_tools.cli import bag, topic
 # Verbs that later stages of the project fill in; until then they say what is missing.
 _PENDING = {
     "pipeline": "the main job (demos -> keypoints -> dynamics -> IRL -> evaluation report) is not built yet: "
-                "it needs the simulator, perception, dynamics and IRL stages (issues 3-6)",
+                "the simulator and keypoint stages exist; dynamics, MPC and IRL do not yet (issues 4-6)",
     "eval": "evaluation needs trained policies (issue 6)",
 }
 
