@@ -22,6 +22,8 @@ setup(
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "mpc_node = visirl_planner.mpc_node:main",
+        ],
     },
 )

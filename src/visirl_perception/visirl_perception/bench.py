@@ -23,16 +23,6 @@ import numpy as np
 OBJECTS = ("small_cube", "big_cube", "gripper")
 
 
-def detect_all(detector, images: np.ndarray, batch: int = 256) -> np.ndarray:
-    import torch
-
-    from visirl_perception.keypoint_net import images_to_tensor
-
-    with torch.no_grad():
-        return np.concatenate([detector(images_to_tensor(images[i:i + batch])).numpy()
-                               for i in range(0, len(images), batch)])
-
-
 def _features(kp: np.ndarray, quadratic: bool = False) -> np.ndarray:
     """(N, K, 3) -> probe features: x, y, intensity of every keypoint (+ products of the x, y pairs of each
     keypoint and their squares when quadratic: a per-keypoint camera calibration), and a bias."""
@@ -58,6 +48,7 @@ def linear_probe(train_x, train_y, test_x, test_y, ridge: float = 1e-3) -> dict:
 
 
 def quality(detector, train_eps, test_eps) -> dict:
+    from visirl_perception.keypoint_net import detect_all
     from visirl_sim.dataset import Episode  # noqa: F401  (type of the episodes)
 
     def stack(eps, fn):
@@ -113,6 +104,7 @@ def quality(detector, train_eps, test_eps) -> dict:
 
 def jitter(detector, image_size: int, noise_levels: int = 2, frames: int = 30, seed: int = 0) -> dict:
     """Std (px) of each keypoint over frames of a static scene with Gaussian pixel noise (std 2 levels)."""
+    from visirl_perception.keypoint_net import detect_all
     from visirl_sim.config import SimConfig
     from visirl_sim.panda_env import PandaPickPlaceEnv
 

@@ -2,28 +2,11 @@
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
 from visirl_perception.config import KeypointConfig, TrainKeypointsConfig
-from visirl_tools.configs import field_docs, from_mapping
-
-
-def _add_config_flags(p: argparse.ArgumentParser, cls: type) -> None:
-    docs = field_docs(cls)
-    for f in dataclasses.fields(cls):
-        flag = "--" + f.name.replace("_", "-")
-        p.add_argument(flag, dest=f"{cls.__name__}.{f.name}", type=type(f.default), default=None,
-                       metavar=type(f.default).__name__.upper(),
-                       help=f"{docs.get(f.name, '')} (default {f.default})")
-
-
-def _config_from_args(args, cls: type):
-    prefix = cls.__name__ + "."
-    values = {k[len(prefix):]: v for k, v in vars(args).items() if k.startswith(prefix) and v is not None}
-    return from_mapping(cls, values)
+from visirl_tools.cli.flags import add_config_flags, config_from_args
 
 
 def add_train_parser(train_verbs) -> None:
@@ -33,8 +16,8 @@ def add_train_parser(train_verbs) -> None:
     p.add_argument("--data", nargs="+", required=True, type=Path, help="demos / collect folders")
     p.add_argument("--out", required=True, type=Path, help="checkpoint file to write (.safetensors)")
     p.add_argument("--no-resume", action="store_true", help="start afresh even if --out exists")
-    _add_config_flags(p, KeypointConfig)
-    _add_config_flags(p, TrainKeypointsConfig)
+    add_config_flags(p, KeypointConfig)
+    add_config_flags(p, TrainKeypointsConfig)
     p.set_defaults(func=cmd_train_keypoints)
 
 
@@ -44,8 +27,8 @@ def cmd_train_keypoints(args) -> int:
     from visirl_tools.checkpoint import CheckpointError
 
     try:
-        model_cfg = _config_from_args(args, KeypointConfig)
-        train_cfg = _config_from_args(args, TrainKeypointsConfig)
+        model_cfg = config_from_args(args, KeypointConfig)
+        train_cfg = config_from_args(args, TrainKeypointsConfig)
         episodes = load_frames(args.data, train_cfg.frame_rate_hz)
         if args.no_resume and args.out.exists():
             args.out.unlink()

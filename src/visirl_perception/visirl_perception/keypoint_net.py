@@ -118,3 +118,12 @@ def images_to_tensor(images) -> torch.Tensor:
     if t.ndim == 3:
         t = t[None]
     return t.permute(0, 3, 1, 2).float().div_(255.0)
+
+
+def detect_all(detector: KeypointDetector, images, batch: int = 256):
+    """(N, H, W, 3) uint8 -> (N, K, 3) float32 numpy keypoints, batched, without gradients."""
+    import numpy as np
+
+    with torch.no_grad():
+        return np.concatenate([detector(images_to_tensor(images[i:i + batch])).numpy()
+                               for i in range(0, len(images), batch)]).astype(np.float32)

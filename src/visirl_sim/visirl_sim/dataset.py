@@ -143,8 +143,8 @@ def load_episode(path: str | Path, rate_hz: float | None = 5.0, control_hz: int 
     )
 
 
-def load_dataset(folder: str | Path, rate_hz: float | None = 5.0) -> list[Episode]:
-    """Every episode of a `demos` / `collect` folder (listed in its episodes.yaml), in order."""
+def load_dataset_names(folder: str | Path) -> tuple[list[str], int]:
+    """(episode bag names, control rate Hz) listed in a `demos` / `collect` folder's episodes.yaml."""
     folder = Path(folder)
     index = folder / "episodes.yaml"
     if not folder.is_dir():
@@ -159,4 +159,10 @@ def load_dataset(folder: str | Path, rate_hz: float | None = 5.0) -> list[Episod
         raise BagError(f"{index}: unreadable: {exc}") from None
     if not names:
         raise BagError(f"{folder}: episodes.yaml lists no episodes")
-    return [load_episode(folder / n, rate_hz, control_hz) for n in names]
+    return names, control_hz
+
+
+def load_dataset(folder: str | Path, rate_hz: float | None = 5.0) -> list[Episode]:
+    """Every episode of a `demos` / `collect` folder (listed in its episodes.yaml), in order."""
+    names, control_hz = load_dataset_names(folder)
+    return [load_episode(Path(folder) / n, rate_hz, control_hz) for n in names]

@@ -54,6 +54,11 @@ class ExpertConfig:
     """Std (m) of per-episode xy offsets of the grasp and place points (0 = off)."""
     joint_noise_std: float = 0.0
     """Std (rad) of white noise on the arm joint targets (0 = off; 0.02 already costs success)."""
+    joint_offset_std: float = 0.0
+    """Std (rad) of random arm-joint offsets held for `joint_offset_hold` control steps, then redrawn (0 = off):
+    commands that vary independently of the motion, so that a dynamics model can tell command from momentum."""
+    joint_offset_hold: int = 6
+    """Control steps each joint offset is held (6 = one 5 Hz learning step, aligned with steps 0, 6, 12...)."""
     excursion_prob: float = 0.0
     """Probability of a random gripper excursion before approaching (exploration data)."""
     randomize_noise: bool = False
@@ -66,8 +71,10 @@ class ExpertConfig:
             raise ValueError("ExpertConfig: speeds must be positive")
         if self.close_steps < 1 or self.release_steps < 1 or self.settle_steps < 0:
             raise ValueError("ExpertConfig: close_steps and release_steps >= 1, settle_steps >= 0")
-        if min(self.target_noise_std, self.waypoint_noise_std, self.joint_noise_std) < 0:
+        if min(self.target_noise_std, self.waypoint_noise_std, self.joint_noise_std, self.joint_offset_std) < 0:
             raise ValueError("ExpertConfig: noise std must be >= 0")
+        if self.joint_offset_hold < 1:
+            raise ValueError("ExpertConfig: joint_offset_hold must be >= 1")
         if not 0 <= self.target_noise_corr < 1 or not 0 <= self.excursion_prob <= 1:
             raise ValueError("ExpertConfig: target_noise_corr in [0, 1), excursion_prob in [0, 1]")
 
@@ -115,7 +122,7 @@ class ScriptedExpert:
         self.fingers = FINGER_UPPER
         self.offset = np.zeros(3)
         home_pos, home_quat = self.kin.fk(np.asarray(sim.home_joints))
-        home_yaw = _yaw_of_down_quaternion(home_quat)
+        home_yaw = yaw_of_down_quaternion(home_quat)
         cube_xy = small_cube_pose[:2]
         self.yaw = grasp_yaw(_yaw_of(small_cube_pose[3:]), cube_xy, big_cube_pose[:2], home_yaw)
         wp_std = cfg.waypoint_noise_std * self.noise_scale
@@ -124,6 +131,8 @@ class ScriptedExpert:
         self.grasp_point = np.array([*(cube_xy + noise()), max(0.012, grasp_z)])
         place_z = sim.big_cube_size + cfg.place_clearance + sim.small_cube_size / 2 - cfg.grasp_depth
         self.place_point = np.array([*(np.asarray(big_cube_pose[:2]) + noise()), place_z])
+        self.steps = 0
+        self.joint_offset = np.zeros(7)
         self.excursion = None
         if cfg.excursion_prob and self.rng.random() < cfg.excursion_prob:
             self.excursion = np.array([self.rng.uniform(*sim.region_x), self.rng.uniform(*sim.region_y),
@@ -198,6 +207,11 @@ class ScriptedExpert:
         arm = self.kin.ik(joint_position, goal, self.yaw)
         if cfg.joint_noise_std:
             arm = arm + self.rng.normal(0, cfg.joint_noise_std * self.noise_scale, 7)
+        if cfg.joint_offset_std:
+            if self.steps % cfg.joint_offset_hold == 0:
+                self.joint_offset = self.rng.normal(0, cfg.joint_offset_std * self.noise_scale, 7)
+            arm = arm + self.joint_offset
+        self.steps += 1
         return np.concatenate([arm, [self.fingers]])
 
     @property
@@ -211,7 +225,7 @@ def _yaw_of(quat) -> float:
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def _yaw_of_down_quaternion(quat) -> float:
+def yaw_of_down_quaternion(quat) -> float:
     """Yaw of a grasp frame that points down, in the convention of robot.top_down_quaternion."""
     import pybullet as pb
 

@@ -37,7 +37,7 @@ TOPICS = {
 #: Expert settings for exploration data (`collect`).
 COLLECT_EXPERT = {
     "target_noise_std": 0.015, "waypoint_noise_std": 0.01, "joint_noise_std": 0.01,
-    "excursion_prob": 0.5, "randomize_noise": True,
+    "excursion_prob": 0.5, "randomize_noise": True, "joint_offset_std": 0.15,
 }
 
 
@@ -212,6 +212,9 @@ def add_parsers(verbs) -> None:
                          description="Record exploration episodes of the noisy expert (target, waypoint and joint "
                                      "noise, random excursions) for keypoint and dynamics training.")
     p.add_argument("--episodes", type=int, default=100, help="number of episodes (default %(default)s)")
+    p.add_argument("--expert", nargs="+", default=[], metavar="FIELD=VALUE",
+                   help="override ExpertConfig fields of the exploration expert (defaults: "
+                        + ", ".join(f"{k}={v}" for k, v in COLLECT_EXPERT.items()) + ")")
     _add_common(p, 1000)
     p.set_defaults(func=_cmd_collect)
 
@@ -242,4 +245,11 @@ def _cmd_demos(args) -> int:
 
 
 def _cmd_collect(args) -> int:
-    return _run(args, "explore", args.episodes, dict(COLLECT_EXPERT, seed=args.seed))
+    expert = dict(COLLECT_EXPERT, seed=args.seed)
+    for item in args.expert:
+        key, sep, value = item.partition("=")
+        if not sep:
+            print(f"error: --expert {item!r}: expected FIELD=VALUE", file=sys.stderr)
+            return 1
+        expert[key] = yaml.safe_load(value)
+    return _run(args, "explore", args.episodes, expert)

@@ -10,7 +10,7 @@ from visirl_tools.cli import bag, topic
 # Verbs that later stages of the project fill in; until then they say what is missing.
 _PENDING = {
     "pipeline": "the main job (demos -> keypoints -> dynamics -> IRL -> evaluation report) is not built yet: "
-                "the simulator and keypoint stages exist; dynamics, MPC and IRL do not yet (issues 4-6)",
+                "the simulator, keypoint, dynamics and MPC stages exist; IRL and evaluation do not yet (issue 6)",
     "eval": "evaluation needs trained policies (issue 6)",
 }
 
@@ -23,20 +23,29 @@ def build_parser() -> argparse.ArgumentParser:
     from visirl_sim import record  # job verbs of the stage packages
 
     record.add_parsers(verbs)
+    from visirl_planner.goals import add_goal_parser
+
+    add_goal_parser(verbs)
     bench = verbs.add_parser("bench", help="benchmarks that print measured figures",
                              description="Benchmarks: each prints the figures it measures on this machine.")
-    bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim|keypoints>")
+    bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim|keypoints|dynamics|mpc>")
+    from visirl_dynamics.bench import add_bench_parser as add_dynamics_bench
     from visirl_perception.bench import add_bench_parser as add_keypoints_bench
+    from visirl_planner.bench import add_bench_parser as add_mpc_bench
     from visirl_sim.bench import add_bench_parser
 
     add_bench_parser(bench_verbs)
     add_keypoints_bench(bench_verbs)
-    train = verbs.add_parser("train", help="train a stage (keypoints; dynamics and IRL to come)",
+    add_dynamics_bench(bench_verbs)
+    add_mpc_bench(bench_verbs)
+    train = verbs.add_parser("train", help="train a stage (keypoints, dynamics; IRL to come)",
                              description="Train a stage of the pipeline from recorded bags.")
-    train_verbs = train.add_subparsers(dest="train_verb", required=True, metavar="<keypoints>")
+    train_verbs = train.add_subparsers(dest="train_verb", required=True, metavar="<keypoints|dynamics>")
+    from visirl_dynamics.cli import add_train_parser as add_dynamics_train
     from visirl_perception.cli import add_train_parser
 
     add_train_parser(train_verbs)
+    add_dynamics_train(train_verbs)
     for name, why in _PENDING.items():
         p = verbs.add_parser(name, help=f"(not yet available) {why}", description=f"Not yet available: {why}.")
         p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)

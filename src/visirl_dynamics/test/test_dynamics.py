@@ -1,0 +1,152 @@
+"""Dynamics model: exact rollouts, gradients, training on a toy world, checkpoints, data alignment."""
+
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+import torch
+
+from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
+from visirl_dynamics.data import Sequence, make_windows, relative_action, sequences_from_encoded
+from visirl_dynamics.model import DynamicsModel
+from visirl_dynamics.train import CHECKPOINT_KIND, load_dynamics, open_loop_errors, train_dynamics
+from visirl_tools.checkpoint import CheckpointError, save_checkpoint
+
+K = 4
+
+
+def _model(seed=0, **kw) -> DynamicsModel:
+    torch.manual_seed(seed)
+    m = DynamicsModel(DynamicsConfig(num_keypoints=K, hidden=16, **kw))
+    with torch.no_grad():  # non-trivial statistics, so that the folding is really tested
+        m.in_mean.uniform_(-0.5, 0.5)
+        m.in_std.uniform_(0.5, 2.0)
+        m.out_mean.uniform_(-0.01, 0.01)
+        m.out_std.uniform_(0.01, 0.1)
+        for w in m.weights:
+            w.mul_(3.0)
+    return m
+
+
+def _state(b=3, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    return (torch.rand(b, K, 3, generator=g) * 64, torch.rand(b, 9, generator=g),
+            torch.rand(b, 9, generator=g), 0.2 * torch.randn(b, 6, 8, generator=g))
+
+
+@pytest.mark.parametrize("kw", [{"ensemble": 3, "layers": 2}, {"ensemble": 1, "layers": 1}, {"ensemble": 2, "layers": 3}])
+def test_fast_rollout_equals_step_by_step_forward(kw):
+    m = _model(**kw)
+    z, q, qp, du = _state()
+    with torch.no_grad():
+        zr, qr = m.rollout(z, q, qp, du)
+        a, b, c = z, q, qp
+        for t in range(du.shape[1]):
+            n1, n2 = m(a, b, c, du[:, t])
+            c, a, b = b, n1, n2
+            torch.testing.assert_close(zr[:, t + 1], a, atol=2e-3, rtol=1e-4)
+            torch.testing.assert_close(qr[:, t + 1], b, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(zr[:, 0], z)
+
+
+def test_rollout_gradient_matches_finite_differences():
+    m = _model().double()
+    for p in m.parameters():
+        p.requires_grad_(False)
+    z, q, qp, du = (t.double() for t in _state(b=1))
+    du = du.clone().requires_grad_(True)
+
+    def f(u):
+        zz, qq = m.rollout(z, q, qp, u)
+        return (zz[..., :2] / 64).pow(2).sum() + qq.pow(2).sum()
+
+    (g,) = torch.autograd.grad(f(du), du)
+    eps = 1e-6
+    for idx in [(0, 0, 0), (0, 2, 3), (0, 5, 7), (0, 1, 6)]:
+        d = torch.zeros_like(du)
+        d[idx] = eps
+        with torch.no_grad():
+            fd = (f(du + d) - f(du - d)) / (2 * eps)
+        assert abs(float(fd) - float(g[idx])) <= 1e-5 * max(1.0, abs(float(fd))), idx
+
+
+def _toy_sequences(n_eps=12, steps=25, seed=0):
+    """A toy world: joints follow the relative command; keypoint k is a fixed linear image of the joints."""
+    rng = np.random.default_rng(seed)
+    a = rng.normal(0, 20, (K, 2, 9))
+    seqs = []
+    for e in range(n_eps):
+        q = np.zeros((steps, 9))
+        du = rng.normal(0, 0.1, (steps, 8))
+        for t in range(1, steps):
+            q[t, :8] = q[t - 1, :8] + du[t - 1]
+            q[t, 8] = q[t, 7]
+        z = np.concatenate([32 + np.einsum("kdj,tj->tkd", a, q), np.ones((steps, K, 1))], -1)
+        u = du + q[:, :8]
+        seqs.append(Sequence(f"ep{e}@0", z.astype(np.float32), q, u, np.zeros((steps, 3)), np.zeros((steps, 3)),
+                             ["approach"] * steps, seed=e))
+    return seqs
+
+
+def test_trained_tiny_model_beats_no_change_and_resumes_exactly(tmp_path):
+    seqs = _toy_sequences()
+    mcfg = DynamicsConfig(num_keypoints=K, hidden=32, ensemble=2)
+    tcfg = TrainDynamicsConfig(iterations=800, batch_size=64, lr=3e-3, rollout_steps=3, checkpoint_every=200, threads=1)
+    rec = train_dynamics(seqs, tmp_path / "a.safetensors", mcfg, tcfg, progress=False)
+    err = rec["val_errors"]
+    assert err["keypoints_px"][0] < 0.5 * err["no_change_keypoints_px"][0]
+    assert err["keypoints_px"][-1] < 0.5 * err["no_change_keypoints_px"][-1]
+    assert err["joints_rad"][-1] < 0.5 * err["no_change_joints_rad"][-1]
+    assert (tmp_path / "a_loss.png").stat().st_size > 1000
+    # Interrupted at 200 steps and resumed: the same weights as the uninterrupted run.
+    train_dynamics(seqs, tmp_path / "b.safetensors", mcfg, tcfg, progress=False, stop_after=200)
+    train_dynamics(seqs, tmp_path / "b.safetensors", mcfg, tcfg, progress=False)
+    a, b = load_dynamics(tmp_path / "a.safetensors"), load_dynamics(tmp_path / "b.safetensors")
+    for pa, pb in zip(a.state_dict().values(), b.state_dict().values()):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0)
+
+
+def test_checkpoint_round_trip_and_errors(tmp_path):
+    m = _model()
+    path = tmp_path / "d.safetensors"
+    save_checkpoint(path, CHECKPOINT_KIND, m, {"model": asdict(m.cfg), "train": {}}, 7)
+    loaded = load_dynamics(path)
+    z, q, qp, du = _state()
+    with torch.no_grad():
+        torch.testing.assert_close(loaded.rollout(z, q, qp, du)[0], m.rollout(z, q, qp, du)[0], rtol=0, atol=0)
+    with pytest.raises(CheckpointError, match="nope.safetensors"):
+        load_dynamics(tmp_path / "nope.safetensors")
+    (tmp_path / "bad.safetensors").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="bad.safetensors"):
+        load_dynamics(tmp_path / "bad.safetensors")
+
+
+def test_sequences_cut_30hz_episodes_into_5hz_phases_with_end_of_interval_actions():
+    n = 20
+    arrays = {"z": np.arange(n * K * 3, dtype=np.float32).reshape(n, K, 3), "q": np.arange(n * 9.0).reshape(n, 9),
+              "u": np.arange(n * 8.0).reshape(n, 8) + 0.5, "gripper": np.zeros((n, 3)),
+              "small_cube": np.zeros((n, 3)), "phase": np.array(["a"] * n), "step": np.arange(n),
+              "seed": np.array([4]), "length": np.array([n]), "name": np.array(["ep"])}
+    seqs = sequences_from_encoded(arrays, phases=(0, 1, 5))
+    assert [s.name for s in seqs] == ["ep@0", "ep@1", "ep@5"]
+    s1 = seqs[1]
+    np.testing.assert_array_equal(s1.q, arrays["q"][[1, 7, 13, 19]])
+    np.testing.assert_array_equal(s1.u[:3], arrays["u"][[6, 12, 18]])  # command in force at the interval's end
+    np.testing.assert_array_equal(s1.u[3], arrays["u"][19])  # the last one repeats
+    w = make_windows(seqs[:1], 2)
+    assert w.z.shape == (2, 3, K, 3) and w.q.shape == (2, 4, 9) and w.du.shape == (2, 2, 8)
+    np.testing.assert_array_equal(w.q[0, 0], w.q[0, 1])  # q_prev at the first step is q_0
+    np.testing.assert_allclose(w.du[0, 0], relative_action(seqs[0].u[0], seqs[0].q[0]))
+
+
+def test_open_loop_errors_of_a_perfect_copy_are_zero_for_no_change_world():
+    m = _model()
+    with torch.no_grad():
+        m.weights[-1].zero_()
+        m.biases[-1].zero_()
+        m.out_mean.zero_()
+    seq = _toy_sequences(1)[0]
+    seq.q[:] = 0
+    seq.z[:] = seq.z[:1]
+    err = open_loop_errors(m, make_windows([seq], 4))
+    assert max(err["keypoints_px"]) < 1e-4 and max(err["joints_rad"]) < 1e-6

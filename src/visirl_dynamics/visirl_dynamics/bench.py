@@ -1,0 +1,161 @@
+"""`./visirl bench dynamics`: open-loop prediction errors on held-out episodes, beside "no change".
+
+From every 5 Hz step of held-out episodes the model rolls out 1 and 10 steps open loop under the recorded
+actions; errors are the mean Euclidean keypoint error (px, x/y of every keypoint) and the mean absolute
+arm-joint error (rad), beside the no-change baseline (the state stays where it was). They are also split by
+what the expert was doing at the window's start: moving freely, or grasping / carrying the cube (phases
+close, lift, carry, lower). A PNG shows predicted against actual keypoint trajectories of one episode.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+GRASPED = ("close", "lift", "carry", "lower")
+
+
+def window_errors(model, seqs, horizon: int) -> dict:
+    """Per-window errors at step `horizon` for the model and for no-change, with the phase at the start."""
+    import torch
+
+    from visirl_dynamics.data import make_windows
+
+    rows = {"model_px": [], "none_px": [], "model_rad": [], "none_rad": [], "grasped": []}
+    for s in seqs:
+        if len(s) < horizon + 1:
+            continue
+        w = make_windows([s], horizon)
+        z, q, du = (torch.from_numpy(a) for a in (w.z, w.q, w.du))
+        with torch.no_grad():
+            zp, qp = model.rollout(z[:, 0], q[:, 1], q[:, 0], du)
+        rows["model_px"] += (zp[:, -1, :, :2] - z[:, -1, :, :2]).norm(dim=-1).mean(-1).tolist()
+        rows["none_px"] += (z[:, 0, :, :2] - z[:, -1, :, :2]).norm(dim=-1).mean(-1).tolist()
+        rows["model_rad"] += (qp[:, -1, :7] - q[:, -1, :7]).abs().mean(-1).tolist()
+        rows["none_rad"] += (q[:, 1, :7] - q[:, -1, :7]).abs().mean(-1).tolist()
+        rows["grasped"] += [p in GRASPED for p in s.phase[: len(w)]]
+    return {k: np.asarray(v) for k, v in rows.items()}
+
+
+def summarize(rows: dict) -> dict:
+    out = {}
+    for name, mask in (("all", np.ones_like(rows["grasped"], bool)), ("free", ~rows["grasped"]),
+                       ("grasped_carried", rows["grasped"])):
+        if not mask.any():
+            continue
+        out[name] = {"windows": int(mask.sum()),
+                     **{k: round(float(rows[k][mask].mean()), 4) for k in ("model_px", "none_px", "model_rad",
+                                                                           "none_rad")}}
+    return out
+
+
+def plot_rollout(path: Path, model, seq, chunk: int = 10) -> Path:
+    """Actual keypoints of one episode against 10-step open-loop predictions restarted every 10 steps."""
+    import matplotlib
+    import torch
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from visirl_dynamics.data import relative_action
+
+    z = torch.from_numpy(seq.z.astype(np.float32))
+    q = torch.from_numpy(seq.q.astype(np.float32))
+    du = torch.from_numpy(relative_action(seq.u, seq.q).astype(np.float32))
+    k = z.shape[1]
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), dpi=110, sharex=True)
+    colors = plt.cm.tab10(np.linspace(0, 1, 10))
+    t_all = np.arange(len(seq))
+    for j in range(k):
+        for d, ax in enumerate(axes):
+            ax.plot(t_all, seq.z[:, j, d], color=colors[j % 10], lw=1.2)
+    for start in range(0, len(seq) - 1, chunk):
+        h = min(chunk, len(seq) - 1 - start)
+        qp = q[start - 1] if start else q[0]
+        with torch.no_grad():
+            zp, _ = model.rollout(z[start:start + 1], q[start:start + 1], qp[None], du[None, start:start + h])
+        for j in range(k):
+            for d, ax in enumerate(axes):
+                ax.plot(np.arange(start, start + h + 1), zp[0, :, j, d].numpy(), "--", color=colors[j % 10], lw=1)
+    axes[0].set_ylabel("keypoint x (px)")
+    axes[1].set_ylabel("keypoint y (px)")
+    axes[1].set_xlabel("step (5 Hz)")
+    axes[0].set_title(f"{seq.name}: actual (solid) vs {chunk}-step open-loop predictions (dashed)")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def prediction_latency(model, repeats: int = 300) -> dict:
+    import torch
+
+    torch.set_num_threads(1)
+    k = model.cfg.num_keypoints
+    z, q, du = torch.zeros(1, k, 3), torch.zeros(1, 9), torch.zeros(1, 8)
+    times = []
+    with torch.no_grad():
+        for i in range(repeats + 20):
+            t0 = time.perf_counter()
+            model(z, q, q, du)
+            if i >= 20:
+                times.append(time.perf_counter() - t0)
+    return {"p50_us": round(1e6 * float(np.median(times)), 1), "p95_us": round(1e6 * float(np.percentile(times, 95)), 1)}
+
+
+def add_bench_parser(bench_verbs) -> None:
+    p = bench_verbs.add_parser("dynamics", help="open-loop prediction errors of the dynamics model",
+                               description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", required=True, type=Path, help="dynamics checkpoint")
+    p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint the model was trained with")
+    p.add_argument("--test-data", nargs="+", required=True, type=Path,
+                   help="held-out episode folders (seeds never used for training)")
+    p.add_argument("--plot", type=Path, help="PNG of predicted vs actual keypoints (default: beside the checkpoint)")
+    p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    p.set_defaults(func=cmd_bench_dynamics)
+
+
+def cmd_bench_dynamics(args) -> int:
+    from visirl_dynamics.data import load_sequences
+    from visirl_dynamics.train import load_dynamics
+    from visirl_tools.bag import BagError
+
+    try:
+        model = load_dynamics(args.checkpoint)
+        seqs = load_sequences(args.test_data, args.keypoints)
+    except (ValueError, BagError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    k = seqs[0].z.shape[1]
+    if k != model.cfg.num_keypoints:
+        print(f"error: {args.keypoints} gives K={k} keypoints, {args.checkpoint} expects "
+              f"K={model.cfg.num_keypoints}", file=sys.stderr)
+        return 1
+    result = {"checkpoint": str(args.checkpoint), "episodes": len(seqs),
+              "horizons": {h: summarize(window_errors(model, seqs, h)) for h in (1, 10)},
+              "latency_1_thread": prediction_latency(model)}
+    plot = args.plot or args.checkpoint.with_name(args.checkpoint.stem + "_rollout.png")
+    plot_rollout(plot, model, max(seqs, key=len))
+    result["plot"] = str(plot)
+    print(format_report(result))
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2))
+    return 0
+
+
+def format_report(r: dict) -> str:
+    lines = [f"dynamics: {r['checkpoint']} on {r['episodes']} held-out episodes (5 Hz, open loop, recorded actions)",
+             f"  {'horizon':8s} {'windows':>18s} {'keypoints px (model / no change)':>34s} "
+             f"{'arm joints rad (model / no change)':>36s}"]
+    for h, parts in r["horizons"].items():
+        for name, v in parts.items():
+            lines.append(f"  {h:<3d} {name:16s} {v['windows']:>7d} {v['model_px']:>19.3f} / {v['none_px']:<12.3f}"
+                         f" {v['model_rad']:>20.4f} / {v['none_rad']:<.4f}")
+    lat = r["latency_1_thread"]
+    lines.append(f"  one prediction (batch 1, 1 thread): p50 {lat['p50_us']} us, p95 {lat['p95_us']} us")
+    lines.append(f"  plot: {r['plot']}")
+    return "\n".join(lines)

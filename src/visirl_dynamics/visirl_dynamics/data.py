@@ -1,0 +1,185 @@
+"""Recorded episodes -> keypoint-space sequences for dynamics (and later IRL): no rclpy.
+
+An episode's 30 Hz frames go through the keypoint detector once; the result is cached beside the bags
+(`<folder>/cache/keypoints_<hash>.npz`, keyed by the episode index and the detector checkpoint's bytes).
+Cutting the 30 Hz stream into 5 Hz steps can start at control step 0..5: each start ("phase") gives one
+5 Hz sequence, so one episode yields up to 6 sequences of transitions.
+
+Conventions (shapes with T = 5 Hz steps, K keypoints):
+  z  (T, K, 3)  keypoints (x px, y px, intensity)
+  q  (T, 9)     joint positions (7 arm rad + 2 fingers m)
+  u  (T, 8)     absolute joint-position command in force over [t, t+1) (7 arm + finger), as recorded
+The model's action is the command relative to the current joints: `relative_action(u, q)`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from visirl_tools.bag import BagError
+
+CONTROL_PER_STEP = 6  # 30 Hz control steps per 5 Hz learning step
+
+
+@dataclass
+class Sequence:
+    """One 5 Hz keypoint-space sequence (one phase of one episode)."""
+
+    name: str
+    z: np.ndarray  # (T, K, 3) float32
+    q: np.ndarray  # (T, 9)
+    u: np.ndarray  # (T, 8)
+    gripper: np.ndarray  # (T, 3) privileged (evaluation only)
+    small_cube: np.ndarray  # (T, 3) privileged (evaluation only)
+    phase: list[str] = field(default_factory=list)  # expert phase per step (evaluation only)
+    seed: int = -1
+
+    def __len__(self) -> int:
+        return len(self.q)
+
+
+def relative_action(u: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Absolute command(s) (..., 8) -> command minus current joints (..., 8); the finger uses joint 7."""
+    return u - q[..., :8]
+
+
+def absolute_action(du: np.ndarray, q: np.ndarray) -> np.ndarray:
+    return du + q[..., :8]
+
+
+def _file_hash(path: Path) -> str:
+    h = hashlib.sha1()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _encode_folder(folder: Path, keypoints_ckpt: Path, progress: bool) -> dict[str, np.ndarray]:
+    """All episodes of a folder at 30 Hz with detected keypoints, as flat arrays + per-episode offsets."""
+    from tqdm import tqdm
+
+    from visirl_perception.keypoint_net import detect_all
+    from visirl_perception.train import load_detector
+    from visirl_sim.dataset import load_dataset_names, load_episode
+
+    detector = load_detector(keypoints_ckpt)
+    names, control_hz = load_dataset_names(folder)
+    parts: dict[str, list] = {k: [] for k in ("z", "q", "u", "gripper", "small_cube", "phase", "seed", "length",
+                                             "name", "step")}
+    for name in tqdm(names, desc=f"keypoints {folder.name}", unit="ep", disable=not progress):
+        ep = load_episode(folder / name, rate_hz=None, control_hz=control_hz)
+        parts["z"].append(detect_all(detector, ep.images))
+        parts["q"].append(ep.joint_position)
+        parts["u"].append(ep.action)
+        parts["gripper"].append(ep.gripper[:, :3])
+        parts["small_cube"].append(ep.small_cube[:, :3])
+        parts["phase"].append(np.array(ep.phase))
+        parts["step"].append(ep.step)
+        parts["seed"].append(ep.seed)
+        parts["length"].append(len(ep))
+        parts["name"].append(name)
+    arrays = {k: np.concatenate(v) for k, v in parts.items() if k not in ("seed", "length", "name")}
+    arrays.update(seed=np.array(parts["seed"]), length=np.array(parts["length"]), name=np.array(parts["name"]))
+    arrays["num_keypoints"] = np.array(detector.cfg.num_keypoints)
+    arrays["image_size"] = np.array(detector.cfg.image_size)
+    return arrays
+
+
+def load_encoded(folder: str | Path, keypoints_ckpt: str | Path, progress: bool = True) -> dict[str, np.ndarray]:
+    """The folder's episodes at 30 Hz with keypoints, from the cache when the data and detector match."""
+    folder, keypoints_ckpt = Path(folder), Path(keypoints_ckpt)
+    index = folder / "episodes.yaml"
+    if not index.is_file():
+        raise BagError(f"{folder}: no episodes.yaml (not a folder written by ./visirl demos or collect)")
+    if not keypoints_ckpt.is_file():
+        raise BagError(f"{keypoints_ckpt}: no such keypoint checkpoint")
+    key = hashlib.sha1((index.read_text() + _file_hash(keypoints_ckpt)).encode()).hexdigest()[:12]
+    cache = folder / "cache" / f"keypoints_{key}.npz"
+    if cache.is_file():
+        try:
+            with np.load(cache, allow_pickle=False) as f:
+                return {k: f[k] for k in f.files}
+        except (OSError, ValueError):
+            pass  # a broken cache is rebuilt
+    arrays = _encode_folder(folder, keypoints_ckpt, progress)
+    cache.parent.mkdir(exist_ok=True)
+    tmp = cache.with_name(f".{cache.name}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, cache)
+    return arrays
+
+
+def sequences_from_encoded(arrays: dict[str, np.ndarray], phases: tuple[int, ...] = (0,)) -> list[Sequence]:
+    """Cut each 30 Hz episode into 5 Hz sequences, one per start phase in `phases` (0..5).
+
+    The 5 Hz action at step t is the command in force at the end of its 0.2 s interval (as in
+    visirl_sim.dataset): the 30 Hz command of control step 6t + phase + 5.
+    """
+    seqs = []
+    offsets = np.concatenate([[0], np.cumsum(arrays["length"])])
+    for e, (a, b) in enumerate(zip(offsets[:-1], offsets[1:])):
+        n = b - a
+        for p in phases:
+            idx = np.arange(p, n, CONTROL_PER_STEP)
+            if len(idx) < 2:
+                continue
+            act = np.minimum(idx + CONTROL_PER_STEP - 1, n - 1)
+            seqs.append(Sequence(
+                name=f"{arrays['name'][e]}@{p}",
+                z=arrays["z"][a:b][idx], q=arrays["q"][a:b][idx], u=arrays["u"][a:b][act],
+                gripper=arrays["gripper"][a:b][idx], small_cube=arrays["small_cube"][a:b][idx],
+                phase=[str(s) for s in arrays["phase"][a:b][idx]], seed=int(arrays["seed"][e])))
+    return seqs
+
+
+def load_sequences(folders: list[str | Path], keypoints_ckpt: str | Path, all_phases: bool = False,
+                   progress: bool = True) -> list[Sequence]:
+    """5 Hz keypoint sequences of every episode of the folders (6 per episode with all_phases)."""
+    seqs: list[Sequence] = []
+    phases = tuple(range(CONTROL_PER_STEP)) if all_phases else (0,)
+    k = None
+    for folder in folders:
+        arrays = load_encoded(folder, keypoints_ckpt, progress)
+        if k is not None and int(arrays["num_keypoints"]) != k:
+            raise ValueError(f"{folder}: keypoints with K={int(arrays['num_keypoints'])}, others have K={k}")
+        k = int(arrays["num_keypoints"])
+        seqs += sequences_from_encoded(arrays, phases)
+    if not seqs:
+        raise BagError(f"no usable episode in {', '.join(map(str, folders))}")
+    return seqs
+
+
+@dataclass
+class Windows:
+    """Training windows of H+1 states: z (N, H+1, K, 3), q (N, H+2, 9) with q[:, 0] = q_{t-1}, du (N, H, 8)."""
+
+    z: np.ndarray
+    q: np.ndarray
+    du: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.z)
+
+
+def make_windows(seqs: list[Sequence], horizon: int) -> Windows:
+    """Every window of `horizon` transitions inside a sequence; the step before the first is its own q_prev."""
+    zs, qs, us = [], [], []
+    for s in seqs:
+        if len(s) < horizon + 1:
+            continue
+        q_prev = np.concatenate([s.q[:1], s.q])  # q_{t-1}; at t = 0 the arm was at rest
+        du = relative_action(s.u, s.q)
+        for t in range(len(s) - horizon):
+            zs.append(s.z[t:t + horizon + 1])
+            qs.append(q_prev[t:t + horizon + 2])
+            us.append(du[t:t + horizon])
+    if not zs:
+        raise ValueError(f"no sequence is longer than {horizon} steps")
+    return Windows(np.stack(zs).astype(np.float32), np.stack(qs).astype(np.float32),
+                   np.stack(us).astype(np.float32))

@@ -1,0 +1,160 @@
+"""The keypoint-space dynamics model (torch, no rclpy).
+
+f(z_t, q_t, q_t-1, du_t) -> (z_t+1, q_t+1): an ensemble of MLPs that predict the change of keypoints and
+joints from the keypoints, the joints, the last joint change (q_t - q_t-1: the arm's velocity) and the
+relative command du_t = u_t - q_t[:8]. Inputs and outputs are standardised with statistics of the
+training data, kept as buffers (so they travel in the checkpoint). Members have their own weights, stacked
+as (E, in, out) tensors, so all of them run in one batched matmul per layer.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from visirl_dynamics.config import DynamicsConfig
+
+NUM_JOINTS = 9
+NUM_ACTIONS = 8
+
+
+class DynamicsModel(nn.Module):
+    def __init__(self, cfg: DynamicsConfig):
+        super().__init__()
+        self.cfg = cfg
+        k = cfg.num_keypoints
+        self.in_dim = 3 * k + 2 * NUM_JOINTS + NUM_ACTIONS
+        self.out_dim = 3 * k + NUM_JOINTS
+        dims = [self.in_dim] + [cfg.hidden] * cfg.layers + [self.out_dim]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for a, b in zip(dims[:-1], dims[1:]):
+            w = torch.empty(cfg.ensemble, a, b)
+            for e in range(cfg.ensemble):
+                nn.init.kaiming_uniform_(w[e].T, a=math.sqrt(5))  # nn.Linear's default init, per member
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(torch.zeros(cfg.ensemble, 1, b)))
+        with torch.no_grad():  # start near "no change": small last layer
+            self.weights[-1].mul_(0.1)
+        for name, n in (("in_mean", self.in_dim), ("out_mean", self.out_dim)):
+            self.register_buffer(name, torch.zeros(n))
+        for name, n in (("in_std", self.in_dim), ("out_std", self.out_dim)):
+            self.register_buffer(name, torch.ones(n))
+
+    # --- features ----------------------------------------------------------------------------
+
+    def _features(self, z: torch.Tensor, q: torch.Tensor, q_prev: torch.Tensor, du: torch.Tensor) -> torch.Tensor:
+        scale = z.new_tensor([1.0 / self.cfg.image_size, 1.0 / self.cfg.image_size, 1.0])
+        return torch.cat([(z * scale).flatten(-2), q, q - q_prev, du], dim=-1)
+
+    def set_normalization(self, z, q, q_prev, du, z_next, q_next) -> None:
+        """Statistics of inputs and of the predicted changes, from training transitions (flat batches)."""
+        with torch.no_grad():
+            x = self._features(z, q, q_prev, du)
+            scale = z.new_tensor([1.0 / self.cfg.image_size, 1.0 / self.cfg.image_size, 1.0])
+            y = torch.cat([((z_next - z) * scale).flatten(-2), q_next - q], dim=-1)
+            self.in_mean.copy_(x.mean(0))
+            self.in_std.copy_(x.std(0).clamp_min(1e-4))
+            self.out_mean.copy_(y.mean(0))
+            self.out_std.copy_(y.std(0).clamp_min(1e-5))
+
+    # --- prediction --------------------------------------------------------------------------
+
+    def _mlp(self, x: torch.Tensor) -> torch.Tensor:
+        """(E, B, in) standardised -> (E, B, out) standardised changes."""
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            x = torch.baddbmm(b, x, w)
+            if i < last:
+                x = torch.nn.functional.silu(x)
+        return x
+
+    def _split(self, y: torch.Tensor, z: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        y = y * self.out_std + self.out_mean
+        k = self.cfg.num_keypoints
+        scale = z.new_tensor([self.cfg.image_size, self.cfg.image_size, 1.0])
+        dz = y[..., : 3 * k].unflatten(-1, (k, 3)) * scale
+        return z + dz, q + y[..., 3 * k:]
+
+    def step_members(self, z, q, q_prev, du) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each member on its own inputs: (E, B, K, 3), (E, B, 9) x2, (E, B, 8) -> (E, B, K, 3), (E, B, 9)."""
+        x = (self._features(z, q, q_prev, du) - self.in_mean) / self.in_std
+        return self._split(self._mlp(x), z, q)
+
+    def forward(self, z, q, q_prev, du) -> tuple[torch.Tensor, torch.Tensor]:
+        """Ensemble-mean prediction: z (B, K, 3) px, q (B, 9), q_prev (B, 9), du (B, 8) -> (z', q')."""
+        x = (self._features(z, q, q_prev, du) - self.in_mean) / self.in_std
+        y = self._mlp(x.unsqueeze(0).expand(self.cfg.ensemble, *x.shape)).mean(0)
+        return self._split(y, z, q)
+
+    def folded(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """The ensemble mean as ONE wide MLP, for fast planning: input standardisation (and px scaling)
+        folded into the first layer, members side by side (first layer), block-diagonal (hidden layers),
+        averaged and de-standardised by the last layer. Same function as forward(), fewer operations."""
+        k, n, e = self.cfg.num_keypoints, self.cfg.image_size, self.cfg.ensemble
+        in_scale = torch.cat([self.in_mean.new_tensor([1.0 / n, 1.0 / n, 1.0]).repeat(k),
+                              self.in_mean.new_ones(self.in_dim - 3 * k)])
+        px = self.out_mean.new_tensor([n, n, 1.0]).repeat(k)
+        out_scale = torch.cat([self.out_std[: 3 * k] * px, self.out_std[3 * k:]])
+        out_shift = torch.cat([self.out_mean[: 3 * k] * px, self.out_mean[3 * k:]])
+        ws, bs = list(self.weights), [b[:, 0] for b in self.biases]  # (E, a, b), (E, b)
+        # x_std = (x * in_scale - mean) / std  ->  W x_std + b = (W * in_scale / std) x + (b - (mean / std) W)
+        w0 = ws[0] * (in_scale / self.in_std)[None, :, None]
+        b0 = bs[0] - torch.einsum("i,eio->eo", self.in_mean / self.in_std, ws[0])
+        ws[0], bs[0] = w0, b0
+        wide_w, wide_b = [], []
+        for i, (w, b) in enumerate(zip(ws, bs)):
+            first, last = i == 0, i == len(ws) - 1
+            if last:
+                w, b = w * out_scale / e, b * out_scale / e
+            if first:
+                W = w.permute(1, 0, 2).reshape(w.shape[1], e * w.shape[2])  # members side by side
+            elif last:
+                W = w.reshape(e * w.shape[1], w.shape[2])  # sum over members (the 1/e makes it the mean)
+            else:
+                W = torch.block_diag(*w)
+            B = b.sum(0) + (out_shift if last else 0) if last else b.reshape(-1)
+            if first and last:  # a single layer: sum the members' outputs
+                W = w.sum(0)
+                B = b.sum(0) + out_shift
+            wide_w.append(W)
+            wide_b.append(B)
+        return wide_w, wide_b
+
+    def _folded_cached(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """folded(), reused while no parameter or buffer has changed and none needs gradients."""
+        tensors = list(self.parameters()) + list(self.buffers())
+        if any(t.requires_grad for t in self.parameters()):
+            return self.folded()
+        key = tuple(t._version for t in tensors) + tuple(t.data_ptr() for t in tensors)
+        if getattr(self, "_fold_key", None) != key:
+            with torch.no_grad():
+                self._fold = self.folded()
+            self._fold_key = key
+        return self._fold
+
+    def rollout(self, z0, q0, q_prev0, du) -> tuple[torch.Tensor, torch.Tensor]:
+        """Open loop: z0 (B, K, 3), q0 (B, 9), q_prev0 (B, 9), du (B, H, 8) -> z (B, H+1, K, 3), q (B, H+1, 9).
+
+        Differentiable in du (and in the start state); index 0 is the start state. Ensemble mean, with the
+        wide folded weights (equal to forward() step by step, up to rounding). The state is kept as one
+        vector s = (z flat, q); the joints' last change q_t - q_t-1 is the previous step's predicted change.
+        """
+        ws, bs = self._folded_cached()
+        k, last = self.cfg.num_keypoints, len(ws) - 1
+        s = torch.cat([z0.flatten(-2), q0], dim=-1)
+        dq = q0 - q_prev0
+        states = [s]
+        for t in range(du.shape[1]):
+            h = torch.cat([s, dq, du[:, t]], dim=-1)
+            for i, (w, b) in enumerate(zip(ws, bs)):
+                h = torch.addmm(b, h, w)
+                if i < last:
+                    h = torch.nn.functional.silu(h)
+            s = s + h
+            dq = h[:, 3 * k:]
+            states.append(s)
+        traj = torch.stack(states, 1)
+        return traj[..., : 3 * k].unflatten(-1, (k, 3)), traj[..., 3 * k:]

@@ -1,0 +1,202 @@
+"""Training of the dynamics model on keypoint sequences (no rclpy): `./visirl train dynamics`.
+
+Loss: open-loop rollouts of `rollout_steps` transitions from recorded windows, driven by the recorded
+actions; each member rolls out its own batch and is scored at every step by the squared error of the
+state, in units of the typical one-step change of each coordinate (so joints and keypoints weigh alike).
+Batches come from a generator seeded by (seed, step, member): a stopped run resumed from its checkpoint
+ends with the same weights. Outputs beside the checkpoint: <stem>.json (config, curves), <stem>_loss.png.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
+from visirl_dynamics.data import Sequence, Windows, make_windows
+from visirl_dynamics.model import DynamicsModel
+from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
+
+CHECKPOINT_KIND = "dynamics"
+
+
+def split_episodes(seqs: list[Sequence], val_fraction: float) -> tuple[list[Sequence], list[Sequence]]:
+    """Hold out the last episodes (all phases of an episode stay on one side)."""
+    episodes = list(dict.fromkeys(s.name.split("@")[0] + f"#{s.seed}" for s in seqs))
+    n_val = max(1, int(round(val_fraction * len(episodes)))) if val_fraction and len(episodes) > 1 else 0
+    val = set(episodes[len(episodes) - n_val:])
+    key = [s.name.split("@")[0] + f"#{s.seed}" for s in seqs]
+    return [s for s, k in zip(seqs, key) if k not in val], [s for s, k in zip(seqs, key) if k in val]
+
+
+def _tensors(w: Windows, idx) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    return torch.from_numpy(w.z[idx]), torch.from_numpy(w.q[idx]), torch.from_numpy(w.du[idx])
+
+
+def rollout_loss(model: DynamicsModel, z: torch.Tensor, q: torch.Tensor, du: torch.Tensor) -> torch.Tensor:
+    """Windows per member: z (E, B, H+1, K, 3), q (E, B, H+2, 9) (q[:, :, 0] = q_t-1), du (E, B, H, 8)."""
+    k = model.cfg.num_keypoints
+    scale = z.new_tensor([1.0 / model.cfg.image_size, 1.0 / model.cfg.image_size, 1.0])
+    zt, qt, qp = z[:, :, 0], q[:, :, 1], q[:, :, 0]
+    losses = []
+    for t in range(du.shape[2]):
+        z_next, q_next = model.step_members(zt, qt, qp, du[:, :, t])
+        ez = ((z_next - z[:, :, t + 1]) * scale).flatten(-2)
+        eq = q_next - q[:, :, t + 2]
+        err = torch.cat([ez, eq], -1) / model.out_std
+        losses.append(err.pow(2).mean())
+        qp, zt, qt = qt, z_next, q_next
+    return torch.stack(losses).mean()
+
+
+@torch.no_grad()
+def open_loop_errors(model: DynamicsModel, w: Windows) -> dict[str, list[float]]:
+    """Ensemble-mean open-loop errors at each horizon step: keypoints (px, x/y only), joints (rad, arm)."""
+    z, q, du = (torch.from_numpy(a) for a in (w.z, w.q, w.du))
+    zp, qp = model.rollout(z[:, 0], q[:, 1], q[:, 0], du)
+    kp = (zp[:, 1:, :, :2] - z[:, 1:, :, :2]).norm(dim=-1).mean(dim=(0, 2))
+    jt = (qp[:, 1:, :7] - q[:, 2:, :7]).abs().mean(dim=(0, 2))
+    kp0 = (z[:, :1, :, :2] - z[:, 1:, :, :2]).norm(dim=-1).mean(dim=(0, 2))
+    jt0 = (q[:, 1:2, :7] - q[:, 2:, :7]).abs().mean(dim=(0, 2))
+    return {"keypoints_px": kp.tolist(), "joints_rad": jt.tolist(),
+            "no_change_keypoints_px": kp0.tolist(), "no_change_joints_rad": jt0.tolist()}
+
+
+def _lr_at(cfg: TrainDynamicsConfig, step: int) -> float:
+    return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(step, cfg.iterations) / cfg.iterations)))
+
+
+def train_dynamics(seqs: list[Sequence], out: str | Path, model_cfg: DynamicsConfig, cfg: TrainDynamicsConfig,
+                   resume: bool = True, progress: bool = True, stop_after: int | None = None,
+                   data_info: dict | None = None) -> dict:
+    """Train (or resume) and write the checkpoint, its JSON record and the loss PNG; returns the record."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    torch.set_num_threads(cfg.threads)
+    k = int(seqs[0].z.shape[1])
+    if k != model_cfg.num_keypoints or any(s.z.shape[1] != k for s in seqs):
+        raise ValueError(f"keypoints have K={sorted({int(s.z.shape[1]) for s in seqs})}, the model "
+                         f"num_keypoints={model_cfg.num_keypoints}")
+    train_seqs, val_seqs = split_episodes(seqs, cfg.val_fraction)
+    train_w = make_windows(train_seqs, cfg.rollout_steps)
+    val_w = make_windows([s for s in val_seqs if s.name.endswith("@0")] or val_seqs, min(10, cfg.rollout_steps * 2)) \
+        if val_seqs else None
+    torch.manual_seed(cfg.seed)
+    model = DynamicsModel(model_cfg)
+    flat = lambda a: torch.from_numpy(a)  # noqa: E731
+    model.set_normalization(flat(train_w.z[:, 0]), flat(train_w.q[:, 1]), flat(train_w.q[:, 0]),
+                            flat(train_w.du[:, 0]), flat(train_w.z[:, 1]), flat(train_w.q[:, 2]))
+    optim = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    record = {"model": asdict(model_cfg), "train": asdict(cfg), "curve": [], "val_curve": [],
+              "windows_train": len(train_w), "sequences_train": len(train_seqs), "sequences_val": len(val_seqs),
+              "data": data_info or {}}
+    step = 0
+    if resume and out.exists():
+        tensors, meta = load_checkpoint(out, CHECKPOINT_KIND)
+        if meta["config"]["model"] != asdict(model_cfg):
+            raise CheckpointError(f"{out}: was trained with another model config; use a new --out")
+        step = restore(tensors, meta, model, optim)
+        record = meta["extra"]["record"]
+        print(f"resuming {out} at step {step}/{cfg.iterations}", file=sys.stderr)
+    bar = tqdm(total=cfg.iterations, initial=step, desc="train dynamics", unit="it", disable=not progress,
+               file=sys.stderr)
+    t0 = time.monotonic()
+    end = cfg.iterations if stop_after is None else min(cfg.iterations, stop_after)
+    n, e = len(train_w), model_cfg.ensemble
+    while step < end:
+        for g in optim.param_groups:
+            g["lr"] = _lr_at(cfg, step)
+        idx = np.stack([np.random.default_rng([cfg.seed, step, m]).integers(0, n, cfg.batch_size) for m in range(e)])
+        z, q, du = _tensors(train_w, idx)
+        loss = rollout_loss(model, z, q, du)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"loss became {float(loss)} at step {step}; lower --lr")
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+        step += 1
+        if step % 10 == 0 or step == cfg.iterations:
+            record["curve"].append([step, loss.item()])
+        bar.update(1)
+        if step % 50 == 0:
+            bar.set_postfix(loss=f"{loss.item():.4f}")
+        if step % cfg.checkpoint_every == 0 or step == end:
+            if val_w is not None:
+                err = open_loop_errors(model, val_w)
+                record["val_curve"].append([step, err["keypoints_px"][0], err["keypoints_px"][-1],
+                                            err["joints_rad"][0], err["joints_rad"][-1]])
+                record["val_errors"] = err
+            record["seconds"] = record.get("seconds", 0.0) + time.monotonic() - t0
+            t0 = time.monotonic()
+            save_checkpoint(out, CHECKPOINT_KIND, model, {"model": asdict(model_cfg), "train": asdict(cfg)}, step,
+                            optim, extra={"record": record})
+    bar.close()
+    if step < cfg.iterations:
+        return record
+    write_record(out, record)
+    plot_loss(out, record)
+    return record
+
+
+def write_record(out: Path, record: dict) -> None:
+    path = out.with_suffix(".json")
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(record, indent=1))
+    os.replace(tmp, path)
+
+
+def plot_loss(out: Path, record: dict) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.5), dpi=120)
+    curve = np.asarray(record["curve"])
+    if len(curve):
+        ax.plot(curve[:, 0], curve[:, 1], lw=0.8)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel(f"{record['train']['rollout_steps']}-step rollout loss (standardised)")
+    ax.set_yscale("log")
+    ax.set_title("dynamics training")
+    val = np.asarray(record["val_curve"])
+    if len(val):
+        bx.plot(val[:, 0], val[:, 1], "o-", label="keypoints, 1 step (px)")
+        bx.plot(val[:, 0], val[:, 2], "s-", label="keypoints, last step (px)")
+        bx.set_xlabel("iteration")
+        bx.set_ylabel("held-out open-loop error (px)")
+        bx.legend(fontsize=8)
+    bx.set_title("held-out episodes")
+    fig.tight_layout()
+    path = out.with_name(out.stem + "_loss.png")
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def load_dynamics(path: str | Path) -> DynamicsModel:
+    """The DynamicsModel of a dynamics checkpoint, in eval mode; CheckpointError if unusable."""
+    tensors, meta = load_checkpoint(path, CHECKPOINT_KIND)
+    try:
+        cfg = DynamicsConfig(**meta["config"]["model"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: bad model config in checkpoint ({exc})") from None
+    model = DynamicsModel(cfg)
+    state = {k[len("model/"):]: v for k, v in tensors.items() if k.startswith("model/")}
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:
+        raise CheckpointError(f"{path}: weights do not fit the model ({str(exc).splitlines()[0]})") from None
+    model.eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    return model

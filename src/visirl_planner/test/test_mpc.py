@@ -1,0 +1,138 @@
+"""Planners on toy linear dynamics: costs go down, gradients through the inner loop are right, limits hold."""
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+
+from visirl_planner.config import MpcConfig
+from visirl_planner.costs import COSTS, Cost, Goal, Trajectory, make_cost
+from visirl_planner.mpc import GradientMPC, MpcController, PlanState, make_planner
+
+K = 3
+
+
+@dataclass
+class _Cfg:
+    num_keypoints: int = K
+    image_size: int = 64
+
+
+class LinearDynamics:
+    """z_t+1 = z_t + B du (px), q_t+1 = q_t + du (first 8 joints): known, linear, differentiable."""
+
+    def __init__(self, seed=0):
+        g = torch.Generator().manual_seed(seed)
+        self.B = torch.randn(8, K * 3, generator=g) * 20
+        self.B[:, 2::3] = 0  # intensities stay
+        self.cfg = _Cfg()
+
+    def rollout(self, z0, q0, q_prev0, du):
+        zs, qs = [z0], [q0]
+        for t in range(du.shape[1]):
+            zs.append(zs[-1] + (du[:, t] @ self.B).reshape(-1, K, 3))
+            qs.append(qs[-1] + torch.cat([du[:, t], du[:, t, 7:]], -1))
+        return torch.stack(zs, 1), torch.stack(qs, 1)
+
+
+def _problem(b=1):
+    dyn = LinearDynamics()
+    z0 = torch.full((b, K, 3), 32.0)
+    target_du = torch.tensor([0.1, -0.1, 0.05, 0.0, 0.1, -0.05, 0.1, 0.0])
+    goal = Goal((z0[0] + (3 * target_du @ dyn.B).reshape(K, 3))[None])  # reachable in 3 steps
+    return dyn, PlanState(z0, torch.zeros(b, 9), torch.zeros(b, 9)), goal
+
+
+@pytest.mark.parametrize("planner,optimizer", [("gradient", "gd"), ("gradient", "adam"), ("cem", "adam")])
+def test_planners_drive_a_quadratic_cost_down(planner, optimizer):
+    dyn, state, goal = _problem()
+    cost = make_cost("keypoint_goal", num_keypoints=K, action_weight=0.0)
+    cfg = MpcConfig(planner=planner, optimizer=optimizer, horizon=5, iterations=60, lr=0.05 if optimizer == "adam" else 0.01,
+                    population=128, elites=12)
+    p = make_planner(dyn, cfg)
+    start = float(cost.per_candidate(p.rollout(state, torch.zeros(1, 5, 8)), goal))
+    r = p.plan(state, cost, goal)
+    assert float(r.cost) < 0.05 * start
+    assert torch.all(r.du.abs() <= p.bounds + 1e-6)
+
+
+def test_gradient_through_inner_steps_matches_finite_differences():
+    """d(outer loss)/d(psi) through N inner gradient steps (create_graph), the bi-level IRL gradient."""
+
+    class Weighted(Cost):
+        def __init__(self):
+            super().__init__()
+            self.psi = torch.nn.Parameter(torch.tensor([1.0, 0.5, 2.0], dtype=torch.float64))
+
+        def per_candidate(self, traj, goal):
+            d = (traj.z[:, 1:, :, :2] - goal.per_step(traj.z.shape[1] - 1)[:, :, :2].to(traj.z)).pow(2).sum(-1)
+            return (d * self.psi).sum((-1, -2)) / 64 ** 2 + 1e-2 * traj.du.pow(2).sum((-1, -2))
+
+        def forward(self, traj, goal):
+            return self.per_candidate(traj, goal).sum()
+
+    dyn, state, goal = _problem()
+    dyn.B = dyn.B.double()
+    state = PlanState(state.z.double(), state.q.double(), state.q_prev.double())
+    goal = Goal(goal.z)
+    goal.z = goal.z.double()
+    goal._cache = {}
+    cost = Weighted()
+    mpc = GradientMPC(dyn, MpcConfig(optimizer="gd", horizon=4, iterations=5, lr=0.002, max_joint_step=10.0))
+    demo = torch.full((1, 5, K, 3), 30.0, dtype=torch.float64)
+
+    def outer():
+        du = mpc.optimize(state, cost, goal, create_graph=True)
+        z, _ = dyn.rollout(state.z, state.q, state.q_prev, du)
+        return (z[..., :2] - demo[..., :2]).pow(2).sum()
+
+    (g,) = torch.autograd.grad(outer(), cost.psi)
+    eps = 1e-6
+    for i in range(3):
+        with torch.no_grad():
+            cost.psi[i] += eps
+        up = float(outer())
+        with torch.no_grad():
+            cost.psi[i] -= 2 * eps
+        down = float(outer())
+        with torch.no_grad():
+            cost.psi[i] += eps
+        fd = (up - down) / (2 * eps)
+        assert abs(fd - float(g[i])) <= 1e-4 * max(1.0, abs(fd)), (i, fd, float(g[i]))
+    assert float(g.abs().sum()) > 0
+
+
+def test_controller_commands_stay_within_joint_limits_and_warm_start():
+    from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
+
+    dyn, state, goal = _problem()
+    ctrl = MpcController(dyn, make_cost("keypoint_goal", num_keypoints=K),
+                         MpcConfig(horizon=4, iterations=5, max_joint_step=5.0), goal)
+    q = COMMAND_UPPER.copy().tolist() + [0.04]  # at the upper limits: any step up must be clamped
+    for _ in range(3):
+        cmd = ctrl.act(np.full((K, 3), 32.0), np.asarray(q))
+        assert cmd.shape == (8,) and np.all(cmd <= COMMAND_UPPER + 1e-9) and np.all(cmd >= COMMAND_LOWER - 1e-9)
+    assert ctrl.t == 3 and ctrl.last is not None
+
+
+def test_costs_registry_and_goal_helpers():
+    assert "keypoint_goal" in COSTS
+    with pytest.raises(ValueError, match="unknown cost 'nope'"):
+        make_cost("nope")
+    demo = torch.tensor([[[10.0, 10.0, 1.0]], [[12.0, 15.0, 1.0]]])
+    rel = Goal.relative(demo, torch.tensor([[20.0, 30.0, 0.5]]))
+    torch.testing.assert_close(rel.z[:, 0, :2], torch.tensor([[20.0, 30.0], [22.0, 35.0]]))
+    assert rel.per_step(4).shape == (4, 1, 3)  # a short goal repeats its last step
+    with pytest.raises(ValueError, match="Goal"):
+        Goal(torch.zeros(3, 2))
+    traj = Trajectory(torch.zeros(2, 3, K, 3), torch.zeros(2, 3, 9), torch.zeros(2, 2, 8))
+    c = make_cost("keypoint_goal", num_keypoints=K)(traj, Goal(torch.zeros(1, K, 3)))
+    assert float(c) == 0.0
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="planner"):
+        MpcConfig(planner="random")
+    with pytest.raises(ValueError, match="optimizer"):
+        MpcConfig(optimizer="sgd")

@@ -1,0 +1,147 @@
+"""`./visirl bench mpc`: replanning latency of the planners, and closed-loop reach success in the sim.
+
+Latency: `plan()` wall time (p50/p95 over repeated replans from a real rendered start state, warm-started
+as in the controller) for the gradient and the sampling (CEM) planner, horizons 10 and 20, on 1 and 2
+torch threads. Reach: the hand-written `keypoint_goal` cost toward a goal image (visirl_planner.reach),
+closed loop in the simulator, success rate with a 95 % Wilson interval over held-out seeds.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+
+
+def latency(dynamics, detector, cfg, repeats: int = 60) -> dict:
+    import torch
+
+    from visirl_perception.keypoint_net import images_to_tensor
+    from visirl_planner.costs import Goal, make_cost
+    from visirl_planner.mpc import PlanState, make_planner
+    from visirl_sim.config import SimConfig
+    from visirl_sim.panda_env import PandaPickPlaceEnv
+    from visirl_sim.robot import PandaKinematics
+    from visirl_planner.reach import goal_image
+
+    with PandaPickPlaceEnv(SimConfig(image_size=detector.cfg.image_size)) as env:
+        obs = env.reset(12345)
+        kin = PandaKinematics()
+        rgb_goal = goal_image(env, kin, 0.12)[0]
+        kin.close()
+    with torch.no_grad():
+        z = detector(images_to_tensor(obs.rgb))[0].numpy()
+        goal = Goal(detector(images_to_tensor(rgb_goal)))
+    cost = make_cost("keypoint_goal", num_keypoints=dynamics.cfg.num_keypoints)
+    state = PlanState.single(z, obs.joint_position, obs.joint_position)
+    out = {}
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        for planner in ("gradient", "cem"):
+            for horizon in (10, 20):
+                p = make_planner(dynamics, replace(cfg, planner=planner, horizon=horizon))
+                warm, times = None, []
+                for i in range(repeats + 5):
+                    t0 = time.perf_counter()
+                    r = p.plan(state, cost, goal, warm)
+                    if i >= 5:
+                        times.append(time.perf_counter() - t0)
+                    warm = torch.cat([r.du[:, 1:], r.du[:, -1:]], 1)
+                out[f"{planner}/H{horizon}/{threads}thr"] = {
+                    "p50_ms": round(1000 * float(np.median(times)), 2),
+                    "p95_ms": round(1000 * float(np.percentile(times, 95)), 2)}
+    torch.set_num_threads(1)
+    return out
+
+
+def reach(dynamics, detector, cfg, episodes: int, seed: int, progress: bool = True) -> dict:
+    from visirl_planner.costs import make_cost
+    from visirl_planner.reach import run_reach
+    from visirl_tools.stats import wilson_interval
+
+    results = run_reach(dynamics, detector, lambda: make_cost("keypoint_goal",
+                                                              num_keypoints=dynamics.cfg.num_keypoints),
+                        cfg, range(seed, seed + episodes), progress=progress)
+    n_ok = sum(r.success for r in results)
+    lo, hi = wilson_interval(n_ok, len(results))
+    final = np.array([r.final_distance for r in results])
+    return {"planner": cfg.planner, "episodes": len(results), "successes": n_ok,
+            "success_rate": n_ok / len(results), "ci95": [round(lo, 3), round(hi, 3)],
+            "start_distance_cm_median": round(100 * float(np.median([r.start_distance for r in results])), 1),
+            "final_distance_cm_median": round(100 * float(np.median(final)), 1),
+            "min_distance_cm_median": round(100 * float(np.median([r.min_distance for r in results])), 1),
+            "plan_ms_median": round(float(np.median([t for r in results for t in r.plan_ms])), 2),
+            "per_seed": [{"seed": r.seed, "success": r.success, "final_cm": round(100 * r.final_distance, 1)}
+                         for r in results]}
+
+
+def add_bench_parser(bench_verbs) -> None:
+    from visirl_planner.config import MpcConfig
+    from visirl_tools.cli.flags import add_config_flags
+
+    p = bench_verbs.add_parser("mpc", help="MPC replanning latency and closed-loop reach success",
+                               description=__doc__.split("\n\n")[0])
+    p.add_argument("--dynamics", required=True, type=Path, help="dynamics checkpoint")
+    p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
+    p.add_argument("--reach-episodes", type=int, default=50, help="closed-loop reach episodes (0 = skip)")
+    p.add_argument("--reach-planners", nargs="+", default=["gradient"], choices=["gradient", "cem"],
+                   help="planners to run the reach task with (default gradient)")
+    p.add_argument("--first-seed", type=int, default=9000, help="first reach seed (default %(default)s; held out)")
+    p.add_argument("--no-latency", action="store_true", help="skip the latency measurement")
+    p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    add_config_flags(p, MpcConfig, exclude=("planner",))
+    p.set_defaults(func=cmd_bench_mpc)
+
+
+def cmd_bench_mpc(args) -> int:
+    import torch
+
+    from visirl_dynamics.train import load_dynamics
+    from visirl_perception.train import load_detector
+    from visirl_planner.config import MpcConfig
+    from visirl_tools.checkpoint import CheckpointError
+    from visirl_tools.cli.flags import config_from_args
+
+    try:
+        dynamics = load_dynamics(args.dynamics)
+        detector = load_detector(args.keypoints)
+        cfg = config_from_args(args, MpcConfig)
+    except (ValueError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    if detector.cfg.num_keypoints != dynamics.cfg.num_keypoints:
+        print(f"error: {args.keypoints} has K={detector.cfg.num_keypoints}, {args.dynamics} expects "
+              f"K={dynamics.cfg.num_keypoints}", file=sys.stderr)
+        return 1
+    torch.set_num_threads(1)
+    result = {"dynamics": str(args.dynamics), "keypoints": str(args.keypoints), "config": asdict(cfg)}
+    if not args.no_latency:
+        result["latency"] = latency(dynamics, detector, cfg)
+    if args.reach_episodes > 0:
+        result["reach"] = [reach(dynamics, detector, replace(cfg, planner=pl), args.reach_episodes, args.first_seed)
+                           for pl in args.reach_planners]
+    print(format_report(result))
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2))
+    return 0
+
+
+def format_report(r: dict) -> str:
+    c = r["config"]
+    lines = [f"mpc: {r['dynamics']} with {r['keypoints']}; {c['iterations']} iterations per replan, "
+             f"optimizer {c['optimizer']}, lr {c['lr']}, CEM population {c['population']}"]
+    if "latency" in r:
+        lines.append("  replanning latency (plan(), warm-started), p50 / p95 ms:")
+        for key, v in r["latency"].items():
+            lines.append(f"    {key:22s} {v['p50_ms']:7.2f} / {v['p95_ms']:.2f}")
+    for rr in r.get("reach", []):
+        lines.append(f"  reach above the cube ({rr['planner']}): {rr['successes']}/{rr['episodes']} "
+                     f"({100 * rr['success_rate']:.0f} %, 95 % CI {100 * rr['ci95'][0]:.0f}-{100 * rr['ci95'][1]:.0f} %); "
+                     f"gripper to goal median {rr['start_distance_cm_median']} cm at start, "
+                     f"{rr['min_distance_cm_median']} cm closest, {rr['final_distance_cm_median']} cm at the end; "
+                     f"plan {rr['plan_ms_median']} ms median")
+    return "\n".join(lines)

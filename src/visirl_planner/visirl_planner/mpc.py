@@ -1,0 +1,185 @@
+"""Visual MPC in keypoint space (torch, no rclpy): planners and the receding-horizon controller.
+
+`GradientMPC` is the paper's Algorithm 1 inner loop: from u_init (0 or a warm start) take N gradient steps
+of size alpha on the action sequence u_1..T through the differentiable rollout of the learned dynamics,
+projecting onto the action bounds after each step. `optimize(..., create_graph=True)` keeps the graph of
+those steps, so an outer loss can be differentiated through them (bi-level IRL). `CEMPlanner` (the
+cross-entropy method) is the sampling planner behind the same `plan()` interface, for comparison.
+
+Actions are commands relative to the current joints (see visirl_dynamics.data); `MpcController` turns the
+first planned action into an absolute joint-position command within the joint limits.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from visirl_planner.config import MpcConfig
+from visirl_planner.costs import Cost, Goal, Trajectory
+
+
+@dataclass
+class PlanState:
+    """Batched start states: z (B, K, 3) px, q (B, 9), q_prev (B, 9)."""
+
+    z: torch.Tensor
+    q: torch.Tensor
+    q_prev: torch.Tensor
+
+    @staticmethod
+    def single(z, q, q_prev) -> "PlanState":
+        t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)[None]  # noqa: E731
+        return PlanState(t(z), t(q), t(q_prev))
+
+
+@dataclass
+class PlanResult:
+    du: torch.Tensor  # (B, T, 8) planned relative commands
+    trajectory: Trajectory  # predicted rollout under du
+    cost: torch.Tensor  # (B,) cost of the plan
+    seconds: float
+
+
+def action_bounds(cfg: MpcConfig) -> torch.Tensor:
+    return torch.tensor([cfg.max_joint_step] * 7 + [cfg.max_finger_step])
+
+
+class Planner:
+    def __init__(self, dynamics, config: MpcConfig):
+        self.dynamics = dynamics
+        self.cfg = config
+        self.bounds = action_bounds(config)
+
+    def rollout(self, state: PlanState, du: torch.Tensor) -> Trajectory:
+        z, q = self.dynamics.rollout(state.z, state.q, state.q_prev, du)
+        return Trajectory(z, q, du, self.dynamics.cfg.image_size)
+
+    def initial(self, state: PlanState, u_init: torch.Tensor | None) -> torch.Tensor:
+        b, t = state.q.shape[0], self.cfg.horizon
+        if u_init is None:
+            return torch.zeros(b, t, 8, dtype=state.q.dtype)
+        bounds = self.bounds.to(state.q.dtype)
+        return torch.max(torch.min(u_init.detach().to(state.q.dtype).reshape(b, t, 8), bounds), -bounds)
+
+    def plan(self, state: PlanState, cost: Cost, goal: Goal, u_init: torch.Tensor | None = None) -> PlanResult:
+        raise NotImplementedError
+
+
+class GradientMPC(Planner):
+    """N steps of (projected) gradient descent or Adam on u_1..T through the learned rollout."""
+
+    def optimize(self, state: PlanState, cost: Cost, goal: Goal, u_init: torch.Tensor | None = None,
+                 create_graph: bool = False) -> torch.Tensor:
+        """The optimised (B, T, 8) actions; with create_graph they are a differentiable function of the
+        cost's parameters (and of the start state), through all N inner steps."""
+        cfg, bounds = self.cfg, self.bounds.to(state.q.dtype)
+        du = self.initial(state, u_init).requires_grad_(True)
+        m = v = None
+        for i in range(cfg.iterations):
+            c = cost(self.rollout(state, du), goal)
+            (g,) = torch.autograd.grad(c, du, create_graph=create_graph)
+            if cfg.optimizer == "gd":
+                step = cfg.lr * g
+            else:  # Adam, written out so that it stays differentiable
+                m = 0.1 * g if m is None else 0.9 * m + 0.1 * g
+                v = 0.001 * g * g if v is None else 0.999 * v + 0.001 * g * g
+                mh, vh = m / (1 - 0.9 ** (i + 1)), v / (1 - 0.999 ** (i + 1))
+                step = cfg.lr * mh / torch.sqrt(vh + 1e-12)
+            du = torch.max(torch.min(du - step, bounds), -bounds)
+            if not create_graph:
+                du = du.detach().requires_grad_(True)
+        return du if create_graph else du.detach()
+
+    def plan(self, state: PlanState, cost: Cost, goal: Goal, u_init: torch.Tensor | None = None) -> PlanResult:
+        t0 = time.perf_counter()
+        du = self.optimize(state, cost, goal, u_init)
+        with torch.no_grad():
+            traj = self.rollout(state, du)
+            c = cost.per_candidate(traj, goal)
+        return PlanResult(du, traj, c, time.perf_counter() - t0)
+
+
+class CEMPlanner(Planner):
+    """Cross-entropy method: sample `population` sequences, refit a diagonal Gaussian to the `elites`."""
+
+    def __init__(self, dynamics, config: MpcConfig):
+        super().__init__(dynamics, config)
+        self.gen = torch.Generator().manual_seed(config.seed)
+
+    @torch.no_grad()
+    def plan(self, state: PlanState, cost: Cost, goal: Goal, u_init: torch.Tensor | None = None) -> PlanResult:
+        t0 = time.perf_counter()
+        cfg, bounds = self.cfg, self.bounds
+        b, t, p = state.q.shape[0], cfg.horizon, cfg.population
+        mean = self.initial(state, u_init)
+        std = (cfg.init_std * bounds).expand(b, t, 8).clone()
+        rep = lambda x: x.repeat_interleave(p, 0)  # noqa: E731
+        big = PlanState(rep(state.z), rep(state.q), rep(state.q_prev))
+        best_du, best_c = mean.clone(), torch.full((b,), float("inf"))
+        for _ in range(cfg.iterations):
+            noise = torch.randn(b, p, t, 8, generator=self.gen)
+            du = torch.max(torch.min(mean[:, None] + std[:, None] * noise, bounds), -bounds)
+            du[:, 0] = mean  # keep the current mean among the candidates
+            c = cost.per_candidate(self.rollout(big, du.reshape(b * p, t, 8)), goal).reshape(b, p)
+            order = c.argsort(dim=1)[:, : cfg.elites]
+            elite = torch.gather(du, 1, order[:, :, None, None].expand(-1, -1, t, 8))
+            mean, std = elite.mean(1), elite.std(1).clamp_min(1e-3 * float(bounds.min()))
+            top = c.gather(1, order[:, :1])[:, 0]
+            better = top < best_c
+            best_c = torch.where(better, top, best_c)
+            best_du[better] = elite[better, 0]
+        traj = self.rollout(state, best_du)
+        return PlanResult(best_du, traj, cost.per_candidate(traj, goal), time.perf_counter() - t0)
+
+
+def make_planner(dynamics, config: MpcConfig) -> Planner:
+    return {"gradient": GradientMPC, "cem": CEMPlanner}[config.planner](dynamics, config)
+
+
+class MpcController:
+    """Receding horizon: each `act()` replans from the current keypoints and joints and returns the first
+    action as an absolute command (8,), clamped to the joint limits. The previous plan, shifted by one
+    step, warm-starts the next. The goal's step t is compared with plan step t of the replan at time t."""
+
+    def __init__(self, dynamics, cost: Cost, config: MpcConfig, goal: Goal | None = None):
+        from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
+
+        self.cfg = config
+        self.planner = make_planner(dynamics, config)
+        self.cost = cost
+        self.goal = goal
+        self.lower, self.upper = COMMAND_LOWER, COMMAND_UPPER
+        self.reset()
+
+    def reset(self, goal: Goal | None = None) -> None:
+        if goal is not None:
+            self.goal = goal
+        self.t = 0
+        self.q_prev: np.ndarray | None = None
+        self.last: PlanResult | None = None
+
+    def goal_now(self) -> Goal:
+        return self.goal.from_step(self.t)
+
+    def act(self, z: np.ndarray, q: np.ndarray, q_prev: np.ndarray | None = None, t: int | None = None) -> np.ndarray:
+        """Replan and return the absolute command (8,). q_prev: the joints one 5 Hz step (0.2 s) ago (default:
+        those of the previous call); t: the goal step to plan from (default: one more than the last call)."""
+        if self.goal is None:
+            raise RuntimeError("MpcController: no goal set")
+        if t is not None:
+            self.t = int(t)
+        q = np.asarray(q, dtype=np.float64)
+        if q_prev is None:
+            q_prev = q if self.q_prev is None else self.q_prev
+        warm = None
+        if self.cfg.warm_start and self.last is not None:
+            warm = torch.cat([self.last.du[:, 1:], self.last.du[:, -1:]], dim=1)
+        self.last = self.planner.plan(PlanState.single(z, q, q_prev), self.cost, self.goal_now(), warm)
+        self.q_prev = q
+        self.t += 1
+        du = self.last.du[0, 0].numpy().astype(np.float64)
+        return np.clip(q[:8] + du, self.lower, self.upper)
