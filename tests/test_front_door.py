@@ -19,7 +19,8 @@ def visirl(*args, timeout=120, env=None):
                                   ["topic", "list"], ["topic", "info"], ["topic", "echo"], ["topic", "hz"],
                                   ["topic", "pub"], ["bag"], ["bag", "record"], ["bag", "info"], ["bag", "play"],
                                   ["demos"], ["collect"], ["bench"], ["bench", "sim"], ["bench", "keypoints"],
-                                  ["train"], ["train", "keypoints"], ["pipeline"]])
+                                  ["bench", "dynamics"], ["bench", "mpc"], ["train"], ["train", "keypoints"],
+                                  ["train", "dynamics"], ["goal"], ["pipeline"]])
 def test_every_verb_has_help(verb):
     res = visirl(*verb, "--help")
     assert res.returncode == 0, res.stderr
@@ -38,8 +39,13 @@ def test_every_verb_has_help(verb):
     (["bag", "play", str(ROOT / "src")], str(ROOT / "src")),
     (["demos", "--n", "1", "--out", str(ROOT / "src")], str(ROOT / "src")),
     (["train", "keypoints", "--data", "/no/data", "--out", "/tmp/x.safetensors"], "/no/data"),
+    (["train", "dynamics", "--data", "/no/data", "--keypoints", "/no/kp.safetensors", "--out", "/tmp/x.safetensors"],
+     "/no/kp.safetensors"),
+    (["goal", "--demo", "/no/demo", "--keypoints", "/no/kp.safetensors", "--out", "/tmp/g.npz"], "/no/kp.safetensors"),
     (["run", "visirl_perception", "keypoint_node", "--ros-args", "-p", "checkpoint:=/no/ckpt.safetensors"],
      "/no/ckpt.safetensors"),
+    (["run", "visirl_planner", "mpc_node", "--ros-args", "-p", "dynamics:=/no/dyn.safetensors", "-p", "goal:=/no/g.npz"],
+     "/no/dyn.safetensors"),
 ])
 def test_bad_input_is_one_line_naming_it(args, names, ros_subprocess_env):
     res = visirl(*args, env=ros_subprocess_env)

@@ -147,6 +147,7 @@ def test_open_loop_errors_of_a_perfect_copy_are_zero_for_no_change_world():
         m.out_mean.zero_()
     seq = _toy_sequences(1)[0]
     seq.q[:] = 0
+    seq.u[:] = 0  # commands that hold the joints where they are
     seq.z[:] = seq.z[:1]
     err = open_loop_errors(m, make_windows([seq], 4))
     assert max(err["keypoints_px"]) < 1e-4 and max(err["joints_rad"]) < 1e-6

@@ -19,6 +19,9 @@ class DynamicsConfig:
     """Number of hidden layers."""
     ensemble: int = 3
     """Independently initialised members trained on different batches; predictions are their mean."""
+    joint_prior: bool = True
+    """Predict the joints as q + du (a position-controlled arm reaches its target within a 0.2 s step) plus a
+    learned correction, instead of learning the whole change (which confuses command and momentum)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.num_keypoints <= 64:

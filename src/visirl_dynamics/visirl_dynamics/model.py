@@ -2,7 +2,8 @@
 
 f(z_t, q_t, q_t-1, du_t) -> (z_t+1, q_t+1): an ensemble of MLPs that predict the change of keypoints and
 joints from the keypoints, the joints, the last joint change (q_t - q_t-1: the arm's velocity) and the
-relative command du_t = u_t - q_t[:8]. Inputs and outputs are standardised with statistics of the
+relative command du_t = u_t - q_t[:8]. With `joint_prior` the joints are predicted as q_t + du_t (the
+position controller's target) plus a learned correction. Inputs and outputs are standardised with statistics of the
 training data, kept as buffers (so they travel in the checkpoint). Members have their own weights, stacked
 as (E, in, out) tensors, so all of them run in one batched matmul per layer.
 """
@@ -42,6 +43,13 @@ class DynamicsModel(nn.Module):
             self.register_buffer(name, torch.zeros(n))
         for name, n in (("in_std", self.in_dim), ("out_std", self.out_dim)):
             self.register_buffer(name, torch.ones(n))
+        # prior: state change = du @ prior (q + du for the joints; both fingers follow the finger command)
+        prior = torch.zeros(NUM_ACTIONS, self.out_dim)
+        if cfg.joint_prior:
+            for j in range(7):
+                prior[j, 3 * k + j] = 1.0
+            prior[7, 3 * k + 7] = prior[7, 3 * k + 8] = 1.0
+        self.register_buffer("prior", prior, persistent=False)
 
     # --- features ----------------------------------------------------------------------------
 
@@ -54,7 +62,7 @@ class DynamicsModel(nn.Module):
         with torch.no_grad():
             x = self._features(z, q, q_prev, du)
             scale = z.new_tensor([1.0 / self.cfg.image_size, 1.0 / self.cfg.image_size, 1.0])
-            y = torch.cat([((z_next - z) * scale).flatten(-2), q_next - q], dim=-1)
+            y = torch.cat([((z_next - z) * scale).flatten(-2), q_next - q], dim=-1) - du @ self.prior
             self.in_mean.copy_(x.mean(0))
             self.in_std.copy_(x.std(0).clamp_min(1e-4))
             self.out_mean.copy_(y.mean(0))
@@ -71,8 +79,8 @@ class DynamicsModel(nn.Module):
                 x = torch.nn.functional.silu(x)
         return x
 
-    def _split(self, y: torch.Tensor, z: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        y = y * self.out_std + self.out_mean
+    def _split(self, y: torch.Tensor, z: torch.Tensor, q: torch.Tensor, du: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        y = y * self.out_std + self.out_mean + du @ self.prior
         k = self.cfg.num_keypoints
         scale = z.new_tensor([self.cfg.image_size, self.cfg.image_size, 1.0])
         dz = y[..., : 3 * k].unflatten(-1, (k, 3)) * scale
@@ -81,13 +89,13 @@ class DynamicsModel(nn.Module):
     def step_members(self, z, q, q_prev, du) -> tuple[torch.Tensor, torch.Tensor]:
         """Each member on its own inputs: (E, B, K, 3), (E, B, 9) x2, (E, B, 8) -> (E, B, K, 3), (E, B, 9)."""
         x = (self._features(z, q, q_prev, du) - self.in_mean) / self.in_std
-        return self._split(self._mlp(x), z, q)
+        return self._split(self._mlp(x), z, q, du)
 
     def forward(self, z, q, q_prev, du) -> tuple[torch.Tensor, torch.Tensor]:
         """Ensemble-mean prediction: z (B, K, 3) px, q (B, 9), q_prev (B, 9), du (B, 8) -> (z', q')."""
         x = (self._features(z, q, q_prev, du) - self.in_mean) / self.in_std
         y = self._mlp(x.unsqueeze(0).expand(self.cfg.ensemble, *x.shape)).mean(0)
-        return self._split(y, z, q)
+        return self._split(y, z, q, du)
 
     def folded(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """The ensemble mean as ONE wide MLP, for fast planning: input standardisation (and px scaling)
@@ -147,12 +155,15 @@ class DynamicsModel(nn.Module):
         s = torch.cat([z0.flatten(-2), q0], dim=-1)
         dq = q0 - q_prev0
         states = [s]
+        prior = du @ self.prior if self.cfg.joint_prior else None  # (B, H, out), all steps at once
         for t in range(du.shape[1]):
             h = torch.cat([s, dq, du[:, t]], dim=-1)
             for i, (w, b) in enumerate(zip(ws, bs)):
                 h = torch.addmm(b, h, w)
                 if i < last:
                     h = torch.nn.functional.silu(h)
+            if prior is not None:
+                h = h + prior[:, t]
             s = s + h
             dq = h[:, 3 * k:]
             states.append(s)

@@ -92,10 +92,10 @@ def test_gradient_through_inner_steps_matches_finite_differences():
     for i in range(3):
         with torch.no_grad():
             cost.psi[i] += eps
-        up = float(outer())
+        up = outer().item()
         with torch.no_grad():
             cost.psi[i] -= 2 * eps
-        down = float(outer())
+        down = outer().item()
         with torch.no_grad():
             cost.psi[i] += eps
         fd = (up - down) / (2 * eps)

@@ -58,19 +58,24 @@ def latency(dynamics, detector, cfg, repeats: int = 60) -> dict:
     return out
 
 
-def reach(dynamics, detector, cfg, episodes: int, seed: int, progress: bool = True) -> dict:
+#: The reach task's costs: the goal image's keypoints only, and keypoints + the goal pose's arm joints.
+REACH_COSTS = {"keypoints": {}, "keypoints+joints": {"joint_weight": 10.0}}
+
+
+def reach(dynamics, detector, cfg, episodes: int, seed: int, cost: str = "keypoints", progress: bool = True) -> dict:
     from visirl_planner.costs import make_cost
     from visirl_planner.reach import run_reach
     from visirl_tools.stats import wilson_interval
 
+    kw = REACH_COSTS[cost]
     results = run_reach(dynamics, detector, lambda: make_cost("keypoint_goal",
-                                                              num_keypoints=dynamics.cfg.num_keypoints),
-                        cfg, range(seed, seed + episodes), progress=progress)
+                                                              num_keypoints=dynamics.cfg.num_keypoints, **kw),
+                        cfg, range(seed, seed + episodes), progress=progress, with_joints="joint_weight" in kw)
     n_ok = sum(r.success for r in results)
     lo, hi = wilson_interval(n_ok, len(results))
     final = np.array([r.final_distance for r in results])
-    return {"planner": cfg.planner, "episodes": len(results), "successes": n_ok,
-            "success_rate": n_ok / len(results), "ci95": [round(lo, 3), round(hi, 3)],
+    return {"planner": cfg.planner, "cost": cost, "episodes": len(results), "successes": n_ok,
+            "success_rate": n_ok / len(results), "tolerance_cm": 3.0, "ci95": [round(lo, 3), round(hi, 3)],
             "start_distance_cm_median": round(100 * float(np.median([r.start_distance for r in results])), 1),
             "final_distance_cm_median": round(100 * float(np.median(final)), 1),
             "min_distance_cm_median": round(100 * float(np.median([r.min_distance for r in results])), 1),
@@ -90,6 +95,9 @@ def add_bench_parser(bench_verbs) -> None:
     p.add_argument("--reach-episodes", type=int, default=50, help="closed-loop reach episodes (0 = skip)")
     p.add_argument("--reach-planners", nargs="+", default=["gradient"], choices=["gradient", "cem"],
                    help="planners to run the reach task with (default gradient)")
+    p.add_argument("--reach-costs", nargs="+", default=list(REACH_COSTS), choices=list(REACH_COSTS),
+                   help="goal terms of the reach cost: the goal image's keypoints only, or keypoints + the goal "
+                        "pose's joints (default: both)")
     p.add_argument("--first-seed", type=int, default=9000, help="first reach seed (default %(default)s; held out)")
     p.add_argument("--no-latency", action="store_true", help="skip the latency measurement")
     p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
@@ -122,8 +130,8 @@ def cmd_bench_mpc(args) -> int:
     if not args.no_latency:
         result["latency"] = latency(dynamics, detector, cfg)
     if args.reach_episodes > 0:
-        result["reach"] = [reach(dynamics, detector, replace(cfg, planner=pl), args.reach_episodes, args.first_seed)
-                           for pl in args.reach_planners]
+        result["reach"] = [reach(dynamics, detector, replace(cfg, planner=pl), args.reach_episodes, args.first_seed,
+                                 cost) for pl in args.reach_planners for cost in args.reach_costs]
     print(format_report(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
@@ -139,8 +147,8 @@ def format_report(r: dict) -> str:
         for key, v in r["latency"].items():
             lines.append(f"    {key:22s} {v['p50_ms']:7.2f} / {v['p95_ms']:.2f}")
     for rr in r.get("reach", []):
-        lines.append(f"  reach above the cube ({rr['planner']}): {rr['successes']}/{rr['episodes']} "
-                     f"({100 * rr['success_rate']:.0f} %, 95 % CI {100 * rr['ci95'][0]:.0f}-{100 * rr['ci95'][1]:.0f} %); "
+        lines.append(f"  reach above the cube ({rr['planner']}, cost on {rr['cost']}): {rr['successes']}/{rr['episodes']} "
+                     f"within {rr['tolerance_cm']:g} cm at the end ({100 * rr['success_rate']:.0f} %, 95 % CI {100 * rr['ci95'][0]:.0f}-{100 * rr['ci95'][1]:.0f} %); "
                      f"gripper to goal median {rr['start_distance_cm_median']} cm at start, "
                      f"{rr['min_distance_cm_median']} cm closest, {rr['final_distance_cm_median']} cm at the end; "
                      f"plan {rr['plan_ms_median']} ms median")

@@ -17,10 +17,13 @@ class MpcConfig:
     """T, planned steps of 0.2 s (5 Hz)."""
     iterations: int = 10
     """N, optimisation iterations per replan (gradient steps, or CEM generations)."""
-    lr: float = 0.05
-    """alpha, the step size on the actions (rad per unit of normalised gradient with optimizer 'adam')."""
+    lr: float = 0.01
+    """alpha, the step size on the actions (with 'adam': about the rad each iteration may move each action)."""
     optimizer: str = "adam"
     """Inner update: 'gd' (plain gradient descent, as in the paper) or 'adam' (scale-free steps)."""
+    lr_decay: bool = True
+    """Shrink the step size linearly to lr/N over the N iterations, so that the last steps refine (Adam's
+    steps are ~lr in every coordinate and would otherwise make the plan dither around the optimum)."""
     max_joint_step: float = 0.25
     """Bound on each arm joint's command relative to its current position (rad per 0.2 s step)."""
     max_finger_step: float = 0.04

@@ -12,6 +12,7 @@ first planned action into an absolute joint-position command within the joint li
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -80,16 +81,17 @@ class GradientMPC(Planner):
         du = self.initial(state, u_init).requires_grad_(True)
         m = v = None
         for i in range(cfg.iterations):
+            lr = cfg.lr * (cfg.iterations - i) / cfg.iterations if cfg.lr_decay else cfg.lr
             c = cost(self.rollout(state, du), goal)
             (g,) = torch.autograd.grad(c, du, create_graph=create_graph)
             if cfg.optimizer == "gd":
-                step = cfg.lr * g
-            else:  # Adam, written out so that it stays differentiable
-                m = 0.1 * g if m is None else 0.9 * m + 0.1 * g
-                v = 0.001 * g * g if v is None else 0.999 * v + 0.001 * g * g
-                mh, vh = m / (1 - 0.9 ** (i + 1)), v / (1 - 0.999 ** (i + 1))
-                step = cfg.lr * mh / torch.sqrt(vh + 1e-12)
-            du = torch.max(torch.min(du - step, bounds), -bounds)
+                step = lr * g
+            else:  # Adam (beta 0.9, 0.999), written out so that it stays differentiable; bias corrections as floats
+                m = 0.1 * g if m is None else torch.lerp(m, g, 0.1)
+                v = 0.001 * g * g if v is None else torch.lerp(v, g * g, 0.001)
+                scale = lr * math.sqrt(1 - 0.999 ** (i + 1)) / (1 - 0.9 ** (i + 1))
+                step = scale * m / torch.sqrt(v + 1e-16)
+            du = torch.clamp(du - step, -bounds, bounds)
             if not create_graph:
                 du = du.detach().requires_grad_(True)
         return du if create_graph else du.detach()
