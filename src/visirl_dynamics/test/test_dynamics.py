@@ -151,3 +151,19 @@ def test_open_loop_errors_of_a_perfect_copy_are_zero_for_no_change_world():
     seq.z[:] = seq.z[:1]
     err = open_loop_errors(m, make_windows([seq], 4))
     assert max(err["keypoints_px"]) < 1e-4 and max(err["joints_rad"]) < 1e-6
+
+
+@pytest.mark.parametrize("kw", [{"ensemble": 3, "layers": 2}, {"ensemble": 1, "layers": 1, "joint_prior": False}])
+def test_hand_written_reverse_mode_equals_autograd(kw):
+    m = _model(**kw)
+    for p in m.parameters():
+        p.requires_grad_(False)
+    z, q, qp, du = _state()
+    g = torch.Generator().manual_seed(5)
+    gz, gq = torch.randn(3, 7, K, 3, generator=g), torch.randn(3, 7, 9, generator=g)
+    d = du.clone().requires_grad_(True)
+    zz, qq = m.rollout(z, q, qp, d)
+    (ref,) = torch.autograd.grad((zz * gz).sum() + (qq * gq).sum(), d)
+    z2, q2, cache = m.rollout_cached(z, q, qp, du)
+    torch.testing.assert_close(z2, zz.detach())
+    torch.testing.assert_close(m.rollout_vjp(cache, gz, gq), ref, rtol=1e-4, atol=1e-4)

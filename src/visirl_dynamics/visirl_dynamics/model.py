@@ -169,3 +169,65 @@ class DynamicsModel(nn.Module):
             states.append(s)
         traj = torch.stack(states, 1)
         return traj[..., : 3 * k].unflatten(-1, (k, 3)), traj[..., 3 * k:]
+
+    # --- hand-written reverse mode, for planning (no autograd graph: ~2x faster per gradient) ---------
+
+    @torch.no_grad()
+    def rollout_cached(self, z0, q0, q_prev0, du):
+        """rollout() without autograd, keeping what `rollout_vjp` needs: (z, q, cache)."""
+        ws, bs = self._folded_cached()
+        k, last = self.cfg.num_keypoints, len(ws) - 1
+        s = torch.cat([z0.flatten(-2), q0], dim=-1)
+        dq = q0 - q_prev0
+        states, pre = [s], []
+        prior = du @ self.prior if self.cfg.joint_prior else None
+        for t in range(du.shape[1]):
+            h = torch.cat([s, dq, du[:, t]], dim=-1)
+            acts = []
+            for i, (w, b) in enumerate(zip(ws, bs)):
+                h = torch.addmm(b, h, w)
+                if i < last:
+                    acts.append(h)
+                    h = torch.nn.functional.silu(h)
+            pre.append(acts)
+            if prior is not None:
+                h = h + prior[:, t]
+            s = s + h
+            dq = h[:, 3 * k:]
+            states.append(s)
+        traj = torch.stack(states, 1)
+        z, q = traj[..., : 3 * k].unflatten(-1, (k, 3)), traj[..., 3 * k:]
+        return z, q, (ws, pre)
+
+    @torch.no_grad()
+    def rollout_vjp(self, cache, grad_z: torch.Tensor, grad_q: torch.Tensor) -> torch.Tensor:
+        """d(scalar)/d(du) (B, H, 8), given its gradients w.r.t. the rollout's z (B, H+1, K, 3) and q (B, H+1, 9).
+
+        Reverse mode through the wide MLP by hand: for s_t+1 = s_t + y_t, dq_t+1 = y_t[q] with y_t =
+        MLP([s_t, dq_t, du_t]) (+ du_t @ prior), carrying lambda = dC/ds and mu = dC/d(dq) backwards.
+        """
+        ws, pre = cache
+        k = self.cfg.num_keypoints
+        n_s = 3 * k + NUM_JOINTS
+        g_state = torch.cat([grad_z.flatten(-2), grad_q], dim=-1)  # (B, H+1, n_s)
+        steps = g_state.shape[1] - 1
+        wts = [w.t() for w in ws]
+        lam = g_state[:, steps]
+        mu = torch.zeros_like(grad_q[:, 0])
+        grads, gys = [None] * steps, [None] * steps
+        for t in range(steps - 1, -1, -1):
+            gy = lam.clone()
+            gy[:, 3 * k:] += mu
+            gys[t] = gy
+            g = gy
+            for i in range(len(ws) - 1, -1, -1):
+                g = g @ wts[i]
+                if i > 0:
+                    g = torch.ops.aten.silu_backward(g, pre[t][i - 1])
+            grads[t] = g[:, n_s + NUM_JOINTS:]
+            lam = g_state[:, t] + lam + g[:, :n_s]
+            mu = g[:, n_s:n_s + NUM_JOINTS]
+        out = torch.stack(grads, 1)
+        if self.cfg.joint_prior:  # the prior's share, for all steps in one product
+            out = out + torch.stack(gys, 1) @ self.prior.t()
+        return out

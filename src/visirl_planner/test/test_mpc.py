@@ -136,3 +136,15 @@ def test_config_validation():
         MpcConfig(planner="random")
     with pytest.raises(ValueError, match="optimizer"):
         MpcConfig(optimizer="sgd")
+
+
+def test_closed_form_cost_gradient_equals_autograd():
+    g = torch.Generator().manual_seed(2)
+    traj = Trajectory(torch.rand(2, 5, K, 3, generator=g) * 64, torch.rand(2, 5, 9, generator=g),
+                      torch.randn(2, 4, 8, generator=g))
+    goal = Goal(torch.rand(3, K, 3, generator=g) * 64, torch.rand(3, 9, generator=g))
+    cost = make_cost("keypoint_goal", num_keypoints=K, keypoint_weights=[1.0, 0.5, 2.0], joint_weight=3.0)
+    closed = cost.trajectory_grad(traj, goal)
+    auto = Cost.trajectory_grad(cost, traj, goal)  # the generic autograd version
+    for a, b in zip(closed, auto):
+        torch.testing.assert_close(a, b)

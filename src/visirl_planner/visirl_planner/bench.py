@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 
-def latency(dynamics, detector, cfg, repeats: int = 60) -> dict:
+def latency(dynamics, detector, cfg, repeats: int = 100, rounds: int = 5) -> dict:
     import torch
 
     from visirl_perception.keypoint_net import images_to_tensor
@@ -41,19 +41,25 @@ def latency(dynamics, detector, cfg, repeats: int = 60) -> dict:
     out = {}
     for threads in (1, 2):
         torch.set_num_threads(threads)
+        # Configurations interleaved in rounds, so that a slow spell of the machine hits all of them alike.
+        runs = {}
         for planner in ("gradient", "cem"):
             for horizon in (10, 20):
-                p = make_planner(dynamics, replace(cfg, planner=planner, horizon=horizon))
-                warm, times = None, []
-                for i in range(repeats + 5):
+                runs[f"{planner}/H{horizon}/{threads}thr"] = [
+                    make_planner(dynamics, replace(cfg, planner=planner, horizon=horizon)), None, []]
+        for rnd in range(rounds + 1):
+            for key, run in runs.items():
+                p, warm, times = run
+                for _ in range(repeats // rounds):
                     t0 = time.perf_counter()
                     r = p.plan(state, cost, goal, warm)
-                    if i >= 5:
+                    if rnd:  # round 0 warms up
                         times.append(time.perf_counter() - t0)
                     warm = torch.cat([r.du[:, 1:], r.du[:, -1:]], 1)
-                out[f"{planner}/H{horizon}/{threads}thr"] = {
-                    "p50_ms": round(1000 * float(np.median(times)), 2),
-                    "p95_ms": round(1000 * float(np.percentile(times, 95)), 2)}
+                run[1] = warm
+        for key, (_, _, times) in runs.items():
+            out[key] = {"p50_ms": round(1000 * float(np.median(times)), 2),
+                        "p95_ms": round(1000 * float(np.percentile(times, 95)), 2), "plans": len(times)}
     torch.set_num_threads(1)
     return out
 

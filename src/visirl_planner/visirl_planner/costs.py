@@ -100,6 +100,12 @@ class Cost(nn.Module):
         """(B,) cost of each candidate (what sampling planners rank); forward() is their sum."""
         raise NotImplementedError
 
+    def trajectory_grad(self, traj: Trajectory, goal: Goal):
+        """(d/dz, d/dq, d/ddu) of forward() (None where zero), for planners that skip autograd. Default:
+        autograd on leaf copies; costs may override it with the closed form."""
+        z, q, du = (t.detach().requires_grad_(True) for t in (traj.z, traj.q, traj.du))
+        return torch.autograd.grad(self(Trajectory(z, q, du, traj.image_size), goal), (z, q, du), allow_unused=True)
+
 
 @register_cost("keypoint_goal")
 class KeypointGoalCost(Cost):
@@ -147,3 +153,16 @@ class KeypointGoalCost(Cost):
 
     def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
         return self.per_candidate(traj, goal).sum()
+
+    def trajectory_grad(self, traj: Trajectory, goal: Goal):
+        """Closed form of the gradient (checked against autograd in the tests)."""
+        steps = traj.z.shape[1] - 1
+        w = self.step_weights(steps, traj.image_size)  # (T, K)
+        gz = torch.zeros_like(traj.z)
+        gz[:, 1:, :, :2] = 2 * (traj.z[:, 1:, :, :2] - goal.per_step(steps)[:, :, :2]) * w[None, :, :, None]
+        gq = None
+        if self.joint_weight:
+            gq = torch.zeros_like(traj.q)
+            gq[:, 1:, :7] = 2 * self.joint_weight * (traj.q[:, 1:, :7] - goal.joints_per_step(steps)[:, :7]) \
+                * self.time_weights(steps)[None, :, None]
+        return gz, gq, 2 * self.action_weight * traj.du

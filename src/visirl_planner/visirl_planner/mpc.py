@@ -73,17 +73,32 @@ class Planner:
 class GradientMPC(Planner):
     """N steps of (projected) gradient descent or Adam on u_1..T through the learned rollout."""
 
+    def gradient(self, state: PlanState, cost: Cost, goal: Goal, du: torch.Tensor, create_graph: bool) -> torch.Tensor:
+        """d cost / d du. Without create_graph, through the dynamics' hand-written reverse mode when it has one
+        (rollout_cached / rollout_vjp: same numbers, no autograd graph of the rollout)."""
+        if create_graph or not hasattr(self.dynamics, "rollout_vjp"):
+            if not du.requires_grad:
+                du = du.detach().requires_grad_(True)
+            (g,) = torch.autograd.grad(cost(self.rollout(state, du), goal), du, create_graph=create_graph)
+            return g
+        z, q, cache = self.dynamics.rollout_cached(state.z, state.q, state.q_prev, du.detach())
+        gz, gq, gu = cost.trajectory_grad(Trajectory(z, q, du.detach(), self.dynamics.cfg.image_size), goal)
+        g = self.dynamics.rollout_vjp(cache, torch.zeros_like(z) if gz is None else gz,
+                                      torch.zeros_like(q) if gq is None else gq)
+        return g if gu is None else g + gu
+
     def optimize(self, state: PlanState, cost: Cost, goal: Goal, u_init: torch.Tensor | None = None,
                  create_graph: bool = False) -> torch.Tensor:
         """The optimised (B, T, 8) actions; with create_graph they are a differentiable function of the
         cost's parameters (and of the start state), through all N inner steps."""
         cfg, bounds = self.cfg, self.bounds.to(state.q.dtype)
-        du = self.initial(state, u_init).requires_grad_(True)
+        du = self.initial(state, u_init)
+        if create_graph:
+            du.requires_grad_(True)
         m = v = None
         for i in range(cfg.iterations):
             lr = cfg.lr * (cfg.iterations - i) / cfg.iterations if cfg.lr_decay else cfg.lr
-            c = cost(self.rollout(state, du), goal)
-            (g,) = torch.autograd.grad(c, du, create_graph=create_graph)
+            g = self.gradient(state, cost, goal, du, create_graph)
             if cfg.optimizer == "gd":
                 step = lr * g
             else:  # Adam (beta 0.9, 0.999), written out so that it stays differentiable; bias corrections as floats
@@ -93,7 +108,7 @@ class GradientMPC(Planner):
                 step = scale * m / torch.sqrt(v + 1e-16)
             du = torch.clamp(du - step, -bounds, bounds)
             if not create_graph:
-                du = du.detach().requires_grad_(True)
+                du = du.detach()
         return du if create_graph else du.detach()
 
     def plan(self, state: PlanState, cost: Cost, goal: Goal, u_init: torch.Tensor | None = None) -> PlanResult:
