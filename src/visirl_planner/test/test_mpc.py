@@ -1,7 +1,5 @@
 """Planners on toy linear dynamics: costs go down, gradients through the inner loop are right, limits hold."""
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 import torch
@@ -9,31 +7,9 @@ import torch
 from visirl_planner.config import MpcConfig
 from visirl_planner.costs import COSTS, Cost, Goal, Trajectory, make_cost
 from visirl_planner.mpc import GradientMPC, MpcController, PlanState, make_planner
+from visirl_planner.toy import LinearDynamics
 
 K = 3
-
-
-@dataclass
-class _Cfg:
-    num_keypoints: int = K
-    image_size: int = 64
-
-
-class LinearDynamics:
-    """z_t+1 = z_t + B du (px), q_t+1 = q_t + du (first 8 joints): known, linear, differentiable."""
-
-    def __init__(self, seed=0):
-        g = torch.Generator().manual_seed(seed)
-        self.B = torch.randn(8, K * 3, generator=g) * 20
-        self.B[:, 2::3] = 0  # intensities stay
-        self.cfg = _Cfg()
-
-    def rollout(self, z0, q0, q_prev0, du):
-        zs, qs = [z0], [q0]
-        for t in range(du.shape[1]):
-            zs.append(zs[-1] + (du[:, t] @ self.B).reshape(-1, K, 3))
-            qs.append(qs[-1] + torch.cat([du[:, t], du[:, t, 7:]], -1))
-        return torch.stack(zs, 1), torch.stack(qs, 1)
 
 
 def _problem(b=1):
@@ -75,9 +51,7 @@ def test_gradient_through_inner_steps_matches_finite_differences():
     dyn, state, goal = _problem()
     dyn.B = dyn.B.double()
     state = PlanState(state.z.double(), state.q.double(), state.q_prev.double())
-    goal = Goal(goal.z)
-    goal.z = goal.z.double()
-    goal._cache = {}
+    goal = Goal(goal.z.double())
     cost = Weighted()
     mpc = GradientMPC(dyn, MpcConfig(optimizer="gd", horizon=4, iterations=5, lr=0.002, max_joint_step=10.0))
     demo = torch.full((1, 5, K, 3), 30.0, dtype=torch.float64)
@@ -122,6 +96,9 @@ def test_costs_registry_and_goal_helpers():
         make_cost("nope")
     demo = torch.tensor([[[10.0, 10.0, 1.0]], [[12.0, 15.0, 1.0]]])
     rel = Goal.relative(demo, torch.tensor([[20.0, 30.0, 0.5]]))
+    batched = Goal.relative(torch.stack([demo, demo + 1]), torch.tensor([[[20.0, 30.0, 0.5]], [[0.0, 0.0, 0.0]]]))
+    torch.testing.assert_close(batched.z[0], rel.z)
+    assert batched.per_step(4).shape == (2, 4, 1, 3) and batched.final().shape == (2, 1, 3)
     torch.testing.assert_close(rel.z[:, 0, :2], torch.tensor([[20.0, 30.0], [22.0, 35.0]]))
     assert rel.per_step(4).shape == (4, 1, 3)  # a short goal repeats its last step
     with pytest.raises(ValueError, match="Goal"):

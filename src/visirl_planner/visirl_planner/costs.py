@@ -26,47 +26,58 @@ class Trajectory:
 
 @dataclass
 class Goal:
-    """Target keypoints: (T_g, K, 3) px, optionally joints (T_g, 9); a goal shorter than the plan repeats
-    its last step."""
+    """Target keypoints per step: (T_g, K, 3) px, or (B, T_g, K, 3) for one goal per candidate (IRL batches
+    demos); optionally joints (T_g, 9) / (B, T_g, 9). A goal shorter than the plan repeats its last step."""
 
     z: torch.Tensor
     q: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
-        self.z = torch.as_tensor(self.z, dtype=torch.float32)
-        if self.z.ndim != 3 or self.z.shape[-1] != 3 or len(self.z) == 0:
-            raise ValueError(f"Goal: keypoints must be (T, K, 3), got {tuple(self.z.shape)}")
+        self.z = torch.as_tensor(self.z)
+        if not self.z.is_floating_point():
+            self.z = self.z.float()
+        if self.z.ndim not in (3, 4) or self.z.shape[-1] != 3 or self.z.shape[-3] == 0:
+            raise ValueError(f"Goal: keypoints must be (T, K, 3) or (B, T, K, 3), got {tuple(self.z.shape)}")
         if self.q is not None:
-            self.q = torch.as_tensor(self.q, dtype=torch.float32)
-            if self.q.shape != (len(self.z), 9):
-                raise ValueError(f"Goal: joints must be ({len(self.z)}, 9), got {tuple(self.q.shape)}")
+            self.q = torch.as_tensor(self.q).to(self.z.dtype)
+            if self.q.shape != (*self.z.shape[:-2], 9):
+                raise ValueError(f"Goal: joints must be {(*self.z.shape[:-2], 9)}, got {tuple(self.q.shape)}")
         self._cache: dict[tuple[str, int], torch.Tensor] = {}
 
-    def _steps(self, name: str, x: torch.Tensor, steps: int) -> torch.Tensor:
+    @property
+    def steps(self) -> int:
+        return self.z.shape[-3]
+
+    def _steps(self, name: str, x: torch.Tensor, steps: int, axis: int) -> torch.Tensor:
         if (name, steps) not in self._cache:
-            self._cache[name, steps] = x[torch.clamp(torch.arange(steps), max=len(x) - 1)]
+            idx = torch.clamp(torch.arange(steps), max=self.steps - 1)
+            self._cache[name, steps] = x.index_select(x.ndim + axis, idx)
         return self._cache[name, steps]
 
     def per_step(self, steps: int) -> torch.Tensor:
-        """(steps, K, 3) targets for plan steps 1..steps (the goal's step t is plan step t)."""
-        return self._steps("z", self.z, steps)
+        """(steps, K, 3) (or (B, steps, K, 3)) targets for plan steps 1..steps (goal step t is plan step t)."""
+        return self._steps("z", self.z, steps, -3)
 
     def joints_per_step(self, steps: int) -> torch.Tensor:
         if self.q is None:
             raise ValueError("Goal: this goal has no joints")
-        return self._steps("q", self.q, steps)
+        return self._steps("q", self.q, steps, -2)
+
+    def final(self) -> torch.Tensor:
+        """The last step's keypoints: (K, 3) or (B, K, 3)."""
+        return self.z[..., -1, :, :]
 
     def from_step(self, t: int) -> "Goal":
         """The goal as seen from step t (its steps t+1, t+2, ...)."""
-        if len(self.z) == 1:
+        if self.steps == 1:
             return self
-        i = min(t + 1, len(self.z) - 1)
-        return Goal(self.z[i:], None if self.q is None else self.q[i:])
+        i = min(t + 1, self.steps - 1)
+        return Goal(self.z[..., i:, :, :], None if self.q is None else self.q[..., i:, :])
 
     @staticmethod
     def relative(demo_z: torch.Tensor, current_z0: torch.Tensor) -> "Goal":
         """The paper's relative demo: demo keypoints shifted so that the demo starts where we are now."""
-        shift = current_z0[..., :2] - demo_z[0, :, :2]
+        shift = current_z0[..., None, :, :2] - demo_z[..., :1, :, :2]
         out = demo_z.clone()
         out[..., :2] = out[..., :2] + shift
         return Goal(out)
@@ -103,8 +114,10 @@ class Cost(nn.Module):
     def trajectory_grad(self, traj: Trajectory, goal: Goal):
         """(d/dz, d/dq, d/ddu) of forward() (None where zero), for planners that skip autograd. Default:
         autograd on leaf copies; costs may override it with the closed form."""
-        z, q, du = (t.detach().requires_grad_(True) for t in (traj.z, traj.q, traj.du))
-        return torch.autograd.grad(self(Trajectory(z, q, du, traj.image_size), goal), (z, q, du), allow_unused=True)
+        with torch.enable_grad():
+            z, q, du = (t.detach().requires_grad_(True) for t in (traj.z, traj.q, traj.du))
+            return torch.autograd.grad(self(Trajectory(z, q, du, traj.image_size), goal), (z, q, du),
+                                       allow_unused=True)
 
 
 @register_cost("keypoint_goal")
@@ -166,3 +179,126 @@ class KeypointGoalCost(Cost):
             gq[:, 1:, :7] = 2 * self.joint_weight * (traj.q[:, 1:, :7] - goal.joints_per_step(steps)[:, :7]) \
                 * self.time_weights(steps)[None, :, None]
         return gz, gq, 2 * self.action_weight * traj.du
+
+
+# --- learnable costs (psi = their nn.Parameters), learned by bi-level IRL (visirl_planner.irl) ------------
+
+
+def _xy(z: torch.Tensor, image_size: int) -> torch.Tensor:
+    """Keypoint positions in image-side units (px / image_size)."""
+    return z[..., :2] / image_size
+
+
+def rbf_basis(steps: int, centres: int, dtype=torch.float32) -> torch.Tensor:
+    """(steps, J) Gaussian bumps over normalised time s = t / (steps - 1) in [0, 1], centres evenly spaced,
+    width the spacing: defined for any number of steps (unlike per-step weights)."""
+    s = torch.linspace(0, 1, steps, dtype=dtype) if steps > 1 else torch.zeros(1, dtype=dtype)
+    c = torch.linspace(0, 1, centres, dtype=dtype) if centres > 1 else torch.full((1,), 0.5, dtype=dtype)
+    width = 1.0 / max(centres - 1, 1)
+    return torch.exp(-0.5 * ((s[:, None] - c[None]) / width) ** 2)
+
+
+class _GoalDistanceCost(Cost):
+    """Sum over plan steps of per-(step, keypoint, axis) weights times squared distances to the goal's final
+    keypoints (MBIRL's family); subclasses say how the weights depend on the step. Plus a fixed small
+    action penalty, so the inner problem is well posed whatever psi is."""
+
+    def __init__(self, num_keypoints: int, action_weight: float = 1e-3):
+        super().__init__()
+        self.k = num_keypoints
+        self.action_weight = float(action_weight)
+
+    def weights(self, steps: int) -> torch.Tensor:  # (steps, K, 2)
+        raise NotImplementedError
+
+    def per_candidate(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
+        steps = traj.z.shape[1] - 1
+        g = _xy(goal.final(), traj.image_size)  # (K, 2) or (B, K, 2)
+        d = (_xy(traj.z[:, 1:], traj.image_size) - g.unsqueeze(-3)).pow(2)  # (B, T, K, 2)
+        return (d * self.weights(steps)).sum((-1, -2, -3)) + self.action_weight * traj.du.pow(2).sum((-1, -2))
+
+    def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
+        return self.per_candidate(traj, goal).sum()
+
+
+@register_cost("weighted")
+class WeightedCost(_GoalDistanceCost):
+    """The paper's C_psi: one weight per keypoint and axis (phi_x,k, phi_y,k), the same at every step."""
+
+    def __init__(self, num_keypoints: int, **kw):
+        super().__init__(num_keypoints, **kw)
+        self.phi = nn.Parameter(torch.ones(num_keypoints, 2))
+
+    def weights(self, steps: int) -> torch.Tensor:
+        return self.phi.expand(steps, -1, -1)
+
+
+@register_cost("time_dependent")
+class TimeDependentCost(_GoalDistanceCost):
+    """A weight per step, keypoint and axis, for a fixed horizon (longer plans reuse the last step's)."""
+
+    def __init__(self, num_keypoints: int, horizon: int = 30, **kw):
+        super().__init__(num_keypoints, **kw)
+        self.horizon = int(horizon)
+        self.phi = nn.Parameter(torch.ones(self.horizon, num_keypoints, 2))
+
+    def weights(self, steps: int) -> torch.Tensor:
+        return self.phi.index_select(0, torch.clamp(torch.arange(steps), max=self.horizon - 1))
+
+
+@register_cost("rbf")
+class RbfCost(_GoalDistanceCost):
+    """Weights per keypoint and axis as a sum of J radial basis functions over normalised time: valid for
+    any horizon (MBIRL's RBF cost assumed T = 10)."""
+
+    def __init__(self, num_keypoints: int, centres: int = 5, **kw):
+        super().__init__(num_keypoints, **kw)
+        self.centres = int(centres)
+        self.phi = nn.Parameter(torch.full((self.centres, num_keypoints, 2), 1.0 / self.centres))
+
+    def weights(self, steps: int) -> torch.Tensor:
+        return torch.einsum("tj,jkd->tkd", rbf_basis(steps, self.centres, self.phi.dtype), self.phi)
+
+
+@register_cost("relational")
+class RelationalCost(Cost):
+    """Ours, for multi-stage tasks: over every pair of keypoints (i, j), the squared difference between their
+    image distance d_ij(t) and a learned target distance m_ij(t), weighted by w_ij(t) >= 0; targets and
+    weights are RBF-interpolated over normalised time. It can say "early on, keypoints a and b (gripper and
+    cube) come together; at the end, b and c (cube and target) are close", independent of where in the image
+    the scene is, which a distance to fixed goal keypoints cannot express when the cube starts elsewhere."""
+
+    def __init__(self, num_keypoints: int, centres: int = 5, action_weight: float = 1e-3):
+        super().__init__()
+        self.k = num_keypoints
+        self.centres = int(centres)
+        self.action_weight = float(action_weight)
+        i, j = torch.triu_indices(num_keypoints, num_keypoints, 1)
+        self.register_buffer("pair_i", i, persistent=False)
+        self.register_buffer("pair_j", j, persistent=False)
+        p = len(i)
+        self.log_w = nn.Parameter(torch.full((self.centres, p), -1.0))  # softplus(-1) ~ 0.31
+        self.target = nn.Parameter(torch.full((self.centres, p), 0.3))
+
+    def pair_distances(self, z: torch.Tensor, image_size: int) -> torch.Tensor:
+        xy = _xy(z, image_size)
+        return (xy[..., self.pair_i, :] - xy[..., self.pair_j, :]).pow(2).sum(-1).add(1e-8).sqrt()
+
+    @torch.no_grad()
+    def init_targets(self, demo_z: torch.Tensor, image_size: int) -> None:
+        """Targets from the demonstrations: their mean pair distances, RBF-projected (least squares)."""
+        d = self.pair_distances(demo_z, image_size).mean(0)  # (T, P)
+        basis = rbf_basis(d.shape[0], self.centres, d.dtype)
+        norm = basis / basis.sum(1, keepdim=True)
+        self.target.copy_(torch.linalg.lstsq(norm, d).solution)
+
+    def per_candidate(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
+        steps = traj.z.shape[1] - 1
+        basis = rbf_basis(steps, self.centres, traj.z.dtype)
+        w = basis @ torch.nn.functional.softplus(self.log_w)  # (T, P)
+        m = (basis / basis.sum(1, keepdim=True)) @ self.target
+        d = self.pair_distances(traj.z[:, 1:], traj.image_size)  # (B, T, P)
+        return (w * (d - m).pow(2)).sum((-1, -2)) + self.action_weight * traj.du.pow(2).sum((-1, -2))
+
+    def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
+        return self.per_candidate(traj, goal).sum()

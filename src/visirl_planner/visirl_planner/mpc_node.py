@@ -64,12 +64,15 @@ class MpcNode(Node):
         self.dynamics = load_dynamics(dynamics_path)
         self.k = self.dynamics.cfg.num_keypoints
         self.goal_keypoints, _ = load_goal(goal_path, expected_k=self.k)
-        cost = make_cost(cost_name, num_keypoints=self.k)
-        if cost_path:
-            from visirl_tools.checkpoint import load_checkpoint
+        if cost_path:  # a learned cost (./visirl train irl): its name and arguments come from the checkpoint
+            from visirl_planner.irl import load_cost
 
-            tensors, _ = load_checkpoint(cost_path, "cost")
-            cost.load_state_dict({k[len("model/"):]: v for k, v in tensors.items() if k.startswith("model/")})
+            cost = load_cost(cost_path)
+            if cost.k != self.k:
+                raise ValueError(f"mpc_node: {cost_path} is a cost over K={cost.k} keypoints, the dynamics has K={self.k}")
+            cost_name = f"{cost.name} from {cost_path}"
+        else:
+            cost = make_cost(cost_name, num_keypoints=self.k)
         self.controller = MpcController(self.dynamics, cost, self.config)
         self.bad = LogOnce(self.get_logger())
         self.keypoints: tuple[float, np.ndarray] | None = None  # (receive time, (K, 3))

@@ -10,7 +10,8 @@ from visirl_tools.cli import bag, topic
 # Verbs that later stages of the project fill in; until then they say what is missing.
 _PENDING = {
     "pipeline": "the main job (demos -> keypoints -> dynamics -> IRL -> evaluation report) is not built yet: "
-                "the simulator, keypoint, dynamics and MPC stages exist; IRL and evaluation do not yet (issue 6)",
+                "the simulator, keypoint, dynamics, MPC and IRL training stages exist; evaluation and the chained "
+                "pipeline do not yet (issue 6)",
     "eval": "evaluation needs trained policies (issue 6)",
 }
 
@@ -38,14 +39,16 @@ def build_parser() -> argparse.ArgumentParser:
     add_keypoints_bench(bench_verbs)
     add_dynamics_bench(bench_verbs)
     add_mpc_bench(bench_verbs)
-    train = verbs.add_parser("train", help="train a stage (keypoints, dynamics; IRL to come)",
+    train = verbs.add_parser("train", help="train a stage (keypoints, dynamics, irl)",
                              description="Train a stage of the pipeline from recorded bags.")
-    train_verbs = train.add_subparsers(dest="train_verb", required=True, metavar="<keypoints|dynamics>")
+    train_verbs = train.add_subparsers(dest="train_verb", required=True, metavar="<keypoints|dynamics|irl>")
     from visirl_dynamics.cli import add_train_parser as add_dynamics_train
     from visirl_perception.cli import add_train_parser
+    from visirl_planner.cli import add_train_parser as add_irl_train
 
     add_train_parser(train_verbs)
     add_dynamics_train(train_verbs)
+    add_irl_train(train_verbs)
     for name, why in _PENDING.items():
         p = verbs.add_parser(name, help=f"(not yet available) {why}", description=f"Not yet available: {why}.")
         p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)

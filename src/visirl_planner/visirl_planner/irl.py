@@ -1,0 +1,264 @@
+"""Gradient-based bi-level IRL (the paper's Algorithm 1), no rclpy: `./visirl train irl --cost NAME`.
+
+Inner loop: from u_init = 0, N gradient steps of size alpha on each demo's action sequence u_1..T under the
+cost C_psi, through the learned dynamics (GradientMPC.optimize with create_graph=True). Outer loop: the
+predicted keypoints z_hat(psi) are compared with the demonstration's, L_IRL = sum_t ||z_demo,t - z_hat_t||^2
+(x, y in image-side units, summed over keypoints, averaged over demos), and Adam updates psi with the
+gradient through the inner steps (the chain rule of the paper's eq. for dL/dpsi). Demos are relative: each
+is planned from its own start and scored against itself, and costs only see keypoints relative to a goal or
+to each other. Demos of different lengths are padded with their last step (the arm holds still).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from visirl_planner.config import MpcConfig
+from visirl_planner.costs import COSTS, Goal, make_cost
+from visirl_planner.mpc import GradientMPC, PlanState
+from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
+
+CHECKPOINT_KIND = "cost"
+
+
+@dataclass(frozen=True)
+class IrlConfig:
+    """Bi-level IRL settings."""
+
+    cost: str = "weighted"
+    """Cost parameterisation: weighted, time_dependent, rbf or relational."""
+    iterations: int = 5000
+    """Outer iterations (the paper's default)."""
+    outer_lr: float = 1e-3
+    """eta, Adam's learning rate on psi."""
+    inner_steps: int = 1
+    """N, gradient steps on the actions per outer iteration (from u_init = 0)."""
+    inner_lr: float = 0.01
+    """alpha, the inner gradient step size."""
+    max_joint_step: float = 0.25
+    """Inner action bound (rad per 5 Hz step), as in the MPC."""
+    rbf_centres: int = 5
+    """J, radial basis functions over time (rbf and relational costs)."""
+    batch_size: int = 0
+    """Demos per outer iteration (0 = all of them)."""
+    checkpoint_every: int = 250
+    """Outer iterations between checkpoints (and held-out losses)."""
+    threads: int = 2
+    """torch CPU threads."""
+    seed: int = 0
+    """Seed of the batch order."""
+
+    def __post_init__(self) -> None:
+        if self.cost not in COSTS or self.cost == "keypoint_goal":
+            learnable = sorted(n for n in COSTS if n != "keypoint_goal")
+            raise ValueError(f"IrlConfig: unknown cost {self.cost!r} (known: {', '.join(learnable)})")
+        if self.iterations < 1 or self.inner_steps < 1 or self.checkpoint_every < 1 or self.rbf_centres < 1:
+            raise ValueError("IrlConfig: iterations, inner_steps, checkpoint_every, rbf_centres must be >= 1")
+        if not (self.outer_lr > 0 and self.inner_lr > 0 and self.max_joint_step > 0):
+            raise ValueError("IrlConfig: outer_lr, inner_lr and max_joint_step must be positive")
+        if self.batch_size < 0 or self.threads < 1:
+            raise ValueError("IrlConfig: batch_size >= 0, threads >= 1")
+
+
+@dataclass
+class DemoBatch:
+    """Demonstrations padded to a common length: z (D, T, K, 3) px, q (D, T, 9), true lengths (D,)."""
+
+    z: torch.Tensor
+    q: torch.Tensor
+    lengths: list[int]
+    names: list[str]
+
+
+def make_demo_batch(seqs, log=print) -> DemoBatch:
+    """Stack demo sequences (visirl_dynamics.data.Sequence); ValueError for mixed K or fewer than 2 steps."""
+    if not seqs:
+        raise ValueError("no demonstrations")
+    ks = sorted({int(s.z.shape[1]) for s in seqs})
+    if len(ks) > 1:
+        raise ValueError(f"demonstrations have different numbers of keypoints: K in {ks}")
+    short = [s.name for s in seqs if len(s) < 2]
+    if short:
+        raise ValueError(f"demonstrations with fewer than 2 steps: {', '.join(short)}")
+    t = max(len(s) for s in seqs)
+    lengths = [len(s) for s in seqs]
+    if len(set(lengths)) > 1:
+        log(f"demonstrations have {min(lengths)}-{t} steps: shorter ones are padded with their last step")
+
+    def pad(a):
+        return np.concatenate([a, np.repeat(a[-1:], t - len(a), axis=0)])
+
+    return DemoBatch(torch.from_numpy(np.stack([pad(s.z) for s in seqs])).float(),
+                     torch.from_numpy(np.stack([pad(s.q) for s in seqs])).float(), lengths, [s.name for s in seqs])
+
+
+def build_cost(cfg: IrlConfig, num_keypoints: int, horizon: int):
+    kw = {}
+    if cfg.cost == "time_dependent":
+        kw["horizon"] = horizon
+    if cfg.cost in ("rbf", "relational"):
+        kw["centres"] = cfg.rbf_centres
+    return make_cost(cfg.cost, num_keypoints=num_keypoints, **kw), kw
+
+
+class BilevelIrl:
+    """The inner planner and the outer loss for one dynamics model and one cost."""
+
+    def __init__(self, dynamics, cost, cfg: IrlConfig, horizon: int):
+        self.dynamics, self.cost, self.cfg = dynamics, cost, cfg
+        self.mpc = GradientMPC(dynamics, MpcConfig(optimizer="gd", lr=cfg.inner_lr, lr_decay=False,
+                                                   iterations=cfg.inner_steps, horizon=horizon,
+                                                   max_joint_step=cfg.max_joint_step))
+
+    def predict(self, demos: DemoBatch, create_graph: bool = True) -> torch.Tensor:
+        """z_hat (D, T, K, 3): the rollout of the actions the inner loop finds for each demo's start."""
+        z0, q0 = demos.z[:, 0], demos.q[:, 0]
+        state = PlanState(z0, q0, q0)
+        goal = Goal(demos.z[:, 1:])  # relative demos: each planned from and scored against itself
+        du = self.mpc.optimize(state, self.cost, goal, create_graph=create_graph)
+        z_hat, _ = self.dynamics.rollout(z0, q0, q0, du)
+        return z_hat
+
+    def loss(self, demos: DemoBatch, create_graph: bool = True) -> torch.Tensor:
+        """L_IRL = sum_t ||z_demo,t - z_hat_t||^2 (x, y / image size), averaged over demos."""
+        z_hat = self.predict(demos, create_graph)
+        n = self.dynamics.cfg.image_size
+        return ((z_hat[..., :2] - demos.z[..., :2]) / n).pow(2).sum((1, 2, 3)).mean()
+
+
+def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_out: DemoBatch | None = None,
+              resume: bool = True, progress: bool = True, stop_after: int | None = None,
+              on_progress=None, data_info: dict | None = None) -> dict:
+    """Train (or resume) psi; writes the checkpoint, <stem>.json and <stem>_loss.png; returns the record.
+
+    on_progress(step, total, loss, metrics) is called at every checkpoint (the trainer node publishes it).
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    torch.set_num_threads(cfg.threads)
+    k, horizon = demos.z.shape[2], demos.z.shape[1] - 1
+    if k != dynamics.cfg.num_keypoints:
+        raise ValueError(f"demonstrations have K={k} keypoints, the dynamics model expects K={dynamics.cfg.num_keypoints}")
+    cost, cost_kw = build_cost(cfg, k, horizon)
+    if cfg.cost == "relational":
+        cost.init_targets(demos.z, dynamics.cfg.image_size)
+    optim = torch.optim.Adam(cost.parameters(), lr=cfg.outer_lr)
+    irl = BilevelIrl(dynamics, cost, cfg, horizon)
+    config = {"irl": asdict(cfg), "cost": cfg.cost, "cost_kwargs": cost_kw, "num_keypoints": k,
+              "image_size": dynamics.cfg.image_size, "horizon": horizon}
+    record = {"config": config, "curve": [], "val_curve": [], "demos": demos.names, "data": data_info or {}}
+    step = 0
+    if resume and out.exists():
+        tensors, meta = load_checkpoint(out, CHECKPOINT_KIND)
+        if meta["config"] != config:
+            raise CheckpointError(f"{out}: was trained with another configuration; use a new --out")
+        step = restore(tensors, meta, cost, optim)
+        record = meta["extra"]["record"]
+        print(f"resuming {out} at step {step}/{cfg.iterations}", file=sys.stderr)
+    record.setdefault("initial_loss", float(irl.loss(demos, create_graph=False)))
+    bar = tqdm(total=cfg.iterations, initial=step, desc=f"train irl ({cfg.cost})", unit="it", disable=not progress,
+               file=sys.stderr)
+    t0 = time.monotonic()
+    end = cfg.iterations if stop_after is None else min(cfg.iterations, stop_after)
+    skipped = record.get("skipped", 0)
+    while step < end:
+        batch = demos
+        if cfg.batch_size and cfg.batch_size < len(demos.names):
+            idx = np.random.default_rng([cfg.seed, step]).choice(len(demos.names), cfg.batch_size, replace=False)
+            batch = DemoBatch(demos.z[idx], demos.q[idx], [demos.lengths[i] for i in idx],
+                              [demos.names[i] for i in idx])
+        loss = irl.loss(batch)
+        optim.zero_grad(set_to_none=True)
+        if not torch.isfinite(loss):
+            skipped += 1  # a NaN/inf loss: logged and skipped, psi unchanged
+            if skipped in (1, 10, 100):
+                print(f"warning: non-finite IRL loss at step {step} ({skipped} skipped so far)", file=sys.stderr)
+        else:
+            loss.backward()
+            grads_ok = all(p.grad is None or torch.isfinite(p.grad).all() for p in cost.parameters())
+            if grads_ok:
+                optim.step()
+            else:
+                skipped += 1
+        step += 1
+        value = float(loss.detach())
+        if step % 10 == 0 or step == cfg.iterations:
+            record["curve"].append([step, value])
+        bar.update(1)
+        if step % 25 == 0:
+            bar.set_postfix(loss=f"{value:.4f}")
+        if step % cfg.checkpoint_every == 0 or step == end:
+            record["skipped"] = skipped
+            if held_out is not None:
+                record["val_curve"].append([step, float(irl.loss(held_out, create_graph=False))])
+            record["seconds"] = record.get("seconds", 0.0) + time.monotonic() - t0
+            t0 = time.monotonic()
+            save_checkpoint(out, CHECKPOINT_KIND, cost, config, step, optim, extra={"record": record})
+            if on_progress is not None:
+                on_progress(step, cfg.iterations, value, {"held_out_loss": record["val_curve"][-1][1]}
+                            if record["val_curve"] else {})
+    bar.close()
+    if step < cfg.iterations:
+        return record
+    record["final_loss"] = record["curve"][-1][1] if record["curve"] else float("nan")
+    _write_json(out.with_suffix(".json"), record)
+    plot_curves([out], out.with_name(out.stem + "_loss.png"))
+    return record
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+def plot_curves(checkpoints: list[Path], png: Path) -> Path:
+    """IRL loss vs outer iteration for each checkpoint's record (the paper's Fig. 2(l) when given all costs)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4), dpi=120)
+    for ckpt in checkpoints:
+        rec = json.loads(Path(ckpt).with_suffix(".json").read_text()) if Path(ckpt).with_suffix(".json").exists() \
+            else load_checkpoint(ckpt, CHECKPOINT_KIND)[1]["extra"]["record"]
+        curve = np.asarray(rec["curve"])
+        if len(curve):
+            ax.plot(curve[:, 0], curve[:, 1], lw=1, label=f"{rec['config']['cost']} (train)")
+        val = np.asarray(rec["val_curve"])
+        if len(val):
+            ax.plot(val[:, 0], val[:, 1], "o--", ms=3, label=f"{rec['config']['cost']} (held-out demos)")
+    ax.set_xlabel("outer iteration")
+    ax.set_ylabel("IRL loss  sum_t ||z_demo - z_hat||^2")
+    ax.set_yscale("log")
+    ax.legend(fontsize=8)
+    ax.set_title("bi-level IRL")
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return png
+
+
+def load_cost(path: str | Path):
+    """A learned cost from its checkpoint (constructed from the stored name and arguments, weights loaded)."""
+    tensors, meta = load_checkpoint(path, CHECKPOINT_KIND)
+    try:
+        cfg = meta["config"]
+        cost = make_cost(cfg["cost"], num_keypoints=int(cfg["num_keypoints"]), **cfg["cost_kwargs"])
+        cost.load_state_dict({k[len("model/"):]: v for k, v in tensors.items() if k.startswith("model/")})
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: not a usable cost checkpoint ({str(exc).splitlines()[0][:100]})") from None
+    for p in cost.parameters():
+        p.requires_grad_(False)
+    return cost
