@@ -20,7 +20,7 @@ def visirl(*args, timeout=120, env=None):
                                   ["topic", "pub"], ["bag"], ["bag", "record"], ["bag", "info"], ["bag", "play"],
                                   ["demos"], ["collect"], ["bench"], ["bench", "sim"], ["bench", "keypoints"],
                                   ["bench", "dynamics"], ["bench", "mpc"], ["train"], ["train", "keypoints"],
-                                  ["train", "dynamics"], ["goal"], ["pipeline"]])
+                                  ["train", "dynamics"], ["train", "irl"], ["goal"], ["pipeline"]])
 def test_every_verb_has_help(verb):
     res = visirl(*verb, "--help")
     assert res.returncode == 0, res.stderr
@@ -44,6 +44,11 @@ def test_every_verb_has_help(verb):
     (["goal", "--demo", "/no/demo", "--keypoints", "/no/kp.safetensors", "--out", "/tmp/g.npz"], "/no/kp.safetensors"),
     (["run", "visirl_perception", "keypoint_node", "--ros-args", "-p", "checkpoint:=/no/ckpt.safetensors"],
      "/no/ckpt.safetensors"),
+    (["train", "irl", "--demos", "/no/demos", "--keypoints", "/no/kp.safetensors", "--dynamics", "/no/d.safetensors",
+      "--out", "/tmp/c.safetensors"], "/no/d.safetensors"),
+    (["train", "irl", "--cost", "nope", "--demos", "/no/demos", "--keypoints", "/k", "--dynamics", "/d",
+      "--out", "/tmp/c.safetensors"], "nope"),
+    (["run", "visirl_planner", "trainer_node", "--ros-args", "-p", "output:=/tmp/c.safetensors"], "demos"),
     (["run", "visirl_planner", "mpc_node", "--ros-args", "-p", "dynamics:=/no/dyn.safetensors", "-p", "goal:=/no/g.npz"],
      "/no/dyn.safetensors"),
 ])

@@ -24,6 +24,7 @@ setup(
     entry_points={
         "console_scripts": [
             "mpc_node = visirl_planner.mpc_node:main",
+            "trainer_node = visirl_planner.trainer_node:main",
         ],
     },
 )

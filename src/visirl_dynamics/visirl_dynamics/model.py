@@ -131,6 +131,23 @@ class DynamicsModel(nn.Module):
             wide_b.append(B)
         return wide_w, wide_b
 
+    def folded_members(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Per-member folded weights (E, a, b) and biases (E, 1, b): standardisation folded in, the last layer
+        scaled by 1/E so that the members' outputs SUM to the ensemble mean. Cheaper than the wide block-diagonal
+        form when many states are rolled out at once (IRL batches, CEM)."""
+        k, n, e = self.cfg.num_keypoints, self.cfg.image_size, self.cfg.ensemble
+        in_scale = torch.cat([self.in_mean.new_tensor([1.0 / n, 1.0 / n, 1.0]).repeat(k),
+                              self.in_mean.new_ones(self.in_dim - 3 * k)])
+        px = self.out_mean.new_tensor([n, n, 1.0]).repeat(k)
+        out_scale = torch.cat([self.out_std[: 3 * k] * px, self.out_std[3 * k:]])
+        out_shift = torch.cat([self.out_mean[: 3 * k] * px, self.out_mean[3 * k:]])
+        ws, bs = list(self.weights), list(self.biases)
+        ws[0] = ws[0] * (in_scale / self.in_std)[None, :, None]
+        bs[0] = bs[0] - torch.einsum("i,eio->eo", self.in_mean / self.in_std, self.weights[0])[:, None]
+        ws[-1] = ws[-1] * out_scale / e
+        bs[-1] = (bs[-1] * out_scale + out_shift) / e
+        return ws, bs
+
     def _folded_cached(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """folded(), reused while no parameter or buffer has changed and none needs gradients."""
         tensors = list(self.parameters()) + list(self.buffers())
@@ -150,18 +167,31 @@ class DynamicsModel(nn.Module):
         wide folded weights (equal to forward() step by step, up to rounding). The state is kept as one
         vector s = (z flat, q); the joints' last change q_t - q_t-1 is the previous step's predicted change.
         """
-        ws, bs = self._folded_cached()
-        k, last = self.cfg.num_keypoints, len(ws) - 1
+        k, e = self.cfg.num_keypoints, self.cfg.ensemble
+        members = e > 1 and z0.shape[0] >= 4  # many states: per-member matmuls beat the block-diagonal
+        if members:
+            ws, bs = self.folded_members()
+        else:
+            ws, bs = self._folded_cached()
+        last = len(ws) - 1
         s = torch.cat([z0.flatten(-2), q0], dim=-1)
         dq = q0 - q_prev0
         states = [s]
         prior = du @ self.prior if self.cfg.joint_prior else None  # (B, H, out), all steps at once
         for t in range(du.shape[1]):
             h = torch.cat([s, dq, du[:, t]], dim=-1)
-            for i, (w, b) in enumerate(zip(ws, bs)):
-                h = torch.addmm(b, h, w)
-                if i < last:
-                    h = torch.nn.functional.silu(h)
+            if members:
+                h = h.expand(e, -1, -1)
+                for i, (w, b) in enumerate(zip(ws, bs)):
+                    h = torch.baddbmm(b, h, w)
+                    if i < last:
+                        h = torch.nn.functional.silu(h)
+                h = h.sum(0)
+            else:
+                for i, (w, b) in enumerate(zip(ws, bs)):
+                    h = torch.addmm(b, h, w)
+                    if i < last:
+                        h = torch.nn.functional.silu(h)
             if prior is not None:
                 h = h + prior[:, t]
             s = s + h

@@ -137,10 +137,12 @@ class BilevelIrl:
 
 def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_out: DemoBatch | None = None,
               resume: bool = True, progress: bool = True, stop_after: int | None = None,
-              on_progress=None, data_info: dict | None = None) -> dict:
+              on_progress=None, data_info: dict | None = None, should_stop=None, progress_every: int = 10) -> dict:
     """Train (or resume) psi; writes the checkpoint, <stem>.json and <stem>_loss.png; returns the record.
 
-    on_progress(step, total, loss, metrics) is called at every checkpoint (the trainer node publishes it).
+    on_progress(step, total, loss, metrics) is called every `progress_every` steps (the trainer node publishes
+    it); should_stop() is polled every step: when it returns True the run checkpoints and returns early (a
+    later call resumes from there).
     """
     from tqdm import tqdm
 
@@ -160,10 +162,16 @@ def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_
     step = 0
     if resume and out.exists():
         tensors, meta = load_checkpoint(out, CHECKPOINT_KIND)
-        if meta["config"] != config:
+        free = ("iterations", "checkpoint_every", "threads")  # may change between runs (e.g. train longer)
+
+        def fixed(c):
+            return {**c, "irl": {k: v for k, v in c["irl"].items() if k not in free}}
+
+        if fixed(meta["config"]) != fixed(config):
             raise CheckpointError(f"{out}: was trained with another configuration; use a new --out")
         step = restore(tensors, meta, cost, optim)
         record = meta["extra"]["record"]
+        record["config"] = config
         print(f"resuming {out} at step {step}/{cfg.iterations}", file=sys.stderr)
     record.setdefault("initial_loss", float(irl.loss(demos, create_graph=False)))
     bar = tqdm(total=cfg.iterations, initial=step, desc=f"train irl ({cfg.cost})", unit="it", disable=not progress,
@@ -197,16 +205,21 @@ def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_
         bar.update(1)
         if step % 25 == 0:
             bar.set_postfix(loss=f"{value:.4f}")
-        if step % cfg.checkpoint_every == 0 or step == end:
+        stop = should_stop is not None and should_stop()
+        if on_progress is not None and step % progress_every == 0:
+            on_progress(step, cfg.iterations, value, {"skipped": float(skipped)})
+        if step % cfg.checkpoint_every == 0 or step == end or stop:
             record["skipped"] = skipped
             if held_out is not None:
                 record["val_curve"].append([step, float(irl.loss(held_out, create_graph=False))])
             record["seconds"] = record.get("seconds", 0.0) + time.monotonic() - t0
             t0 = time.monotonic()
             save_checkpoint(out, CHECKPOINT_KIND, cost, config, step, optim, extra={"record": record})
-            if on_progress is not None:
-                on_progress(step, cfg.iterations, value, {"held_out_loss": record["val_curve"][-1][1]}
-                            if record["val_curve"] else {})
+            if on_progress is not None and record["val_curve"]:
+                on_progress(step, cfg.iterations, value, {"held_out_loss": record["val_curve"][-1][1],
+                                                          "skipped": float(skipped)})
+        if stop:
+            break
     bar.close()
     if step < cfg.iterations:
         return record
