@@ -31,6 +31,10 @@ class Goal:
 
     z: torch.Tensor
     q: torch.Tensor | None = None
+    t0: int = 0
+    """Episode step of the plan's step 0 (time-dependent costs index their weights by episode step)."""
+    total: int = 0
+    """Episode length in 5 Hz steps that time-dependent costs normalise time by (0: the plan's length)."""
 
     def __post_init__(self) -> None:
         self.z = torch.as_tensor(self.z)
@@ -70,9 +74,13 @@ class Goal:
     def from_step(self, t: int) -> "Goal":
         """The goal as seen from step t (its steps t+1, t+2, ...)."""
         if self.steps == 1:
-            return self
+            return Goal(self.z, self.q, self.t0 + t, self.total)
         i = min(t + 1, self.steps - 1)
-        return Goal(self.z[..., i:, :, :], None if self.q is None else self.q[..., i:, :])
+        return Goal(self.z[..., i:, :, :], None if self.q is None else self.q[..., i:, :], self.t0 + t, self.total)
+
+    def step_index(self, steps: int) -> tuple[torch.Tensor, int]:
+        """(episode step of each plan step 1..steps, minus one: 0-based), and the normalising length."""
+        return torch.arange(steps) + self.t0, self.total or (self.t0 + steps)
 
     @staticmethod
     def relative(demo_z: torch.Tensor, current_z0: torch.Tensor) -> "Goal":
@@ -189,10 +197,13 @@ def _xy(z: torch.Tensor, image_size: int) -> torch.Tensor:
     return z[..., :2] / image_size
 
 
-def rbf_basis(steps: int, centres: int, dtype=torch.float32) -> torch.Tensor:
-    """(steps, J) Gaussian bumps over normalised time s = t / (steps - 1) in [0, 1], centres evenly spaced,
-    width the spacing: defined for any number of steps (unlike per-step weights)."""
-    s = torch.linspace(0, 1, steps, dtype=dtype) if steps > 1 else torch.zeros(1, dtype=dtype)
+def rbf_basis(steps: int, centres: int, dtype=torch.float32, index: torch.Tensor | None = None,
+              total: int | None = None) -> torch.Tensor:
+    """(steps, J) Gaussian bumps over normalised time s = t / (total - 1) in [0, 1] (t = index, default 0..steps-1;
+    total default steps), centres evenly spaced, width the spacing: defined for any number of steps."""
+    index = torch.arange(steps) if index is None else index
+    total = steps if total is None else total
+    s = (index.to(dtype) / max(total - 1, 1)).clamp(0, 1)
     c = torch.linspace(0, 1, centres, dtype=dtype) if centres > 1 else torch.full((1,), 0.5, dtype=dtype)
     width = 1.0 / max(centres - 1, 1)
     return torch.exp(-0.5 * ((s[:, None] - c[None]) / width) ** 2)
@@ -208,14 +219,15 @@ class _GoalDistanceCost(Cost):
         self.k = num_keypoints
         self.action_weight = float(action_weight)
 
-    def weights(self, steps: int) -> torch.Tensor:  # (steps, K, 2)
+    def weights(self, steps: int, index: torch.Tensor | None = None, total: int | None = None) -> torch.Tensor:
+        """(steps, K, 2) weights of plan steps at episode steps `index` (default 0..steps-1) of `total`."""
         raise NotImplementedError
 
     def per_candidate(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
         steps = traj.z.shape[1] - 1
         g = _xy(goal.final(), traj.image_size)  # (K, 2) or (B, K, 2)
         d = (_xy(traj.z[:, 1:], traj.image_size) - g.unsqueeze(-3)).pow(2)  # (B, T, K, 2)
-        return (d * self.weights(steps)).sum((-1, -2, -3)) + self.action_weight * traj.du.pow(2).sum((-1, -2))
+        return (d * self.weights(steps, *goal.step_index(steps))).sum((-1, -2, -3)) + self.action_weight * traj.du.pow(2).sum((-1, -2))
 
     def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
         return self.per_candidate(traj, goal).sum()
@@ -229,7 +241,7 @@ class WeightedCost(_GoalDistanceCost):
         super().__init__(num_keypoints, **kw)
         self.phi = nn.Parameter(torch.ones(num_keypoints, 2))
 
-    def weights(self, steps: int) -> torch.Tensor:
+    def weights(self, steps: int, index=None, total=None) -> torch.Tensor:
         return self.phi.expand(steps, -1, -1)
 
 
@@ -242,8 +254,9 @@ class TimeDependentCost(_GoalDistanceCost):
         self.horizon = int(horizon)
         self.phi = nn.Parameter(torch.ones(self.horizon, num_keypoints, 2))
 
-    def weights(self, steps: int) -> torch.Tensor:
-        return self.phi.index_select(0, torch.clamp(torch.arange(steps), max=self.horizon - 1))
+    def weights(self, steps: int, index=None, total=None) -> torch.Tensor:
+        index = torch.arange(steps) if index is None else index
+        return self.phi.index_select(0, torch.clamp(index, max=self.horizon - 1))
 
 
 @register_cost("rbf")
@@ -256,8 +269,8 @@ class RbfCost(_GoalDistanceCost):
         self.centres = int(centres)
         self.phi = nn.Parameter(torch.full((self.centres, num_keypoints, 2), 1.0 / self.centres))
 
-    def weights(self, steps: int) -> torch.Tensor:
-        return torch.einsum("tj,jkd->tkd", rbf_basis(steps, self.centres, self.phi.dtype), self.phi)
+    def weights(self, steps: int, index=None, total=None) -> torch.Tensor:
+        return torch.einsum("tj,jkd->tkd", rbf_basis(steps, self.centres, self.phi.dtype, index, total), self.phi)
 
 
 @register_cost("relational")
@@ -294,7 +307,7 @@ class RelationalCost(Cost):
 
     def per_candidate(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
         steps = traj.z.shape[1] - 1
-        basis = rbf_basis(steps, self.centres, traj.z.dtype)
+        basis = rbf_basis(steps, self.centres, traj.z.dtype, *goal.step_index(steps))
         w = basis @ torch.nn.functional.softplus(self.log_w)  # (T, P)
         m = (basis / basis.sum(1, keepdim=True)) @ self.target
         d = self.pair_distances(traj.z[:, 1:], traj.image_size)  # (B, T, P)

@@ -12,7 +12,6 @@ _PENDING = {
     "pipeline": "the main job (demos -> keypoints -> dynamics -> IRL -> evaluation report) is not built yet: "
                 "the simulator, keypoint, dynamics, MPC and IRL training stages exist; evaluation and the chained "
                 "pipeline do not yet (issue 6)",
-    "eval": "evaluation needs trained policies (issue 6)",
 }
 
 
@@ -27,6 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
     from visirl_planner.goals import add_goal_parser
 
     add_goal_parser(verbs)
+    from visirl_planner.eval_cli import add_parser as add_eval_parser
+
+    add_eval_parser(verbs)
     bench = verbs.add_parser("bench", help="benchmarks that print measured figures",
                              description="Benchmarks: each prints the figures it measures on this machine.")
     bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim|keypoints|dynamics|mpc>")

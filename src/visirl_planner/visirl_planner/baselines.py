@@ -1,0 +1,183 @@
+"""Baselines on the same data as IRL (no rclpy): behaviour cloning, and feature-matching IRL.
+
+Behaviour cloning: an MLP from what the policy sees (keypoints, joints, last joint change) to the relative
+command du, regressed on the demonstrations' 5 Hz steps (all 6 phases of the 30 Hz bags).
+
+Feature matching (Abbeel & Ng 2004, the projection method) on the features of the `weighted` cost:
+f_t = squared distance of each keypoint's x and y to the demo's final keypoints. The cost is linear,
+c = sum_t w . f_t; each iteration plans every demo's start under the current w through the learned dynamics,
+takes the planned trajectories' feature expectations mu_i, projects mu_bar towards the experts' mu_E, and sets
+w = mu_bar - mu_E (features the planner collects more of than the expert become costly), clipped at 0. The
+result is saved as a `weighted` cost checkpoint, so the MPC uses it like a learned one.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
+
+BC_KIND = "bc"
+
+
+@dataclass(frozen=True)
+class BcConfig:
+    """Behaviour cloning."""
+
+    hidden: int = 128
+    """Width of the two hidden layers."""
+    iterations: int = 3000
+    """Adam steps."""
+    batch_size: int = 256
+    """Samples per step."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    seed: int = 0
+    """Seed of the weights and batches."""
+
+    def __post_init__(self) -> None:
+        if self.hidden < 4 or self.iterations < 1 or self.batch_size < 1 or not self.lr > 0:
+            raise ValueError("BcConfig: hidden >= 4, iterations >= 1, batch_size >= 1, lr > 0")
+
+
+class BcPolicy(nn.Module):
+    """du = MLP(z / image size, q, q - q_prev), inputs and outputs standardised (buffers)."""
+
+    def __init__(self, num_keypoints: int, image_size: int, hidden: int = 128):
+        super().__init__()
+        self.k, self.image_size = num_keypoints, image_size
+        d = 3 * num_keypoints + 18
+        self.net = nn.Sequential(nn.Linear(d, hidden), nn.SiLU(), nn.Linear(hidden, hidden), nn.SiLU(),
+                                 nn.Linear(hidden, 8))
+        for name, n in (("x_mean", d), ("y_mean", 8)):
+            self.register_buffer(name, torch.zeros(n))
+        for name, n in (("x_std", d), ("y_std", 8)):
+            self.register_buffer(name, torch.ones(n))
+
+    def features(self, z, q, q_prev):
+        z = z.clone()
+        z[..., :2] = z[..., :2] / self.image_size
+        return torch.cat([z.flatten(-2), q, q - q_prev], -1)
+
+    def forward(self, z, q, q_prev):
+        x = (self.features(z, q, q_prev) - self.x_mean) / self.x_std
+        return self.net(x) * self.y_std + self.y_mean
+
+
+def train_bc(seqs, out: str | Path, cfg: BcConfig, image_size: int, progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    from visirl_dynamics.data import make_windows
+
+    w = make_windows(seqs, 1)
+    z, q, qp, du = (torch.from_numpy(a) for a in (w.z[:, 0], w.q[:, 1], w.q[:, 0], w.du[:, 0]))
+    torch.manual_seed(cfg.seed)
+    policy = BcPolicy(z.shape[1], image_size, cfg.hidden)
+    with torch.no_grad():
+        x = policy.features(z, q, qp)
+        policy.x_mean.copy_(x.mean(0))
+        policy.x_std.copy_(x.std(0).clamp_min(1e-4))
+        policy.y_mean.copy_(du.mean(0))
+        policy.y_std.copy_(du.std(0).clamp_min(1e-4))
+    optim = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
+    curve = []
+    t0 = time.monotonic()
+    for step in tqdm(range(cfg.iterations), desc="train bc", unit="it", disable=not progress, file=sys.stderr):
+        idx = torch.from_numpy(np.random.default_rng([cfg.seed, step]).integers(0, len(z), cfg.batch_size))
+        loss = ((policy(z[idx], q[idx], qp[idx]) - du[idx]) / policy.y_std).pow(2).mean()
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+        if step % 10 == 0:
+            curve.append([step, float(loss.detach())])
+    record = {"config": asdict(cfg), "samples": len(z), "curve": curve, "seconds": time.monotonic() - t0}
+    save_checkpoint(out, BC_KIND, policy, {"bc": asdict(cfg), "num_keypoints": int(z.shape[1]),
+                                           "image_size": image_size}, cfg.iterations, optim, extra={"record": record})
+    return record
+
+
+def load_bc(path: str | Path) -> BcPolicy:
+    tensors, meta = load_checkpoint(path, BC_KIND)
+    try:
+        c = meta["config"]
+        policy = BcPolicy(int(c["num_keypoints"]), int(c["image_size"]), int(c["bc"]["hidden"]))
+        restore(tensors, meta, policy, restore_rng=False)
+    except (KeyError, TypeError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: not a usable BC checkpoint ({str(exc).splitlines()[0][:100]})") from None
+    policy.eval()
+    return policy
+
+
+# --- feature matching ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FmConfig:
+    """Feature-matching IRL (projection method)."""
+
+    iterations: int = 20
+    """Projection iterations (each plans every demo once)."""
+    plan_iterations: int = 30
+    """Adam steps of the planner that stands in for the policy of each iteration."""
+    plan_lr: float = 0.02
+    """That planner's step size."""
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1 or self.plan_iterations < 1 or not self.plan_lr > 0:
+            raise ValueError("FmConfig: iterations >= 1, plan_iterations >= 1, plan_lr > 0")
+
+
+def _features(z: torch.Tensor, goal_final: torch.Tensor, image_size: int) -> torch.Tensor:
+    """Sum over steps 1.. of the weighted cost's features: (D, K, 2)."""
+    return ((z[:, 1:, :, :2] - goal_final[:, None, :, :2]) / image_size).pow(2).sum(1)
+
+
+def train_fm(dynamics, demos, out: str | Path, cfg: FmConfig, irl_cfg=None, progress: bool = True) -> dict:
+    """Returns the record (feature distance and IRL loss per iteration); writes a `weighted` cost checkpoint."""
+    from tqdm import tqdm
+
+    from visirl_planner.config import MpcConfig
+    from visirl_planner.costs import Goal, make_cost
+    from visirl_planner.irl import CHECKPOINT_KIND, BilevelIrl, IrlConfig
+    from visirl_planner.mpc import GradientMPC, PlanState
+
+    n, k, horizon = dynamics.cfg.image_size, demos.z.shape[2], demos.z.shape[1] - 1
+    goal = Goal(demos.z[:, 1:])
+    mu_e = _features(demos.z, goal.final(), n).mean(0)
+    cost = make_cost("weighted", num_keypoints=k)
+    planner = GradientMPC(dynamics, MpcConfig(horizon=horizon, iterations=cfg.plan_iterations, lr=cfg.plan_lr))
+    irl_cfg = irl_cfg or IrlConfig(cost="weighted")
+    scorer = BilevelIrl(dynamics, cost, irl_cfg, horizon)
+    state = PlanState(demos.z[:, 0], demos.q[:, 0], demos.q[:, 0])
+    mu_bar, record = None, {"curve": [], "feature_distance": []}
+    t0 = time.monotonic()
+    for it in tqdm(range(cfg.iterations), desc="train fm", unit="it", disable=not progress, file=sys.stderr):
+        with torch.no_grad():
+            record["curve"].append([it, float(scorer.loss(demos, create_graph=False))])
+        du = planner.plan(state, cost, goal).du
+        with torch.no_grad():
+            z, _ = dynamics.rollout(state.z, state.q, state.q_prev, du)
+            mu = _features(z, goal.final(), n).mean(0)
+            if mu_bar is None:
+                mu_bar = mu
+            else:  # projection of mu_E onto the line through mu_bar and mu
+                d = mu - mu_bar
+                mu_bar = mu_bar + (torch.sum(d * (mu_e - mu_bar)) / torch.sum(d * d).clamp_min(1e-12)) * d
+            w = (mu_bar - mu_e).clamp_min(0)
+            cost.phi.copy_(w / w.max().clamp_min(1e-12))  # scale-free: the planner sees relative weights
+            record["feature_distance"].append([it, float((mu_e - mu_bar).norm())])
+    with torch.no_grad():
+        record["curve"].append([cfg.iterations, float(scorer.loss(demos, create_graph=False))])
+    record["seconds"] = time.monotonic() - t0
+    record["config"] = {"cost": "fm", "fm": asdict(cfg)}
+    config = {"irl": asdict(irl_cfg), "cost": "weighted", "cost_kwargs": {}, "num_keypoints": k, "image_size": n,
+              "horizon": horizon, "method": "feature_matching"}
+    save_checkpoint(out, CHECKPOINT_KIND, cost, config, cfg.iterations, extra={"record": record})
+    return record

@@ -1,0 +1,210 @@
+"""`./visirl eval`: success rate of a policy on held-out scenes, with bags and figures on request."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+TOPICS = {"/camera/image_raw": "sensor_msgs/msg/Image", "/joint_states": "sensor_msgs/msg/JointState",
+          "/visirl/privileged": "visirl_msgs/msg/PrivilegedState", "/visirl/episode": "visirl_msgs/msg/EpisodeStatus",
+          "/joint_commands": "std_msgs/msg/Float64MultiArray"}
+
+
+class EpisodeBags:
+    """Writes each evaluated episode as a bag like `./visirl demos` does (same topics, privileged poses
+    included), plus DIR/episodes.yaml, so visirl_sim.dataset reads them and success can be re-checked."""
+
+    def __init__(self, out: Path, policy: str, sim, first_seed: int):
+        from rclpy.serialization import serialize_message  # serialisation only: no node, no context
+
+        self.serialize = serialize_message
+        self.out, self.policy, self.sim = out, policy, sim
+        out.mkdir(parents=True, exist_ok=True)
+        self.index = {"kind": "eval", "policy": policy, "image_size": sim.image_size, "storage": "mcap",
+                      "first_seed": first_seed, "control_hz": sim.control_hz, "learning_hz": sim.learning_hz,
+                      "episodes": []}
+        self.writer = None
+        self.current = -1
+
+    def __call__(self, env, obs, outcome, command, episode: int) -> None:
+        from std_msgs.msg import Float64MultiArray
+
+        from visirl_msgs.msg import EpisodeStatus
+        from visirl_sim.messages import joint_state_msg, privileged_msg
+        from visirl_tools.bag import BagWriter
+        from visirl_tools.convert import ns_to_stamp, rgb_to_image_msg
+
+        if episode != self.current:
+            self.close_episode()
+            self.current = episode
+            self.name = f"eval_{episode:03d}"
+            self.writer = BagWriter(self.out / self.name)
+            for topic, type_name in TOPICS.items():
+                self.writer.add_topic(topic, type_name)
+            self.seed, self.t0 = env.seed, time.monotonic()
+        # Lockstep convention of the recorder: command k answers step k (the command applied before this
+        # observation belongs to the previous step).
+        ns = int(round(obs.step * 1e9 / self.sim.control_hz)) + episode * 10**12
+        stamp = ns_to_stamp(ns)
+        img = rgb_to_image_msg(obs.rgb)
+        js = joint_state_msg(obs.joint_position, obs.joint_velocity, obs.joint_effort)
+        pv = privileged_msg(env.privileged())
+        st = EpisodeStatus(episode=episode, seed=int(env.seed), step=int(obs.step), phase="policy",
+                           done=bool(outcome.done), success=bool(outcome.success), reason=outcome.reason)
+        for m in (img, js, pv, st):
+            m.header.stamp = stamp
+        img.header.frame_id = "camera"
+        for topic, m in (("/camera/image_raw", img), ("/joint_states", js), ("/visirl/privileged", pv),
+                         ("/visirl/episode", st)):
+            self.writer.write(topic, ns, self.serialize(m))
+        if not outcome.done:
+            self.writer.write("/joint_commands", ns, self.serialize(Float64MultiArray(data=list(map(float, command)))))
+        self.last = (int(obs.step), bool(outcome.success), outcome.reason)
+
+    def close_episode(self) -> None:
+        if self.writer is None:
+            return
+        self.writer.close()
+        steps, success, reason = self.last
+        self.index["episodes"].append({"index": self.current, "seed": int(self.seed), "steps": steps,
+                                       "success": success, "reason": reason, "bag": self.name,
+                                       "seconds": round(time.monotonic() - self.t0, 3)})
+        self.writer = None
+
+    def finish(self) -> None:
+        self.close_episode()
+        tmp = self.out / "episodes.yaml.tmp"
+        tmp.write_text(yaml.safe_dump(self.index, sort_keys=False))
+        os.replace(tmp, self.out / "episodes.yaml")
+
+
+def success_from_bag(path: Path, sim, settle: int = 5) -> bool:
+    """The success predicate recomputed from a bag's privileged poses alone: over the last `settle` control
+    steps the small cube rests on the big cube, inside its footprint, with the fingers open (released)."""
+    from visirl_sim.dataset import load_episode
+
+    ep = load_episode(path, rate_hz=None, control_hz=sim.control_hz)
+    pos = ep.small_cube[-settle:, :3]
+    if len(pos) < settle:
+        return False
+    half = sim.big_cube_size / 2
+    on_top = pos[:, 2] > sim.big_cube_size + sim.small_cube_size / 2 - 0.01
+    inside = (np.abs(pos[:, 0] - sim.big_cube_xy[0]) <= half) & (np.abs(pos[:, 1] - sim.big_cube_xy[1]) <= half)
+    # at rest: mean speed between consecutive steps of the streak (the sim checks instantaneous velocity)
+    speed = np.concatenate([[0.0], np.linalg.norm(np.diff(pos, axis=0), axis=1) * sim.control_hz])
+    released = (ep.finger_opening[-settle:] > sim.small_cube_size + 0.005) | \
+        (np.linalg.norm(ep.gripper[-settle:, :3] - ep.small_cube[-settle:, :3], axis=1) > 0.06)
+    return bool(np.all(on_top & inside & (speed < 0.02) & released))
+
+
+def add_parser(verbs) -> None:
+    from visirl_planner.config import MpcConfig
+    from visirl_tools.cli.flags import add_config_flags
+
+    p = verbs.add_parser("eval", help="closed-loop success of a policy on held-out scenes",
+                         description=__doc__.split("\n\n")[0] + " Policies: expert, bc, fm, irl:<cost>.")
+    p.add_argument("--policy", required=True, help="expert | bc | fm | irl:<cost> (weighted, time_dependent, rbf, "
+                                                   "relational)")
+    p.add_argument("--models", type=Path, default=Path("runs/pipeline/models"),
+                   help="folder with keypoints.safetensors, dynamics.safetensors, bc.safetensors, fm.safetensors, "
+                        "irl_<cost>.safetensors (default %(default)s)")
+    p.add_argument("--demos", type=Path, default=Path("runs/pipeline/data/demos"),
+                   help="demonstrations the MPC policies take their relative goal from (default %(default)s)")
+    p.add_argument("--episodes", type=int, default=100, help="number of scenes (default %(default)s)")
+    p.add_argument("--seed", type=int, default=20000, help="first scene seed; held out: demos use 0.., exploration "
+                                                           "1000.. (default %(default)s)")
+    p.add_argument("--json", type=Path, help="write the figures to this JSON file")
+    p.add_argument("--record", type=Path, help="write every rollout as a bag into this (new) folder")
+    p.add_argument("--figures", type=Path, help="write a frame strip PNG and a rollout GIF of the first episode here")
+    p.add_argument("--ros", action="store_true", help="run through the ROS graph (not available yet)")
+    add_config_flags(p, MpcConfig, exclude=("seed",))
+    p.set_defaults(func=cmd_eval)
+
+
+def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim):
+    from visirl_planner.evaluate import BcPolicyRunner, ExpertPolicy, MpcPolicy
+
+    if name == "expert":
+        return ExpertPolicy(sim)
+    from visirl_perception.train import load_detector
+
+    detector = load_detector(models / "keypoints.safetensors")
+    if name == "bc":
+        from visirl_planner.baselines import load_bc
+
+        return BcPolicyRunner(detector, load_bc(models / "bc.safetensors"))
+    if name == "fm" or name.startswith("irl:"):
+        from visirl_dynamics.data import load_sequences
+        from visirl_dynamics.train import load_dynamics
+        from visirl_planner.irl import load_cost, make_demo_batch
+
+        path = models / ("fm.safetensors" if name == "fm" else f"irl_{name[4:]}.safetensors")
+        cost = load_cost(path)
+        dynamics = load_dynamics(models / "dynamics.safetensors")
+        batch = make_demo_batch(load_sequences([demos], models / "keypoints.safetensors", progress=False),
+                                log=lambda _t: None)
+        return MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg)
+    raise ValueError(f"unknown policy {name!r} (expert, bc, fm, irl:<cost>)")
+
+
+def cmd_eval(args) -> int:
+    from visirl_planner.config import MpcConfig
+    from visirl_planner.evaluate import frame_strip, run_episodes, summarize, write_gif
+    from visirl_sim.config import SimConfig
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+    from visirl_tools.cli.flags import config_from_args
+
+    if args.ros:
+        print("error: --ros (evaluation through the ROS graph) is not available yet", file=sys.stderr)
+        return 3
+    if args.episodes < 1:
+        print("error: --episodes must be >= 1", file=sys.stderr)
+        return 1
+    if args.record and args.record.exists() and any(args.record.iterdir()):
+        print(f"error: {args.record}: exists and is not empty", file=sys.stderr)
+        return 1
+    try:
+        mpc_cfg = config_from_args(args, MpcConfig)
+        size = 64
+        if args.policy != "expert":
+            from visirl_perception.train import load_detector
+
+            size = load_detector(args.models / "keypoints.safetensors").cfg.image_size
+        sim = SimConfig(image_size=size)
+        policy = make_policy(args.policy, args.models, args.demos, mpc_cfg, sim)
+    except (ValueError, BagError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    bags = EpisodeBags(args.record, args.policy, sim, args.seed) if args.record else None
+    frames: list = [] if args.figures else None
+    t0 = time.monotonic()
+    results = run_episodes(policy, range(args.seed, args.seed + args.episodes), sim, recorder=bags,
+                           frames_of_first=frames)
+    summary = summarize(results)
+    summary.update(policy=args.policy, first_seed=args.seed, seconds=round(time.monotonic() - t0, 1))
+    if bags is not None:
+        bags.finish()
+        rechecked = [success_from_bag(args.record / e["bag"], sim) for e in bags.index["episodes"]]
+        summary["rechecked_from_bags"] = int(sum(rechecked))
+        summary["recheck_agrees"] = rechecked == [r.success for r in results]
+    if args.figures:
+        args.figures.mkdir(parents=True, exist_ok=True)
+        tag = args.policy.replace(":", "_")
+        frame_strip(frames, args.figures / f"{tag}_frames.png", title=f"{args.policy}, seed {args.seed}")
+        write_gif(frames, args.figures / f"{tag}_rollout.gif")
+    lo, hi = summary["ci95"]
+    print(f"eval {args.policy}: {summary['successes']}/{summary['episodes']} successful "
+          f"({100 * summary['success_rate']:.0f} %, 95 % CI {100 * lo:.0f}-{100 * hi:.0f} %), cube to target "
+          f"{summary['final_distance_cm_median']} cm median, {summary['episode_steps_mean']} steps mean, "
+          f"{summary['seconds']} s" + (f"; re-checked from bags: {summary['rechecked_from_bags']} successful"
+                                       if bags is not None else ""))
+    if args.json:
+        args.json.write_text(json.dumps({"summary": summary, "episodes": [r.__dict__ for r in results]}, indent=1))
+    return 0

@@ -1,0 +1,224 @@
+"""Closed-loop evaluation of policies on held-out scenes, in process (no rclpy): `./visirl eval`.
+
+Policies see what a real robot has: camera images (through the keypoint detector) and joint states; the
+privileged poses are used only to score (and by the scripted expert, which is the demonstrator). Learned
+policies act at 5 Hz and stream a 30 Hz ramp to each new command (as the expert's moving target does).
+
+  expert        the scripted expert (phase machine over IK; sees the cube poses)
+  bc            behaviour cloning: keypoints + joints -> relative command
+  irl:<cost>    visual MPC under a cost learned by bi-level IRL; the goal is the relative demonstration
+  fm            visual MPC under the feature-matching cost     whose start keypoints are nearest to the scene's
+
+Success is the simulator's predicate (cube resting on the target, released, 5 control steps).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from visirl_sim.config import SimConfig
+
+CONTROL_PER_STEP = 6
+
+
+@dataclass
+class EpisodeResult:
+    seed: int
+    success: bool
+    steps: int  # control steps (30 Hz)
+    final_distance: float  # m, small cube centre to the target's top centre (xy + height)
+    reason: str
+    plan_ms: list[float] = field(default_factory=list)
+
+
+class Policy:
+    name = "policy"
+    needs_privileged = False
+
+    def reset(self, obs, env) -> None: ...
+
+    def act(self, obs, env) -> np.ndarray | None:
+        """The command for this control step (None: keep the last one)."""
+        raise NotImplementedError
+
+
+class ExpertPolicy(Policy):
+    name = "expert"
+    needs_privileged = True
+
+    def __init__(self, sim: SimConfig):
+        from visirl_sim.expert import ScriptedExpert
+
+        self.expert = ScriptedExpert(sim)
+
+    def reset(self, obs, env) -> None:
+        p = env.privileged()
+        self.expert.reset(obs.joint_position, p.small_cube_pose, p.big_cube_pose, episode_seed=env.seed)
+
+    def act(self, obs, env):
+        return None if self.expert.done else self.expert.act(obs.joint_position)
+
+
+class FivePolicy(Policy):
+    """A policy that decides every 0.2 s from keypoints and joints, ramping the 30 Hz commands in between."""
+
+    def __init__(self, detector):
+        self.detector = detector
+        self.plan_ms: list[float] = []
+
+    def keypoints(self, rgb) -> np.ndarray:
+        from visirl_perception.keypoint_net import images_to_tensor
+
+        with torch.no_grad():
+            return self.detector(images_to_tensor(rgb))[0].numpy()
+
+    def reset(self, obs, env) -> None:
+        self.step = 0
+        self.q_prev = obs.joint_position.copy()
+        self.prev_cmd = env.last_command
+        self.ramp: list[np.ndarray] = []
+        self.plan_ms = []
+
+    def decide(self, z, q, q_prev) -> np.ndarray:
+        raise NotImplementedError
+
+    def act(self, obs, env):
+        if self.step % CONTROL_PER_STEP == 0:
+            import time
+
+            t0 = time.perf_counter()
+            cmd = self.decide(self.keypoints(obs.rgb), obs.joint_position, self.q_prev)
+            self.plan_ms.append(1000 * (time.perf_counter() - t0))
+            self.q_prev = obs.joint_position.copy()
+            self.ramp = [self.prev_cmd + (k + 1) / CONTROL_PER_STEP * (cmd - self.prev_cmd)
+                         for k in range(CONTROL_PER_STEP)]
+            self.prev_cmd = cmd
+        self.step += 1
+        return self.ramp[(self.step - 1) % CONTROL_PER_STEP]
+
+
+class BcPolicyRunner(FivePolicy):
+    name = "bc"
+
+    def __init__(self, detector, bc):
+        super().__init__(detector)
+        self.bc = bc
+
+    def decide(self, z, q, q_prev):
+        from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
+
+        t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)[None]  # noqa: E731
+        with torch.no_grad():
+            du = self.bc(t(z), t(q), t(q_prev))[0].numpy()
+        return np.clip(q[:8] + du, COMMAND_LOWER, COMMAND_UPPER)
+
+
+class MpcPolicy(FivePolicy):
+    """Receding-horizon MPC under a (learned) cost; the goal is the relative demo nearest in keypoints."""
+
+    def __init__(self, name: str, detector, dynamics, cost, demos_z: torch.Tensor, mpc_cfg):
+        from visirl_planner.mpc import MpcController
+
+        super().__init__(detector)
+        self.name = name
+        self.demos_z = demos_z  # (D, T, K, 3)
+        self.total = demos_z.shape[1] - 1
+        self.ctrl = MpcController(dynamics, cost, mpc_cfg)
+
+    def reset(self, obs, env) -> None:
+        from visirl_planner.costs import Goal
+
+        super().reset(obs, env)
+        z0 = torch.from_numpy(self.keypoints(obs.rgb))
+        nearest = int(((self.demos_z[:, 0, :, :2] - z0[None, :, :2]) ** 2).sum((1, 2)).argmin())
+        goal = Goal.relative(self.demos_z[nearest], z0)
+        self.ctrl.reset(Goal(goal.z[1:], None, 0, self.total))
+
+    def decide(self, z, q, q_prev):
+        return self.ctrl.act(z, q, q_prev=q_prev)
+
+
+def cube_to_target(env) -> float:
+    cfg = env.config
+    pos = env.privileged().small_cube_pose[:3]
+    top = np.array([*cfg.big_cube_xy, cfg.big_cube_size + cfg.small_cube_size / 2])
+    return float(np.linalg.norm(pos - top))
+
+
+def run_episodes(policy: Policy, seeds, sim: SimConfig, recorder=None, frames_of_first: list | None = None,
+                 progress: bool = True) -> list[EpisodeResult]:
+    """One closed-loop episode per seed; `recorder(env, obs, outcome, command, episode_index)` sees every
+    control step (for bags); `frames_of_first` collects the first episode's camera frames (figures, GIF)."""
+    from tqdm import tqdm
+
+    from visirl_sim.panda_env import PandaPickPlaceEnv
+
+    results = []
+    with PandaPickPlaceEnv(sim) as env:
+        for i, seed in enumerate(tqdm(list(seeds), desc=f"eval {policy.name}", unit="ep", disable=not progress)):
+            obs = env.reset(int(seed))
+            policy.reset(obs, env)
+            outcome = None
+            while True:
+                cmd = policy.act(obs, env)
+                obs, outcome = env.step(cmd, render=True)
+                if recorder is not None:
+                    recorder(env, obs, outcome, env.last_command, i)
+                if frames_of_first is not None and i == 0:
+                    frames_of_first.append(obs.rgb.copy())
+                if outcome.done:
+                    break
+            results.append(EpisodeResult(int(seed), bool(outcome.success), env.step_count, cube_to_target(env),
+                                         outcome.reason, list(getattr(policy, "plan_ms", []))))
+    return results
+
+
+def summarize(results: list[EpisodeResult]) -> dict:
+    from visirl_tools.stats import wilson_interval
+
+    n, ok = len(results), sum(r.success for r in results)
+    lo, hi = wilson_interval(ok, n)
+    plan = [t for r in results for t in r.plan_ms]
+    reasons: dict[str, int] = {}
+    for r in results:
+        if not r.success:
+            reasons[r.reason] = reasons.get(r.reason, 0) + 1
+    return {"episodes": n, "successes": ok, "success_rate": ok / n if n else math.nan,
+            "ci95": [round(lo, 3), round(hi, 3)],
+            "final_distance_cm_mean": round(100 * float(np.mean([r.final_distance for r in results])), 2),
+            "final_distance_cm_median": round(100 * float(np.median([r.final_distance for r in results])), 2),
+            "episode_steps_mean": round(float(np.mean([r.steps for r in results])), 1),
+            "plan_ms_median": round(float(np.median(plan)), 2) if plan else None,
+            "failures": reasons}
+
+
+def frame_strip(frames: list[np.ndarray], path, count: int = 8, title: str = "") -> None:
+    """The paper's Fig. 2(a)-(k): frames of one test episode at evenly spaced timesteps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    idx = np.linspace(0, len(frames) - 1, count).astype(int)
+    fig, axes = plt.subplots(1, count, figsize=(1.6 * count, 2.0), dpi=120)
+    for ax, i in zip(np.atleast_1d(axes), idx):
+        ax.imshow(frames[i])
+        ax.set_title(f"t={i / 30:.1f}s", fontsize=7)
+        ax.axis("off")
+    if title:
+        fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_gif(frames: list[np.ndarray], path, every: int = 3, scale: int = 3) -> None:
+    from PIL import Image
+
+    imgs = [Image.fromarray(f).resize((f.shape[1] * scale, f.shape[0] * scale), Image.NEAREST)
+            for f in frames[::every]]
+    imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(1000 * every / 30), loop=0)
