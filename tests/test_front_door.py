@@ -20,7 +20,8 @@ def visirl(*args, timeout=120, env=None):
                                   ["topic", "pub"], ["bag"], ["bag", "record"], ["bag", "info"], ["bag", "play"],
                                   ["demos"], ["collect"], ["bench"], ["bench", "sim"], ["bench", "keypoints"],
                                   ["bench", "dynamics"], ["bench", "mpc"], ["train"], ["train", "keypoints"],
-                                  ["train", "dynamics"], ["train", "irl"], ["goal"], ["pipeline"]])
+                                  ["train", "dynamics"], ["train", "irl"], ["train", "fm"], ["train", "bc"], ["goal"], ["eval"],
+                                  ["pipeline"]])
 def test_every_verb_has_help(verb):
     res = visirl(*verb, "--help")
     assert res.returncode == 0, res.stderr
@@ -48,6 +49,8 @@ def test_every_verb_has_help(verb):
       "--out", "/tmp/c.safetensors"], "/no/d.safetensors"),
     (["train", "irl", "--cost", "nope", "--demos", "/no/demos", "--keypoints", "/k", "--dynamics", "/d",
       "--out", "/tmp/c.safetensors"], "nope"),
+    (["eval", "--policy", "bc", "--models", "/no/models", "--episodes", "1"], "/no/models"),
+    (["eval", "--policy", "nope", "--models", str(ROOT), "--episodes", "1"], "nope"),
     (["run", "visirl_planner", "trainer_node", "--ros-args", "-p", "output:=/tmp/c.safetensors"], "demos"),
     (["run", "visirl_planner", "mpc_node", "--ros-args", "-p", "dynamics:=/no/dyn.safetensors", "-p", "goal:=/no/g.npz"],
      "/no/dyn.safetensors"),

@@ -159,8 +159,7 @@ def train_fm(dynamics, demos, out: str | Path, cfg: FmConfig, irl_cfg=None, prog
     mu_bar, record = None, {"curve": [], "feature_distance": []}
     t0 = time.monotonic()
     for it in tqdm(range(cfg.iterations), desc="train fm", unit="it", disable=not progress, file=sys.stderr):
-        with torch.no_grad():
-            record["curve"].append([it, float(scorer.loss(demos, create_graph=False))])
+        record["curve"].append([it, float(scorer.loss(demos, create_graph=False).detach())])
         du = planner.plan(state, cost, goal).du
         with torch.no_grad():
             z, _ = dynamics.rollout(state.z, state.q, state.q_prev, du)
@@ -173,8 +172,7 @@ def train_fm(dynamics, demos, out: str | Path, cfg: FmConfig, irl_cfg=None, prog
             w = (mu_bar - mu_e).clamp_min(0)
             cost.phi.copy_(w / w.max().clamp_min(1e-12))  # scale-free: the planner sees relative weights
             record["feature_distance"].append([it, float((mu_e - mu_bar).norm())])
-    with torch.no_grad():
-        record["curve"].append([cfg.iterations, float(scorer.loss(demos, create_graph=False))])
+    record["curve"].append([cfg.iterations, float(scorer.loss(demos, create_graph=False).detach())])
     record["seconds"] = time.monotonic() - t0
     record["config"] = {"cost": "fm", "fm": asdict(cfg)}
     config = {"irl": asdict(irl_cfg), "cost": "weighted", "cost_kwargs": {}, "num_keypoints": k, "image_size": n,

@@ -51,3 +51,66 @@ def cmd_train_irl(args) -> int:
           f"{record.get('seconds', 0):.0f} s; IRL loss {record['initial_loss']:.4f} -> {record['final_loss']:.4f}"
           f"{val} -> {args.out} (+ {args.out.stem}_loss.png)")
     return 0
+
+
+def add_baseline_parsers(train_verbs) -> None:
+    from visirl_planner.baselines import BcConfig, FmConfig
+
+    p = train_verbs.add_parser("bc", help="behaviour cloning from the demonstrations (a reference)",
+                               description="Behaviour cloning: keypoints + joints -> relative command, on the 5 Hz "
+                                           "steps of the demonstrations.")
+    p.add_argument("--demos", nargs="+", required=True, type=Path, help="demonstration folders")
+    p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
+    p.add_argument("--out", required=True, type=Path, help="policy checkpoint to write (.safetensors)")
+    add_config_flags(p, BcConfig)
+    p.set_defaults(func=cmd_train_bc)
+    p = train_verbs.add_parser("fm", help="feature-matching IRL (Abbeel & Ng) on the same keypoint features",
+                               description="Apprenticeship learning by the projection method; writes a 'weighted' "
+                                           "cost checkpoint the MPC uses like a learned one.")
+    p.add_argument("--demos", nargs="+", required=True, type=Path, help="demonstration folders")
+    p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
+    p.add_argument("--dynamics", required=True, type=Path, help="dynamics checkpoint")
+    p.add_argument("--out", required=True, type=Path, help="cost checkpoint to write (.safetensors)")
+    add_config_flags(p, FmConfig)
+    p.set_defaults(func=cmd_train_fm)
+
+
+def cmd_train_bc(args) -> int:
+    from visirl_dynamics.data import load_sequences
+    from visirl_perception.train import load_detector
+    from visirl_planner.baselines import BcConfig, train_bc
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+
+    try:
+        cfg = config_from_args(args, BcConfig)
+        size = load_detector(args.keypoints).cfg.image_size
+        record = train_bc(load_sequences(args.demos, args.keypoints, all_phases=True), args.out, cfg, size)
+    except (ValueError, BagError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(f"bc: {cfg.iterations} steps on {record['samples']} samples in {record['seconds']:.0f} s, loss "
+          f"{record['curve'][0][1]:.3f} -> {record['curve'][-1][1]:.3f} -> {args.out}")
+    return 0
+
+
+def cmd_train_fm(args) -> int:
+    from visirl_dynamics.data import load_sequences
+    from visirl_dynamics.train import load_dynamics
+    from visirl_planner.baselines import FmConfig, train_fm
+    from visirl_planner.irl import make_demo_batch
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+
+    try:
+        cfg = config_from_args(args, FmConfig)
+        dynamics = load_dynamics(args.dynamics)
+        demos = make_demo_batch(load_sequences(args.demos, args.keypoints),
+                                log=lambda t: print(f"note: {t}", file=sys.stderr))
+        record = train_fm(dynamics, demos, args.out, cfg)
+    except (ValueError, BagError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(f"fm: {cfg.iterations} iterations in {record['seconds']:.0f} s; IRL loss of its cost "
+          f"{record['curve'][0][1]:.4f} -> {record['curve'][-1][1]:.4f} -> {args.out}")
+    return 0

@@ -167,6 +167,13 @@ def cmd_eval(args) -> int:
     if args.episodes < 1:
         print("error: --episodes must be >= 1", file=sys.stderr)
         return 1
+    from visirl_planner.costs import COSTS
+
+    learnable = sorted(n for n in COSTS if n != "keypoint_goal")
+    if args.policy not in ("expert", "bc", "fm") and not (args.policy.startswith("irl:") and args.policy[4:] in learnable):
+        print(f"error: unknown policy {args.policy!r} (expert, bc, fm, irl:<cost> with cost one of "
+              f"{', '.join(learnable)})", file=sys.stderr)
+        return 1
     if args.record and args.record.exists() and any(args.record.iterdir()):
         print(f"error: {args.record}: exists and is not empty", file=sys.stderr)
         return 1

@@ -41,16 +41,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_keypoints_bench(bench_verbs)
     add_dynamics_bench(bench_verbs)
     add_mpc_bench(bench_verbs)
-    train = verbs.add_parser("train", help="train a stage (keypoints, dynamics, irl)",
+    train = verbs.add_parser("train", help="train a stage (keypoints, dynamics, irl, and the fm / bc baselines)",
                              description="Train a stage of the pipeline from recorded bags.")
-    train_verbs = train.add_subparsers(dest="train_verb", required=True, metavar="<keypoints|dynamics|irl>")
+    train_verbs = train.add_subparsers(dest="train_verb", required=True, metavar="<keypoints|dynamics|irl|fm|bc>")
     from visirl_dynamics.cli import add_train_parser as add_dynamics_train
     from visirl_perception.cli import add_train_parser
+    from visirl_planner.cli import add_baseline_parsers
     from visirl_planner.cli import add_train_parser as add_irl_train
 
     add_train_parser(train_verbs)
     add_dynamics_train(train_verbs)
     add_irl_train(train_verbs)
+    add_baseline_parsers(train_verbs)
     for name, why in _PENDING.items():
         p = verbs.add_parser(name, help=f"(not yet available) {why}", description=f"Not yet available: {why}.")
         p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)

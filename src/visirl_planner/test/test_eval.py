@@ -1,0 +1,71 @@
+"""Evaluation: success counting agrees with the simulator's predicate, also re-checked from recorded bags;
+baselines train on small cases."""
+
+import numpy as np
+import pytest
+import torch
+
+from visirl_planner.baselines import BcConfig, FmConfig, load_bc, train_bc, train_fm
+from visirl_planner.eval_cli import EpisodeBags, success_from_bag
+from visirl_planner.evaluate import ExpertPolicy, Policy, run_episodes, summarize
+from visirl_planner.irl import DemoBatch, load_cost
+from visirl_planner.toy import LinearDynamics
+from visirl_sim.config import SimConfig
+from visirl_sim.dataset import load_dataset
+
+
+class Hold(Policy):
+    name = "hold"
+
+    def act(self, obs, env):
+        return None
+
+
+@pytest.mark.parametrize("policy,expected", [("expert", True), ("hold", False)])
+def test_success_counts_agree_with_the_sim_and_with_the_bags(policy, expected, tmp_path):
+    sim = SimConfig(max_steps=240)
+    pol = ExpertPolicy(sim) if policy == "expert" else Hold()
+    bags = EpisodeBags(tmp_path / "bags", policy, sim, 7)
+    results = run_episodes(pol, [7, 8], sim, recorder=bags, progress=False)
+    bags.finish()
+    assert [r.success for r in results] == [expected, expected]
+    assert [success_from_bag(tmp_path / "bags" / f"eval_00{i}", sim) for i in range(2)] == [expected, expected]
+    eps = load_dataset(tmp_path / "bags", rate_hz=None)  # the bags read like recorded demos
+    assert [e.success for e in eps] == [expected, expected] and len(eps[0]) == results[0].steps
+    s = summarize(results)
+    assert s["successes"] == (2 if expected else 0) and s["episodes"] == 2
+    if not expected:
+        assert s["failures"] == {"cube on the ground": 2} and results[0].steps == 240
+
+
+def test_bc_learns_the_demonstrated_commands(tmp_path):
+    from visirl_dynamics.data import Sequence
+
+    rng = np.random.default_rng(0)
+    seqs = []
+    for e in range(6):
+        z = rng.uniform(10, 50, (20, 3, 3)).astype(np.float32)
+        q = rng.normal(0, 0.3, (20, 9))
+        u = q[:, :8] + 0.05 * np.tanh(z[:, 0, :1] / 30 - 1)  # command: a function of what is seen
+        seqs.append(Sequence(f"d{e}@0", z, q, u, np.zeros((20, 3)), np.zeros((20, 3)), ["a"] * 20))
+    rec = train_bc(seqs, tmp_path / "bc.safetensors", BcConfig(iterations=300, hidden=32), 64, progress=False)
+    assert rec["curve"][-1][1] < 0.3 * rec["curve"][0][1]
+    policy = load_bc(tmp_path / "bc.safetensors")
+    z, q = torch.from_numpy(seqs[0].z[:1]), torch.from_numpy(seqs[0].q[:1]).float()
+    torch.testing.assert_close(policy(z, q, q)[0].detach().numpy().astype(np.float64),
+                               seqs[0].u[0] - seqs[0].q[0, :8], atol=0.02, rtol=0)
+
+
+def test_feature_matching_moves_towards_the_expert_features(tmp_path):
+    dyn = LinearDynamics(3)
+    g = torch.Generator().manual_seed(0)
+    z0 = 20 + 20 * torch.rand(4, 3, 3, generator=g)
+    du = torch.zeros(4, 5, 8)
+    du[..., :2] = 0.05
+    z, q = dyn.rollout(z0, torch.zeros(4, 9), torch.zeros(4, 9), du)
+    demos = DemoBatch(z, q, [6] * 4, [f"d{i}" for i in range(4)])
+    rec = train_fm(dyn, demos, tmp_path / "fm.safetensors", FmConfig(iterations=6, plan_iterations=20), progress=False)
+    dist = [d for _, d in rec["feature_distance"]]
+    assert dist[-1] <= dist[0] and len(rec["curve"]) == 7
+    cost = load_cost(tmp_path / "fm.safetensors")
+    assert torch.all(cost.phi >= 0) and float(cost.phi.max()) == pytest.approx(1.0)
