@@ -159,3 +159,89 @@ def format_report(r: dict) -> str:
                      f"{rr['min_distance_cm_median']} cm closest, {rr['final_distance_cm_median']} cm at the end; "
                      f"plan {rr['plan_ms_median']} ms median")
     return "\n".join(lines)
+
+
+# --- bench irl ---------------------------------------------------------------------------------
+
+
+def add_irl_bench_parser(bench_verbs) -> None:
+    p = bench_verbs.add_parser("irl", help="IRL: time per outer iteration, held-out loss per cost at equal wall time",
+                               description="For each cost (and feature matching), train from scratch for the same "
+                                           "wall-clock budget, then report seconds per outer iteration and the IRL "
+                                           "loss on held-out demonstrations.")
+    p.add_argument("--demos", nargs="+", required=True, type=Path, help="demonstration folders")
+    p.add_argument("--held-out", nargs="+", required=True, type=Path, help="held-out demonstration folders")
+    p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
+    p.add_argument("--dynamics", required=True, type=Path, help="dynamics checkpoint")
+    p.add_argument("--seconds", type=float, default=60.0, help="wall-clock budget per cost (default %(default)s)")
+    p.add_argument("--costs", nargs="+", default=["weighted", "time_dependent", "rbf", "relational", "fm"],
+                   help="costs to compare (fm = feature matching)")
+    p.add_argument("--out", type=Path, default=Path("runs/bench_irl"), help="folder for checkpoints and the plot")
+    p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    p.set_defaults(func=cmd_bench_irl)
+
+
+def cmd_bench_irl(args) -> int:
+    import shutil
+
+    import torch
+
+    from visirl_dynamics.data import load_sequences
+    from visirl_dynamics.train import load_dynamics
+    from visirl_planner.baselines import FmConfig, train_fm
+    from visirl_planner.irl import BilevelIrl, IrlConfig, load_cost, make_demo_batch, plot_curves, train_irl
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+
+    try:
+        dynamics = load_dynamics(args.dynamics)
+        quiet = lambda _t: None  # noqa: E731
+        demos = make_demo_batch(load_sequences(args.demos, args.keypoints, progress=False), log=quiet)
+        held = make_demo_batch(load_sequences(args.held_out, args.keypoints, progress=False), log=quiet)
+    except (ValueError, BagError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    shutil.rmtree(args.out, ignore_errors=True)
+    args.out.mkdir(parents=True)
+    rows, ckpts = {}, []
+    for name in args.costs:
+        path = args.out / f"{name}.safetensors"
+        t0 = time.monotonic()
+        if name == "fm":
+            iters = 1
+            while True:  # as many projection iterations as fit in the budget (each run restarts: measured)
+                t1 = time.monotonic()
+                rec = train_fm(dynamics, demos, path, FmConfig(iterations=iters), progress=False)
+                if time.monotonic() - t0 + (time.monotonic() - t1) * 2 > args.seconds:
+                    break
+                iters *= 2
+            steps, seconds = iters, rec["seconds"]
+            cfg = IrlConfig(cost="weighted")
+        else:
+            cfg = IrlConfig(cost=name, iterations=10**7, checkpoint_every=10**6)
+            rec = train_irl(dynamics, demos, path, cfg, progress=False, max_seconds=args.seconds)
+            steps, seconds = rec["curve"][-1][0] if rec["curve"] else 0, rec["seconds"]
+            ckpts.append(path)
+        cost = load_cost(path)
+        for p in cost.parameters():
+            p.requires_grad_(True)
+        scorer = BilevelIrl(dynamics, cost, cfg, held.z.shape[1] - 1)
+        held_loss = float(scorer.loss(held, create_graph=False).detach())
+        scorer0 = BilevelIrl(dynamics, cost, cfg, demos.z.shape[1] - 1)
+        train_loss = float(scorer0.loss(demos, create_graph=False).detach())
+        rows[name] = {"outer_iterations": int(steps), "seconds": round(seconds, 1),
+                      "s_per_iteration": round(seconds / max(steps, 1), 4), "train_loss": round(train_loss, 4),
+                      "held_out_loss": round(held_loss, 4), "initial_train_loss": round(rec.get("initial_loss",
+                                                                                                rec["curve"][0][1]), 4)}
+        torch.set_num_threads(1)
+    png = plot_curves(ckpts, args.out / "irl_loss.png") if ckpts else None
+    print(f"irl: {len(demos.names)} demos, {len(held.names)} held-out, {args.seconds:g} s per cost")
+    print(f"  {'cost':16s} {'iterations':>10s} {'s/iteration':>12s} {'train loss':>18s} {'held-out loss':>14s}")
+    for name, r in rows.items():
+        print(f"  {name:16s} {r['outer_iterations']:>10d} {r['s_per_iteration']:>12.4f} "
+              f"{r['initial_train_loss']:>8.3f} -> {r['train_loss']:<7.3f} {r['held_out_loss']:>14.4f}")
+    if png:
+        print(f"  plot: {png}")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2))
+    return 0

@@ -137,7 +137,8 @@ class BilevelIrl:
 
 def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_out: DemoBatch | None = None,
               resume: bool = True, progress: bool = True, stop_after: int | None = None,
-              on_progress=None, data_info: dict | None = None, should_stop=None, progress_every: int = 10) -> dict:
+              on_progress=None, data_info: dict | None = None, should_stop=None, progress_every: int = 10,
+              max_seconds: float | None = None) -> dict:
     """Train (or resume) psi; writes the checkpoint, <stem>.json and <stem>_loss.png; returns the record.
 
     on_progress(step, total, loss, metrics) is called every `progress_every` steps (the trainer node publishes
@@ -205,7 +206,8 @@ def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_
         bar.update(1)
         if step % 25 == 0:
             bar.set_postfix(loss=f"{value:.4f}")
-        stop = should_stop is not None and should_stop()
+        stop = (should_stop is not None and should_stop()) or \
+            (max_seconds is not None and record.get("seconds", 0.0) + time.monotonic() - t0 >= max_seconds)
         if on_progress is not None and step % progress_every == 0:
             on_progress(step, cfg.iterations, value, {"skipped": float(skipped)})
         if step % cfg.checkpoint_every == 0 or step == end or stop:
