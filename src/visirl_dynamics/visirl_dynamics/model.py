@@ -98,37 +98,20 @@ class DynamicsModel(nn.Module):
         return self._split(y, z, q, du)
 
     def folded(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """The ensemble mean as ONE wide MLP, for fast planning: input standardisation (and px scaling)
-        folded into the first layer, members side by side (first layer), block-diagonal (hidden layers),
-        averaged and de-standardised by the last layer. Same function as forward(), fewer operations."""
-        k, n, e = self.cfg.num_keypoints, self.cfg.image_size, self.cfg.ensemble
-        in_scale = torch.cat([self.in_mean.new_tensor([1.0 / n, 1.0 / n, 1.0]).repeat(k),
-                              self.in_mean.new_ones(self.in_dim - 3 * k)])
-        px = self.out_mean.new_tensor([n, n, 1.0]).repeat(k)
-        out_scale = torch.cat([self.out_std[: 3 * k] * px, self.out_std[3 * k:]])
-        out_shift = torch.cat([self.out_mean[: 3 * k] * px, self.out_mean[3 * k:]])
-        ws, bs = list(self.weights), [b[:, 0] for b in self.biases]  # (E, a, b), (E, b)
-        # x_std = (x * in_scale - mean) / std  ->  W x_std + b = (W * in_scale / std) x + (b - (mean / std) W)
-        w0 = ws[0] * (in_scale / self.in_std)[None, :, None]
-        b0 = bs[0] - torch.einsum("i,eio->eo", self.in_mean / self.in_std, ws[0])
-        ws[0], bs[0] = w0, b0
-        wide_w, wide_b = [], []
-        for i, (w, b) in enumerate(zip(ws, bs)):
-            first, last = i == 0, i == len(ws) - 1
-            if last:
-                w, b = w * out_scale / e, b * out_scale / e
-            if first:
-                W = w.permute(1, 0, 2).reshape(w.shape[1], e * w.shape[2])  # members side by side
-            elif last:
-                W = w.reshape(e * w.shape[1], w.shape[2])  # sum over members (the 1/e makes it the mean)
-            else:
-                W = torch.block_diag(*w)
-            B = b.sum(0) + (out_shift if last else 0) if last else b.reshape(-1)
-            if first and last:  # a single layer: sum the members' outputs
-                W = w.sum(0)
-                B = b.sum(0) + out_shift
-            wide_w.append(W)
-            wide_b.append(B)
+        """The ensemble mean as ONE wide MLP, for fast planning of a few states: the members' folded weights
+        (folded_members) side by side in the first layer, block-diagonal in the hidden ones, summed by the
+        last. Same function as forward(), fewer operations."""
+        ws, bs = self.folded_members()
+        if len(ws) == 1:
+            return [ws[0].sum(0)], [bs[0].sum((0, 1))]
+        e = self.cfg.ensemble
+        wide_w = [ws[0].permute(1, 0, 2).reshape(ws[0].shape[1], e * ws[0].shape[2])]
+        wide_b = [bs[0].reshape(-1)]
+        for w, b in zip(ws[1:-1], bs[1:-1]):
+            wide_w.append(torch.block_diag(*w))
+            wide_b.append(b.reshape(-1))
+        wide_w.append(ws[-1].reshape(e * ws[-1].shape[1], ws[-1].shape[2]))
+        wide_b.append(bs[-1].sum((0, 1)))
         return wide_w, wide_b
 
     def folded_members(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:

@@ -9,9 +9,7 @@ ends with the same weights. Outputs beside the checkpoint: <stem>.json (config, 
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import sys
 import time
 from dataclasses import asdict
@@ -23,7 +21,7 @@ import torch
 from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
 from visirl_dynamics.data import Sequence, Windows, make_windows
 from visirl_dynamics.model import DynamicsModel
-from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
+from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint, write_json_atomic
 
 CHECKPOINT_KIND = "dynamics"
 
@@ -43,7 +41,6 @@ def _tensors(w: Windows, idx) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]
 
 def rollout_loss(model: DynamicsModel, z: torch.Tensor, q: torch.Tensor, du: torch.Tensor) -> torch.Tensor:
     """Windows per member: z (E, B, H+1, K, 3), q (E, B, H+2, 9) (q[:, :, 0] = q_t-1), du (E, B, H, 8)."""
-    k = model.cfg.num_keypoints
     scale = z.new_tensor([1.0 / model.cfg.image_size, 1.0 / model.cfg.image_size, 1.0])
     zt, qt, qp = z[:, :, 0], q[:, :, 1], q[:, :, 0]
     losses = []
@@ -148,10 +145,7 @@ def train_dynamics(seqs: list[Sequence], out: str | Path, model_cfg: DynamicsCon
 
 
 def write_record(out: Path, record: dict) -> None:
-    path = out.with_suffix(".json")
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(record, indent=1))
-    os.replace(tmp, path)
+    write_json_atomic(out.with_suffix(".json"), record)
 
 
 def plot_loss(out: Path, record: dict) -> Path:

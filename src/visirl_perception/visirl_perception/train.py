@@ -9,9 +9,7 @@ Outputs beside the checkpoint: <stem>.json (config, curves), <stem>_loss.png, <s
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import sys
 import time
 from dataclasses import asdict
@@ -22,7 +20,7 @@ import torch
 
 from visirl_perception.config import KeypointConfig, TrainKeypointsConfig
 from visirl_perception.keypoint_net import Transporter, images_to_tensor
-from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
+from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint, write_json_atomic
 
 CHECKPOINT_KIND = "keypoints"
 
@@ -146,10 +144,7 @@ def validation_loss(model: Transporter, sampler: PairSampler, batch_size: int, b
 
 
 def write_record(out: Path, record: dict) -> None:
-    path = out.with_suffix(".json")
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(record, indent=1))
-    os.replace(tmp, path)
+    write_json_atomic(out.with_suffix(".json"), record)
 
 
 def plot_loss(out: Path, record: dict) -> Path:

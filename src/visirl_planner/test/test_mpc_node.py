@@ -1,6 +1,5 @@
 """mpc_node in-process: keypoints + joint states in, commands within limits out; stale -> hold; bad input dropped."""
 
-import time
 from dataclasses import asdict
 
 import numpy as np

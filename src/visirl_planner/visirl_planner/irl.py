@@ -12,8 +12,6 @@ to each other. Demos of different lengths are padded with their last step (the a
 from __future__ import annotations
 
 import json
-import math
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -25,7 +23,7 @@ import torch
 from visirl_planner.config import MpcConfig
 from visirl_planner.costs import COSTS, Goal, make_cost
 from visirl_planner.mpc import GradientMPC, PlanState
-from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
+from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint, write_json_atomic
 
 CHECKPOINT_KIND = "cost"
 
@@ -226,15 +224,9 @@ def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_
     if step < cfg.iterations:
         return record
     record["final_loss"] = record["curve"][-1][1] if record["curve"] else float("nan")
-    _write_json(out.with_suffix(".json"), record)
+    write_json_atomic(out.with_suffix(".json"), record)
     plot_curves([out], out.with_name(out.stem + "_loss.png"))
     return record
-
-
-def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
 
 
 def plot_curves(checkpoints: list[Path], png: Path) -> Path:

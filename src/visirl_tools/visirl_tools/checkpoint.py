@@ -101,3 +101,11 @@ def restore(tensors: dict[str, torch.Tensor], meta: dict, model: torch.nn.Module
         random.setstate((3, tuple(r["python"][:-1]), r["python"][-1]))
         np.random.set_state(("MT19937", np.array(r["numpy"], dtype=np.uint32), r["numpy_pos"], 0, 0.0))
     return int(meta["step"])
+
+
+def write_json_atomic(path: str | Path, data: Any) -> None:
+    """JSON (indent 1) via a temp file and a rename: readers never see half a file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
