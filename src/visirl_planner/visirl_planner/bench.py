@@ -217,6 +217,7 @@ def cmd_bench_irl(args) -> int:
                 iters *= 2
             steps, seconds = iters, rec["seconds"]
             cfg = IrlConfig(cost="weighted")
+            ckpts.append(path)
         else:
             cfg = IrlConfig(cost=name, iterations=10**7, checkpoint_every=10**6)
             rec = train_irl(dynamics, demos, path, cfg, progress=False, max_seconds=args.seconds)

@@ -241,11 +241,13 @@ def plot_curves(checkpoints: list[Path], png: Path) -> Path:
         rec = json.loads(Path(ckpt).with_suffix(".json").read_text()) if Path(ckpt).with_suffix(".json").exists() \
             else load_checkpoint(ckpt, CHECKPOINT_KIND)[1]["extra"]["record"]
         curve = np.asarray(rec["curve"])
+        name = rec["config"]["cost"]
         if len(curve):
-            ax.plot(curve[:, 0], curve[:, 1], lw=1, label=f"{rec['config']['cost']} (train)")
+            label = "feature matching (train, per projection iteration)" if name == "fm" else f"{name} (train)"
+            ax.plot(curve[:, 0], curve[:, 1], "k:" if name == "fm" else "-", lw=1, label=label)
         val = np.asarray(rec["val_curve"])
         if len(val):
-            ax.plot(val[:, 0], val[:, 1], "o--", ms=3, label=f"{rec['config']['cost']} (held-out demos)")
+            ax.plot(val[:, 0], val[:, 1], "o--", ms=3, label=f"{name} (held-out demos)")
     ax.set_xlabel("outer iteration")
     ax.set_ylabel("IRL loss  sum_t ||z_demo - z_hat||^2")
     ax.set_yscale("log")
