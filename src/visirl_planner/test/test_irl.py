@@ -65,6 +65,13 @@ def test_costs_are_differentiable_in_psi_and_translation_invariant(name):
     torch.testing.assert_close(moved, c, rtol=1e-4, atol=1e-5)
 
 
+def test_learnable_cost_list_matches_the_registry():
+    from visirl_planner.config import LEARNABLE_COSTS
+    from visirl_planner.costs import COSTS
+
+    assert sorted(LEARNABLE_COSTS) == sorted(n for n in COSTS if n != "keypoint_goal") == sorted(LEARNABLE)
+
+
 def test_rbf_cost_is_defined_for_any_horizon():
     cost = make_cost("rbf", num_keypoints=K, centres=4)
     for steps in (1, 3, 10, 40):

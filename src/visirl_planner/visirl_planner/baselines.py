@@ -15,36 +15,17 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
+from visirl_planner.config import BcConfig, FmConfig  # noqa: F401  (re-exported)
 from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
 
 BC_KIND = "bc"
-
-
-@dataclass(frozen=True)
-class BcConfig:
-    """Behaviour cloning."""
-
-    hidden: int = 128
-    """Width of the two hidden layers."""
-    iterations: int = 3000
-    """Adam steps."""
-    batch_size: int = 256
-    """Samples per step."""
-    lr: float = 1e-3
-    """Adam learning rate."""
-    seed: int = 0
-    """Seed of the weights and batches."""
-
-    def __post_init__(self) -> None:
-        if self.hidden < 4 or self.iterations < 1 or self.batch_size < 1 or not self.lr > 0:
-            raise ValueError("BcConfig: hidden >= 4, iterations >= 1, batch_size >= 1, lr > 0")
 
 
 class BcPolicy(nn.Module):
@@ -116,22 +97,6 @@ def load_bc(path: str | Path) -> BcPolicy:
 
 
 # --- feature matching ------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class FmConfig:
-    """Feature-matching IRL (projection method)."""
-
-    iterations: int = 20
-    """Projection iterations (each plans every demo once)."""
-    plan_iterations: int = 30
-    """Adam steps of the planner that stands in for the policy of each iteration."""
-    plan_lr: float = 0.02
-    """That planner's step size."""
-
-    def __post_init__(self) -> None:
-        if self.iterations < 1 or self.plan_iterations < 1 or not self.plan_lr > 0:
-            raise ValueError("FmConfig: iterations >= 1, plan_iterations >= 1, plan_lr > 0")
 
 
 def _features(z: torch.Tensor, goal_final: torch.Tensor, image_size: int) -> torch.Tensor:

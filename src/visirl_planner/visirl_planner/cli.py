@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from visirl_planner.irl import IrlConfig
+from visirl_planner.config import IrlConfig
 from visirl_tools.cli.flags import add_config_flags, config_from_args
 
 
@@ -54,7 +54,7 @@ def cmd_train_irl(args) -> int:
 
 
 def add_baseline_parsers(train_verbs) -> None:
-    from visirl_planner.baselines import BcConfig, FmConfig
+    from visirl_planner.config import BcConfig, FmConfig
 
     p = train_verbs.add_parser("bc", help="behaviour cloning from the demonstrations (a reference)",
                                description="Behaviour cloning: keypoints + joints -> relative command, on the 5 Hz "
@@ -78,7 +78,8 @@ def add_baseline_parsers(train_verbs) -> None:
 def cmd_train_bc(args) -> int:
     from visirl_dynamics.data import load_sequences
     from visirl_perception.train import load_detector
-    from visirl_planner.baselines import BcConfig, train_bc
+    from visirl_planner.baselines import train_bc
+    from visirl_planner.config import BcConfig
     from visirl_tools.bag import BagError
     from visirl_tools.checkpoint import CheckpointError
 
@@ -97,7 +98,8 @@ def cmd_train_bc(args) -> int:
 def cmd_train_fm(args) -> int:
     from visirl_dynamics.data import load_sequences
     from visirl_dynamics.train import load_dynamics
-    from visirl_planner.baselines import FmConfig, train_fm
+    from visirl_planner.baselines import train_fm
+    from visirl_planner.config import FmConfig
     from visirl_planner.irl import make_demo_batch
     from visirl_tools.bag import BagError
     from visirl_tools.checkpoint import CheckpointError

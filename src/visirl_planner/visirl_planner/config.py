@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 PLANNERS = ("gradient", "cem")
+#: Costs that bi-level IRL can learn (registered in visirl_planner.costs; a test checks the two agree).
+LEARNABLE_COSTS = ("weighted", "time_dependent", "rbf", "relational")
 
 
 @dataclass(frozen=True)
@@ -51,3 +53,78 @@ class MpcConfig:
             raise ValueError("MpcConfig: lr, max_joint_step and max_finger_step must be positive")
         if not 2 <= self.population or not 1 <= self.elites < self.population or not self.init_std > 0:
             raise ValueError("MpcConfig: population >= 2, 1 <= elites < population, init_std > 0")
+
+
+@dataclass(frozen=True)
+class IrlConfig:
+    """Bi-level IRL settings."""
+
+    cost: str = "weighted"
+    """Cost parameterisation: weighted, time_dependent, rbf or relational."""
+    iterations: int = 5000
+    """Outer iterations (the paper's default)."""
+    outer_lr: float = 1e-3
+    """eta, Adam's learning rate on psi."""
+    inner_steps: int = 1
+    """N, gradient steps on the actions per outer iteration (from u_init = 0)."""
+    inner_lr: float = 0.01
+    """alpha, the inner gradient step size."""
+    max_joint_step: float = 0.25
+    """Inner action bound (rad per 5 Hz step), as in the MPC."""
+    rbf_centres: int = 5
+    """J, radial basis functions over time (rbf and relational costs)."""
+    batch_size: int = 0
+    """Demos per outer iteration (0 = all of them)."""
+    checkpoint_every: int = 250
+    """Outer iterations between checkpoints (and held-out losses)."""
+    threads: int = 2
+    """torch CPU threads."""
+    seed: int = 0
+    """Seed of the batch order."""
+
+    def __post_init__(self) -> None:
+        if self.cost not in LEARNABLE_COSTS:
+            learnable = sorted(LEARNABLE_COSTS)
+            raise ValueError(f"IrlConfig: unknown cost {self.cost!r} (known: {', '.join(learnable)})")
+        if self.iterations < 1 or self.inner_steps < 1 or self.checkpoint_every < 1 or self.rbf_centres < 1:
+            raise ValueError("IrlConfig: iterations, inner_steps, checkpoint_every, rbf_centres must be >= 1")
+        if not (self.outer_lr > 0 and self.inner_lr > 0 and self.max_joint_step > 0):
+            raise ValueError("IrlConfig: outer_lr, inner_lr and max_joint_step must be positive")
+        if self.batch_size < 0 or self.threads < 1:
+            raise ValueError("IrlConfig: batch_size >= 0, threads >= 1")
+
+
+@dataclass(frozen=True)
+class BcConfig:
+    """Behaviour cloning."""
+
+    hidden: int = 128
+    """Width of the two hidden layers."""
+    iterations: int = 3000
+    """Adam steps."""
+    batch_size: int = 256
+    """Samples per step."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    seed: int = 0
+    """Seed of the weights and batches."""
+
+    def __post_init__(self) -> None:
+        if self.hidden < 4 or self.iterations < 1 or self.batch_size < 1 or not self.lr > 0:
+            raise ValueError("BcConfig: hidden >= 4, iterations >= 1, batch_size >= 1, lr > 0")
+
+
+@dataclass(frozen=True)
+class FmConfig:
+    """Feature-matching IRL (projection method)."""
+
+    iterations: int = 20
+    """Projection iterations (each plans every demo once)."""
+    plan_iterations: int = 30
+    """Adam steps of the planner that stands in for the policy of each iteration."""
+    plan_lr: float = 0.02
+    """That planner's step size."""
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1 or self.plan_iterations < 1 or not self.plan_lr > 0:
+            raise ValueError("FmConfig: iterations >= 1, plan_iterations >= 1, plan_lr > 0")

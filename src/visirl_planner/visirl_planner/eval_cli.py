@@ -167,9 +167,9 @@ def cmd_eval(args) -> int:
     if args.episodes < 1:
         print("error: --episodes must be >= 1", file=sys.stderr)
         return 1
-    from visirl_planner.costs import COSTS
+    from visirl_planner.config import LEARNABLE_COSTS
 
-    learnable = sorted(n for n in COSTS if n != "keypoint_goal")
+    learnable = sorted(LEARNABLE_COSTS)
     if args.policy not in ("expert", "bc", "fm") and not (args.policy.startswith("irl:") and args.policy[4:] in learnable):
         print(f"error: unknown policy {args.policy!r} (expert, bc, fm, irl:<cost> with cost one of "
               f"{', '.join(learnable)})", file=sys.stderr)

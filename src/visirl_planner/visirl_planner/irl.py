@@ -20,51 +20,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from visirl_planner.config import MpcConfig
-from visirl_planner.costs import COSTS, Goal, make_cost
+from visirl_planner.config import IrlConfig, MpcConfig  # noqa: F401  (IrlConfig: re-exported)
+from visirl_planner.costs import Goal, make_cost
 from visirl_planner.mpc import GradientMPC, PlanState
 from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint, write_json_atomic
 
 CHECKPOINT_KIND = "cost"
-
-
-@dataclass(frozen=True)
-class IrlConfig:
-    """Bi-level IRL settings."""
-
-    cost: str = "weighted"
-    """Cost parameterisation: weighted, time_dependent, rbf or relational."""
-    iterations: int = 5000
-    """Outer iterations (the paper's default)."""
-    outer_lr: float = 1e-3
-    """eta, Adam's learning rate on psi."""
-    inner_steps: int = 1
-    """N, gradient steps on the actions per outer iteration (from u_init = 0)."""
-    inner_lr: float = 0.01
-    """alpha, the inner gradient step size."""
-    max_joint_step: float = 0.25
-    """Inner action bound (rad per 5 Hz step), as in the MPC."""
-    rbf_centres: int = 5
-    """J, radial basis functions over time (rbf and relational costs)."""
-    batch_size: int = 0
-    """Demos per outer iteration (0 = all of them)."""
-    checkpoint_every: int = 250
-    """Outer iterations between checkpoints (and held-out losses)."""
-    threads: int = 2
-    """torch CPU threads."""
-    seed: int = 0
-    """Seed of the batch order."""
-
-    def __post_init__(self) -> None:
-        if self.cost not in COSTS or self.cost == "keypoint_goal":
-            learnable = sorted(n for n in COSTS if n != "keypoint_goal")
-            raise ValueError(f"IrlConfig: unknown cost {self.cost!r} (known: {', '.join(learnable)})")
-        if self.iterations < 1 or self.inner_steps < 1 or self.checkpoint_every < 1 or self.rbf_centres < 1:
-            raise ValueError("IrlConfig: iterations, inner_steps, checkpoint_every, rbf_centres must be >= 1")
-        if not (self.outer_lr > 0 and self.inner_lr > 0 and self.max_joint_step > 0):
-            raise ValueError("IrlConfig: outer_lr, inner_lr and max_joint_step must be positive")
-        if self.batch_size < 0 or self.threads < 1:
-            raise ValueError("IrlConfig: batch_size >= 0, threads >= 1")
 
 
 @dataclass

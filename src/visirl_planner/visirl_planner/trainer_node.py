@@ -18,7 +18,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from visirl_msgs.msg import Metric, TrainingProgress
-from visirl_planner.irl import IrlConfig
+from visirl_planner.config import IrlConfig
 from visirl_tools.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
 from visirl_tools.rosnode import main_for
 
