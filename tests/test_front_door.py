@@ -50,6 +50,7 @@ def test_every_verb_has_help(verb):
     (["train", "irl", "--cost", "nope", "--demos", "/no/demos", "--keypoints", "/k", "--dynamics", "/d",
       "--out", "/tmp/c.safetensors"], "nope"),
     (["eval", "--policy", "bc", "--models", "/no/models", "--episodes", "1"], "/no/models"),
+    (["pipeline", "--costs", "nope", "--out", "/tmp/never"], "nope"),
     (["eval", "--policy", "nope", "--models", str(ROOT), "--episodes", "1"], "nope"),
     (["run", "visirl_planner", "trainer_node", "--ros-args", "-p", "output:=/tmp/c.safetensors"], "demos"),
     (["run", "visirl_planner", "mpc_node", "--ros-args", "-p", "dynamics:=/no/dyn.safetensors", "-p", "goal:=/no/g.npz"],
@@ -61,12 +62,6 @@ def test_bad_input_is_one_line_naming_it(args, names, ros_subprocess_env):
     err = res.stderr.strip()
     assert names in err
     assert "Traceback" not in err and len(err.splitlines()) == 1, err
-
-
-def test_pipeline_says_what_is_missing():
-    res = visirl("pipeline")
-    assert res.returncode != 0
-    assert "not available yet" in res.stderr
 
 
 def test_env_gives_a_sourced_workspace_shell(tmp_path):

@@ -74,15 +74,22 @@ class BilevelIrl:
 
     def __init__(self, dynamics, cost, cfg: IrlConfig, horizon: int):
         self.dynamics, self.cost, self.cfg = dynamics, cost, cfg
-        self.mpc = GradientMPC(dynamics, MpcConfig(optimizer="gd", lr=cfg.inner_lr, lr_decay=False,
-                                                   iterations=cfg.inner_steps, horizon=horizon,
-                                                   max_joint_step=cfg.max_joint_step))
+        self.mpc = self.planner(horizon)
+
+    def planner(self, horizon: int) -> GradientMPC:
+        cfg = self.cfg
+        return GradientMPC(self.dynamics, MpcConfig(optimizer="gd", lr=cfg.inner_lr, lr_decay=False,
+                                                    iterations=cfg.inner_steps, horizon=horizon,
+                                                    max_joint_step=cfg.max_joint_step))
 
     def predict(self, demos: DemoBatch, create_graph: bool = True) -> torch.Tensor:
         """z_hat (D, T, K, 3): the rollout of the actions the inner loop finds for each demo's start."""
         z0, q0 = demos.z[:, 0], demos.q[:, 0]
         state = PlanState(z0, q0, q0)
         goal = Goal(demos.z[:, 1:])  # relative demos: each planned from and scored against itself
+        horizon = demos.z.shape[1] - 1
+        if horizon != self.mpc.cfg.horizon:  # e.g. held-out demos of another length
+            self.mpc = self.planner(horizon)
         du = self.mpc.optimize(state, self.cost, goal, create_graph=create_graph)
         z_hat, _ = self.dynamics.rollout(z0, q0, q0, du)
         return z_hat
@@ -206,7 +213,7 @@ def plot_curves(checkpoints: list[Path], png: Path) -> Path:
         if len(curve):
             label = "feature matching (train, per projection iteration)" if name == "fm" else f"{name} (train)"
             ax.plot(curve[:, 0], curve[:, 1], "k:" if name == "fm" else "-", lw=1, label=label)
-        val = np.asarray(rec["val_curve"])
+        val = np.asarray(rec.get("val_curve", []))
         if len(val):
             ax.plot(val[:, 0], val[:, 1], "o--", ms=3, label=f"{name} (held-out demos)")
     ax.set_xlabel("outer iteration")

@@ -7,14 +7,6 @@ import sys
 
 from visirl_tools.cli import bag, topic
 
-# Verbs that later stages of the project fill in; until then they say what is missing.
-_PENDING = {
-    "pipeline": "the main job (demos -> keypoints -> dynamics -> IRL -> evaluation report) is not built yet: "
-                "the simulator, keypoint, dynamics, MPC and IRL training stages exist; evaluation and the chained "
-                "pipeline do not yet (issue 6)",
-}
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="./visirl", description="visirl command-line tools")
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="<verb>")
@@ -29,6 +21,9 @@ def build_parser() -> argparse.ArgumentParser:
     from visirl_planner.eval_cli import add_parser as add_eval_parser
 
     add_eval_parser(verbs)
+    from visirl_planner.pipeline import add_parser as add_pipeline_parser
+
+    add_pipeline_parser(verbs)
     bench = verbs.add_parser("bench", help="benchmarks that print measured figures",
                              description="Benchmarks: each prints the figures it measures on this machine.")
     bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim|keypoints|dynamics|mpc|irl>")
@@ -55,16 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_dynamics_train(train_verbs)
     add_irl_train(train_verbs)
     add_baseline_parsers(train_verbs)
-    for name, why in _PENDING.items():
-        p = verbs.add_parser(name, help=f"(not yet available) {why}", description=f"Not yet available: {why}.")
-        p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
-        p.set_defaults(func=lambda args, why=why, name=name: _pending(name, why))
     return parser
-
-
-def _pending(name: str, why: str) -> int:
-    print(f"visirl {name}: not available yet: {why}.", file=sys.stderr)
-    return 3
 
 
 def main(argv: list[str] | None = None) -> int:

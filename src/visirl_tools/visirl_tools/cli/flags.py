@@ -20,7 +20,8 @@ def add_config_flags(p: argparse.ArgumentParser, cls: type, exclude: tuple[str, 
                            help=f"{docs.get(f.name, '')} (default {'on' if f.default else 'off'})")
             continue
         if isinstance(f.default, tuple):
-            p.add_argument(flag, dest=f"{cls.__name__}.{f.name}", nargs=len(f.default) or "+",
+            p.add_argument(flag, dest=f"{cls.__name__}.{f.name}",
+                           nargs="+" if not f.default or isinstance(f.default[0], str) else len(f.default),
                            type=type(f.default[0]) if f.default else float, default=None,
                            help=f"{docs.get(f.name, '')} (default {' '.join(map(str, f.default))})")
             continue

@@ -1,0 +1,33 @@
+"""The main job on a tiny config: every stage runs, the report has the table, a re-run skips what is done."""
+
+import json
+
+from visirl_planner.pipeline import PipelineConfig, run_pipeline
+
+TINY = dict(demos=2, heldout_demos=1, explore_episodes=2, num_keypoints=4, keypoint_iterations=10,
+            dynamics_iterations=10, irl_iterations=3, fm_iterations=2, bc_iterations=10, eval_episodes=1, threads=1)
+
+
+def test_tiny_pipeline_runs_every_stage_then_caches(tmp_path):
+    logs = []
+    report = run_pipeline(tmp_path, PipelineConfig(**TINY), log=logs.append)
+    table = report["table"]
+    for policy in ("expert", "bc", "fm", "irl:weighted", "irl:time_dependent", "irl:rbf", "irl:relational"):
+        assert f"| {policy} |" in table
+    assert "| expert | 1/1" in table  # the expert succeeds on the held-out scene
+    assert (tmp_path / "report" / "README.md").read_text().count("|") > 20
+    assert (tmp_path / "report" / "irl_loss.png").stat().st_size > 1000
+    assert (tmp_path / "report" / "expert_rollout.gif").stat().st_size > 1000
+    ran = [t for t in logs if t.endswith("running")]
+    assert len(ran) == 18  # 3 data + keypoints + dynamics + 4 irl + fm + bc + 7 evaluations
+    # Nothing changed: everything is cached. One eval setting changed: only the evaluations run again.
+    logs.clear()
+    run_pipeline(tmp_path, PipelineConfig(**TINY), log=logs.append)
+    assert not [t for t in logs if t.endswith("running")]
+    logs.clear()
+    run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_seed": 20001}), log=logs.append)
+    assert sorted(t.split("]")[0][1:] for t in logs if t.endswith("running")) == sorted(
+        ["eval_expert", "eval_bc", "eval_fm", "eval_irl_weighted", "eval_irl_time_dependent", "eval_irl_rbf",
+         "eval_irl_relational"])
+    summary = json.loads((tmp_path / "eval" / "expert.json").read_text())["summary"]
+    assert summary["episodes"] == 1

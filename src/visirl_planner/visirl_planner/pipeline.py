@@ -1,0 +1,267 @@
+"""`./visirl pipeline`: the main job, every stage from demonstrations to the evaluation report (no rclpy
+here: the recording stages start their own nodes in a private domain).
+
+Stages (each writes into OUT and records `OUT/stages/<name>.json` with a hash of its config and of its
+inputs' hashes; a re-run skips a stage whose hash matches and whose outputs exist, and training stages resume
+from their checkpoints when interrupted):
+
+  demos, heldout_demos, explore  ->  keypoints  ->  dynamics  ->  irl_<cost> (x4), fm, bc  ->  eval_<policy>  ->  report
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from visirl_planner.config import LEARNABLE_COSTS
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """The main job's settings (defaults sized for <= 45 min on a 2-core CPU)."""
+
+    seed: int = 0
+    """Seed of the first demonstration; exploration uses seed + 1000, held-out demos seed + 5000."""
+    demos: int = 20
+    """Expert demonstrations (the paper's 20)."""
+    heldout_demos: int = 10
+    """Demonstrations on other seeds, for held-out IRL losses."""
+    explore_episodes: int = 60
+    """Exploration episodes (noisy expert with held joint offsets) for keypoints and dynamics."""
+    image_size: int = 64
+    """Camera image size (px)."""
+    num_keypoints: int = 16
+    """K of the detector (16 put keypoints on the cube and on the gripper here; 10 did not)."""
+    keypoint_iterations: int = 2500
+    """Keypoint autoencoder steps."""
+    foreground_weight: float = 5.0
+    """Keypoint loss weight of pixels that differ from the median frame."""
+    dynamics_iterations: int = 3000
+    """Dynamics model steps."""
+    costs: tuple[str, ...] = LEARNABLE_COSTS
+    """IRL cost parameterisations to learn."""
+    irl_iterations: int = 2000
+    """Outer IRL iterations per cost (the paper's 5000 is `train irl`'s default; 2000 fits the time budget)."""
+    fm_iterations: int = 20
+    """Feature-matching projection iterations."""
+    bc_iterations: int = 3000
+    """Behaviour-cloning steps."""
+    eval_episodes: int = 30
+    """Held-out scenes per policy (the README's table uses 100: `./visirl eval --episodes 100`)."""
+    eval_seed: int = 20000
+    """First evaluation scene."""
+    threads: int = 2
+    """torch CPU threads for training."""
+
+    def __post_init__(self) -> None:
+        if min(self.demos, self.explore_episodes, self.eval_episodes) < 1 or self.heldout_demos < 0:
+            raise ValueError("PipelineConfig: demos, explore_episodes, eval_episodes >= 1, heldout_demos >= 0")
+        unknown = [c for c in self.costs if c not in LEARNABLE_COSTS]
+        if unknown:
+            raise ValueError(f"PipelineConfig: unknown cost(s) {', '.join(unknown)} (known: {', '.join(LEARNABLE_COSTS)})")
+        if min(self.keypoint_iterations, self.dynamics_iterations, self.irl_iterations, self.fm_iterations,
+               self.bc_iterations, self.threads) < 1:
+            raise ValueError("PipelineConfig: iteration counts and threads must be >= 1")
+
+
+def _hash(data) -> str:
+    return hashlib.sha1(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+class Runner:
+    def __init__(self, out: Path, cfg: PipelineConfig, log=print):
+        self.out, self.cfg, self.log = out, cfg, log
+        (out / "stages").mkdir(parents=True, exist_ok=True)
+        self.hashes: dict[str, str] = {}
+        self.timings: dict[str, float] = {}
+
+    def stage(self, name: str, config: dict, deps: list[str], outputs: list[Path], run) -> bool:
+        """Run `run()` unless a finished record with the same hash exists; returns True when it ran."""
+        h = _hash({"config": config, "deps": [self.hashes[d] for d in deps]})
+        self.hashes[name] = h
+        record = self.out / "stages" / f"{name}.json"
+        if record.is_file():
+            done = json.loads(record.read_text())
+            if done.get("hash") == h and all(p.exists() for p in outputs):
+                self.log(f"[{name}] cached ({done.get('seconds', 0):.0f} s when it ran)")
+                self.timings[name] = 0.0
+                return False
+        self.log(f"[{name}] running")
+        t0 = time.monotonic()
+        run()
+        dt = time.monotonic() - t0
+        self.timings[name] = dt
+        record.write_text(json.dumps({"hash": h, "seconds": dt, "outputs": [str(p) for p in outputs]}, indent=1))
+        self.log(f"[{name}] done in {dt:.0f} s")
+        return True
+
+
+def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
+    import torch
+
+    from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
+    from visirl_dynamics.data import load_sequences
+    from visirl_dynamics.train import load_dynamics, train_dynamics
+    from visirl_perception.config import KeypointConfig, TrainKeypointsConfig
+    from visirl_perception.train import load_frames, train_keypoints
+    from visirl_planner.baselines import train_bc, train_fm
+    from visirl_planner.config import BcConfig, FmConfig, IrlConfig, MpcConfig
+    from visirl_planner.irl import make_demo_batch, train_irl
+    from visirl_sim.record import COLLECT_EXPERT, record_episodes
+
+    out = Path(out)
+    r = Runner(out, cfg, log)
+    data, models, ev = out / "data", out / "models", out / "eval"
+    models.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads)
+
+    def record(folder: Path, n: int, seed: int, kind: str, expert: dict | None = None):
+        def run():
+            shutil.rmtree(folder, ignore_errors=True)  # a half-recorded folder is redone
+            record_episodes(folder, n, seed, cfg.image_size, kind, expert_params=expert)
+        return run
+
+    r.stage("demos", {"n": cfg.demos, "seed": cfg.seed, "size": cfg.image_size}, [], [data / "demos" / "episodes.yaml"],
+            record(data / "demos", cfg.demos, cfg.seed, "demo"))
+    r.stage("heldout_demos", {"n": cfg.heldout_demos, "seed": cfg.seed + 5000, "size": cfg.image_size}, [],
+            [data / "heldout_demos" / "episodes.yaml"],
+            record(data / "heldout_demos", max(cfg.heldout_demos, 1), cfg.seed + 5000, "demo"))
+    expert = dict(COLLECT_EXPERT, seed=cfg.seed + 1000)
+    r.stage("explore", {"n": cfg.explore_episodes, "seed": cfg.seed + 1000, "size": cfg.image_size, "expert": expert},
+            [], [data / "explore" / "episodes.yaml"],
+            record(data / "explore", cfg.explore_episodes, cfg.seed + 1000, "explore", expert))
+    train_dirs = [data / "explore", data / "demos"]
+    kp_path = models / "keypoints.safetensors"
+    kcfg = KeypointConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size)
+    ktcfg = TrainKeypointsConfig(iterations=cfg.keypoint_iterations, foreground_weight=cfg.foreground_weight,
+                                 threads=cfg.threads, seed=cfg.seed)
+    r.stage("keypoints", {"model": asdict(kcfg), "train": asdict(ktcfg)}, ["demos", "explore"], [kp_path.with_suffix(".json")],
+            lambda: train_keypoints(load_frames(train_dirs, ktcfg.frame_rate_hz), kp_path, kcfg, ktcfg))
+    dyn_path = models / "dynamics.safetensors"
+    dcfg = DynamicsConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size)
+    dtcfg = TrainDynamicsConfig(iterations=cfg.dynamics_iterations, threads=cfg.threads, seed=cfg.seed)
+    r.stage("dynamics", {"model": asdict(dcfg), "train": asdict(dtcfg)}, ["keypoints"], [dyn_path.with_suffix(".json")],
+            lambda: train_dynamics(load_sequences(train_dirs, kp_path, all_phases=True), dyn_path, dcfg, dtcfg))
+    quiet = lambda _t: None  # noqa: E731
+    demos = lambda: make_demo_batch(load_sequences([data / "demos"], kp_path, progress=False), log=quiet)  # noqa: E731
+    held = lambda: (make_demo_batch(load_sequences([data / "heldout_demos"], kp_path, progress=False), log=quiet)  # noqa: E731
+                    if cfg.heldout_demos else None)
+    for cost in cfg.costs:
+        icfg = IrlConfig(cost=cost, iterations=cfg.irl_iterations, threads=cfg.threads, seed=cfg.seed)
+        path = models / f"irl_{cost}.safetensors"
+        r.stage(f"irl_{cost}", asdict(icfg), ["dynamics", "heldout_demos"], [path.with_suffix(".json")],
+                lambda icfg=icfg, path=path: train_irl(load_dynamics(dyn_path), demos(), path, icfg, held_out=held()))
+    fcfg = FmConfig(iterations=cfg.fm_iterations)
+    r.stage("fm", asdict(fcfg), ["dynamics"], [models / "fm.safetensors"],
+            lambda: train_fm(load_dynamics(dyn_path), demos(), models / "fm.safetensors", fcfg))
+    bcfg = BcConfig(iterations=cfg.bc_iterations, seed=cfg.seed)
+    r.stage("bc", asdict(bcfg), ["keypoints"], [models / "bc.safetensors"],
+            lambda: train_bc(load_sequences([data / "demos"], kp_path, all_phases=True), models / "bc.safetensors",
+                             bcfg, cfg.image_size))
+    policies = ["expert", "bc", "fm"] + [f"irl:{c}" for c in cfg.costs]
+    deps = {"expert": [], "bc": ["bc"], "fm": ["fm"], **{f"irl:{c}": [f"irl_{c}"] for c in cfg.costs}}
+    ev.mkdir(exist_ok=True)
+    mpc = MpcConfig()
+    for pol in policies:
+        tag = pol.replace(":", "_")
+        r.stage(f"eval_{tag}", {"episodes": cfg.eval_episodes, "seed": cfg.eval_seed, "mpc": asdict(mpc)},
+                deps[pol] + ["demos"], [ev / f"{tag}.json"],
+                lambda pol=pol, tag=tag: _evaluate(pol, tag, models, data / "demos", ev, cfg, mpc))
+    report = write_report(out, cfg, policies, r.timings)
+    return report
+
+
+def _evaluate(policy: str, tag: str, models: Path, demos: Path, ev: Path, cfg: PipelineConfig, mpc) -> None:
+    from visirl_planner.eval_cli import make_policy
+    from visirl_planner.evaluate import frame_strip, run_episodes, summarize, write_gif
+    from visirl_sim.config import SimConfig
+
+    sim = SimConfig(image_size=cfg.image_size)
+    pol = make_policy(policy, models, demos, mpc, sim)
+    frames: list = []
+    results = run_episodes(pol, range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes), sim, frames_of_first=frames)
+    summary = summarize(results)
+    summary["policy"] = policy
+    frame_strip(frames, ev / f"{tag}_frames.png", title=f"{policy}, seed {cfg.eval_seed}")
+    write_gif(frames, ev / f"{tag}_rollout.gif")
+    (ev / f"{tag}.json").write_text(json.dumps({"summary": summary, "episodes": [r.__dict__ for r in results]},
+                                               indent=1))
+
+
+def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: dict) -> dict:
+    from visirl_planner.irl import plot_curves
+
+    rep = out / "report"
+    rep.mkdir(exist_ok=True)
+    rows = []
+    for pol in policies:
+        tag = pol.replace(":", "_")
+        s = json.loads((out / "eval" / f"{tag}.json").read_text())["summary"]
+        rows.append((pol, s))
+        for suffix in ("_frames.png", "_rollout.gif"):
+            if (out / "eval" / f"{tag}{suffix}").exists():
+                shutil.copy(out / "eval" / f"{tag}{suffix}", rep / f"{tag}{suffix}")
+    curves = [out / "models" / f"irl_{c}.safetensors" for c in cfg.costs] + [out / "models" / "fm.safetensors"]
+    plot_curves([c for c in curves if c.exists()], rep / "irl_loss.png")
+    for src, name in ((out / "models" / "keypoints_keypoints.png", "keypoints.png"),
+                      (out / "models" / "dynamics_loss.png", "dynamics_loss.png")):
+        if src.exists():
+            shutil.copy(src, rep / name)
+    table = ["| policy | success | 95 % CI | cube to target (median) | episode steps (mean) |", "|---|---|---|---|---|"]
+    for pol, s in rows:
+        table.append(f"| {pol} | {s['successes']}/{s['episodes']} ({100 * s['success_rate']:.0f} %) | "
+                     f"{100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} % | {s['final_distance_cm_median']} cm | "
+                     f"{s['episode_steps_mean']} |")
+    total = sum(timings.values())
+    md = ["# visirl pipeline report", "",
+          f"Held-out scenes: seeds {cfg.eval_seed}-{cfg.eval_seed + cfg.eval_episodes - 1}; config: "
+          f"`{json.dumps({k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()})}`",
+          "", *table, "", "![IRL loss](irl_loss.png)", "", "![keypoints](keypoints.png)", "",
+          *[f"![{p}]({p.replace(':', '_')}_frames.png)" for p, _ in rows], "",
+          f"Stage times this run (cached stages 0): {json.dumps({k: round(v) for k, v in timings.items()})}, "
+          f"total {total:.0f} s."]
+    (rep / "README.md").write_text("\n".join(md) + "\n")
+    return {"table": "\n".join(table), "report": str(rep / "README.md"), "seconds": total}
+
+
+def add_parser(verbs) -> None:
+    from visirl_tools.cli.flags import add_config_flags
+
+    p = verbs.add_parser("pipeline", help="the main job: demos -> keypoints -> dynamics -> IRL -> evaluation report",
+                         description=__doc__.split("\n\n")[0] + " Re-runs skip finished stages.")
+    p.add_argument("--out", type=Path, default=Path("runs/pipeline"), help="output folder (default %(default)s)")
+    p.add_argument("--config", type=Path, help="YAML file with PipelineConfig fields (flags override it)")
+    add_config_flags(p, PipelineConfig)
+    p.set_defaults(func=cmd_pipeline)
+
+
+def cmd_pipeline(args) -> int:
+    import yaml
+
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+    from visirl_tools.cli.flags import config_from_args
+    from visirl_tools.configs import from_mapping
+
+    try:
+        base = {}
+        if args.config:
+            base = yaml.safe_load(args.config.read_text()) or {}
+        flags = config_from_args(args, PipelineConfig)
+        given = {f.name: getattr(flags, f.name) for f in dataclasses.fields(PipelineConfig)
+                 if getattr(args, f"PipelineConfig.{f.name}", None) is not None}
+        cfg = from_mapping(PipelineConfig, {**base, **given})
+        t0 = time.monotonic()
+        report = run_pipeline(args.out, cfg, log=lambda t: print(t, file=sys.stderr))
+    except (ValueError, BagError, CheckpointError, FileExistsError, RuntimeError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(report["table"])
+    print(f"pipeline: {time.monotonic() - t0:.0f} s; report {report['report']}")
+    return 0
