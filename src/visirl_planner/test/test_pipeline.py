@@ -1,6 +1,10 @@
 """The main job on a tiny config: every stage runs, the report has the table, a re-run skips what is done."""
 
 import json
+from dataclasses import asdict
+from pathlib import Path
+
+import yaml
 
 from visirl_planner.pipeline import PipelineConfig, run_pipeline
 
@@ -31,3 +35,10 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tmp_path):
          "eval_irl_relational"])
     summary = json.loads((tmp_path / "eval" / "expert.json").read_text())["summary"]
     assert summary["episodes"] == 1
+
+
+def test_the_yaml_file_holds_the_defaults():
+    path = Path(__file__).resolve().parents[3] / "config" / "pipeline.yaml"
+    values = yaml.safe_load(path.read_text())
+    defaults = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(PipelineConfig()).items()}
+    assert values == defaults

@@ -1,0 +1,18 @@
+# ./visirl pipeline --config config/pipeline.yaml   (flags override; these are the defaults)
+# Every field of visirl_planner.pipeline.PipelineConfig; see `./visirl pipeline --help`.
+seed: 0                    # first demo seed; exploration seed + 1000, held-out demos seed + 5000
+demos: 20                  # expert demonstrations (the paper's 20)
+heldout_demos: 10          # demos on other seeds, for held-out IRL losses
+explore_episodes: 60       # noisy-expert episodes with held joint offsets (keypoints, dynamics)
+image_size: 64
+num_keypoints: 16
+keypoint_iterations: 2500
+foreground_weight: 5.0
+dynamics_iterations: 3000
+costs: [weighted, time_dependent, rbf, relational]
+irl_iterations: 2000       # train irl's default is the paper's 5000
+fm_iterations: 20
+bc_iterations: 3000
+eval_episodes: 30          # the README table uses 100 (./visirl eval --episodes 100)
+eval_seed: 20000
+threads: 2
