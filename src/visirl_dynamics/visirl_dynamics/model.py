@@ -150,12 +150,13 @@ class DynamicsModel(nn.Module):
         wide folded weights (equal to forward() step by step, up to rounding). The state is kept as one
         vector s = (z flat, q); the joints' last change q_t - q_t-1 is the previous step's predicted change.
         """
+        members = self.cfg.ensemble > 1 and z0.shape[0] >= 4  # many states: per-member matmuls win
+        return self._unroll(z0, q0, q_prev0, du, members, None)
+
+    def _unroll(self, z0, q0, q_prev0, du, members: bool, pre: list | None):
+        """The rollout loop; `pre` (wide form only) collects each step's hidden pre-activations."""
         k, e = self.cfg.num_keypoints, self.cfg.ensemble
-        members = e > 1 and z0.shape[0] >= 4  # many states: per-member matmuls beat the block-diagonal
-        if members:
-            ws, bs = self.folded_members()
-        else:
-            ws, bs = self._folded_cached()
+        ws, bs = self.folded_members() if members else self._folded_cached()
         last = len(ws) - 1
         s = torch.cat([z0.flatten(-2), q0], dim=-1)
         dq = q0 - q_prev0
@@ -165,16 +166,16 @@ class DynamicsModel(nn.Module):
             h = torch.cat([s, dq, du[:, t]], dim=-1)
             if members:
                 h = h.expand(e, -1, -1)
-                for i, (w, b) in enumerate(zip(ws, bs)):
-                    h = torch.baddbmm(b, h, w)
-                    if i < last:
-                        h = torch.nn.functional.silu(h)
+            acts = []
+            for i, (w, b) in enumerate(zip(ws, bs)):
+                h = torch.baddbmm(b, h, w) if members else torch.addmm(b, h, w)
+                if i < last:
+                    acts.append(h)
+                    h = torch.nn.functional.silu(h)
+            if members:
                 h = h.sum(0)
-            else:
-                for i, (w, b) in enumerate(zip(ws, bs)):
-                    h = torch.addmm(b, h, w)
-                    if i < last:
-                        h = torch.nn.functional.silu(h)
+            if pre is not None:
+                pre.append(acts)
             if prior is not None:
                 h = h + prior[:, t]
             s = s + h
@@ -187,30 +188,10 @@ class DynamicsModel(nn.Module):
 
     @torch.no_grad()
     def rollout_cached(self, z0, q0, q_prev0, du):
-        """rollout() without autograd, keeping what `rollout_vjp` needs: (z, q, cache)."""
-        ws, bs = self._folded_cached()
-        k, last = self.cfg.num_keypoints, len(ws) - 1
-        s = torch.cat([z0.flatten(-2), q0], dim=-1)
-        dq = q0 - q_prev0
-        states, pre = [s], []
-        prior = du @ self.prior if self.cfg.joint_prior else None
-        for t in range(du.shape[1]):
-            h = torch.cat([s, dq, du[:, t]], dim=-1)
-            acts = []
-            for i, (w, b) in enumerate(zip(ws, bs)):
-                h = torch.addmm(b, h, w)
-                if i < last:
-                    acts.append(h)
-                    h = torch.nn.functional.silu(h)
-            pre.append(acts)
-            if prior is not None:
-                h = h + prior[:, t]
-            s = s + h
-            dq = h[:, 3 * k:]
-            states.append(s)
-        traj = torch.stack(states, 1)
-        z, q = traj[..., : 3 * k].unflatten(-1, (k, 3)), traj[..., 3 * k:]
-        return z, q, (ws, pre)
+        """rollout() without autograd (wide form), keeping what `rollout_vjp` needs: (z, q, cache)."""
+        pre: list = []
+        z, q = self._unroll(z0, q0, q_prev0, du, False, pre)
+        return z, q, (self._folded_cached()[0], pre)
 
     @torch.no_grad()
     def rollout_vjp(self, cache, grad_z: torch.Tensor, grad_q: torch.Tensor) -> torch.Tensor:
