@@ -111,3 +111,18 @@ def test_missing_files_and_bad_parameters_are_clear_errors(make_node, files, tmp
         _node(make_node, files, planner="random")
     with pytest.raises(ValueError, match="unknown cost"):
         _node(make_node, files, cost="nope")
+
+
+def test_the_params_file_names_only_declared_parameters():
+    """config/planner.yaml stays in step with the nodes' parameters."""
+    from pathlib import Path
+
+    import yaml
+
+    from visirl_planner.config import IrlConfig, MpcConfig
+
+    data = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "planner.yaml").read_text())
+    mpc_extra = {"dynamics", "cost", "cost_checkpoint", "goal", "goal_mode", "rate_hz", "stale_after", "threads"}
+    trainer_extra = {"demos", "held_out", "keypoints", "dynamics", "output", "exit_when_done"}
+    assert set(data["mpc_node"]["ros__parameters"]) <= set(MpcConfig.__dataclass_fields__) | mpc_extra
+    assert set(data["trainer_node"]["ros__parameters"]) <= set(IrlConfig.__dataclass_fields__) | trainer_extra

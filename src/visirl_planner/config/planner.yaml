@@ -1,0 +1,29 @@
+# Parameters of mpc_node and trainer_node (ROS 2 params file):
+#   ./visirl run visirl_planner mpc_node --ros-args --params-file src/visirl_planner/config/planner.yaml
+# Every MpcConfig / IrlConfig field is a parameter (documented in visirl_planner/config.py); the paths
+# below are those `./visirl pipeline` writes.
+mpc_node:
+  ros__parameters:
+    dynamics: runs/pipeline/models/dynamics.safetensors
+    cost: keypoint_goal            # a hand-written cost; or set cost_checkpoint to a learned one
+    cost_checkpoint: ""            # e.g. runs/pipeline/models/irl_rbf.safetensors
+    goal: runs/goal.npz            # ./visirl goal --demo runs/pipeline/data/demos/demo_000 ...
+    goal_mode: relative
+    rate_hz: 5.0
+    stale_after: 0.5
+    threads: 1
+    planner: gradient              # gradient | cem
+    horizon: 10
+    iterations: 8
+    lr: 0.01
+    optimizer: adam                # adam | gd
+trainer_node:
+  ros__parameters:
+    demos: [runs/pipeline/data/demos]
+    held_out: [runs/pipeline/data/heldout_demos]
+    keypoints: runs/pipeline/models/keypoints.safetensors
+    dynamics: runs/pipeline/models/dynamics.safetensors
+    output: runs/trainer/irl_rbf.safetensors
+    cost: rbf
+    iterations: 5000
+    exit_when_done: true
