@@ -125,3 +125,21 @@ def test_closed_form_cost_gradient_equals_autograd():
     auto = Cost.trajectory_grad(cost, traj, goal)  # the generic autograd version
     for a, b in zip(closed, auto):
         torch.testing.assert_close(a, b)
+
+
+def test_within_data_penalty_and_its_gradient():
+    from visirl_dynamics.config import DynamicsConfig
+    from visirl_dynamics.model import DynamicsModel
+    from visirl_planner.costs import WithinData
+
+    dyn = DynamicsModel(DynamicsConfig(num_keypoints=K, hidden=8, ensemble=1))
+    g = torch.Generator().manual_seed(4)
+    traj = Trajectory(torch.rand(2, 4, K, 3, generator=g) * 64, 3 * torch.randn(2, 4, 9, generator=g),
+                      torch.randn(2, 3, 8, generator=g))
+    goal = Goal(torch.rand(1, K, 3, generator=g) * 64)
+    cost = WithinData(make_cost("keypoint_goal", num_keypoints=K), dyn, weight=5.0)
+    inside = Trajectory(traj.z, torch.zeros(2, 4, 9), traj.du)  # at the data mean: no penalty
+    torch.testing.assert_close(cost.per_candidate(inside, goal), cost.inner.per_candidate(inside, goal))
+    assert torch.all(cost.per_candidate(traj, goal) > cost.inner.per_candidate(traj, goal))
+    for a, b in zip(cost.trajectory_grad(traj, goal), Cost.trajectory_grad(cost, traj, goal)):
+        torch.testing.assert_close(a, b)

@@ -33,6 +33,11 @@ class MpcConfig:
     """Bound on the finger command relative to its current opening (m per step)."""
     warm_start: bool = True
     """Start each replan from the previous plan shifted by one step (else from u = 0)."""
+    within_data_weight: float = 0.0
+    """Penalty weight on planned arm joints beyond `within_data_sigma` std of the dynamics' training data
+    (0 = off): a trust region against exploiting the model where it has no data."""
+    within_data_sigma: float = 2.0
+    """Width of that region in standard deviations."""
     population: int = 64
     """CEM: action sequences sampled per generation."""
     elites: int = 8
@@ -51,6 +56,8 @@ class MpcConfig:
             raise ValueError("MpcConfig: horizon in [1, 100], iterations in [1, 1000]")
         if not self.lr > 0 or not self.max_joint_step > 0 or not self.max_finger_step > 0:
             raise ValueError("MpcConfig: lr, max_joint_step and max_finger_step must be positive")
+        if self.within_data_weight < 0 or not self.within_data_sigma > 0:
+            raise ValueError("MpcConfig: within_data_weight >= 0, within_data_sigma > 0")
         if not 2 <= self.population or not 1 <= self.elites < self.population or not self.init_std > 0:
             raise ValueError("MpcConfig: population >= 2, 1 <= elites < population, init_std > 0")
 

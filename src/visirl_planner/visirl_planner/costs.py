@@ -315,3 +315,32 @@ class RelationalCost(Cost):
 
     def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
         return self.per_candidate(traj, goal).sum()
+
+
+class WithinData(Cost):
+    """A cost plus a penalty for planned joint states outside the region the dynamics was trained on:
+    weight * sum relu(|q - mean| - k std)^2 over the arm joints, with the dynamics model's input statistics.
+    Keeps a planner from exploiting the model where it has never seen data (a simple trust region)."""
+
+    def __init__(self, cost: Cost, dynamics, weight: float = 10.0, k_sigma: float = 2.0):
+        super().__init__()
+        self.inner, self.weight, self.k_sigma = cost, float(weight), float(k_sigma)
+        k = dynamics.cfg.num_keypoints
+        self.register_buffer("mean", dynamics.in_mean[3 * k:3 * k + 7].detach().clone())
+        self.register_buffer("std", dynamics.in_std[3 * k:3 * k + 7].detach().clone())
+        self.name = f"{cost.name}+within_data"
+
+    def _excess(self, q: torch.Tensor) -> torch.Tensor:
+        return torch.relu((q[:, 1:, :7] - self.mean).abs() - self.k_sigma * self.std)
+
+    def per_candidate(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
+        return self.inner.per_candidate(traj, goal) + self.weight * self._excess(traj.q).pow(2).sum((-1, -2))
+
+    def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
+        return self.per_candidate(traj, goal).sum()
+
+    def trajectory_grad(self, traj: Trajectory, goal: Goal):
+        gz, gq, gu = self.inner.trajectory_grad(traj, goal)
+        extra = torch.zeros_like(traj.q)
+        extra[:, 1:, :7] = 2 * self.weight * self._excess(traj.q) * torch.sign(traj.q[:, 1:, :7] - self.mean)
+        return gz, extra if gq is None else gq + extra, gu

@@ -165,8 +165,12 @@ class MpcController:
     def __init__(self, dynamics, cost: Cost, config: MpcConfig, goal: Goal | None = None):
         from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
 
+        from visirl_planner.costs import WithinData
+
         self.cfg = config
         self.planner = make_planner(dynamics, config)
+        if config.within_data_weight > 0 and hasattr(dynamics, "in_mean"):
+            cost = WithinData(cost, dynamics, config.within_data_weight, config.within_data_sigma)
         self.cost = cost
         self.goal = goal
         self.lower, self.upper = COMMAND_LOWER, COMMAND_UPPER
