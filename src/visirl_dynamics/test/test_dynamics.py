@@ -167,3 +167,14 @@ def test_hand_written_reverse_mode_equals_autograd(kw):
     z2, q2, cache = m.rollout_cached(z, q, qp, du)
     torch.testing.assert_close(z2, zz.detach())
     torch.testing.assert_close(m.rollout_vjp(cache, gz, gq), ref, rtol=1e-4, atol=1e-4)
+
+
+def test_action_response_compares_sim_and_model_per_joint():
+    from visirl_dynamics.bench import action_response
+    from visirl_perception.keypoint_net import KeypointConfig, KeypointDetector
+
+    torch.manual_seed(0)
+    det = KeypointDetector(KeypointConfig(num_keypoints=K, image_size=64, channels=8)).eval()
+    r = action_response(_model(), det)
+    assert [x["joint"] for x in r["joints"]] == list(range(1, 8))
+    assert all(x["sim_px"] >= 0 and x["model_px"] >= 0 and -1.01 <= x["cosine"] <= 1.01 for x in r["joints"])

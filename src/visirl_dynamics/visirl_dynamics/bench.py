@@ -91,6 +91,49 @@ def plot_rollout(path: Path, model, seq, chunk: int = 10) -> Path:
     return path
 
 
+def action_response(model, detector, seed: int = 9003, delta: float = 0.1, image_size: int | None = None) -> dict:
+    """How the keypoints answer a 0.1 rad step of each arm joint over one 5 Hz step, in the simulator
+    (finite differences through the detector, from a settled home pose) and in the model: total |dz| over
+    the keypoints (px) and the cosine between the two responses. A planner follows the model's response."""
+    import torch
+
+    from visirl_perception.keypoint_net import images_to_tensor
+    from visirl_sim.config import SimConfig
+    from visirl_sim.panda_env import PandaPickPlaceEnv
+
+    def detect(rgb):
+        with torch.no_grad():
+            return detector(images_to_tensor(rgb))[0].numpy()
+
+    rows = []
+    with PandaPickPlaceEnv(SimConfig(image_size=image_size or detector.cfg.image_size)) as env:
+        obs = env.reset(seed)
+        for _ in range(12):
+            obs, _ = env.step(env.last_command)
+        z0, q0 = detect(obs.rgb), obs.joint_position.copy()
+        state = env.client.saveState()
+        t = lambda a: torch.as_tensor(a, dtype=torch.float32)[None]  # noqa: E731
+        with torch.no_grad():
+            base, _ = model.rollout(t(z0), t(q0), t(q0), torch.zeros(1, 1, 8))
+        for j in range(7):
+            env.client.restoreState(state)
+            cmd = np.concatenate([q0[:7], [q0[7]]])
+            cmd[j] += delta
+            for k in range(6):
+                o, _ = env.step(cmd, render=k == 5)
+            real = detect(o.rgb)[:, :2] - z0[:, :2]
+            du = torch.zeros(1, 1, 8)
+            du[0, 0, j] = delta
+            with torch.no_grad():
+                zz, _ = model.rollout(t(z0), t(q0), t(q0), du)
+            pred = (zz[0, 1, :, :2] - base[0, 1, :, :2]).numpy()
+            cos = float((real * pred).sum() / (np.linalg.norm(real) * np.linalg.norm(pred) + 1e-9))
+            rows.append({"joint": j + 1, "sim_px": round(float(np.linalg.norm(real, axis=1).sum()), 2),
+                         "model_px": round(float(np.linalg.norm(pred, axis=1).sum()), 2), "cosine": round(cos, 2)})
+        env.client.removeState(state)
+    return {"delta_rad": delta, "seed": seed, "joints": rows}
+
+
 def prediction_latency(model, repeats: int = 300) -> dict:
     import torch
 
@@ -135,8 +178,11 @@ def cmd_bench_dynamics(args) -> int:
         print(f"error: {args.keypoints} gives K={k} keypoints, {args.checkpoint} expects "
               f"K={model.cfg.num_keypoints}", file=sys.stderr)
         return 1
+    from visirl_perception.train import load_detector
+
     result = {"checkpoint": str(args.checkpoint), "episodes": len(seqs),
               "horizons": {h: summarize(window_errors(model, seqs, h)) for h in (1, 10)},
+              "action_response": action_response(model, load_detector(args.keypoints)),
               "latency_1_thread": prediction_latency(model)}
     plot = args.plot or args.checkpoint.with_name(args.checkpoint.stem + "_rollout.png")
     plot_rollout(plot, model, max(seqs, key=len))
@@ -155,6 +201,9 @@ def format_report(r: dict) -> str:
         for name, v in parts.items():
             lines.append(f"  {h:<3d} {name:16s} {v['windows']:>7d} {v['model_px']:>19.3f} / {v['none_px']:<12.3f}"
                          f" {v['model_rad']:>20.4f} / {v['none_rad']:<.4f}")
+    a = r["action_response"]
+    lines.append(f"  keypoint response to a {a['delta_rad']} rad step of each arm joint (sum |dz| px, sim vs model, cosine):")
+    lines.append("    " + "  ".join(f"j{x['joint']} {x['sim_px']}/{x['model_px']} ({x['cosine']:+.2f})" for x in a["joints"]))
     lat = r["latency_1_thread"]
     lines.append(f"  one prediction (batch 1, 1 thread): p50 {lat['p50_us']} us, p95 {lat['p95_us']} us")
     lines.append(f"  plot: {r['plot']}")
