@@ -22,8 +22,16 @@ class EpisodeBags:
 
     def __init__(self, out: Path, policy: str, sim, first_seed: int):
         from rclpy.serialization import serialize_message  # serialisation only: no node, no context
+        from std_msgs.msg import Float64MultiArray
+
+        from visirl_msgs.msg import EpisodeStatus
+        from visirl_sim.messages import joint_state_msg, privileged_msg
+        from visirl_tools.bag import BagWriter
+        from visirl_tools.convert import ns_to_stamp, rgb_to_image_msg
 
         self.serialize = serialize_message
+        self._types = (Float64MultiArray, EpisodeStatus, joint_state_msg, privileged_msg, BagWriter, ns_to_stamp,
+                       rgb_to_image_msg)
         self.out, self.policy, self.sim = out, policy, sim
         out.mkdir(parents=True, exist_ok=True)
         self.index = {"kind": "eval", "policy": policy, "image_size": sim.image_size, "storage": "mcap",
@@ -33,13 +41,8 @@ class EpisodeBags:
         self.current = -1
 
     def __call__(self, env, obs, outcome, command, episode: int) -> None:
-        from std_msgs.msg import Float64MultiArray
-
-        from visirl_msgs.msg import EpisodeStatus
-        from visirl_sim.messages import joint_state_msg, privileged_msg
-        from visirl_tools.bag import BagWriter
-        from visirl_tools.convert import ns_to_stamp, rgb_to_image_msg
-
+        (Float64MultiArray, EpisodeStatus, joint_state_msg, privileged_msg, BagWriter, ns_to_stamp,
+         rgb_to_image_msg) = self._types  # imported once, in __init__: this runs at every control step
         if episode != self.current:
             self.close_episode()
             self.current = episode

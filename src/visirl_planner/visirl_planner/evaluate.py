@@ -15,6 +15,7 @@ Success is the simulator's predicate (cube resting on the target, released, 5 co
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -88,8 +89,6 @@ class FivePolicy(Policy):
 
     def act(self, obs, env):
         if self.step % CONTROL_PER_STEP == 0:
-            import time
-
             t0 = time.perf_counter()
             cmd = self.decide(self.keypoints(obs.rgb), obs.joint_position, self.q_prev)
             self.plan_ms.append(1000 * (time.perf_counter() - t0))

@@ -140,7 +140,8 @@ def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_
         record = meta["extra"]["record"]
         record["config"] = config
         print(f"resuming {out} at step {step}/{cfg.iterations}", file=sys.stderr)
-    record.setdefault("initial_loss", float(irl.loss(demos, create_graph=False)))
+    if "initial_loss" not in record:  # once per run, not again on every resume
+        record["initial_loss"] = float(irl.loss(demos, create_graph=False))
     bar = tqdm(total=cfg.iterations, initial=step, desc=f"train irl ({cfg.cost})", unit="it", disable=not progress,
                file=sys.stderr)
     t0 = time.monotonic()

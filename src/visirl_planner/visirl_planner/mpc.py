@@ -64,7 +64,7 @@ class Planner:
         if u_init is None:
             return torch.zeros(b, t, 8, dtype=state.q.dtype)
         bounds = self.bounds.to(state.q.dtype)
-        return torch.max(torch.min(u_init.detach().to(state.q.dtype).reshape(b, t, 8), bounds), -bounds)
+        return torch.clamp(u_init.detach().to(state.q.dtype).reshape(b, t, 8), -bounds, bounds)
 
     def plan(self, state: PlanState, cost: Cost, goal: Goal, u_init: torch.Tensor | None = None) -> PlanResult:
         raise NotImplementedError
@@ -139,7 +139,7 @@ class CEMPlanner(Planner):
         best_du, best_c = mean.clone(), torch.full((b,), float("inf"))
         for _ in range(cfg.iterations):
             noise = torch.randn(b, p, t, 8, generator=self.gen)
-            du = torch.max(torch.min(mean[:, None] + std[:, None] * noise, bounds), -bounds)
+            du = torch.clamp(mean[:, None] + std[:, None] * noise, -bounds, bounds)
             du[:, 0] = mean  # keep the current mean among the candidates
             c = cost.per_candidate(self.rollout(big, du.reshape(b * p, t, 8)), goal).reshape(b, p)
             order = c.argsort(dim=1)[:, : cfg.elites]
