@@ -7,7 +7,7 @@ import subprocess
 import numpy as np
 import pytest
 from rclpy.duration import Duration
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import JointState
@@ -37,7 +37,10 @@ def _record(tmp_path, make_node, spin_until, env, storage):
     node = make_node("bag_source")
     latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    kp_pub = node.create_publisher(Keypoints, "/kp", 10)
+    # KEEP_ALL: a burst of 300 must not overwrite samples the recorder has not acknowledged yet (KEEP_LAST would,
+    # by DDS design, under load), so "nothing lost" is the recorder's property, not the publisher's luck.
+    burst = QoSProfile(depth=10, history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+    kp_pub = node.create_publisher(Keypoints, "/kp", burst)
     js_pub = node.create_publisher(JointState, "/js", latched)
     out = tmp_path / f"bag_{storage}"
     proc = subprocess.Popen(cli_command("bag", "record", "-o", str(out), "-s", storage, "/kp", "/js"),
@@ -90,7 +93,9 @@ def test_record_sigint_loses_nothing_and_play_reproduces(tmp_path, make_node, sp
     proc = subprocess.Popen(cli_command("bag", "play", str(bag), "--rate", "4", "--wait-for-subscribers", "20"),
                             env=ros_subprocess_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert spin_until(lambda: len(got_kp) == N_KEYPOINTS and len(got_js) == N_JOINTS and proc.poll() is not None,
-                      60.0), (len(got_kp), len(got_js), proc.poll())
+                      60.0), (len(got_kp), len(got_js), proc.poll(),
+                              "first stamps received", [m.header.stamp.sec for m in got_kp[:3]],
+                              "last", [m.header.stamp.sec for m in got_kp[-3:]])
     assert proc.returncode == 0, proc.stderr.read()
     assert got_kp == kps
     assert [list(m.position) for m in got_js] == [list(m.position) for m in joints]

@@ -186,7 +186,7 @@ def cmd_info(args) -> int:
 
 def cmd_play(args) -> int:
     from rclpy.duration import Duration
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
     from visirl_tools.bag import BagReader, qos_is_reliable, qos_is_transient_local
@@ -206,10 +206,13 @@ def cmd_play(args) -> int:
         topics = {t: info for t, info in topics.items() if info.count > 0}
         pubs = {}
         for name, info in topics.items():
+            reliable = qos_is_reliable(info.qos) or not info.qos
+            # A reliable topic keeps every sample until each subscriber has acknowledged it (KEEP_ALL): with
+            # KEEP_LAST a slow subscriber would silently lose the oldest unacknowledged ones during a fast play.
             qos = QoSProfile(
+                history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
                 depth=100,
-                reliability=ReliabilityPolicy.RELIABLE if qos_is_reliable(info.qos) or not info.qos
-                else ReliabilityPolicy.BEST_EFFORT,
+                reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if qos_is_transient_local(info.qos)
                 else DurabilityPolicy.VOLATILE,
             )
@@ -219,6 +222,11 @@ def cmd_play(args) -> int:
         if args.wait_for_subscribers:
             deadline = time.monotonic() + args.wait_for_subscribers
             while any(p.get_subscription_count() == 0 for p in pubs.values()) and time.monotonic() < deadline:
+                node.executor.spin_once(timeout_sec=0.05)
+            # Matched on our side does not yet mean the subscriber has matched us: a volatile reader that sees the
+            # writer late starts after the samples already sent. A short settle closes that window.
+            settle = time.monotonic() + 0.3
+            while time.monotonic() < settle:
                 node.executor.spin_once(timeout_sec=0.05)
         if args.delay:
             time.sleep(args.delay)
@@ -251,6 +259,8 @@ def cmd_play(args) -> int:
                 break
         for p in pubs.values():
             if p.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
-                p.wait_for_all_acked(Duration(seconds=2.0))
+                if not p.wait_for_all_acked(Duration(seconds=10.0)):
+                    print(f"warning: {p.topic_name}: not every subscriber acknowledged every message within 10 s",
+                          file=sys.stderr)
     print(f"played {played} messages from {args.bag} in {time.monotonic() - t_start:.2f} s", file=sys.stderr)
     return 0
