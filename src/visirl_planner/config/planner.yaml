@@ -7,8 +7,10 @@ mpc_node:
     dynamics: runs/pipeline/models/dynamics.safetensors
     cost: keypoint_goal            # a hand-written cost; or set cost_checkpoint to a learned one
     cost_checkpoint: ""            # e.g. runs/pipeline/models/irl_rbf.safetensors
-    goal: runs/goal.npz            # ./visirl goal --demo runs/pipeline/data/demos/demo_000 ...
+    goal: runs/goal.npz            # ./visirl goal --demo runs/pipeline/data/demos ... (all demos: nearest is used)
     goal_mode: relative
+    step_mode: timer               # timer (live robot) | sim_steps (lockstep simulator, ./visirl eval --ros)
+    control_per_step: 6            # sim_steps: simulator steps per 5 Hz decision
     rate_hz: 5.0
     stale_after: 0.5
     threads: 1

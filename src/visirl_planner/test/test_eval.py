@@ -31,7 +31,7 @@ def test_success_counts_agree_with_the_sim_and_with_the_bags(policy, expected, t
     assert [r.success for r in results] == [expected, expected]
     assert [success_from_bag(tmp_path / "bags" / f"eval_00{i}", sim) for i in range(2)] == [expected, expected]
     eps = load_dataset(tmp_path / "bags", rate_hz=None)  # the bags read like recorded demos
-    assert [e.success for e in eps] == [expected, expected] and len(eps[0]) == results[0].steps
+    assert [e.success for e in eps] == [expected, expected] and len(eps[0]) == results[0].steps + 1  # + step 0
     s = summarize(results)
     assert s["successes"] == (2 if expected else 0) and s["episodes"] == 2
     if not expected:
@@ -69,3 +69,40 @@ def test_feature_matching_moves_towards_the_expert_features(tmp_path):
     assert dist[-1] <= dist[0] and len(rec["curve"]) == 7
     cost = load_cost(tmp_path / "fm.safetensors")
     assert torch.all(cost.phi >= 0) and float(cost.phi.max()) == pytest.approx(1.0)
+
+
+def test_eval_through_the_ros_graph_agrees_with_in_process_and_with_its_bags(tmp_path, ros_subprocess_env):
+    """`./visirl eval --ros`: sim_node (lockstep) and expert_node as processes give the same episodes, step for
+    step, as the in-process loop; bags recorded from the graph re-check to the same success."""
+    import json
+    import subprocess
+
+    from visirl_tools.testing import cli_command
+
+    out = {}
+    for mode in ("in_process", "ros"):
+        args = ["eval", "--policy", "expert", "--episodes", "2", "--seed", "7", "--json", str(tmp_path / f"{mode}.json")]
+        if mode == "ros":
+            args += ["--ros", "--record", str(tmp_path / "bags")]
+        res = subprocess.run(cli_command(*args), env=ros_subprocess_env, capture_output=True, text=True, timeout=180)
+        assert res.returncode == 0, res.stderr[-2000:]
+        out[mode] = json.loads((tmp_path / f"{mode}.json").read_text())
+    fields = ("seed", "success", "steps", "reason", "reached", "lifted", "over_target")
+    assert [[e[f] for f in fields] for e in out["ros"]["episodes"]] == \
+        [[e[f] for f in fields] for e in out["in_process"]["episodes"]]
+    for a, b in zip(out["ros"]["episodes"], out["in_process"]["episodes"]):
+        assert abs(a["final_distance"] - b["final_distance"]) < 1e-6
+    s = out["ros"]["summary"]
+    assert s["through"] == "ROS graph" and s["successes"] == 2 and s["rechecked_from_bags"] == 2 and s["recheck_agrees"]
+    eps = load_dataset(tmp_path / "bags", rate_hz=None)
+    assert len(eps) == 2 and [len(e) for e in eps] == [e["steps"] + 1 for e in out["ros"]["episodes"]]
+
+
+def test_eval_ros_refuses_bc(ros_subprocess_env):
+    import subprocess
+
+    from visirl_tools.testing import cli_command
+
+    res = subprocess.run(cli_command("eval", "--policy", "bc", "--ros"), env=ros_subprocess_env, capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 1 and "no node" in res.stderr and "Traceback" not in res.stderr

@@ -122,7 +122,74 @@ def test_the_params_file_names_only_declared_parameters():
     from visirl_planner.config import IrlConfig, MpcConfig
 
     data = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "planner.yaml").read_text())
-    mpc_extra = {"dynamics", "cost", "cost_checkpoint", "goal", "goal_mode", "rate_hz", "stale_after", "threads"}
+    mpc_extra = {"dynamics", "cost", "cost_checkpoint", "goal", "goal_mode", "rate_hz", "stale_after", "threads",
+                 "step_mode", "control_per_step"}
     trainer_extra = {"demos", "held_out", "keypoints", "dynamics", "output", "exit_when_done"}
     assert set(data["mpc_node"]["ros__parameters"]) <= set(MpcConfig.__dataclass_fields__) | mpc_extra
     assert set(data["trainer_node"]["ros__parameters"]) <= set(IrlConfig.__dataclass_fields__) | trainer_extra
+
+
+def test_sim_steps_mode_answers_every_step_and_ramps_between_decisions(make_node, spin_until, files):
+    """A lockstep simulator's steps in (keypoints, joints, status with one stamp), one command per step out:
+    a decision at steps 0 and 6, the same as the in-process controller's, ramped over the steps in between."""
+    from builtin_interfaces.msg import Time
+
+    from visirl_dynamics.train import load_dynamics
+    from visirl_msgs.msg import EpisodeStatus
+    from visirl_planner.config import MpcConfig
+    from visirl_planner.costs import Goal, make_cost
+    from visirl_planner.goals import load_goal
+    from visirl_planner.mpc import CommandRamp, MpcController
+
+    node = _node(make_node, files, step_mode="sim_steps")
+    got, pub_kp, pub_q = _io(make_node)
+    pub_st = make_node("status").create_publisher(EpisodeStatus, "/visirl/episode", 10)
+    assert spin_until(lambda: pub_kp.get_subscription_count() > 0 and pub_q.get_subscription_count() > 0
+                      and pub_st.get_subscription_count() > 0)
+    rng = np.random.default_rng(0)
+    kps = [np.concatenate([rng.uniform(20, 40, (K, 2)), np.ones((K, 1))], 1) for _ in range(8)]
+    qs = [HOME + np.concatenate([rng.normal(0, 0.02, 7), [0, 0]]) for _ in range(8)]
+    for step in range(8):
+        stamp = Time(sec=100 + step)
+        kp_msg = keypoints_to_msg(kps[step], 64, 64)
+        q_msg = arrays_to_joint_state(JOINT_NAMES, qs[step])
+        st = EpisodeStatus(episode=3, seed=1, step=step)
+        for m in (st, q_msg, kp_msg):  # out of order on purpose: the node pairs them by stamp
+            m.header.stamp = stamp
+        pub_st.publish(st)
+        pub_q.publish(q_msg)
+        pub_kp.publish(kp_msg)
+        assert spin_until(lambda step=step: len(got) == step + 1), step
+    assert node.plans == 2
+    # The same decisions and ramp in process.
+    cfg = MpcConfig(iterations=3)
+    ctrl = MpcController(load_dynamics(files / "dyn.safetensors"), make_cost("keypoint_goal", num_keypoints=K), cfg)
+    ctrl.reset(Goal.nearest_relative(torch.from_numpy(load_goal(files / "goal.npz")[0]), torch.from_numpy(kps[0]))[0])
+    ramp = CommandRamp(6)
+    ramp.reset(qs[0][:8])
+    expected, q_decided = [], qs[0]
+    for step in range(8):
+        if ramp.due(step):
+            ramp.decide(ctrl.act(kps[step], qs[step], q_prev=q_decided, t=step // 6))
+            q_decided = qs[step]
+        expected.append(ramp.command(step))
+    np.testing.assert_allclose(np.array(got), np.array(expected), atol=1e-6)
+    steps = np.diff(np.array(got[:6]), axis=0)
+    np.testing.assert_allclose(steps, np.repeat(steps[:1], 5, axis=0), atol=1e-9)  # linear between decisions
+
+
+def test_command_ramp_and_nearest_relative_goal():
+    from visirl_planner.costs import Goal
+    from visirl_planner.mpc import CommandRamp
+
+    ramp = CommandRamp(3)
+    ramp.reset(np.zeros(8))
+    assert ramp.due(0)
+    ramp.decide(np.full(8, 3.0))
+    assert [ramp.command(k)[0] for k in range(3)] == [1.0, 2.0, 3.0] and not ramp.due(1) and ramp.due(3)
+    demos = torch.zeros(2, 4, K, 3)
+    demos[1, :, :, :2] = 40.0
+    demos[1, :, 0, 0] += torch.arange(4.0)  # demo 1 moves keypoint 0 right by 1 px per step
+    goal, idx = Goal.nearest_relative(demos, torch.full((K, 3), 38.0))
+    assert idx == 1 and goal.steps == 3 and goal.total == 3
+    np.testing.assert_allclose(goal.z[:, 0, 0].numpy(), [39.0, 40.0, 41.0])  # steps 1..3, shifted to start at 38

@@ -12,7 +12,7 @@ TINY = dict(demos=2, heldout_demos=1, explore_episodes=2, num_keypoints=4, keypo
             dynamics_iterations=10, irl_iterations=3, fm_iterations=2, bc_iterations=10, eval_episodes=1, threads=1)
 
 
-def test_tiny_pipeline_runs_every_stage_then_caches(tmp_path):
+def test_tiny_pipeline_runs_every_stage_then_caches(tmp_path, ros_subprocess_env):
     logs = []
     report = run_pipeline(tmp_path, PipelineConfig(**TINY), log=logs.append)
     table = report["table"]
@@ -24,6 +24,7 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tmp_path):
     assert (tmp_path / "report" / "expert_rollout.gif").stat().st_size > 1000
     ran = [t for t in logs if t.endswith("running")]
     assert len(ran) == 18  # 3 data + keypoints + dynamics + 4 irl + fm + bc + 7 evaluations
+    _eval_ros_agrees(tmp_path, ros_subprocess_env)
     # Nothing changed: everything is cached. One eval setting changed: only the evaluations run again.
     logs.clear()
     run_pipeline(tmp_path, PipelineConfig(**TINY), log=logs.append)
@@ -42,3 +43,21 @@ def test_the_yaml_file_holds_the_defaults():
     values = yaml.safe_load(path.read_text())
     defaults = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(PipelineConfig()).items()}
     assert values == defaults
+
+
+def _eval_ros_agrees(out: Path, env: dict) -> None:
+    """The learned models through the ROS graph (sim_node, keypoint_node, mpc_node as processes): the same
+    episode as the pipeline's in-process evaluation, up to float rounding of a different thread count."""
+    import subprocess
+
+    from visirl_tools.testing import cli_command
+
+    res = subprocess.run(cli_command("eval", "--policy", "irl:rbf", "--ros", "--episodes", "1", "--models",
+                                     str(out / "models"), "--demos", str(out / "data" / "demos"), "--json",
+                                     str(out / "ros.json")), env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    ros = json.loads((out / "ros.json").read_text())["episodes"][0]
+    local = json.loads((out / "eval" / "irl_rbf.json").read_text())["episodes"][0]
+    assert (ros["seed"], ros["success"], ros["reason"]) == (local["seed"], local["success"], local["reason"])
+    assert abs(ros["steps"] - local["steps"]) <= 6 and abs(ros["final_distance"] - local["final_distance"]) < 0.02

@@ -90,6 +90,19 @@ class Goal:
         out[..., :2] = out[..., :2] + shift
         return Goal(out)
 
+    @staticmethod
+    def nearest_relative(demos_z: torch.Tensor, current_z0: torch.Tensor) -> tuple["Goal", int]:
+        """What a policy plans towards at the start of an episode: of the demonstrations (D, T, K, 3), the one
+        whose first keypoints are nearest (x, y) to the current ones (K, 3), shifted to start there (relative
+        demo). Goal step t is the demo's step t + 1, compared with plan step 1 of the replan at episode step t
+        (as in IRL training); a one-step goal is a fixed target. Returns (goal, index of the demo)."""
+        demos_z = torch.as_tensor(demos_z, dtype=torch.float32)
+        current_z0 = torch.as_tensor(current_z0, dtype=torch.float32)
+        nearest = int(((demos_z[:, 0, :, :2] - current_z0[None, :, :2]) ** 2).sum((1, 2)).argmin())
+        z = Goal.relative(demos_z[nearest], current_z0).z
+        total = z.shape[0] - 1
+        return (Goal(z[1:], None, 0, total) if total else Goal(z)), nearest
+
 
 COSTS: dict[str, Callable[..., "Cost"]] = {}
 

@@ -51,8 +51,8 @@ class EpisodeBags:
             for topic, type_name in TOPICS.items():
                 self.writer.add_topic(topic, type_name)
             self.seed, self.t0 = env.seed, time.monotonic()
-        # Lockstep convention of the recorder: command k answers step k (the command applied before this
-        # observation belongs to the previous step).
+        # Lockstep convention of the recorder: command k answers step k, so the command that produced this
+        # observation (None with the initial one) is the previous step's answer: images 0..N, commands 0..N-1.
         ns = int(round(obs.step * 1e9 / self.sim.control_hz)) + episode * 10**12
         stamp = ns_to_stamp(ns)
         img = rgb_to_image_msg(obs.rgb)
@@ -66,7 +66,7 @@ class EpisodeBags:
         for topic, m in (("/camera/image_raw", img), ("/joint_states", js), ("/visirl/privileged", pv),
                          ("/visirl/episode", st)):
             self.writer.write(topic, ns, self.serialize(m))
-        if not outcome.done:
+        if command is not None:
             self.writer.write("/joint_commands", ns, self.serialize(Float64MultiArray(data=list(map(float, command)))))
         self.last = (int(obs.step), bool(outcome.success), outcome.reason)
 
@@ -125,7 +125,9 @@ def add_parser(verbs) -> None:
     p.add_argument("--json", type=Path, help="write the figures to this JSON file")
     p.add_argument("--record", type=Path, help="write every rollout as a bag into this (new) folder")
     p.add_argument("--figures", type=Path, help="write a frame strip PNG and a rollout GIF of the first episode here")
-    p.add_argument("--ros", action="store_true", help="run through the ROS graph (not available yet)")
+    p.add_argument("--ros", action="store_true",
+                   help="run through the ROS graph: sim_node (lockstep), keypoint_node and mpc_node (or expert_node) "
+                        "as processes, in a ROS domain of their own (policies expert, fm, irl:<cost>)")
     add_config_flags(p, MpcConfig, exclude=("seed",))
     p.set_defaults(func=cmd_eval)
 
@@ -164,9 +166,9 @@ def cmd_eval(args) -> int:
     from visirl_tools.checkpoint import CheckpointError
     from visirl_tools.cli.flags import config_from_args
 
-    if args.ros:
-        print("error: --ros (evaluation through the ROS graph) is not available yet", file=sys.stderr)
-        return 3
+    if args.ros and args.policy == "bc":
+        print("error: --ros: behaviour cloning has no node; --ros runs expert, fm and irl:<cost>", file=sys.stderr)
+        return 1
     if args.episodes < 1:
         print("error: --episodes must be >= 1", file=sys.stderr)
         return 1
@@ -192,16 +194,38 @@ def cmd_eval(args) -> int:
     except (ValueError, BagError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    bags = EpisodeBags(args.record, args.policy, sim, args.seed) if args.record else None
-    frames: list = [] if args.figures else None
+    seeds = range(args.seed, args.seed + args.episodes)
     t0 = time.monotonic()
-    results = run_episodes(policy, range(args.seed, args.seed + args.episodes), sim, recorder=bags,
-                           frames_of_first=frames)
+    if args.ros:
+        from visirl_planner.ros_eval import run_episodes_ros, write_index
+
+        if args.figures:
+            print("note: --figures is written by the in-process evaluation only; ignored with --ros", file=sys.stderr)
+            args.figures = None
+        if args.record:
+            args.record.mkdir(parents=True, exist_ok=True)
+        try:
+            results, seconds = run_episodes_ros(args.policy, args.models, args.demos, mpc_cfg, sim, seeds,
+                                                record=args.record)
+        except (RuntimeError, ValueError, BagError, CheckpointError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        bags = None
+        if args.record:
+            write_index(args.record, args.policy, sim, args.seed, results, seconds)
+            bag_names = [f"eval_{i:03d}" for i in range(len(results))]
+    else:
+        bags = EpisodeBags(args.record, args.policy, sim, args.seed) if args.record else None
+        frames: list = [] if args.figures else None
+        results = run_episodes(policy, seeds, sim, recorder=bags, frames_of_first=frames)
+        if bags is not None:
+            bags.finish()
+            bag_names = [e["bag"] for e in bags.index["episodes"]]
     summary = summarize(results)
-    summary.update(policy=args.policy, first_seed=args.seed, seconds=round(time.monotonic() - t0, 1))
-    if bags is not None:
-        bags.finish()
-        rechecked = [success_from_bag(args.record / e["bag"], sim) for e in bags.index["episodes"]]
+    summary.update(policy=args.policy, first_seed=args.seed, seconds=round(time.monotonic() - t0, 1),
+                   through="ROS graph" if args.ros else "in process")
+    if args.record:
+        rechecked = [success_from_bag(args.record / name, sim) for name in bag_names]
         summary["rechecked_from_bags"] = int(sum(rechecked))
         summary["recheck_agrees"] = rechecked == [r.success for r in results]
     if args.figures:
@@ -212,9 +236,11 @@ def cmd_eval(args) -> int:
     lo, hi = summary["ci95"]
     print(f"eval {args.policy}: {summary['successes']}/{summary['episodes']} successful "
           f"({100 * summary['success_rate']:.0f} %, 95 % CI {100 * lo:.0f}-{100 * hi:.0f} %), cube to target "
-          f"{summary['final_distance_cm_median']} cm median, {summary['episode_steps_mean']} steps mean, "
-          f"{summary['seconds']} s" + (f"; re-checked from bags: {summary['rechecked_from_bags']} successful"
-                                       if bags is not None else ""))
+          f"{summary['final_distance_cm_median']} cm median, {summary['episode_steps_mean']} steps mean; stages: "
+          + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in summary["stages"].items())
+          + f" (gripper to cube {summary['min_gripper_to_cube_cm_median']} cm at closest, median); "
+          + f"{summary['seconds']} s ({summary['through']})"
+          + (f"; re-checked from bags: {summary['rechecked_from_bags']} successful" if args.record else ""))
     if args.json:
         args.json.write_text(json.dumps({"summary": summary, "episodes": [r.__dict__ for r in results]}, indent=1))
     return 0

@@ -9,7 +9,10 @@ policies act at 5 Hz and stream a 30 Hz ramp to each new command (as the expert'
   irl:<cost>    visual MPC under a cost learned by bi-level IRL; the goal is the relative demonstration
   fm            visual MPC under the feature-matching cost     whose start keypoints are nearest to the scene's
 
-Success is the simulator's predicate (cube resting on the target, released, 5 control steps).
+Success is the simulator's predicate (cube resting on the target, released, 5 control steps). Beside it each
+episode records how far it got through the task's stages, from the privileged poses: `reached` (the grasp frame
+came within REACH_M of the small cube), `lifted` (the cube rose LIFT_M off the ground) and `over_target` (the cube
+was above the big cube's footprint, higher than its top), so a 0 % success rate still says where policies fail.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ import torch
 from visirl_sim.config import SimConfig
 
 CONTROL_PER_STEP = 6
+REACH_M = 0.03  # grasp frame to small-cube centre
+LIFT_M = 0.03  # small cube's rise above its resting height
 
 
 @dataclass
@@ -34,6 +39,30 @@ class EpisodeResult:
     final_distance: float  # m, small cube centre to the target's top centre (xy + height)
     reason: str
     plan_ms: list[float] = field(default_factory=list)
+    min_gripper_to_cube: float = math.nan  # m, closest the grasp frame came to the small cube's centre
+    reached: bool = False
+    lifted: bool = False
+    over_target: bool = False
+
+
+class StageTracker:
+    """How far an episode got: closest approach of the gripper, lift, cube carried over the target."""
+
+    def __init__(self, cfg: SimConfig):
+        self.rest_z = cfg.small_cube_size / 2
+        self.top_z = cfg.big_cube_size + cfg.small_cube_size / 2
+        self.xy, self.half = np.asarray(cfg.big_cube_xy), cfg.big_cube_size / 2
+        self.min_dist, self.max_rise, self.over = math.inf, 0.0, False
+
+    def update(self, gripper: np.ndarray, cube: np.ndarray) -> None:
+        """One step's grasp-frame and small-cube positions (m, world frame)."""
+        self.min_dist = min(self.min_dist, float(np.linalg.norm(gripper - cube)))
+        self.max_rise = max(self.max_rise, float(cube[2] - self.rest_z))
+        self.over |= bool(np.all(np.abs(cube[:2] - self.xy) <= self.half) and cube[2] >= self.top_z - 0.005)
+
+    def fields(self) -> dict:
+        return {"min_gripper_to_cube": round(self.min_dist, 4), "reached": self.min_dist <= REACH_M,
+                "lifted": self.max_rise >= LIFT_M, "over_target": self.over}
 
 
 class Policy:
@@ -78,26 +107,26 @@ class FivePolicy(Policy):
             return self.detector(images_to_tensor(rgb))[0].numpy()
 
     def reset(self, obs, env) -> None:
+        from visirl_planner.mpc import CommandRamp
+
         self.step = 0
         self.q_prev = obs.joint_position.copy()
-        self.prev_cmd = env.last_command
-        self.ramp: list[np.ndarray] = []
+        self.ramp = CommandRamp(CONTROL_PER_STEP)
+        self.ramp.reset(env.last_command)
         self.plan_ms = []
 
     def decide(self, z, q, q_prev) -> np.ndarray:
         raise NotImplementedError
 
     def act(self, obs, env):
-        if self.step % CONTROL_PER_STEP == 0:
+        if self.ramp.due(self.step):
             t0 = time.perf_counter()
             cmd = self.decide(self.keypoints(obs.rgb), obs.joint_position, self.q_prev)
             self.plan_ms.append(1000 * (time.perf_counter() - t0))
             self.q_prev = obs.joint_position.copy()
-            self.ramp = [self.prev_cmd + (k + 1) / CONTROL_PER_STEP * (cmd - self.prev_cmd)
-                         for k in range(CONTROL_PER_STEP)]
-            self.prev_cmd = cmd
+            self.ramp.decide(cmd)
         self.step += 1
-        return self.ramp[(self.step - 1) % CONTROL_PER_STEP]
+        return self.ramp.command(self.step - 1)
 
 
 class BcPolicyRunner(FivePolicy):
@@ -125,17 +154,14 @@ class MpcPolicy(FivePolicy):
         super().__init__(detector)
         self.name = name
         self.demos_z = demos_z  # (D, T, K, 3)
-        self.total = demos_z.shape[1] - 1
         self.ctrl = MpcController(dynamics, cost, mpc_cfg)
 
     def reset(self, obs, env) -> None:
         from visirl_planner.costs import Goal
 
         super().reset(obs, env)
-        z0 = torch.from_numpy(self.keypoints(obs.rgb))
-        nearest = int(((self.demos_z[:, 0, :, :2] - z0[None, :, :2]) ** 2).sum((1, 2)).argmin())
-        goal = Goal.relative(self.demos_z[nearest], z0)
-        self.ctrl.reset(Goal(goal.z[1:], None, 0, self.total))
+        goal, _ = Goal.nearest_relative(self.demos_z, torch.from_numpy(self.keypoints(obs.rgb)))
+        self.ctrl.reset(goal)
 
     def decide(self, z, q, q_prev):
         return self.ctrl.act(z, q, q_prev=q_prev)
@@ -151,7 +177,10 @@ def cube_to_target(env) -> float:
 def run_episodes(policy: Policy, seeds, sim: SimConfig, recorder=None, frames_of_first: list | None = None,
                  progress: bool = True) -> list[EpisodeResult]:
     """One closed-loop episode per seed; `recorder(env, obs, outcome, command, episode_index)` sees every
-    control step (for bags); `frames_of_first` collects the first episode's camera frames (figures, GIF)."""
+    control step (for bags): first the initial observation (command None), then each step's observation with the
+    command that produced it (the answer to the step before); `frames_of_first` collects the first episode's
+    camera frames (figures, GIF)."""
+    from visirl_sim.panda_env import Outcome
     from tqdm import tqdm
 
     from visirl_sim.panda_env import PandaPickPlaceEnv
@@ -161,10 +190,19 @@ def run_episodes(policy: Policy, seeds, sim: SimConfig, recorder=None, frames_of
         for i, seed in enumerate(tqdm(list(seeds), desc=f"eval {policy.name}", unit="ep", disable=not progress)):
             obs = env.reset(int(seed))
             policy.reset(obs, env)
+            stages = StageTracker(env.config)
+
+            def track(p, stages=stages) -> None:
+                stages.update(p.gripper_pose[:3], p.small_cube_pose[:3])
+
+            track(env.privileged())
             outcome = None
+            if recorder is not None:
+                recorder(env, obs, Outcome(False, False, ""), None, i)
             while True:
                 cmd = policy.act(obs, env)
                 obs, outcome = env.step(cmd, render=True)
+                track(env.privileged())
                 if recorder is not None:
                     recorder(env, obs, outcome, env.last_command, i)
                 if frames_of_first is not None and i == 0:
@@ -172,7 +210,8 @@ def run_episodes(policy: Policy, seeds, sim: SimConfig, recorder=None, frames_of
                 if outcome.done:
                     break
             results.append(EpisodeResult(int(seed), bool(outcome.success), env.step_count, cube_to_target(env),
-                                         outcome.reason, list(getattr(policy, "plan_ms", []))))
+                                         outcome.reason, list(getattr(policy, "plan_ms", [])),
+                                         **stages.fields()))
     return results
 
 
@@ -192,6 +231,9 @@ def summarize(results: list[EpisodeResult]) -> dict:
             "final_distance_cm_median": round(100 * float(np.median([r.final_distance for r in results])), 2),
             "episode_steps_mean": round(float(np.mean([r.steps for r in results])), 1),
             "plan_ms_median": round(float(np.median(plan)), 2) if plan else None,
+            "stages": {k: sum(bool(getattr(r, k)) for r in results) for k in ("reached", "lifted", "over_target")},
+            "min_gripper_to_cube_cm_median": round(100 * float(np.median([r.min_gripper_to_cube for r in results])),
+                                                   2),
             "failures": reasons}
 
 

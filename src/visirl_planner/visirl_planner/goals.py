@@ -1,8 +1,9 @@
 """Goal files: target keypoint trajectories for the MPC (no rclpy, no pickle).
 
-A goal file is a .npz with `keypoints` (T, K, 3) float32 (x px, y px, intensity per 5 Hz step) and
-`image_size`; written from a demonstration bag by `./visirl goal`. With mode 'relative' (the paper's
-relative demos) the MPC shifts the trajectory so that it starts at the keypoints it sees when it starts.
+A goal file is a .npz with `keypoints` (T, K, 3) float32 (x px, y px, intensity per 5 Hz step), or (D, T, K, 3)
+for a set of D demonstrations, and `image_size`; written from a demonstration bag (or a folder of them) by
+`./visirl goal`. With mode 'relative' (the paper's relative demos) the MPC takes the demonstration whose first
+keypoints are nearest to what it sees when an episode starts and shifts it to start there.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ class GoalError(ValueError):
 def save_goal(path: str | Path, keypoints: np.ndarray, image_size: int, source: str = "") -> Path:
     path = Path(path)
     kp = np.asarray(keypoints, dtype=np.float32)
-    if kp.ndim != 3 or kp.shape[-1] != 3 or not len(kp):
-        raise GoalError(f"{path}: keypoints must be (T, K, 3), got {kp.shape}")
+    if kp.ndim not in (3, 4) or kp.shape[-1] != 3 or 0 in kp.shape:
+        raise GoalError(f"{path}: keypoints must be (T, K, 3) or (D, T, K, 3), got {kp.shape}")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
     np.savez(tmp, keypoints=kp, image_size=np.array(int(image_size)), source=np.array(source))
@@ -30,7 +31,8 @@ def save_goal(path: str | Path, keypoints: np.ndarray, image_size: int, source: 
 
 
 def load_goal(path: str | Path, expected_k: int | None = None) -> tuple[np.ndarray, int]:
-    """(keypoints (T, K, 3), image_size); GoalError (one line, naming the file) if unusable."""
+    """(keypoints (D, T, K, 3): D = 1 for a single trajectory, image_size); GoalError (one line, naming the
+    file) if unusable."""
     path = Path(path)
     if not path.is_file():
         raise GoalError(f"{path}: no such goal file")
@@ -39,19 +41,28 @@ def load_goal(path: str | Path, expected_k: int | None = None) -> tuple[np.ndarr
             kp, size = np.asarray(f["keypoints"], dtype=np.float32), int(f["image_size"])
     except (OSError, ValueError, KeyError) as exc:
         raise GoalError(f"{path}: not a readable goal file ({str(exc).splitlines()[0][:100]})") from None
-    if kp.ndim != 3 or kp.shape[-1] != 3 or not len(kp) or not np.all(np.isfinite(kp)):
-        raise GoalError(f"{path}: keypoints must be finite with shape (T, K, 3), got {kp.shape}")
-    if expected_k is not None and kp.shape[1] != expected_k:
-        raise GoalError(f"{path}: goal has K={kp.shape[1]} keypoints, the dynamics model expects K={expected_k}")
+    if kp.ndim not in (3, 4) or kp.shape[-1] != 3 or 0 in kp.shape or not np.all(np.isfinite(kp)):
+        raise GoalError(f"{path}: keypoints must be finite with shape (T, K, 3) or (D, T, K, 3), got {kp.shape}")
+    kp = kp if kp.ndim == 4 else kp[None]
+    if expected_k is not None and kp.shape[2] != expected_k:
+        raise GoalError(f"{path}: goal has K={kp.shape[2]} keypoints, the dynamics model expects K={expected_k}")
     return kp, size
 
 
 def goal_from_demo(bag: str | Path, keypoints_ckpt: str | Path) -> np.ndarray:
-    """The 5 Hz keypoint trajectory of one demonstration bag, through the keypoint detector."""
+    """The 5 Hz keypoint trajectory of one demonstration bag, through the keypoint detector: (T, K, 3); or, for
+    a folder of demonstrations (with episodes.yaml), all of them, shorter ones padded with their last step: (D, T, K, 3)."""
     from visirl_perception.keypoint_net import detect_all
     from visirl_perception.train import load_detector
     from visirl_sim.dataset import load_episode
 
+    bag = Path(bag)
+    if (bag / "episodes.yaml").is_file():
+        from visirl_dynamics.data import load_sequences
+        from visirl_planner.irl import make_demo_batch
+
+        batch = make_demo_batch(load_sequences([bag], keypoints_ckpt, progress=False), log=lambda _t: None)
+        return batch.z.numpy()
     detector = load_detector(keypoints_ckpt)
     return detect_all(detector, load_episode(bag, rate_hz=5).images)
 
@@ -60,7 +71,9 @@ def add_goal_parser(verbs) -> None:
     p = verbs.add_parser("goal", help="write an MPC goal file from a demonstration bag",
                          description="Detect the keypoints of a demonstration bag at 5 Hz and write them as a goal "
                                      "file (.npz) for mpc_node (-p goal:=FILE).")
-    p.add_argument("--demo", required=True, type=Path, help="one episode bag (e.g. DEMOS/demo_000)")
+    p.add_argument("--demo", required=True, type=Path,
+                   help="one episode bag (e.g. DEMOS/demo_000), or a folder of them (DEMOS: every demonstration; "
+                        "the MPC then starts from the one nearest to the scene)")
     p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
     p.add_argument("--out", required=True, type=Path, help="goal file to write (.npz)")
     p.set_defaults(func=cmd_goal)
@@ -80,5 +93,6 @@ def cmd_goal(args) -> int:
     except (BagError, CheckpointError, GoalError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    print(f"goal: {kp.shape[0]} steps x {kp.shape[1]} keypoints from {args.demo} -> {args.out}")
+    shape = f"{kp.shape[0]} demonstrations x " if kp.ndim == 4 else ""
+    print(f"goal: {shape}{kp.shape[-3]} steps x {kp.shape[-2]} keypoints from {args.demo} -> {args.out}")
     return 0

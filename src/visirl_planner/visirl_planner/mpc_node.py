@@ -2,11 +2,17 @@
 
 Subscribes /keypoints (visirl_msgs/Keypoints), /joint_states (sensor_msgs/JointState) and /visirl/episode
 (a new episode re-anchors the goal and resets the plan). Publishes /joint_commands (std_msgs/Float64MultiArray,
-8 values, within the joint limits) from a timer at `rate_hz` (5 Hz or faster).
-Goal: a goal file (`./visirl goal`): keypoints per 5 Hz step. With goal_mode 'relative' (the paper's relative
-demos) it is shifted to start at the first keypoints seen in an episode; 'absolute' uses it as is.
-Watchdog: if the newest keypoints or joint states are older than `stale_after` s, the node stops planning,
-commands the last measured joint positions (hold) and logs once; it resumes when data flows again.
+8 values, within the joint limits).
+Goal: a goal file (`./visirl goal`): keypoints per 5 Hz step of one demonstration or of a set of them. With
+goal_mode 'relative' (the paper's relative demos) the demonstration nearest to the first keypoints seen in an
+episode is shifted to start there; 'absolute' uses the first demonstration as is.
+step_mode 'timer' (default, a live robot): replans from a timer at `rate_hz` (5 Hz or faster) and publishes the
+plan's first action. Watchdog: if the newest keypoints or joint states are older than `stale_after` s, the node
+stops planning, commands the last measured joint positions (hold) and logs once; it resumes when data flows again.
+step_mode 'sim_steps' (a lockstep simulator, `./visirl eval --ros`): acts once per simulator step, when the
+keypoints, joint states and episode status of that step (same stamp) are in; it decides every
+`control_per_step` steps (5 Hz at 30 Hz) and ramps the commands in between, exactly as the in-process
+evaluation does. A lockstep simulator waits for the command, so nothing goes stale there.
 Malformed input (NaN/inf, wrong length, a K other than the model's) is logged once per kind and dropped.
 """
 
@@ -26,14 +32,16 @@ from visirl_msgs.msg import EpisodeStatus, Keypoints
 from visirl_planner.config import MpcConfig
 from visirl_planner.costs import COSTS, Goal, make_cost
 from visirl_planner.goals import load_goal
-from visirl_planner.mpc import MpcController
+from visirl_planner.mpc import CommandRamp, MpcController
 from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
-from visirl_tools.convert import MessageError, joint_state_to_arrays, msg_to_keypoints
+from visirl_tools.convert import MessageError, joint_state_to_arrays, msg_to_keypoints, stamp_to_ns
 from visirl_tools.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
 from visirl_tools.rosnode import LogOnce, main_for
+from visirl_tools.sync import ExactTimeSync
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LEARNING_DT = 0.2  # s, one step of the dynamics model (5 Hz)
+STEP_MODES = ("timer", "sim_steps")
 
 
 class MpcNode(Node):
@@ -47,9 +55,17 @@ class MpcNode(Node):
         self.goal_mode = str(declare(self, "goal_mode", "relative", "'relative' (shift to the start) or 'absolute'"))
         self.rate_hz = float(declare(self, "rate_hz", 5.0, "replanning rate (Hz), >= 5"))
         self.stale_after = float(declare(self, "stale_after", 0.5, "watchdog: input older than this (s) -> hold"))
+        self.step_mode = str(declare(self, "step_mode", "timer", "'timer' (replan at rate_hz, wall clock) or "
+                                     "'sim_steps' (act on every simulator step, ramp between 5 Hz decisions)"))
+        self.control_per_step = int(declare(self, "control_per_step", 6,
+                                            "sim_steps: simulator steps per decision (30 Hz / 5 Hz)"))
         threads = int(declare(self, "threads", 1, "torch CPU threads"))
         warn_unknown_overrides(self)
         freeze_parameters(self)
+        if self.step_mode not in STEP_MODES:
+            raise ValueError(f"mpc_node: step_mode must be one of {', '.join(STEP_MODES)}, got {self.step_mode!r}")
+        if self.control_per_step < 1:
+            raise ValueError("mpc_node: control_per_step must be >= 1")
         if not dynamics_path:
             raise ValueError("mpc_node: set the 'dynamics' parameter (-p dynamics:=PATH)")
         if not goal_path:
@@ -82,14 +98,34 @@ class MpcNode(Node):
         self.holding = False
         self.plans = 0
         self.pub = self.create_publisher(Float64MultiArray, "/joint_commands", RELIABLE)
-        self.create_subscription(Keypoints, "/keypoints", self.on_keypoints, RELIABLE)
-        self.create_subscription(JointState, "/joint_states", self.on_joints, RELIABLE)
-        self.create_subscription(EpisodeStatus, "/visirl/episode", self.on_episode, RELIABLE)
-        self.create_timer(1.0 / self.rate_hz, self.on_timer)
+        if self.step_mode == "timer":
+            self.create_subscription(Keypoints, "/keypoints", self.on_keypoints, RELIABLE)
+            self.create_subscription(JointState, "/joint_states", self.on_joints, RELIABLE)
+            self.create_subscription(EpisodeStatus, "/visirl/episode", self.on_episode, RELIABLE)
+            self.create_timer(1.0 / self.rate_hz, self.on_timer)
+            pace = f"replanning at {self.rate_hz:g} Hz"
+        else:
+            self.ramp = CommandRamp(self.control_per_step)
+            self.q_decided: np.ndarray | None = None
+            self.sync = ExactTimeSync(3, self.on_step)
+            self.create_subscription(Keypoints, "/keypoints",
+                                     lambda m: self.sync.add(0, stamp_to_ns(m.header.stamp), m), RELIABLE)
+            self.create_subscription(JointState, "/joint_states",
+                                     lambda m: self.sync.add(1, stamp_to_ns(m.header.stamp), m), RELIABLE)
+            self.create_subscription(EpisodeStatus, "/visirl/episode",
+                                     lambda m: self.sync.add(2, stamp_to_ns(m.header.stamp), m), RELIABLE)
+            pace = f"acting on every simulator step, deciding every {self.control_per_step}"
+        d, t = self.goal_keypoints.shape[:2]
         self.get_logger().info(
             f"mpc_node: {self.config.planner} planner, horizon {self.config.horizon}, {self.config.iterations} "
-            f"iterations, cost {cost_name}, goal {goal_path} ({len(self.goal_keypoints)} steps, {self.goal_mode}), "
-            f"replanning at {self.rate_hz:g} Hz")
+            f"iterations, cost {cost_name}, goal {goal_path} ({d} x {t} steps, {self.goal_mode}), {pace}")
+
+    def make_goal(self, kp: np.ndarray) -> Goal:
+        """The goal of an episode that starts with keypoints `kp` (see the module docstring)."""
+        if self.goal_mode == "relative":
+            return Goal.nearest_relative(torch.from_numpy(self.goal_keypoints), torch.from_numpy(kp))[0]
+        z = torch.from_numpy(self.goal_keypoints[0])
+        return Goal(z[1:], None, 0, len(z) - 1) if len(z) > 1 else Goal(z)
 
     # --- input -------------------------------------------------------------------------------
 
@@ -139,15 +175,33 @@ class MpcNode(Node):
             self.anchor_time = None
         kp, q = self.keypoints[1], self.joints[-1][1]
         if self.anchor_time is None:
-            goal = self.goal_keypoints.copy()
-            if self.goal_mode == "relative":
-                goal[:, :, :2] += kp[None, :, :2] - goal[:1, :, :2]
-            self.controller.reset(Goal(torch.from_numpy(goal)))
+            self.controller.reset(self.make_goal(kp))
             self.anchor_time = now
         step = int((now - self.anchor_time) / LEARNING_DT)
         cmd = self.controller.act(kp, q, q_prev=self._q_at(now - LEARNING_DT), t=step)
         self.plans += 1
         self.publish(cmd)
+
+    def on_step(self, kp_msg: Keypoints, js_msg: JointState, status: EpisodeStatus) -> None:
+        """sim_steps mode: one simulator step's inputs (same stamp) in, that step's command out."""
+        try:
+            kp = msg_to_keypoints(kp_msg, expected_k=self.k)
+            q = joint_state_to_arrays(js_msg, JOINT_NAMES).position
+        except MessageError as exc:
+            self.bad(exc.kind, f"dropped a step: {exc}")
+            return
+        step = int(status.step)
+        if status.episode != self.episode or step == 0:
+            self.episode = status.episode
+            self.controller.reset(self.make_goal(kp))
+            self.ramp.reset(q[:8])
+            self.q_decided = q.copy()
+        if self.ramp.due(step):
+            cmd = self.controller.act(kp, q, q_prev=self.q_decided, t=step // self.control_per_step)
+            self.q_decided = q.copy()
+            self.plans += 1
+            self.ramp.decide(cmd)
+        self.publish(self.ramp.command(step))
 
     def publish(self, cmd: np.ndarray) -> None:
         cmd = np.clip(np.asarray(cmd, dtype=np.float64), COMMAND_LOWER, COMMAND_UPPER)

@@ -213,15 +213,22 @@ def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: d
                       (out / "models" / "dynamics_loss.png", "dynamics_loss.png")):
         if src.exists():
             shutil.copy(src, rep / name)
-    table = ["| policy | success | 95 % CI | cube to target (median) | episode steps (mean) |", "|---|---|---|---|---|"]
+    table = ["| policy | success | 95 % CI | reached / lifted / over target | gripper to cube, closest (median) "
+             "| cube to target (median) | episode steps (mean) |", "|---|---|---|---|---|---|---|"]
     for pol, s in rows:
+        st = s.get("stages", {})
+        stages = " / ".join(str(st.get(k, "-")) for k in ("reached", "lifted", "over_target"))
+        closest = s.get("min_gripper_to_cube_cm_median")
         table.append(f"| {pol} | {s['successes']}/{s['episodes']} ({100 * s['success_rate']:.0f} %) | "
-                     f"{100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} % | {s['final_distance_cm_median']} cm | "
+                     f"{100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} % | {stages} | "
+                     f"{'-' if closest is None else f'{closest} cm'} | {s['final_distance_cm_median']} cm | "
                      f"{s['episode_steps_mean']} |")
     total = sum(timings.values())
     md = ["# visirl pipeline report", "",
           f"Held-out scenes: seeds {cfg.eval_seed}-{cfg.eval_seed + cfg.eval_episodes - 1}; config: "
           f"`{json.dumps({k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()})}`",
+          "", "Stages: episodes in which the grasp frame came within 3 cm of the small cube (reached), the cube rose "
+          "3 cm (lifted), and the cube was above the big cube's footprint, higher than its top (over target).",
           "", *table, "", "![IRL loss](irl_loss.png)", "", "![keypoints](keypoints.png)", "",
           *[f"![{p}]({p.replace(':', '_')}_frames.png)" for p, _ in rows], "",
           f"Stage times this run (cached stages 0): {json.dumps({k: round(v) for k, v in timings.items()})}, "

@@ -139,3 +139,22 @@ def test_depth_image_when_asked(make_node, spin_until):
     d = got["/camera/depth/image_raw"][-1]
     depth = np.frombuffer(bytes(d.data), dtype=np.float32).reshape(d.height, d.width)
     assert d.encoding == "32FC1" and 0.5 < float(np.median(depth)) < 4.0  # metres from the camera
+
+
+def test_lockstep_stop_at_done_ignores_commands_until_the_reset(make_node, spin_until):
+    sim = _sim(make_node, mode="lockstep", lockstep_timeout=0.0, lockstep_wait_subscribers=0, max_steps=2,
+               lockstep_stop_at_done=True)
+    probe, got = _collect(make_node, ("/visirl/episode", EpisodeStatus))
+    pub = probe.create_publisher(Float64MultiArray, "/joint_commands", 10)
+    client = probe.create_client(ResetEpisode, "/sim/reset")
+    assert spin_until(lambda: client.service_is_ready() and pub.get_subscription_count() > 0)
+    future = client.call_async(ResetEpisode.Request(seed=1))
+    assert spin_until(lambda: future.done() and got["/visirl/episode"])
+    for k in range(4):  # the episode ends at step 2 (max_steps); the later commands step nothing
+        pub.publish(Float64MultiArray(data=sim.env.last_command.tolist()))
+        spin_until(lambda: False, 0.15)
+    assert [(s.step, s.done) for s in got["/visirl/episode"]] == [(0, False), (1, False), (2, True)]
+    assert sim.bad.counts.get("after_done") == 2  # counted, logged once
+    future = client.call_async(ResetEpisode.Request(seed=2))
+    assert spin_until(lambda: future.done() and len(got["/visirl/episode"]) == 4)
+    assert got["/visirl/episode"][-1].step == 0 and got["/visirl/episode"][-1].seed == 2

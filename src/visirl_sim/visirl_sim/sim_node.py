@@ -69,6 +69,11 @@ class SimNode(Node):
             "lockstep: after a reset, publish the first step only once /joint_states, /visirl/episode and "
             "/visirl/privileged have this many matched subscriptions, the image one, and /joint_commands a "
             "matched publisher (so nobody misses it)"))
+        self.stop_at_done = bool(declare(
+            self, "lockstep_stop_at_done", False,
+            "lockstep: once an episode has ended, ignore commands until the next /sim/reset (the end step is the "
+            "last one published), so an evaluator can reset without the old episode's last command stepping the "
+            "new one"))
         if self.lockstep_timeout < 0:
             raise ValueError("sim_node: lockstep_timeout must be >= 0")
 
@@ -161,6 +166,10 @@ class SimNode(Node):
         if self.episode < 0:
             self.bad("not_started", "command before the first /sim/reset (lockstep): ignored", "info")
             return
+        if self.mode == "lockstep" and self.stop_at_done and self.outcome.done:
+            self.bad("after_done", "commands after the end of an episode are ignored until the next reset "
+                     "(lockstep_stop_at_done)", "info")
+            return
         clamped, changed = clamp_command(cmd)
         if changed:
             self.bad("clamped", "a joint command was outside the joint limits and was clamped", "info")
@@ -181,6 +190,8 @@ class SimNode(Node):
             if self._peers_matched():
                 self.first_step_pending = False
                 self.publish_step()
+            return
+        if self.stop_at_done and self.outcome.done:
             return
         if self.lockstep_timeout and time.monotonic() - self.waiting_since > self.lockstep_timeout:
             self.bad("lockstep_timeout", f"no command within {self.lockstep_timeout:g} s: stepping anyway", "info")
