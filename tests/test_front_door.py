@@ -20,7 +20,7 @@ def visirl(*args, timeout=120, env=None):
                                   ["topic", "pub"], ["bag"], ["bag", "record"], ["bag", "info"], ["bag", "play"],
                                   ["demos"], ["collect"], ["bench"], ["bench", "sim"], ["bench", "keypoints"],
                                   ["bench", "dynamics"], ["bench", "mpc"], ["train"], ["train", "keypoints"],
-                                  ["train", "dynamics"], ["train", "irl"], ["train", "fm"], ["train", "bc"], ["goal"], ["eval"],
+                                  ["train", "dynamics"], ["train", "irl"], ["train", "fm"], ["train", "bc"], ["train", "replay"], ["goal"], ["eval"],
                                   ["pipeline"]])
 def test_every_verb_has_help(verb):
     res = visirl(*verb, "--help")
@@ -50,6 +50,9 @@ def test_every_verb_has_help(verb):
     (["train", "irl", "--cost", "nope", "--demos", "/no/demos", "--keypoints", "/k", "--dynamics", "/d",
       "--out", "/tmp/c.safetensors"], "nope"),
     (["eval", "--policy", "bc", "--models", "/no/models", "--episodes", "1"], "/no/models"),
+    (["eval", "--policy", "irl:rbf", "--ros", "--models", "/no/models", "--episodes", "1"], "/no/models"),
+    (["train", "replay", "--demos", "/no/demos", "--keypoints", "/no/kp.safetensors", "--out", "/tmp/r.safetensors"],
+     "/no/"),
     (["pipeline", "--costs", "nope", "--out", "/tmp/never"], "nope"),
     (["eval", "--policy", "nope", "--models", str(ROOT), "--episodes", "1"], "nope"),
     (["run", "visirl_planner", "trainer_node", "--ros-args", "-p", "output:=/tmp/c.safetensors"], "demos"),

@@ -106,3 +106,26 @@ def test_eval_ros_refuses_bc(ros_subprocess_env):
     res = subprocess.run(cli_command("eval", "--policy", "bc", "--ros"), env=ros_subprocess_env, capture_output=True,
                          text=True, timeout=60)
     assert res.returncode == 1 and "no node" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_replay_recovers_commands_that_are_a_linear_function_of_the_start_keypoints(tmp_path):
+    from visirl_dynamics.data import Sequence
+    from visirl_planner.baselines import fit_replay, load_replay
+    from visirl_planner.config import ReplayConfig
+
+    rng = np.random.default_rng(1)
+    a = rng.normal(0, 0.01, (6, 8))
+    seqs = []
+    for e in range(12):
+        z = np.repeat(np.concatenate([rng.uniform(10, 50, (1, 3, 2)), np.ones((1, 3, 1))], -1), 10, 0)
+        u = np.tile(z[0, :, :2].reshape(-1) @ a, (10, 1)) * np.linspace(1, 2, 10)[:, None]
+        u[:, 7] = np.where(np.arange(10) < 5, 0.04, 0.0)  # fingers close at step 5
+        seqs.append(Sequence(f"d{e}@0", z.astype(np.float32), np.zeros((10, 9)), u, np.zeros((10, 3)),
+                             np.zeros((10, 3)), ["a"] * 10))
+    rec = fit_replay(seqs[:10], tmp_path / "replay.safetensors", ReplayConfig(ridges=(1e-6, 10.0)))
+    assert rec["ridge"] == 1e-6 and rec["steps"] == 10  # exact linear data: the weakest ridge wins
+    model = load_replay(tmp_path / "replay.safetensors")
+    for s in seqs[10:]:  # unseen scenes
+        np.testing.assert_allclose(model.commands(s.z[0]), s.u, atol=1e-5)
+    with pytest.raises(ValueError, match="at least 2"):
+        fit_replay(seqs[:1], tmp_path / "x.safetensors", ReplayConfig())

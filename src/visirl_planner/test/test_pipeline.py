@@ -16,14 +16,14 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tmp_path, ros_subprocess_env
     logs = []
     report = run_pipeline(tmp_path, PipelineConfig(**TINY), log=logs.append)
     table = report["table"]
-    for policy in ("expert", "bc", "fm", "irl:weighted", "irl:time_dependent", "irl:rbf", "irl:relational"):
+    for policy in ("expert", "bc", "replay", "fm", "irl:weighted", "irl:time_dependent", "irl:rbf", "irl:relational"):
         assert f"| {policy} |" in table
     assert "| expert | 1/1" in table  # the expert succeeds on the held-out scene
     assert (tmp_path / "report" / "README.md").read_text().count("|") > 20
     assert (tmp_path / "report" / "irl_loss.png").stat().st_size > 1000
     assert (tmp_path / "report" / "expert_rollout.gif").stat().st_size > 1000
     ran = [t for t in logs if t.endswith("running")]
-    assert len(ran) == 18  # 3 data + keypoints + dynamics + 4 irl + fm + bc + 7 evaluations
+    assert len(ran) == 20  # 3 data + keypoints + dynamics + 4 irl + fm + bc + replay + 8 evaluations
     _eval_ros_agrees(tmp_path, ros_subprocess_env)
     # Nothing changed: everything is cached. One eval setting changed: only the evaluations run again.
     logs.clear()
@@ -32,7 +32,7 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tmp_path, ros_subprocess_env
     logs.clear()
     run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_seed": 20001}), log=logs.append)
     assert sorted(t.split("]")[0][1:] for t in logs if t.endswith("running")) == sorted(
-        ["eval_expert", "eval_bc", "eval_fm", "eval_irl_weighted", "eval_irl_time_dependent", "eval_irl_rbf",
+        ["eval_expert", "eval_bc", "eval_replay", "eval_fm", "eval_irl_weighted", "eval_irl_time_dependent", "eval_irl_rbf",
          "eval_irl_relational"])
     summary = json.loads((tmp_path / "eval" / "expert.json").read_text())["summary"]
     assert summary["episodes"] == 1

@@ -9,6 +9,12 @@ c = sum_t w . f_t; each iteration plans every demo's start under the current w t
 takes the planned trajectories' feature expectations mu_i, projects mu_bar towards the experts' mu_E, and sets
 w = mu_bar - mu_E (features the planner collects more of than the expert become costly), clipped at 0. The
 result is saved as a `weighted` cost checkpoint, so the MPC uses it like a learned one.
+
+Conditioned demo replay: each demonstration's 5 Hz command trajectory (padded with its last command) is
+regressed, linearly with a ridge, on its scene's start keypoints (x, y of all K, standardised); a new scene's
+start keypoints give a command trajectory that is replayed open loop. The keypoints of the arm are the same in
+every scene at the start, so in effect it regresses on where the objects' keypoints are. It asks how much of the
+task the keypoints and 20 demos carry without any dynamics, cost or feedback.
 """
 
 from __future__ import annotations
@@ -22,10 +28,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from visirl_planner.config import BcConfig, FmConfig  # noqa: F401  (re-exported)
+from visirl_planner.config import BcConfig, FmConfig, ReplayConfig  # noqa: F401  (re-exported)
 from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
 
 BC_KIND = "bc"
+REPLAY_KIND = "replay"
 
 
 class BcPolicy(nn.Module):
@@ -144,3 +151,86 @@ def train_fm(dynamics, demos, out: str | Path, cfg: FmConfig, irl_cfg=None, prog
               "horizon": horizon, "method": "feature_matching"}
     save_checkpoint(out, CHECKPOINT_KIND, cost, config, cfg.iterations, extra={"record": record})
     return record
+
+
+# --- conditioned demo replay -------------------------------------------------------------------
+
+
+class DemoReplay(nn.Module):
+    """commands (T, 8) = ([1, (z0_xy - mean) / std] @ weights).reshape(T, 8); all buffers."""
+
+    def __init__(self, num_keypoints: int, steps: int):
+        super().__init__()
+        self.k, self.steps = num_keypoints, steps
+        d = 2 * num_keypoints
+        self.register_buffer("x_mean", torch.zeros(d))
+        self.register_buffer("x_std", torch.ones(d))
+        self.register_buffer("weights", torch.zeros(d + 1, steps * 8, dtype=torch.float64))
+
+    def features(self, z0: np.ndarray) -> np.ndarray:
+        """(..., K, 3) start keypoints -> (..., 2K + 1) regression inputs."""
+        x = (np.asarray(z0, dtype=np.float64)[..., :2].reshape(*np.shape(z0)[:-2], -1)
+             - self.x_mean.numpy()) / self.x_std.numpy()
+        return np.concatenate([np.ones((*x.shape[:-1], 1)), x], -1)
+
+    def commands(self, z0: np.ndarray) -> np.ndarray:
+        """The command trajectory (T, 8) for a scene whose first keypoints are z0 (K, 3)."""
+        if np.shape(z0) != (self.k, 3):
+            raise ValueError(f"DemoReplay: start keypoints must be ({self.k}, 3), got {np.shape(z0)}")
+        return (self.features(z0) @ self.weights.numpy()).reshape(self.steps, 8)
+
+
+def _ridge(x: np.ndarray, y: np.ndarray, lam: float) -> np.ndarray:
+    reg = lam * np.eye(x.shape[1])
+    reg[0, 0] = 0.0  # the intercept is not shrunk
+    return np.linalg.solve(x.T @ x + reg, x.T @ y)
+
+
+def fit_replay(seqs, out: str | Path, cfg: ReplayConfig) -> dict:
+    """Fit on demo sequences (one per demo, 5 Hz), choose the ridge by leave-one-out, write the checkpoint;
+    returns the record (leave-one-out error per ridge, the one kept)."""
+    if len(seqs) < 2:
+        raise ValueError(f"replay: needs at least 2 demonstrations (leave-one-out), got {len(seqs)}")
+    ks = sorted({int(s.z.shape[1]) for s in seqs})
+    if len(ks) > 1:
+        raise ValueError(f"demonstrations have different numbers of keypoints: K in {ks}")
+    t = max(len(s) for s in seqs)
+    u = np.stack([np.concatenate([s.u, np.repeat(s.u[-1:], t - len(s), 0)]) for s in seqs]).reshape(len(seqs), -1)
+    model = DemoReplay(ks[0], t)
+    raw = np.stack([s.z[0, :, :2].reshape(-1) for s in seqs]).astype(np.float64)
+    model.x_mean.copy_(torch.from_numpy(raw.mean(0)).float())
+    model.x_std.copy_(torch.from_numpy(raw.std(0) + 1e-3).float())
+    x = model.features(np.stack([s.z[0] for s in seqs]))
+    # The grasp pose decides the task: the ridge is chosen by the leave-one-out error of the arm command at each
+    # demo's grasp step (its first command with the fingers closing; the last step if it never closes).
+    closing = [np.flatnonzero(s.u[:, 7] < 0.5 * s.u[0, 7]) for s in seqs]
+    grasp = [int(c[0]) if len(c) else len(s) - 1 for c, s in zip(closing, seqs)]
+    loo, loo_all = {}, {}
+    for lam in cfg.ridges:
+        errs, errs_all = [], []
+        for i in range(len(x)):
+            keep = np.arange(len(x)) != i
+            pred = (x[i] @ _ridge(x[keep], u[keep], lam)).reshape(t, 8)
+            target = u[i].reshape(t, 8)
+            errs.append(float(np.abs(pred[grasp[i], :7] - target[grasp[i], :7]).mean()))
+            errs_all.append(float(np.abs(pred - target).mean()))
+        loo[lam], loo_all[lam] = float(np.mean(errs)), float(np.mean(errs_all))
+    best = min(loo, key=loo.get)
+    model.weights.copy_(torch.from_numpy(_ridge(x, u, best)))
+    record = {"config": asdict(cfg), "demos": len(seqs), "steps": t, "ridge": best,
+              "loo_grasp_command_error_rad": {str(k): round(v, 5) for k, v in loo.items()},
+              "loo_command_error_rad": {str(k): round(v, 5) for k, v in loo_all.items()}}
+    save_checkpoint(out, REPLAY_KIND, model, {"replay": asdict(cfg), "num_keypoints": ks[0], "steps": t}, 0,
+                    extra={"record": record})
+    return record
+
+
+def load_replay(path: str | Path) -> DemoReplay:
+    tensors, meta = load_checkpoint(path, REPLAY_KIND)
+    try:
+        c = meta["config"]
+        model = DemoReplay(int(c["num_keypoints"]), int(c["steps"]))
+        restore(tensors, meta, model, restore_rng=False)
+    except (KeyError, TypeError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: not a usable replay checkpoint ({str(exc).splitlines()[0][:100]})") from None
+    return model

@@ -54,7 +54,7 @@ def cmd_train_irl(args) -> int:
 
 
 def add_baseline_parsers(train_verbs) -> None:
-    from visirl_planner.config import BcConfig, FmConfig
+    from visirl_planner.config import BcConfig, FmConfig, ReplayConfig
 
     p = train_verbs.add_parser("bc", help="behaviour cloning from the demonstrations (a reference)",
                                description="Behaviour cloning: keypoints + joints -> relative command, on the 5 Hz "
@@ -64,6 +64,14 @@ def add_baseline_parsers(train_verbs) -> None:
     p.add_argument("--out", required=True, type=Path, help="policy checkpoint to write (.safetensors)")
     add_config_flags(p, BcConfig)
     p.set_defaults(func=cmd_train_bc)
+    p = train_verbs.add_parser("replay", help="conditioned demo replay: demo commands regressed on start keypoints",
+                               description="Fit the open-loop reference: each demonstration's 5 Hz commands, "
+                                           "regressed (ridge, chosen by leave-one-out) on its start keypoints.")
+    p.add_argument("--demos", nargs="+", required=True, type=Path, help="demonstration folders")
+    p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
+    p.add_argument("--out", required=True, type=Path, help="checkpoint to write (.safetensors)")
+    add_config_flags(p, ReplayConfig)
+    p.set_defaults(func=cmd_train_replay)
     p = train_verbs.add_parser("fm", help="feature-matching IRL (Abbeel & Ng) on the same keypoint features",
                                description="Apprenticeship learning by the projection method; writes a 'weighted' "
                                            "cost checkpoint the MPC uses like a learned one.")
@@ -92,6 +100,26 @@ def cmd_train_bc(args) -> int:
         return 1
     print(f"bc: {cfg.iterations} steps on {record['samples']} samples in {record['seconds']:.0f} s, loss "
           f"{record['curve'][0][1]:.3f} -> {record['curve'][-1][1]:.3f} -> {args.out}")
+    return 0
+
+
+def cmd_train_replay(args) -> int:
+    from visirl_dynamics.data import load_sequences
+    from visirl_planner.baselines import fit_replay
+    from visirl_planner.config import ReplayConfig
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+
+    try:
+        cfg = config_from_args(args, ReplayConfig)
+        record = fit_replay(load_sequences(args.demos, args.keypoints), args.out, cfg)
+    except (ValueError, BagError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    lam = str(record["ridge"])
+    print(f"replay: {record['demos']} demos x {record['steps']} steps, ridge {record['ridge']:g} (leave-one-out "
+          f"arm command error {record['loo_grasp_command_error_rad'][lam]:.3f} rad at the grasp, "
+          f"{record['loo_command_error_rad'][lam]:.3f} rad over the trajectory) -> {args.out}")
     return 0
 
 

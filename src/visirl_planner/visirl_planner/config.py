@@ -135,3 +135,17 @@ class FmConfig:
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.plan_iterations < 1 or not self.plan_lr > 0:
             raise ValueError("FmConfig: iterations >= 1, plan_iterations >= 1, plan_lr > 0")
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Conditioned demo replay: the demonstrations' 5 Hz command trajectories regressed (ridge, linear) on the
+    start keypoints of their scene, replayed open loop. A reference with no dynamics, cost or feedback."""
+
+    ridges: tuple[float, ...] = (1.0, 3.0, 10.0, 30.0)
+    """Ridge strengths tried; kept: the one with the lowest leave-one-out error of the arm command at the demos'
+    grasp step (the grasp pose decides the task)."""
+
+    def __post_init__(self) -> None:
+        if not self.ridges or min(self.ridges) <= 0:
+            raise ValueError("ReplayConfig: ridges must be a non-empty list of positive values")

@@ -111,11 +111,12 @@ def add_parser(verbs) -> None:
     from visirl_tools.cli.flags import add_config_flags
 
     p = verbs.add_parser("eval", help="closed-loop success of a policy on held-out scenes",
-                         description=__doc__.split("\n\n")[0] + " Policies: expert, bc, fm, irl:<cost>.")
-    p.add_argument("--policy", required=True, help="expert | bc | fm | irl:<cost> (weighted, time_dependent, rbf, "
+                         description=__doc__.split("\n\n")[0] + " Policies: expert, bc, replay, fm, irl:<cost>.")
+    p.add_argument("--policy", required=True, help="expert | bc | replay | fm | irl:<cost> (weighted, time_dependent, rbf, "
                                                    "relational)")
     p.add_argument("--models", type=Path, default=Path("runs/pipeline/models"),
-                   help="folder with keypoints.safetensors, dynamics.safetensors, bc.safetensors, fm.safetensors, "
+                   help="folder with keypoints.safetensors, dynamics.safetensors, bc.safetensors, replay.safetensors, "
+                        "fm.safetensors, "
                         "irl_<cost>.safetensors (default %(default)s)")
     p.add_argument("--demos", type=Path, default=Path("runs/pipeline/data/demos"),
                    help="demonstrations the MPC policies take their relative goal from (default %(default)s)")
@@ -144,6 +145,11 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim):
         from visirl_planner.baselines import load_bc
 
         return BcPolicyRunner(detector, load_bc(models / "bc.safetensors"))
+    if name == "replay":
+        from visirl_planner.baselines import load_replay
+        from visirl_planner.evaluate import ReplayPolicy
+
+        return ReplayPolicy(detector, load_replay(models / "replay.safetensors"))
     if name == "fm" or name.startswith("irl:"):
         from visirl_dynamics.data import load_sequences
         from visirl_dynamics.train import load_dynamics
@@ -155,7 +161,7 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim):
         batch = make_demo_batch(load_sequences([demos], models / "keypoints.safetensors", progress=False),
                                 log=lambda _t: None)
         return MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg)
-    raise ValueError(f"unknown policy {name!r} (expert, bc, fm, irl:<cost>)")
+    raise ValueError(f"unknown policy {name!r} (expert, bc, replay, fm, irl:<cost>)")
 
 
 def cmd_eval(args) -> int:
@@ -166,8 +172,8 @@ def cmd_eval(args) -> int:
     from visirl_tools.checkpoint import CheckpointError
     from visirl_tools.cli.flags import config_from_args
 
-    if args.ros and args.policy == "bc":
-        print("error: --ros: behaviour cloning has no node; --ros runs expert, fm and irl:<cost>", file=sys.stderr)
+    if args.ros and args.policy in ("bc", "replay"):
+        print(f"error: --ros: {args.policy} has no node; --ros runs expert, fm and irl:<cost>", file=sys.stderr)
         return 1
     if args.episodes < 1:
         print("error: --episodes must be >= 1", file=sys.stderr)
@@ -175,8 +181,8 @@ def cmd_eval(args) -> int:
     from visirl_planner.config import LEARNABLE_COSTS
 
     learnable = sorted(LEARNABLE_COSTS)
-    if args.policy not in ("expert", "bc", "fm") and not (args.policy.startswith("irl:") and args.policy[4:] in learnable):
-        print(f"error: unknown policy {args.policy!r} (expert, bc, fm, irl:<cost> with cost one of "
+    if args.policy not in ("expert", "bc", "replay", "fm") and not (args.policy.startswith("irl:") and args.policy[4:] in learnable):
+        print(f"error: unknown policy {args.policy!r} (expert, bc, replay, fm, irl:<cost> with cost one of "
               f"{', '.join(learnable)})", file=sys.stderr)
         return 1
     if args.record and args.record.exists() and any(args.record.iterdir()):

@@ -6,6 +6,7 @@ policies act at 5 Hz and stream a 30 Hz ramp to each new command (as the expert'
 
   expert        the scripted expert (phase machine over IK; sees the cube poses)
   bc            behaviour cloning: keypoints + joints -> relative command
+  replay        conditioned demo replay: demo commands regressed on the start keypoints, open loop
   irl:<cost>    visual MPC under a cost learned by bi-level IRL; the goal is the relative demonstration
   fm            visual MPC under the feature-matching cost     whose start keypoints are nearest to the scene's
 
@@ -143,6 +144,26 @@ class BcPolicyRunner(FivePolicy):
         with torch.no_grad():
             du = self.bc(t(z), t(q), t(q_prev))[0].numpy()
         return np.clip(q[:8] + du, COMMAND_LOWER, COMMAND_UPPER)
+
+
+class ReplayPolicy(FivePolicy):
+    name = "replay"
+
+    def __init__(self, detector, replay):
+        super().__init__(detector)
+        self.replay = replay
+
+    def reset(self, obs, env) -> None:
+        super().reset(obs, env)
+        self.plan = self.replay.commands(self.keypoints(obs.rgb))
+        self.k = 0
+
+    def decide(self, z, q, q_prev):
+        from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
+
+        cmd = self.plan[min(self.k, len(self.plan) - 1)]
+        self.k += 1
+        return np.clip(cmd, COMMAND_LOWER, COMMAND_UPPER)
 
 
 class MpcPolicy(FivePolicy):

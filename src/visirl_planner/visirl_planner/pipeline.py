@@ -5,7 +5,8 @@ Stages (each writes into OUT and records `OUT/stages/<name>.json` with a hash of
 inputs' hashes; a re-run skips a stage whose hash matches and whose outputs exist, and training stages resume
 from their checkpoints when interrupted):
 
-  demos, heldout_demos, explore  ->  keypoints  ->  dynamics  ->  irl_<cost> (x4), fm, bc  ->  eval_<policy>  ->  report
+  demos, heldout_demos, explore  ->  keypoints  ->  dynamics  ->  irl_<cost> (x4), fm, bc, replay  ->  eval_<policy>
+  ->  report
 """
 
 from __future__ import annotations
@@ -110,8 +111,8 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     from visirl_dynamics.train import load_dynamics, train_dynamics
     from visirl_perception.config import KeypointConfig, TrainKeypointsConfig
     from visirl_perception.train import load_frames, train_keypoints
-    from visirl_planner.baselines import train_bc, train_fm
-    from visirl_planner.config import BcConfig, FmConfig, IrlConfig, MpcConfig
+    from visirl_planner.baselines import fit_replay, train_bc, train_fm
+    from visirl_planner.config import BcConfig, FmConfig, IrlConfig, MpcConfig, ReplayConfig
     from visirl_planner.irl import make_demo_batch, train_irl
     from visirl_sim.record import COLLECT_EXPERT, record_episodes
 
@@ -164,8 +165,12 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     r.stage("bc", asdict(bcfg), ["keypoints"], [models / "bc.safetensors"],
             lambda: train_bc(load_sequences([data / "demos"], kp_path, all_phases=True), models / "bc.safetensors",
                              bcfg, cfg.image_size))
-    policies = ["expert", "bc", "fm"] + [f"irl:{c}" for c in cfg.costs]
-    deps = {"expert": [], "bc": ["bc"], "fm": ["fm"], **{f"irl:{c}": [f"irl_{c}"] for c in cfg.costs}}
+    rcfg = ReplayConfig()
+    r.stage("replay", asdict(rcfg), ["keypoints"], [models / "replay.safetensors"],
+            lambda: fit_replay(load_sequences([data / "demos"], kp_path), models / "replay.safetensors", rcfg))
+    policies = ["expert", "bc", "replay", "fm"] + [f"irl:{c}" for c in cfg.costs]
+    deps = {"expert": [], "bc": ["bc"], "replay": ["replay"], "fm": ["fm"],
+            **{f"irl:{c}": [f"irl_{c}"] for c in cfg.costs}}
     ev.mkdir(exist_ok=True)
     mpc = MpcConfig()
     for pol in policies:
