@@ -126,6 +126,9 @@ def add_parser(verbs) -> None:
     p.add_argument("--json", type=Path, help="write the figures to this JSON file")
     p.add_argument("--record", type=Path, help="write every rollout as a bag into this (new) folder")
     p.add_argument("--figures", type=Path, help="write a frame strip PNG and a rollout GIF of the first episode here")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads of the in-process policy (default %(default)s, as mpc_node; on a 2-core "
+                        "machine two evaluations side by side beat one with 2 threads)")
     p.add_argument("--ros", action="store_true",
                    help="run through the ROS graph: sim_node (lockstep), keypoint_node and mpc_node (or expert_node) "
                         "as processes, in a ROS domain of their own (policies expert, fm, irl:<cost>)")
@@ -175,9 +178,12 @@ def cmd_eval(args) -> int:
     if args.ros and args.policy in ("bc", "replay"):
         print(f"error: --ros: {args.policy} has no node; --ros runs expert, fm and irl:<cost>", file=sys.stderr)
         return 1
-    if args.episodes < 1:
-        print("error: --episodes must be >= 1", file=sys.stderr)
+    if args.episodes < 1 or args.threads < 1:
+        print("error: --episodes and --threads must be >= 1", file=sys.stderr)
         return 1
+    import torch
+
+    torch.set_num_threads(args.threads)
     from visirl_planner.config import LEARNABLE_COSTS
 
     learnable = sorted(LEARNABLE_COSTS)
