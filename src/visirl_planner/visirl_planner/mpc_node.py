@@ -34,10 +34,9 @@ from visirl_planner.costs import COSTS, Goal, make_cost
 from visirl_planner.goals import load_goal
 from visirl_planner.mpc import CommandRamp, MpcController
 from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
-from visirl_tools.convert import MessageError, joint_state_to_arrays, msg_to_keypoints, stamp_to_ns
+from visirl_tools.convert import MessageError, joint_state_to_arrays, msg_to_keypoints
 from visirl_tools.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
-from visirl_tools.rosnode import LogOnce, main_for
-from visirl_tools.sync import ExactTimeSync
+from visirl_tools.rosnode import LogOnce, main_for, synced_subscriptions
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LEARNING_DT = 0.2  # s, one step of the dynamics model (5 Hz)
@@ -107,13 +106,9 @@ class MpcNode(Node):
         else:
             self.ramp = CommandRamp(self.control_per_step)
             self.q_decided: np.ndarray | None = None
-            self.sync = ExactTimeSync(3, self.on_step)
-            self.create_subscription(Keypoints, "/keypoints",
-                                     lambda m: self.sync.add(0, stamp_to_ns(m.header.stamp), m), RELIABLE)
-            self.create_subscription(JointState, "/joint_states",
-                                     lambda m: self.sync.add(1, stamp_to_ns(m.header.stamp), m), RELIABLE)
-            self.create_subscription(EpisodeStatus, "/visirl/episode",
-                                     lambda m: self.sync.add(2, stamp_to_ns(m.header.stamp), m), RELIABLE)
+            self.sync = synced_subscriptions(
+                self, [(Keypoints, "/keypoints"), (JointState, "/joint_states"), (EpisodeStatus, "/visirl/episode")],
+                self.on_step, RELIABLE)
             pace = f"acting on every simulator step, deciding every {self.control_per_step}"
         d, t = self.goal_keypoints.shape[:2]
         self.get_logger().info(

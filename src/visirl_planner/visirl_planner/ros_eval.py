@@ -42,11 +42,9 @@ def run_episodes_ros(policy: str, models: Path, demos: Path, mpc_cfg, sim, seeds
     from visirl_msgs.msg import EpisodeStatus, PrivilegedState
     from visirl_msgs.srv import ResetEpisode
     from visirl_sim.record import Recorder
-    from visirl_tools.convert import stamp_to_ns
     from visirl_tools.launch import check_alive, executable, launched, ros_args
     from visirl_tools.ros_env import session_domain_id
-    from visirl_tools.rosnode import private_node, spin_until
-    from visirl_tools.sync import ExactTimeSync
+    from visirl_tools.rosnode import private_node, spin_until, synced_subscriptions
 
     seeds = [int(s) for s in seeds]
     domain = session_domain_id(os.getpid() + 53)
@@ -86,12 +84,9 @@ def run_episodes_ros(policy: str, models: Path, demos: Path, mpc_cfg, sim, seeds
         with launched(commands, env) as procs, private_node(f"_visirl_eval_{os.getpid()}", domain) as (node, ex):
             rec = Recorder(node, "mcap")
             steps: list = []  # (status, privileged) of the current episode's steps, paired by stamp
-            pair = ExactTimeSync(2, lambda st, pv: steps.append((st, pv)))
             qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
-            node.create_subscription(EpisodeStatus, "/visirl/episode",
-                                     lambda m: pair.add(0, stamp_to_ns(m.header.stamp), m), qos)
-            node.create_subscription(PrivilegedState, "/visirl/privileged",
-                                     lambda m: pair.add(1, stamp_to_ns(m.header.stamp), m), qos)
+            synced_subscriptions(node, [(EpisodeStatus, "/visirl/episode"), (PrivilegedState, "/visirl/privileged")],
+                                 lambda st, pv: steps.append((st, pv)), qos)
             commands_seen = [0]  # the policy answers every step with one command (the expert: until it is done)
 
             def on_command(_msg) -> None:

@@ -19,10 +19,9 @@ from visirl_msgs.msg import EpisodeStatus, PrivilegedState
 from visirl_sim.expert import ExpertConfig, ScriptedExpert
 from visirl_sim.messages import pose_array
 from visirl_sim.robot import JOINT_NAMES
-from visirl_tools.convert import MessageError, joint_state_to_arrays, stamp_to_ns
+from visirl_tools.convert import MessageError, joint_state_to_arrays
 from visirl_tools.params import declare_config, freeze_parameters, warn_unknown_overrides
-from visirl_tools.rosnode import LogOnce, main_for
-from visirl_tools.sync import ExactTimeSync
+from visirl_tools.rosnode import LogOnce, main_for, synced_subscriptions
 
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -38,13 +37,9 @@ class ExpertNode(Node):
         self.episode = None
         self.pub_cmd = self.create_publisher(Float64MultiArray, "/joint_commands", RELIABLE)
         self.pub_phase = self.create_publisher(String, "/visirl/expert_phase", RELIABLE)
-        self.sync = ExactTimeSync(3, self.on_step)
-        self.create_subscription(JointState, "/joint_states",
-                                 lambda m: self.sync.add(0, stamp_to_ns(m.header.stamp), m), RELIABLE)
-        self.create_subscription(PrivilegedState, "/visirl/privileged",
-                                 lambda m: self.sync.add(1, stamp_to_ns(m.header.stamp), m), RELIABLE)
-        self.create_subscription(EpisodeStatus, "/visirl/episode",
-                                 lambda m: self.sync.add(2, stamp_to_ns(m.header.stamp), m), RELIABLE)
+        self.sync = synced_subscriptions(
+            self, [(JointState, "/joint_states"), (PrivilegedState, "/visirl/privileged"),
+                   (EpisodeStatus, "/visirl/episode")], self.on_step, RELIABLE)
         self.get_logger().info("expert_node: waiting for /joint_states, /visirl/privileged, /visirl/episode")
 
     def on_step(self, joints: JointState, privileged: PrivilegedState, status: EpisodeStatus) -> None:

@@ -105,6 +105,20 @@ def qos_matching_publishers(node: Node, topic: str, depth: int = 10) -> QoSProfi
 DEFAULT_TIMEOUT_S = 10.0
 
 
+def synced_subscriptions(node: Node, topics: Sequence[tuple[type, str]], callback: Callable[..., None],
+                         qos: QoSProfile):
+    """Subscribe to each (message type, topic) and call `callback(*messages)` once all of them have a message
+    with the same header stamp (visirl_tools.sync.ExactTimeSync, returned)."""
+    from visirl_tools.convert import stamp_to_ns
+    from visirl_tools.sync import ExactTimeSync
+
+    sync = ExactTimeSync(len(topics), callback)
+    for slot, (cls, topic) in enumerate(topics):
+        node.create_subscription(cls, topic, lambda m, slot=slot: sync.add(slot, stamp_to_ns(m.header.stamp), m),
+                                 qos)
+    return sync
+
+
 def spin_until(executor, predicate: Callable[[], bool], timeout: float = DEFAULT_TIMEOUT_S,
                step: float = 0.02) -> bool:
     """Spin `executor` until `predicate()` is true; False if `timeout` seconds pass first."""
