@@ -41,7 +41,7 @@ def run_episodes_ros(policy: str, models: Path, demos: Path, mpc_cfg, sim, seeds
 
     from visirl_msgs.msg import EpisodeStatus, PrivilegedState
     from visirl_msgs.srv import ResetEpisode
-    from visirl_sim.record import Recorder
+    from visirl_sim.record import TOPICS, Recorder
     from visirl_tools.launch import check_alive, executable, launched, ros_args
     from visirl_tools.ros_env import session_domain_id
     from visirl_tools.rosnode import private_node, spin_until, synced_subscriptions
@@ -95,7 +95,9 @@ def run_episodes_ros(policy: str, models: Path, demos: Path, mpc_cfg, sim, seeds
             node.create_subscription(Float64MultiArray, "/joint_commands", on_command, qos)
             if not spin_until(ex, lambda: check_alive(procs) and rec.reset_client.service_is_ready()
                               and node.count_publishers("/joint_commands") > 0
-                              and all(node.count_subscribers(t) >= n for t, n in ready_topics.items()),
+                              and all(node.count_subscribers(t) >= n for t, n in ready_topics.items())
+                              and rec.matched([t for t in TOPICS if t != "/clock"
+                                               and (expert or t != "/visirl/expert_phase")]),
                               startup_timeout):
                 raise RuntimeError(f"the evaluation graph did not come up within {startup_timeout:g} s")
             bar = tqdm(seeds, desc=f"eval {policy} (ROS graph)", unit="ep", disable=not progress, file=sys.stderr)

@@ -67,12 +67,31 @@ class Recorder:
         self.phase = ""
         self.status = None
         self.reset_client = node.create_client(ResetEpisode, "/sim/reset")
+        self.subscriptions = {}
         for topic, type_name in TOPICS.items():
             latched = topic == "/camera/camera_info"
             qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-            node.create_subscription(get_message_class(type_name), topic,
-                                     lambda data, info, t=topic: self.on_raw(t, data, info), qos, raw=True)
+            self.subscriptions[topic] = node.create_subscription(
+                get_message_class(type_name), topic, lambda data, info, t=topic: self.on_raw(t, data, info), qos,
+                raw=True)
+        self._matched_at: float | None = None
+
+    def matched(self, topics=None, settle: float = 0.3) -> bool:
+        """True once every subscription (of `topics`, default all) has matched a publisher on our side, and
+        `settle` s have passed since: the publisher's side matches us a moment later, and a volatile sample
+        sent before that would never reach the bag."""
+        subs = [self.subscriptions[t] for t in (topics or self.subscriptions)]
+        if not all(s.get_publisher_count() > 0 for s in subs):
+            self._matched_at = None
+            return False
+        if self._matched_at is None:
+            self._matched_at = time.monotonic()
+        return time.monotonic() - self._matched_at >= settle
+
+    def count(self, topic: str) -> int:
+        """Messages of `topic` in the open bag."""
+        return 0 if self.bag is None else int(self.bag.counts.get(topic, 0))
         self.camera_info: bytes | None = None
 
     def on_raw(self, topic: str, data: bytes, info) -> None:
@@ -141,7 +160,8 @@ def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str
             if not spin_until(ex, lambda: check_alive(procs) and rec.reset_client.service_is_ready()
                               and node.count_publishers("/joint_commands") > 0
                               and all(node.count_subscribers(t) >= 2 for t in
-                                      ("/visirl/episode", "/joint_states", "/visirl/privileged")), 60.0):
+                                      ("/visirl/episode", "/joint_states", "/visirl/privileged"))
+                              and rec.matched([t for t in TOPICS if t != "/clock"]), 60.0):
                 raise RuntimeError("sim_node / expert_node did not come up within 60 s")
             episode_seed = seed
             for _attempt in range(attempts):
@@ -165,7 +185,9 @@ def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str
 
                 if not spin_until(ex, finished, 120.0):
                     raise RuntimeError(f"episode with seed {episode_seed} did not finish within 120 s")
-                # Drain what is still in flight, then complete the bag.
+                # Drain what is still in flight (in lockstep every step but the last was answered by one
+                # command), then complete the bag.
+                spin_until(ex, lambda: rec.count("/joint_commands") >= rec.status.step, 5.0)
                 spin_until(ex, lambda: time.monotonic() - rec.last_rx > 0.15, 5.0)
                 st = rec.status
                 counts = rec.close()
