@@ -60,4 +60,13 @@ def _eval_ros_agrees(out: Path, env: dict) -> None:
     ros = json.loads((out / "ros.json").read_text())["episodes"][0]
     local = json.loads((out / "eval" / "irl_rbf.json").read_text())["episodes"][0]
     assert (ros["seed"], ros["success"], ros["reason"]) == (local["seed"], local["success"], local["reason"])
+    # A goal file from the whole demo folder: every demo, for mpc_node to start from the nearest.
+    res = subprocess.run(cli_command("goal", "--demo", str(out / "data" / "demos"), "--keypoints",
+                                     str(out / "models" / "keypoints.safetensors"), "--out", str(out / "goal.npz")),
+                         env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    from visirl_planner.goals import load_goal
+
+    kp, size = load_goal(out / "goal.npz", expected_k=4)
+    assert kp.shape[0] == 2 and kp.shape[2:] == (4, 3) and size == 64
     assert abs(ros["steps"] - local["steps"]) <= 6 and abs(ros["final_distance"] - local["final_distance"]) < 0.02
