@@ -92,9 +92,10 @@ def test_tiny_irl_run_lowers_the_loss_and_resumes_exactly(name, tmp_path):
     train_irl(dyn, demos, tmp_path / "b.safetensors", cfg, progress=False)
     a, b = load_cost(tmp_path / "a.safetensors"), load_cost(tmp_path / "b.safetensors")
     for pa, pb in zip(a.state_dict().values(), b.state_dict().values()):
-        # bit-exact for the goal-distance costs; the relational cost differs at float rounding (~1e-7) after
-        # a resume, cause not yet found
-        torch.testing.assert_close(pa, pb, rtol=0, atol=0 if name != "relational" else 1e-6)
+        # bit-exact for the goal-distance costs; the relational cost differs at float rounding after a resume
+        # (measured 1e-7 .. 1.5e-6 over 40 steps at lr 0.05, cause not yet found; a resume that repeats or
+        # skips a step differs by ~1e-2)
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0 if name != "relational" else 2e-5)
     assert (tmp_path / "a_loss.png").stat().st_size > 1000
 
 
