@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 TOPICS = {"/camera/image_raw": "sensor_msgs/msg/Image", "/joint_states": "sensor_msgs/msg/JointState",
           "/visirl/privileged": "visirl_msgs/msg/PrivilegedState", "/visirl/episode": "visirl_msgs/msg/EpisodeStatus",
@@ -34,9 +32,7 @@ class EpisodeBags:
                        rgb_to_image_msg)
         self.out, self.policy, self.sim = out, policy, sim
         out.mkdir(parents=True, exist_ok=True)
-        self.index = {"kind": "eval", "policy": policy, "image_size": sim.image_size, "storage": "mcap",
-                      "first_seed": first_seed, "control_hz": sim.control_hz, "learning_hz": sim.learning_hz,
-                      "episodes": []}
+        self.index = eval_index(policy, sim, first_seed)
         self.writer = None
         self.current = -1
 
@@ -81,10 +77,17 @@ class EpisodeBags:
         self.writer = None
 
     def finish(self) -> None:
+        from visirl_sim.record import write_episodes_index
+
         self.close_episode()
-        tmp = self.out / "episodes.yaml.tmp"
-        tmp.write_text(yaml.safe_dump(self.index, sort_keys=False))
-        os.replace(tmp, self.out / "episodes.yaml")
+        write_episodes_index(self.out, self.index)
+
+
+def eval_index(policy: str, sim, first_seed: int, episodes: list | None = None) -> dict:
+    """The episodes.yaml of a folder of evaluation bags (in process or through the graph)."""
+    return {"kind": "eval", "policy": policy, "image_size": sim.image_size, "storage": "mcap",
+            "first_seed": first_seed, "control_hz": sim.control_hz, "learning_hz": sim.learning_hz,
+            "episodes": episodes or []}
 
 
 def success_from_bag(path: Path, sim, settle: int = 5) -> bool:

@@ -155,13 +155,10 @@ def run_episodes_ros(policy: str, models: Path, demos: Path, mpc_cfg, sim, seeds
 
 def write_index(record: Path, policy: str, sim, first_seed: int, results: list[EpisodeResult],
                 seconds: list[float]) -> None:
-    """DIR/episodes.yaml for bags recorded through the graph, as `./visirl demos` writes it."""
-    import yaml
+    """DIR/episodes.yaml for bags recorded through the graph, as the in-process evaluation writes it."""
+    from visirl_planner.eval_cli import eval_index
+    from visirl_sim.record import write_episodes_index
 
-    index = {"kind": "eval", "policy": policy, "image_size": sim.image_size, "storage": "mcap",
-             "first_seed": first_seed, "control_hz": sim.control_hz, "learning_hz": sim.learning_hz,
-             "episodes": [{"index": i, "seed": r.seed, "steps": r.steps, "success": r.success, "reason": r.reason,
-                           "bag": f"eval_{i:03d}", "seconds": t} for i, (r, t) in enumerate(zip(results, seconds))]}
-    tmp = record / "episodes.yaml.tmp"
-    tmp.write_text(yaml.safe_dump(index, sort_keys=False))
-    os.replace(tmp, record / "episodes.yaml")
+    episodes = [{"index": i, "seed": r.seed, "steps": r.steps, "success": r.success, "reason": r.reason,
+                 "bag": f"eval_{i:03d}", "seconds": t} for i, (r, t) in enumerate(zip(results, seconds))]
+    write_episodes_index(record, eval_index(policy, sim, first_seed, episodes))

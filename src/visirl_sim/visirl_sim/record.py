@@ -210,10 +210,15 @@ def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str
     index = {"kind": kind, "image_size": image_size, "storage": storage, "first_seed": seed,
              "expert": expert_params or {}, "control_hz": 30, "learning_hz": 5,
              "episodes": [vars(r) for r in records]}
-    tmp = out / "episodes.yaml.tmp"
-    tmp.write_text(yaml.safe_dump(index, sort_keys=False))
-    os.replace(tmp, out / "episodes.yaml")
+    write_episodes_index(out, index)
     return records
+
+
+def write_episodes_index(out: Path, index: dict) -> None:
+    """`out/episodes.yaml` (what visirl_sim.dataset reads), via a temp file and a rename."""
+    tmp = Path(out) / "episodes.yaml.tmp"
+    tmp.write_text(yaml.safe_dump(index, sort_keys=False))
+    os.replace(tmp, Path(out) / "episodes.yaml")
 
 
 def _add_common(p: argparse.ArgumentParser, default_seed: int) -> None:
