@@ -139,14 +139,16 @@ def add_parser(verbs) -> None:
     p.set_defaults(func=cmd_eval)
 
 
-def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim):
+def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=None):
+    """The policy `name` from the models folder; `detector`: the keypoint detector if already loaded."""
     from visirl_planner.evaluate import BcPolicyRunner, ExpertPolicy, MpcPolicy
 
     if name == "expert":
         return ExpertPolicy(sim)
-    from visirl_perception.train import load_detector
+    if detector is None:
+        from visirl_perception.train import load_detector
 
-    detector = load_detector(models / "keypoints.safetensors")
+        detector = load_detector(models / "keypoints.safetensors")
     if name == "bc":
         from visirl_planner.baselines import load_bc
 
@@ -199,13 +201,13 @@ def cmd_eval(args) -> int:
         return 1
     try:
         mpc_cfg = config_from_args(args, MpcConfig)
-        size = 64
+        detector = None
         if args.policy != "expert":
             from visirl_perception.train import load_detector
 
-            size = load_detector(args.models / "keypoints.safetensors").cfg.image_size
-        sim = SimConfig(image_size=size)
-        policy = make_policy(args.policy, args.models, args.demos, mpc_cfg, sim)
+            detector = load_detector(args.models / "keypoints.safetensors")
+        sim = SimConfig(image_size=64 if detector is None else detector.cfg.image_size)
+        policy = make_policy(args.policy, args.models, args.demos, mpc_cfg, sim, detector)
     except (ValueError, BagError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -220,8 +222,8 @@ def cmd_eval(args) -> int:
         if args.record:
             args.record.mkdir(parents=True, exist_ok=True)
         try:
-            results, seconds = run_episodes_ros(args.policy, args.models, args.demos, mpc_cfg, sim, seeds,
-                                                record=args.record)
+            results, seconds = run_episodes_ros(args.policy, args.models, getattr(policy, "demos_z", None), mpc_cfg,
+                                                sim, seeds, record=args.record)
         except (RuntimeError, ValueError, BagError, CheckpointError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1

@@ -188,11 +188,10 @@ class MpcPolicy(FivePolicy):
         return self.ctrl.act(z, q, q_prev=q_prev)
 
 
-def cube_to_target(env) -> float:
-    cfg = env.config
-    pos = env.privileged().small_cube_pose[:3]
+def cube_to_target(cube: np.ndarray, cfg: SimConfig) -> float:
+    """m, from the small cube's centre (world frame) to where it rests when placed on the target."""
     top = np.array([*cfg.big_cube_xy, cfg.big_cube_size + cfg.small_cube_size / 2])
-    return float(np.linalg.norm(pos - top))
+    return float(np.linalg.norm(np.asarray(cube)[:3] - top))
 
 
 def run_episodes(policy: Policy, seeds, sim: SimConfig, recorder=None, frames_of_first: list | None = None,
@@ -230,7 +229,8 @@ def run_episodes(policy: Policy, seeds, sim: SimConfig, recorder=None, frames_of
                     frames_of_first.append(obs.rgb.copy())
                 if outcome.done:
                     break
-            results.append(EpisodeResult(int(seed), bool(outcome.success), env.step_count, cube_to_target(env),
+            results.append(EpisodeResult(int(seed), bool(outcome.success), env.step_count,
+                                         cube_to_target(env.privileged().small_cube_pose, sim),
                                          outcome.reason, list(getattr(policy, "plan_ms", [])),
                                          **stages.fields()))
     return results

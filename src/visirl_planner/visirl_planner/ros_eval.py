@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from visirl_planner.evaluate import EpisodeResult, StageTracker
+from visirl_planner.evaluate import EpisodeResult, StageTracker, cube_to_target
 
 ROS_POLICIES = ("expert", "fm", "irl:<cost>")
 
@@ -27,12 +27,13 @@ def _positions(msg) -> dict[str, np.ndarray]:
     return {n: np.array([p.position.x, p.position.y, p.position.z]) for n, p in zip(msg.names, msg.poses)}
 
 
-def run_episodes_ros(policy: str, models: Path, demos: Path, mpc_cfg, sim, seeds, record: Path | None = None,
+def run_episodes_ros(policy: str, models: Path, demos_z, mpc_cfg, sim, seeds, record: Path | None = None,
                      progress: bool = True, startup_timeout: float = 90.0,
                      episode_timeout: float = 600.0) -> tuple[list[EpisodeResult], list[float]]:
     """One episode per seed through the live graph: (EpisodeResult as the in-process `run_episodes` gives,
     seconds per episode). RuntimeError (one line) when a node does not come up or exits, or an episode does not
-    finish in time."""
+    finish in time. demos_z: the demonstrations' keypoints (D, T, K, 3) mpc_node takes its goal from (None for
+    the expert)."""
     from dataclasses import asdict
 
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -63,13 +64,10 @@ def run_episodes_ros(policy: str, models: Path, demos: Path, mpc_cfg, sim, seeds
             commands.append([executable("visirl_sim", "expert_node")])
             ready_topics = {"/joint_states": 2, "/visirl/episode": 2, "/visirl/privileged": 2}
         else:
-            from visirl_dynamics.data import load_sequences
             from visirl_planner.goals import save_goal
-            from visirl_planner.irl import make_demo_batch
 
             kp_ckpt = models / "keypoints.safetensors"
-            batch = make_demo_batch(load_sequences([demos], kp_ckpt, progress=False), log=lambda _t: None)
-            goal = save_goal(Path(tmp) / "goal.npz", batch.z.numpy(), sim.image_size, source=str(demos))
+            goal = save_goal(Path(tmp) / "goal.npz", np.asarray(demos_z), sim.image_size, source="demonstrations")
             cost = models / ("fm.safetensors" if policy == "fm" else f"irl_{policy[4:]}.safetensors")
             mpc_params = {k: v for k, v in asdict(mpc_cfg).items() if not isinstance(v, (list, tuple)) or v}
             commands.append([executable("visirl_perception", "keypoint_node"),
@@ -113,6 +111,7 @@ def run_episodes_ros(policy: str, models: Path, demos: Path, mpc_cfg, sim, seeds
                     if not spin_until(ex, future.done, 30.0) or not future.result().success:
                         raise RuntimeError(f"reset to seed {seed} failed")
                     episode = future.result().episode
+
                     def mine(episode=episode) -> list:
                         return [(st, pv) for st, pv in steps if st.episode == episode]
 
@@ -140,9 +139,8 @@ def run_episodes_ros(policy: str, models: Path, demos: Path, mpc_cfg, sim, seeds
                         pos = _positions(pv)
                         tracker.update(pos["gripper"], pos["small_cube"])
                     st, pv = got[end]
-                    top = np.array([*sim.big_cube_xy, sim.big_cube_size + sim.small_cube_size / 2])
                     results.append(EpisodeResult(seed, bool(st.success), int(st.step),
-                                                 float(np.linalg.norm(_positions(pv)["small_cube"] - top)),
+                                                 cube_to_target(_positions(pv)["small_cube"], sim),
                                                  st.reason, [], **tracker.fields()))
                     seconds.append(round(time.monotonic() - t0, 3))
                     bar.set_postfix(success=sum(r.success for r in results), s=seconds[-1])
