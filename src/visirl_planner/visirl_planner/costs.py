@@ -99,9 +99,14 @@ class Goal:
         demos_z = torch.as_tensor(demos_z, dtype=torch.float32)
         current_z0 = torch.as_tensor(current_z0, dtype=torch.float32)
         nearest = int(((demos_z[:, 0, :, :2] - current_z0[None, :, :2]) ** 2).sum((1, 2)).argmin())
-        z = Goal.relative(demos_z[nearest], current_z0).z
-        total = z.shape[0] - 1
-        return (Goal(z[1:], None, 0, total) if total else Goal(z)), nearest
+        return Goal.from_demo(Goal.relative(demos_z[nearest], current_z0).z), nearest
+
+    @staticmethod
+    def from_demo(demo_z: torch.Tensor) -> "Goal":
+        """A demonstration's keypoints (T, K, 3) as a goal from its start: goal step t is demo step t + 1, time
+        normalised by the demo's length; a one-step demo is a fixed target."""
+        total = demo_z.shape[0] - 1
+        return Goal(demo_z[1:], None, 0, total) if total else Goal(demo_z)
 
 
 COSTS: dict[str, Callable[..., "Cost"]] = {}

@@ -119,8 +119,7 @@ class MpcNode(Node):
         """The goal of an episode that starts with keypoints `kp` (see the module docstring)."""
         if self.goal_mode == "relative":
             return Goal.nearest_relative(torch.from_numpy(self.goal_keypoints), torch.from_numpy(kp))[0]
-        z = torch.from_numpy(self.goal_keypoints[0])
-        return Goal(z[1:], None, 0, len(z) - 1) if len(z) > 1 else Goal(z)
+        return Goal.from_demo(torch.from_numpy(self.goal_keypoints[0]))
 
     # --- input -------------------------------------------------------------------------------
 
