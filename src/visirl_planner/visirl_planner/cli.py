@@ -53,32 +53,34 @@ def cmd_train_irl(args) -> int:
     return 0
 
 
+def _demo_inputs(p, out_help: str, dynamics: bool = False) -> None:
+    """The inputs every baseline trainer takes: demo folders, the keypoint checkpoint (and dynamics), --out."""
+    p.add_argument("--demos", nargs="+", required=True, type=Path, help="demonstration folders")
+    p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
+    if dynamics:
+        p.add_argument("--dynamics", required=True, type=Path, help="dynamics checkpoint")
+    p.add_argument("--out", required=True, type=Path, help=out_help)
+
+
 def add_baseline_parsers(train_verbs) -> None:
     from visirl_planner.config import BcConfig, FmConfig, ReplayConfig
 
     p = train_verbs.add_parser("bc", help="behaviour cloning from the demonstrations (a reference)",
                                description="Behaviour cloning: keypoints + joints -> relative command, on the 5 Hz "
                                            "steps of the demonstrations.")
-    p.add_argument("--demos", nargs="+", required=True, type=Path, help="demonstration folders")
-    p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
-    p.add_argument("--out", required=True, type=Path, help="policy checkpoint to write (.safetensors)")
+    _demo_inputs(p, "policy checkpoint to write (.safetensors)")
     add_config_flags(p, BcConfig)
     p.set_defaults(func=cmd_train_bc)
     p = train_verbs.add_parser("replay", help="conditioned demo replay: demo commands regressed on start keypoints",
                                description="Fit the open-loop reference: each demonstration's 5 Hz commands, "
                                            "regressed (ridge, chosen by leave-one-out) on its start keypoints.")
-    p.add_argument("--demos", nargs="+", required=True, type=Path, help="demonstration folders")
-    p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
-    p.add_argument("--out", required=True, type=Path, help="checkpoint to write (.safetensors)")
+    _demo_inputs(p, "checkpoint to write (.safetensors)")
     add_config_flags(p, ReplayConfig)
     p.set_defaults(func=cmd_train_replay)
     p = train_verbs.add_parser("fm", help="feature-matching IRL (Abbeel & Ng) on the same keypoint features",
                                description="Apprenticeship learning by the projection method; writes a 'weighted' "
                                            "cost checkpoint the MPC uses like a learned one.")
-    p.add_argument("--demos", nargs="+", required=True, type=Path, help="demonstration folders")
-    p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
-    p.add_argument("--dynamics", required=True, type=Path, help="dynamics checkpoint")
-    p.add_argument("--out", required=True, type=Path, help="cost checkpoint to write (.safetensors)")
+    _demo_inputs(p, "cost checkpoint to write (.safetensors)", dynamics=True)
     add_config_flags(p, FmConfig)
     p.set_defaults(func=cmd_train_fm)
 
