@@ -10,7 +10,7 @@ from visirl_planner.irl import BilevelIrl, DemoBatch, IrlConfig, load_cost, make
 from visirl_planner.toy import LinearDynamics
 
 K = 3
-LEARNABLE = ["weighted", "time_dependent", "rbf", "relational"]
+LEARNABLE = ["weighted", "time_dependent", "rbf", "relational", "task_frame"]
 
 
 def _demos(dyn, n=4, steps=6, seed=0, dtype=torch.float32):
@@ -29,7 +29,7 @@ def test_outer_gradient_through_inner_steps_matches_finite_differences(name):
     dyn = LinearDynamics(K, dtype=torch.float64)
     demos = _demos(dyn, dtype=torch.float64)
     cfg = IrlConfig(cost=name, inner_steps=3, inner_lr=0.05, max_joint_step=10.0)
-    kw = {"horizon": 5} if name == "time_dependent" else {"centres": 3} if name in ("rbf", "relational") else {}
+    kw = {"horizon": 5} if name == "time_dependent" else {"centres": 3} if name in ("rbf", "relational", "task_frame") else {}
     cost = make_cost(name, num_keypoints=K, **kw).double()
     with torch.no_grad():  # a generic point, not the symmetric initial one
         for p in cost.parameters():
@@ -55,13 +55,13 @@ def test_costs_are_differentiable_in_psi_and_translation_invariant(name):
     g = torch.Generator().manual_seed(3)
     traj = Trajectory(torch.rand(2, 5, K, 3, generator=g) * 64, torch.rand(2, 5, 9, generator=g),
                       0.1 * torch.randn(2, 4, 8, generator=g))
-    goal = Goal(torch.rand(2, 4, K, 3, generator=g) * 64)
+    goal = Goal(torch.rand(2, 4, K, 3, generator=g) * 64, grip=torch.rand(2, 4, 4, generator=g))
     cost = make_cost(name, num_keypoints=K)
     c = cost(traj, goal)
     grads = torch.autograd.grad(c, list(cost.parameters()))
     assert all(torch.isfinite(x).all() and x.abs().sum() > 0 for x in grads)
     shift = torch.tensor([7.0, -4.0, 0.0])  # the whole scene moves in the image: relative demos see no change
-    moved = cost(Trajectory(traj.z + shift, traj.q, traj.du), Goal(goal.z + shift))
+    moved = cost(Trajectory(traj.z + shift, traj.q, traj.du), Goal(goal.z + shift, grip=goal.grip))
     torch.testing.assert_close(moved, c, rtol=1e-4, atol=1e-5)
 
 
@@ -86,7 +86,10 @@ def test_tiny_irl_run_lowers_the_loss_and_resumes_exactly(name, tmp_path):
                     threads=1, rbf_centres=3)
     rec = train_irl(dyn, demos, tmp_path / "a.safetensors", cfg, held_out=_demos(dyn, n=3, seed=9), progress=False)
     assert rec["final_loss"] < 0.9 * rec["initial_loss"], rec
-    if name != "relational":  # (its pair-distance targets do not transfer between the toy's random layouts)
+    if name == "task_frame":  # joint-space goals: the toy's demos all have the same joint path, so held-out
+        # demos score like the training ones (its loss is not monotonic at this lr: compare with the start)
+        assert rec["val_curve"][-1][1] < 0.95 * rec["initial_loss"]
+    elif name != "relational":  # (its pair-distance targets do not transfer between the toy's random layouts)
         assert rec["val_curve"][-1][1] < rec["val_curve"][0][1] * 1.05
     train_irl(dyn, demos, tmp_path / "b.safetensors", cfg, progress=False, stop_after=20)
     train_irl(dyn, demos, tmp_path / "b.safetensors", cfg, progress=False)

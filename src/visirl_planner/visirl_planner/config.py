@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 PLANNERS = ("gradient", "cem")
 #: Costs that bi-level IRL can learn (registered in visirl_planner.costs; a test checks the two agree).
-LEARNABLE_COSTS = ("weighted", "time_dependent", "rbf", "relational")
+LEARNABLE_COSTS = ("weighted", "time_dependent", "rbf", "relational", "task_frame")
 
 
 @dataclass(frozen=True)
@@ -33,6 +33,10 @@ class MpcConfig:
     """Bound on the finger command relative to its current opening (m per step)."""
     warm_start: bool = True
     """Start each replan from the previous plan shifted by one step (else from u = 0)."""
+    joint_rollout: str = "auto"
+    """Planned joints: 'model' (the dynamics model's prediction), 'commanded' (they follow the commands, as a
+    position-controlled arm does within a step; keypoints still from the model), or 'auto' (what the cost
+    asks for: 'commanded' for task_frame, 'model' for the others)."""
     within_data_weight: float = 0.0
     """Penalty weight on planned arm joints beyond `within_data_sigma` std of the dynamics' training data
     (0 = off): a trust region against exploiting the model where it has no data."""
@@ -56,6 +60,8 @@ class MpcConfig:
             raise ValueError("MpcConfig: horizon in [1, 100], iterations in [1, 1000]")
         if not self.lr > 0 or not self.max_joint_step > 0 or not self.max_finger_step > 0:
             raise ValueError("MpcConfig: lr, max_joint_step and max_finger_step must be positive")
+        if self.joint_rollout not in ("auto", "model", "commanded"):
+            raise ValueError(f"MpcConfig: joint_rollout must be auto, model or commanded, got {self.joint_rollout!r}")
         if self.within_data_weight < 0 or not self.within_data_sigma > 0:
             raise ValueError("MpcConfig: within_data_weight >= 0, within_data_sigma > 0")
         if not 2 <= self.population or not 1 <= self.elites < self.population or not self.init_std > 0:
@@ -67,7 +73,7 @@ class IrlConfig:
     """Bi-level IRL settings."""
 
     cost: str = "weighted"
-    """Cost parameterisation: weighted, time_dependent, rbf or relational."""
+    """Cost parameterisation: weighted, time_dependent, rbf, relational or task_frame."""
     iterations: int = 5000
     """Outer iterations (the paper's default)."""
     outer_lr: float = 1e-3

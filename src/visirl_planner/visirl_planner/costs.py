@@ -35,6 +35,9 @@ class Goal:
     """Episode step of the plan's step 0 (time-dependent costs index their weights by episode step)."""
     total: int = 0
     """Episode length in 5 Hz steps that time-dependent costs normalise time by (0: the plan's length)."""
+    grip: torch.Tensor | None = None
+    """Optional grasp-frame targets per step (T_g, 4) / (B, T_g, 4): x, y, z (m, robot base frame) and finger
+    opening (m), for costs that score the plan's joints through forward kinematics (`task_frame`)."""
 
     def __post_init__(self) -> None:
         self.z = torch.as_tensor(self.z)
@@ -46,6 +49,10 @@ class Goal:
             self.q = torch.as_tensor(self.q).to(self.z.dtype)
             if self.q.shape != (*self.z.shape[:-2], 9):
                 raise ValueError(f"Goal: joints must be {(*self.z.shape[:-2], 9)}, got {tuple(self.q.shape)}")
+        if self.grip is not None:
+            self.grip = torch.as_tensor(self.grip).to(self.z.dtype)
+            if self.grip.shape != (*self.z.shape[:-2], 4):
+                raise ValueError(f"Goal: grip targets must be {(*self.z.shape[:-2], 4)}, got {tuple(self.grip.shape)}")
         self._cache: dict[tuple[str, int], torch.Tensor] = {}
 
     @property
@@ -67,6 +74,12 @@ class Goal:
             raise ValueError("Goal: this goal has no joints")
         return self._steps("q", self.q, steps, -2)
 
+    def grip_per_step(self, steps: int) -> torch.Tensor:
+        """(steps, 4) (or (B, steps, 4)) grasp-frame targets for plan steps 1..steps."""
+        if self.grip is None:
+            raise ValueError("Goal: this goal has no grasp-frame targets (the task_frame cost needs them)")
+        return self._steps("grip", self.grip, steps, -2)
+
     def final(self) -> torch.Tensor:
         """The last step's keypoints: (K, 3) or (B, K, 3)."""
         return self.z[..., -1, :, :]
@@ -74,9 +87,10 @@ class Goal:
     def from_step(self, t: int) -> "Goal":
         """The goal as seen from step t (its steps t+1, t+2, ...)."""
         if self.steps == 1:
-            return Goal(self.z, self.q, self.t0 + t, self.total)
+            return Goal(self.z, self.q, self.t0 + t, self.total, self.grip)
         i = min(t + 1, self.steps - 1)
-        return Goal(self.z[..., i:, :, :], None if self.q is None else self.q[..., i:, :], self.t0 + t, self.total)
+        cut = lambda x: None if x is None else x[..., i:, :]  # noqa: E731
+        return Goal(self.z[..., i:, :, :], cut(self.q), self.t0 + t, self.total, cut(self.grip))
 
     def step_index(self, steps: int) -> tuple[torch.Tensor, int]:
         """(episode step of each plan step 1..steps, minus one: 0-based), and the normalising length."""
@@ -129,6 +143,19 @@ def make_cost(name: str, **kwargs) -> "Cost":
 
 class Cost(nn.Module):
     name = "cost"
+
+    def prepare(self, demos_z: torch.Tensor, demos_q: torch.Tensor, image_size: int) -> None:
+        """Called once before IRL with the (padded) demonstrations (D, T, K, 3) px / (D, T, 9): costs that take
+        fixed quantities from them (targets, a cube locator) set them here. Default: nothing."""
+
+    def demo_goal(self, demos_z: torch.Tensor, demos_q: torch.Tensor) -> Goal:
+        """What IRL plans each demonstration against (relative demos: itself, from its first step on)."""
+        return Goal(demos_z[:, 1:])
+
+    def episode_goal(self, demos_z: torch.Tensor, demos_q: torch.Tensor, z0: torch.Tensor) -> Goal:
+        """What a policy plans towards from the first keypoints z0 (K, 3) of an episode: by default the
+        paper's relative demo nearest in keypoints (`Goal.nearest_relative`)."""
+        return Goal.nearest_relative(demos_z, z0)[0]
 
     def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:  # pragma: no cover - interface
         raise NotImplementedError
@@ -315,6 +342,9 @@ class RelationalCost(Cost):
         xy = _xy(z, image_size)
         return (xy[..., self.pair_i, :] - xy[..., self.pair_j, :]).pow(2).sum(-1).add(1e-8).sqrt()
 
+    def prepare(self, demos_z, demos_q, image_size: int) -> None:
+        self.init_targets(demos_z, image_size)
+
     @torch.no_grad()
     def init_targets(self, demo_z: torch.Tensor, image_size: int) -> None:
         """Targets from the demonstrations: their mean pair distances, RBF-projected (least squares)."""
@@ -362,3 +392,6 @@ class WithinData(Cost):
         extra = torch.zeros_like(traj.q)
         extra[:, 1:, :7] = 2 * self.weight * self._excess(traj.q) * torch.sign(traj.q[:, 1:, :7] - self.mean)
         return gz, extra if gq is None else gq + extra, gu
+
+
+from visirl_planner import task_frame  # noqa: E402,F401  (registers the task_frame cost; it builds on the above)

@@ -168,7 +168,7 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=Non
         dynamics = load_dynamics(models / "dynamics.safetensors")
         batch = make_demo_batch(load_sequences([demos], models / "keypoints.safetensors", progress=False),
                                 log=lambda _t: None)
-        return MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg)
+        return MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg, batch.q)
     raise ValueError(f"unknown policy {name!r} (expert, bc, replay, fm, irl:<cost>)")
 
 
@@ -182,6 +182,10 @@ def cmd_eval(args) -> int:
 
     if args.ros and args.policy in ("bc", "replay"):
         print(f"error: --ros: {args.policy} has no node; --ros runs expert, fm and irl:<cost>", file=sys.stderr)
+        return 1
+    if args.ros and args.policy == "irl:task_frame":
+        print("error: --ros: mpc_node's goal files hold keypoints only, the task_frame cost also needs the demos' "
+              "joints (not yet supported); run it in process", file=sys.stderr)
         return 1
     if args.episodes < 1 or args.threads < 1:
         print("error: --episodes and --threads must be >= 1", file=sys.stderr)

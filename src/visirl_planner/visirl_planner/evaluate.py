@@ -167,22 +167,23 @@ class ReplayPolicy(FivePolicy):
 
 
 class MpcPolicy(FivePolicy):
-    """Receding-horizon MPC under a (learned) cost; the goal is the relative demo nearest in keypoints."""
+    """Receding-horizon MPC under a (learned) cost; the goal is the cost's `episode_goal` from the first image
+    (for the paper's costs the relative demo nearest in keypoints)."""
 
-    def __init__(self, name: str, detector, dynamics, cost, demos_z: torch.Tensor, mpc_cfg):
+    def __init__(self, name: str, detector, dynamics, cost, demos_z: torch.Tensor, mpc_cfg,
+                 demos_q: torch.Tensor | None = None):
         from visirl_planner.mpc import MpcController
 
         super().__init__(detector)
         self.name = name
         self.demos_z = demos_z  # (D, T, K, 3)
+        self.demos_q = demos_q  # (D, T, 9)
+        self.cost = cost
         self.ctrl = MpcController(dynamics, cost, mpc_cfg)
 
     def reset(self, obs, env) -> None:
-        from visirl_planner.costs import Goal
-
         super().reset(obs, env)
-        goal, _ = Goal.nearest_relative(self.demos_z, torch.from_numpy(self.keypoints(obs.rgb)))
-        self.ctrl.reset(goal)
+        self.ctrl.reset(self.cost.episode_goal(self.demos_z, self.demos_q, torch.from_numpy(self.keypoints(obs.rgb))))
 
     def decide(self, z, q, q_prev):
         return self.ctrl.act(z, q, q_prev=q_prev)

@@ -21,8 +21,8 @@ import numpy as np
 import torch
 
 from visirl_planner.config import IrlConfig, MpcConfig  # noqa: F401  (IrlConfig: re-exported)
-from visirl_planner.costs import Goal, make_cost
-from visirl_planner.mpc import GradientMPC, PlanState
+from visirl_planner.costs import make_cost
+from visirl_planner.mpc import GradientMPC, PlanState, joint_rollout
 from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint, write_json_atomic
 
 CHECKPOINT_KIND = "cost"
@@ -60,11 +60,13 @@ def make_demo_batch(seqs, log=print) -> DemoBatch:
                      torch.from_numpy(np.stack([pad(s.q) for s in seqs])).float(), lengths, [s.name for s in seqs])
 
 
-def build_cost(cfg: IrlConfig, num_keypoints: int, horizon: int):
+def build_cost(cfg: IrlConfig, num_keypoints: int, horizon: int, image_size: int = 64):
     kw = {}
+    if cfg.cost == "task_frame":
+        kw["image_size"] = int(image_size)
     if cfg.cost == "time_dependent":
         kw["horizon"] = horizon
-    if cfg.cost in ("rbf", "relational"):
+    if cfg.cost in ("rbf", "relational", "task_frame"):
         kw["centres"] = cfg.rbf_centres
     return make_cost(cfg.cost, num_keypoints=num_keypoints, **kw), kw
 
@@ -78,7 +80,7 @@ class BilevelIrl:
 
     def planner(self, horizon: int) -> GradientMPC:
         cfg = self.cfg
-        return GradientMPC(self.dynamics, MpcConfig(optimizer="gd", lr=cfg.inner_lr, lr_decay=False,
+        return GradientMPC(joint_rollout(self.dynamics, self.cost), MpcConfig(optimizer="gd", lr=cfg.inner_lr, lr_decay=False,
                                                     iterations=cfg.inner_steps, horizon=horizon,
                                                     max_joint_step=cfg.max_joint_step))
 
@@ -86,12 +88,12 @@ class BilevelIrl:
         """z_hat (D, T, K, 3): the rollout of the actions the inner loop finds for each demo's start."""
         z0, q0 = demos.z[:, 0], demos.q[:, 0]
         state = PlanState(z0, q0, q0)
-        goal = Goal(demos.z[:, 1:])  # relative demos: each planned from and scored against itself
+        goal = self.cost.demo_goal(demos.z, demos.q)  # relative demos: each planned from and scored against itself
         horizon = demos.z.shape[1] - 1
         if horizon != self.mpc.cfg.horizon:  # e.g. held-out demos of another length
             self.mpc = self.planner(horizon)
         du = self.mpc.optimize(state, self.cost, goal, create_graph=create_graph)
-        z_hat, _ = self.dynamics.rollout(z0, q0, q0, du)
+        z_hat, _ = self.mpc.dynamics.rollout(z0, q0, q0, du)
         return z_hat
 
     def loss(self, demos: DemoBatch, create_graph: bool = True) -> torch.Tensor:
@@ -118,9 +120,8 @@ def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_
     k, horizon = demos.z.shape[2], demos.z.shape[1] - 1
     if k != dynamics.cfg.num_keypoints:
         raise ValueError(f"demonstrations have K={k} keypoints, the dynamics model expects K={dynamics.cfg.num_keypoints}")
-    cost, cost_kw = build_cost(cfg, k, horizon)
-    if cfg.cost == "relational":
-        cost.init_targets(demos.z, dynamics.cfg.image_size)
+    cost, cost_kw = build_cost(cfg, k, horizon, dynamics.cfg.image_size)
+    cost.prepare(demos.z, demos.q, dynamics.cfg.image_size)
     optim = torch.optim.Adam(cost.parameters(), lr=cfg.outer_lr)
     irl = BilevelIrl(dynamics, cost, cfg, horizon)
     config = {"irl": asdict(cfg), "cost": cfg.cost, "cost_kwargs": cost_kw, "num_keypoints": k,

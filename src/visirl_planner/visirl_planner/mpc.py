@@ -153,6 +153,30 @@ class CEMPlanner(Planner):
         return PlanResult(best_du, traj, cost.per_candidate(traj, goal), time.perf_counter() - t0)
 
 
+class CommandedJoints:
+    """A dynamics model whose planned joints follow the commands exactly (q_t+1 = q_t + du_t, both fingers
+    moving by the finger command), its keypoints still predicted by the model. A position-controlled arm
+    reaches a 0.2 s command within the step; the model's learned joint correction on top of that is what a
+    planner scoring joints in Cartesian space exploited (planned 1 cm from the goal, 10 cm off in the sim)."""
+
+    def __init__(self, dynamics):
+        self.model = dynamics
+        self.cfg = dynamics.cfg
+
+    def rollout(self, z0, q0, q_prev0, du):
+        z, _ = self.model.rollout(z0, q0, q_prev0, du)
+        step = torch.cat([du, du[..., 7:8]], dim=-1)
+        return z, torch.cat([q0[:, None], q0[:, None] + torch.cumsum(step, dim=1)], dim=1)
+
+
+def joint_rollout(dynamics, cost, choice: str = "auto"):
+    """The dynamics a planner rolls out: the model itself ('model'), CommandedJoints ('commanded'), or what
+    the cost asks for ('auto': its `joint_rollout` attribute, default 'model')."""
+    if choice == "auto":
+        choice = getattr(cost, "joint_rollout", "model")
+    return CommandedJoints(dynamics) if choice == "commanded" else dynamics
+
+
 def make_planner(dynamics, config: MpcConfig) -> Planner:
     return {"gradient": GradientMPC, "cem": CEMPlanner}[config.planner](dynamics, config)
 
@@ -168,7 +192,7 @@ class MpcController:
         from visirl_planner.costs import WithinData
 
         self.cfg = config
-        self.planner = make_planner(dynamics, config)
+        self.planner = make_planner(joint_rollout(dynamics, cost, config.joint_rollout), config)
         if config.within_data_weight > 0 and hasattr(dynamics, "in_mean"):
             cost = WithinData(cost, dynamics, config.within_data_weight, config.within_data_sigma)
         self.cost = cost

@@ -1,0 +1,113 @@
+"""The task-frame cost: forward kinematics, demo landmarks, the cube locator, goals, planning with commanded joints."""
+
+import numpy as np
+import pytest
+import torch
+
+from visirl_planner.config import MpcConfig
+from visirl_planner.costs import Goal, make_cost
+from visirl_planner.kinematics import PandaFK
+from visirl_planner.mpc import CommandedJoints, GradientMPC, PlanState, joint_rollout
+from visirl_planner.task_frame import fit_locator, landmarks
+from visirl_planner.toy import LinearDynamics
+
+
+def test_forward_kinematics_matches_pybullet():
+    import pybullet as pb
+
+    from visirl_sim.robot import ARM_LOWER, ARM_UPPER, PandaKinematics
+
+    fk, pk = PandaFK(), PandaKinematics()
+    try:
+        rng = np.random.default_rng(0)
+        for _ in range(10):
+            q = rng.uniform(ARM_LOWER, ARM_UPPER)
+            pos, quat = pk.fk(q)
+            p, axis = fk(torch.tensor(q, dtype=torch.float64))
+            np.testing.assert_allclose(p.numpy(), pos, atol=1e-6)
+            np.testing.assert_allclose(axis.numpy(), np.asarray(pb.getMatrixFromQuaternion(quat)).reshape(3, 3)[:, 2],
+                                       atol=1e-6)
+    finally:
+        pk.close()
+    q = torch.zeros(2, 5, 9, requires_grad=True)  # batched, differentiable
+    p, _ = fk(q)
+    assert p.shape == (2, 5, 3)
+    (g,) = torch.autograd.grad(p[..., 0].sum(), q)
+    assert torch.isfinite(g).all() and g[..., :7].abs().sum() > 0 and g[..., 7:].abs().sum() == 0
+
+
+def test_landmarks_from_the_finger_opening():
+    o = np.array([0.08] * 9 + [0.066, 0.055, 0.05, 0.05, 0.05, 0.05, 0.05, 0.065, 0.08, 0.08])
+    q = np.zeros((len(o), 9))
+    q[:, 7] = q[:, 8] = o / 2
+    assert landmarks(q) == (9, 16)
+    assert landmarks(np.zeros((5, 9))) == (4, 4)  # no grasp: both fall back to the last step
+
+
+def test_locator_finds_the_cube_keypoint_and_its_map():
+    g = torch.Generator().manual_seed(0)
+    d, k, size = 20, 6, 96
+    z0 = torch.rand(d, k, 3, generator=g) * size
+    uv = z0[:, 4, :2] / size
+    xy = torch.stack([0.3 + 0.4 * uv[:, 1] + 0.05 * uv[:, 0] ** 2, -0.3 + 0.6 * uv[:, 0] - 0.02 * uv[:, 0] * uv[:, 1]], 1)
+    best, w, loo = fit_locator(z0, xy, size, ridge=1e-9)
+    assert best == 4 and float(loo[4]) < 1e-4 and float(loo.max()) > 1e-2
+    with pytest.raises(ValueError, match="at least 3"):
+        fit_locator(z0[:2], xy[:2], size)
+
+
+def _panda_demos(n=6, steps=12, seed=0):
+    """Joint paths from home that close the fingers at step 5 and open them at step 9."""
+    rng = np.random.default_rng(seed)
+    home = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785, 0.04, 0.04])
+    qs = []
+    for _ in range(n):
+        rate = np.concatenate([rng.normal(0, 0.05, 7), [0, 0]])
+        q = home + np.arange(steps)[:, None] * rate
+        q[5:9, 7:] = 0.025
+        qs.append(q)
+    return torch.tensor(np.stack(qs), dtype=torch.float32)
+
+
+def test_episode_goal_moves_the_demo_path_onto_the_located_cube():
+    q = _panda_demos()
+    k, size = 4, 96
+    cost = make_cost("task_frame", num_keypoints=k, centres=3, image_size=size)
+    grasp = cost.grasp_points(q)[:, :2]
+    z = torch.rand(len(q), q.shape[1], k, 3, generator=torch.Generator().manual_seed(1)) * size
+    z[:, 0, 2, 0] = grasp[:, 0] * 200  # keypoint 2's first position is where that demo's cube (grasp) was
+    z[:, 0, 2, 1] = grasp[:, 1] * 200 + 40
+    cost.prepare(z, q, size)
+    assert int(cost.locator_k) == 2
+    z_now = z[3, 0].clone()
+    z_now[2, 0] += 0.02 * 200  # the cube 2 cm further along x than in demo 3
+    goal = cost.episode_goal(z, q, z_now)
+    torch.testing.assert_close(cost.locate(z_now), grasp[3] + torch.tensor([0.02, 0.0]), atol=5e-3, rtol=0)
+    own = cost.grip_targets(q[3], torch.zeros(2))
+    shift = goal.grip - own[1:]
+    tg, tr = landmarks(q[3].numpy())
+    assert torch.allclose(shift[: tg, 0], torch.tensor(0.02), atol=5e-3)  # until the grasp: cube frame
+    assert torch.allclose(shift[tr:], torch.zeros(()), atol=1e-6)  # from the release: the demo's own path
+    assert goal.total == q.shape[1] - 1
+    later = goal.from_step(2)
+    assert later.grip.shape[0] == goal.grip.shape[0] - 3 and later.t0 == 2
+
+
+def test_planning_with_commanded_joints_reaches_a_grasp_target():
+    k = 3
+    dyn = LinearDynamics(k)
+    cost = make_cost("task_frame", num_keypoints=k, centres=3)
+    assert isinstance(joint_rollout(dyn, cost), CommandedJoints) and joint_rollout(dyn, cost, "model") is dyn
+    home = torch.tensor([[0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785, 0.04, 0.04]])
+    start, _ = cost.fk(home)
+    target = start + torch.tensor([[0.08, -0.05, -0.1]])
+    steps = 6
+    grip = torch.cat([target, torch.full((1, 1), 0.08)], -1).expand(steps, 4)
+    goal = Goal(torch.zeros(steps, k, 3), grip=grip)
+    mpc = GradientMPC(joint_rollout(dyn, cost), MpcConfig(horizon=steps, iterations=60, lr=0.02))
+    plan = mpc.plan(PlanState(torch.zeros(1, k, 3), home, home), cost, goal)
+    end, axis = cost.fk(plan.trajectory.q[0, -1])
+    assert float((end - target[0]).norm()) < 0.01  # within 1 cm of a target 14 cm away
+    assert float(axis[2]) < -0.95  # still pointing down
+    z, q = CommandedJoints(dyn).rollout(torch.zeros(1, k, 3), home, home, plan.du)
+    torch.testing.assert_close(q[:, -1, :7], home[:, :7] + plan.du[:, :, :7].sum(1))

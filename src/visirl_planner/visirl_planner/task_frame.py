@@ -1,0 +1,196 @@
+"""The task-frame cost (ours): the demonstrated grasp-frame path, re-anchored on where the cube is seen.
+
+Why: the paper's goal-distance costs compare keypoints with a demonstration shifted by each keypoint's own
+start, which sends the gripper to where the *demo's* cube was; in image space a gripper 15 cm above the cube
+also looks close to it. This cost scores the plan's *joints* through the robot's forward kinematics
+(`visirl_planner.kinematics`, from the URDF: what a real robot knows about itself) against a grasp-frame
+path taken from the demonstration nearest in cube position and moved onto the cube seen in this episode:
+
+- a **cube locator**, fitted once from the demonstrations without any privileged label: where the gripper
+  was when the fingers began to close (forward kinematics of the demo's joints) is where that demo's cube
+  was; a quadratic map from one keypoint's first-frame image position to that point (the keypoint chosen by
+  leave-one-out error over the demos) then says where the cube is in a new episode's first image;
+- the demo's path in the **cube frame** until the grasp, blending linearly into the **world (target) frame**
+  by the release (the big cube does not move);
+- RBF-in-time weights (psi, learned by bi-level IRL) on three terms: grasp-point distance, finger opening,
+  and the gripper's z axis pointing down.
+
+Landmarks (grasp and release steps) come from the demo's finger opening (proprioception). No privileged
+state is used at training or run time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from visirl_planner.costs import Cost, Goal, Trajectory, register_cost, rbf_basis
+
+POS_SCALE = 0.05
+"""m: grasp-point errors are measured in units of 5 cm."""
+OPEN_SCALE = 0.01
+"""m: finger-opening errors in units of 1 cm."""
+_DOWN = (0.0, 0.0, -1.0)
+
+
+def finger_opening(q: torch.Tensor) -> torch.Tensor:
+    """(...,) m between the fingers from joint states (..., 9)."""
+    return q[..., 7] + q[..., 8]
+
+
+def landmarks(q: np.ndarray, length: int | None = None, drop: float = 0.01) -> tuple[int, int]:
+    """(grasp step, release step) of a demonstration's joints (T, 9) at 5 Hz: the first step whose finger
+    opening is `drop` below the start (the fingers began to close, the gripper is at the cube), and the first
+    later step whose opening is `drop` above its minimum since (the fingers open over the target). Missing
+    landmarks fall back to the last step."""
+    q = np.asarray(q, dtype=np.float64)
+    n = len(q) if length is None else int(length)
+    o = q[:n, 7] + q[:n, 8]
+    closing = np.nonzero(o < o[0] - drop)[0]
+    tg = int(closing[0]) if len(closing) else n - 1
+    low = np.minimum.accumulate(o[tg:]) if tg < n else o[-1:]
+    opening = np.nonzero(o[tg:] > low + drop)[0]
+    tr = tg + int(opening[0]) if len(opening) else n - 1
+    return tg, max(tr, tg)
+
+
+def _quad(uv: torch.Tensor) -> torch.Tensor:
+    u, v = uv[..., 0], uv[..., 1]
+    return torch.stack([torch.ones_like(u), u, v, u * u, u * v, v * v], dim=-1)
+
+
+def fit_locator(z0: torch.Tensor, target_xy: torch.Tensor, image_size: int, ridge: float = 1e-4):
+    """Choose the keypoint whose first-frame position best predicts `target_xy` (D, 2) m through a quadratic
+    map (leave-one-out over the D demos) and fit the map on all of them. Returns (k, weights (6, 2), LOO mean
+    error in m per keypoint (K,))."""
+    z0 = torch.as_tensor(z0, dtype=torch.float64)
+    y = torch.as_tensor(target_xy, dtype=torch.float64)
+    d, k = z0.shape[:2]
+    if d < 3:
+        raise ValueError(f"the cube locator needs at least 3 demonstrations, got {d}")
+    eye = ridge * torch.eye(6, dtype=torch.float64)
+    loo = torch.empty(k, dtype=torch.float64)
+    for j in range(k):
+        x = _quad(z0[:, j, :2] / image_size)
+        errs = []
+        for i in range(d):
+            keep = torch.arange(d) != i
+            w = torch.linalg.solve(x[keep].T @ x[keep] + eye, x[keep].T @ y[keep])
+            errs.append(torch.linalg.norm(x[i] @ w - y[i]))
+        loo[j] = torch.stack(errs).mean()
+    best = int(loo.argmin())
+    x = _quad(z0[:, best, :2] / image_size)
+    w = torch.linalg.solve(x.T @ x + eye, x.T @ y)
+    return best, w.float(), loo.float()
+
+
+@register_cost("task_frame")
+class TaskFrameCost(Cost):
+    """Sum over plan steps of w_pos(t) |p(q_t) - g_t|^2 / (5 cm)^2 + w_open(t) (o(q_t) - o*_t)^2 / (1 cm)^2 +
+    w_down(t) |z_axis(q_t) - down|^2, plus a small action penalty; p, z_axis by forward kinematics, o the
+    finger opening, (g, o*) the goal's grasp-frame targets (`Goal.grip`). Each w is softplus of J RBFs over
+    normalised episode time (psi). See the module docstring for the goal and the cube locator."""
+
+    joint_rollout = "commanded"
+    """Plans roll the joints out as commanded (visirl_planner.mpc.CommandedJoints): this cost scores joints."""
+
+    def __init__(self, num_keypoints: int, centres: int = 5, action_weight: float = 1e-3, image_size: int = 64):
+        super().__init__()
+        from visirl_planner.kinematics import PandaFK
+
+        self.k = num_keypoints
+        self.centres = int(centres)
+        self.action_weight = float(action_weight)
+        self.image_size = int(image_size)
+        self.fk = PandaFK()
+        # psi: (J, 3) RBF weights of the position, opening and pointing-down terms, before softplus: 0.02, 0.02,
+        # 0.0088. Small, so that the paper's inner step (alpha = 0.01 from u = 0) is not saturated by the action
+        # bounds at the start (a saturated step has no gradient in psi); the ratios are what a scale-free
+        # (Adam) planner sees.
+        self.log_w = nn.Parameter(torch.tensor([[-3.902, -3.902, -4.729]]).repeat(self.centres, 1))
+        self.register_buffer("locator_k", torch.zeros((), dtype=torch.long))
+        self.register_buffer("locator_w", torch.zeros(6, 2))
+        self.register_buffer("locator_loo", torch.zeros(num_keypoints))
+        self.register_buffer("down", torch.tensor(_DOWN), persistent=False)
+
+    # --- the cube locator and the goals ---------------------------------------------------------------------
+
+    @torch.no_grad()
+    def prepare(self, demos_z, demos_q, image_size: int) -> None:
+        """Fit the cube locator on the demonstrations (grasp points by forward kinematics)."""
+        self.image_size = int(image_size)
+        grasp = self.grasp_points(demos_q)
+        k, w, loo = fit_locator(demos_z[:, 0], grasp[:, :2], image_size)
+        self.locator_k.fill_(k)
+        self.locator_w.copy_(w)
+        self.locator_loo.copy_(loo)
+
+    @torch.no_grad()
+    def grasp_points(self, demos_q: torch.Tensor, lengths=None) -> torch.Tensor:
+        """(D, 3) grasp-frame position of each demo at its grasp step."""
+        out = []
+        for i, q in enumerate(demos_q):
+            tg, _ = landmarks(q.numpy(), None if lengths is None else lengths[i])
+            out.append(self.fk(q[tg])[0])
+        return torch.stack(out)
+
+    @torch.no_grad()
+    def locate(self, z0: torch.Tensor) -> torch.Tensor:
+        """(…, 2) m: the cube's xy from first-frame keypoints (…, K, 3)."""
+        uv = torch.as_tensor(z0, dtype=torch.float32)[..., int(self.locator_k), :2] / self.image_size
+        return _quad(uv) @ self.locator_w
+
+    @torch.no_grad()
+    def grip_targets(self, demo_q: torch.Tensor, shift_xy: torch.Tensor) -> torch.Tensor:
+        """(T, 4) grasp-frame targets of one demo (T, 9), moved by shift_xy (2,) until the grasp and blending
+        back to the demo's own path (world frame) by the release."""
+        p, _ = self.fk(demo_q)
+        tg, tr = landmarks(demo_q.numpy())
+        t = torch.arange(len(demo_q), dtype=torch.float32)
+        beta = torch.clamp((tr - t) / max(tr - tg, 1), 0, 1)
+        beta[: tg + 1] = 1.0
+        p = p.clone()
+        p[:, :2] += beta[:, None] * shift_xy[None]
+        return torch.cat([p, finger_opening(demo_q)[:, None]], dim=-1)
+
+    @torch.no_grad()
+    def demo_goal(self, demos_z, demos_q) -> Goal:
+        grip = torch.stack([self.grip_targets(q, torch.zeros(2)) for q in demos_q])
+        return Goal(demos_z[:, 1:], grip=grip[:, 1:])
+
+    @torch.no_grad()
+    def episode_goal(self, demos_z, demos_q, z0) -> Goal:
+        """The demo whose grasp point is nearest the cube located in z0, its path moved onto that cube."""
+        cube = self.locate(z0)
+        grasp = self.grasp_points(demos_q)[:, :2]
+        d = int(((grasp - cube) ** 2).sum(-1).argmin())
+        grip = self.grip_targets(demos_q[d], cube - grasp[d])
+        rel = Goal.relative(demos_z[d], torch.as_tensor(z0, dtype=torch.float32)).z
+        return Goal(rel[1:], None, 0, len(demos_q[d]) - 1, grip[1:])
+
+    # --- the cost -------------------------------------------------------------------------------------------
+
+    def weights(self, steps: int, goal: Goal) -> torch.Tensor:
+        """(steps, 3) weights of the position, opening and pointing-down terms at each plan step."""
+        basis = rbf_basis(steps, self.centres, self.log_w.dtype, *goal.step_index(steps))
+        return basis @ torch.nn.functional.softplus(self.log_w)
+
+    def terms(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
+        """(B, T, 3) the unweighted position, opening and pointing-down errors of plan steps 1..T."""
+        steps = traj.q.shape[1] - 1
+        q = traj.q[:, 1:]
+        pos, axis = self.fk(q)
+        g = goal.grip_per_step(steps)
+        e_pos = (pos - g[..., :3]).pow(2).sum(-1) / POS_SCALE ** 2
+        e_open = (finger_opening(q) - g[..., 3]).pow(2) / OPEN_SCALE ** 2
+        e_down = (axis - self.down.to(q.dtype)).pow(2).sum(-1)
+        return torch.stack([e_pos, e_open, e_down], dim=-1)
+
+    def per_candidate(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
+        steps = traj.q.shape[1] - 1
+        c = (self.terms(traj, goal) * self.weights(steps, goal)).sum((-1, -2))
+        return c + self.action_weight * traj.du.pow(2).sum((-1, -2))
+
+    def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
+        return self.per_candidate(traj, goal).sum()
