@@ -45,8 +45,9 @@ class PipelineConfig:
     """Keypoint loss weight of pixels that differ from the median frame."""
     dynamics_iterations: int = 3000
     """Dynamics model steps."""
-    costs: tuple[str, ...] = LEARNABLE_COSTS
-    """IRL cost parameterisations to learn."""
+    costs: tuple[str, ...] = ("weighted", "time_dependent", "rbf", "relational")
+    """IRL cost parameterisations to learn (task_frame is not in the default yet: at this image size its cube
+    locator is off by ~3 cm and it needs a larger planner budget than the other costs' evaluation uses)."""
     irl_iterations: int = 2000
     """Outer IRL iterations per cost (the paper's 5000 is `train irl`'s default; 2000 fits the time budget)."""
     fm_iterations: int = 20
