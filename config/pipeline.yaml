@@ -4,12 +4,13 @@ seed: 0                    # first demo seed; exploration seed + 1000, held-out 
 demos: 20                  # expert demonstrations (the paper's 20)
 heldout_demos: 10          # demos on other seeds, for held-out IRL losses
 explore_episodes: 60       # noisy-expert episodes with held joint offsets (keypoints, dynamics)
-image_size: 64
-num_keypoints: 16
+image_size: 96
+num_keypoints: 10
 keypoint_iterations: 2500
-foreground_weight: 5.0
+foreground_weight: 0.0
 dynamics_iterations: 3000
-costs: [weighted, time_dependent, rbf, relational]
+costs: [weighted, time_dependent, rbf, relational, task_frame]
+task_frame_mpc: [iterations=30, lr=0.02, max_finger_step=0.08]   # MpcConfig fields of the task_frame policy
 irl_iterations: 2000       # train irl's default is the paper's 5000
 fm_iterations: 20
 bc_iterations: 3000

@@ -8,7 +8,7 @@ import yaml
 
 from visirl_planner.pipeline import PipelineConfig, run_pipeline
 
-TINY = dict(demos=2, heldout_demos=1, explore_episodes=2, num_keypoints=4, keypoint_iterations=10,
+TINY = dict(demos=2, heldout_demos=1, explore_episodes=2, image_size=64, num_keypoints=4, keypoint_iterations=10,
             dynamics_iterations=10, irl_iterations=3, fm_iterations=2, bc_iterations=10, eval_episodes=1, threads=1)
 
 
@@ -16,14 +16,15 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tmp_path, ros_subprocess_env
     logs = []
     report = run_pipeline(tmp_path, PipelineConfig(**TINY), log=logs.append)
     table = report["table"]
-    for policy in ("expert", "bc", "replay", "fm", "irl:weighted", "irl:time_dependent", "irl:rbf", "irl:relational"):
+    for policy in ("expert", "bc", "replay", "fm", "irl:weighted", "irl:time_dependent", "irl:rbf", "irl:relational",
+                   "irl:task_frame"):
         assert f"| {policy} |" in table
     assert "| expert | 1/1" in table  # the expert succeeds on the held-out scene
     assert (tmp_path / "report" / "README.md").read_text().count("|") > 20
     assert (tmp_path / "report" / "irl_loss.png").stat().st_size > 1000
     assert (tmp_path / "report" / "expert_rollout.gif").stat().st_size > 1000
     ran = [t for t in logs if t.endswith("running")]
-    assert len(ran) == 20  # 3 data + keypoints + dynamics + 4 irl + fm + bc + replay + 8 evaluations
+    assert len(ran) == 22  # 3 data + keypoints + dynamics + 5 irl + fm + bc + replay + 9 evaluations
     _eval_ros_agrees(tmp_path, ros_subprocess_env)
     # Nothing changed: everything is cached. One eval setting changed: only the evaluations run again.
     logs.clear()
@@ -33,7 +34,7 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tmp_path, ros_subprocess_env
     run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_seed": 20001}), log=logs.append)
     assert sorted(t.split("]")[0][1:] for t in logs if t.endswith("running")) == sorted(
         ["eval_expert", "eval_bc", "eval_replay", "eval_fm", "eval_irl_weighted", "eval_irl_time_dependent", "eval_irl_rbf",
-         "eval_irl_relational"])
+         "eval_irl_relational", "eval_irl_task_frame"])
     summary = json.loads((tmp_path / "eval" / "expert.json").read_text())["summary"]
     assert summary["episodes"] == 1
 

@@ -111,3 +111,84 @@ def test_planning_with_commanded_joints_reaches_a_grasp_target():
     assert float(axis[2]) < -0.95  # still pointing down
     z, q = CommandedJoints(dyn).rollout(torch.zeros(1, k, 3), home, home, plan.du)
     torch.testing.assert_close(q[:, -1, :7], home[:, :7] + plan.du[:, :, :7].sum(1))
+
+
+def test_finger_targets_are_the_demonstrators_commands_and_gates_sit_before_grasp_and_release():
+    q = _panda_demos(n=1)[0]
+    cost = make_cost("task_frame", num_keypoints=3, centres=3)
+    u = torch.cat([q[:, :7], q[:, 7:8]], 1).clone()
+    u[4:8, 7] = 0.0  # commanded shut one step before the measured fingers stop on the cube (at 2.5 cm each)
+    own = cost.grip_targets(q, torch.zeros(2))
+    cmd = cost.grip_targets(q, torch.zeros(2), u)
+    torch.testing.assert_close(own[:, 3], q[:, 7] + q[:, 8])
+    torch.testing.assert_close(cmd[1:, 3], 2 * u[:-1, 7])
+    assert float(cmd[5:9, 3].abs().max()) == 0.0 and float(own[5:9, 3].min()) == pytest.approx(0.05)
+    torch.testing.assert_close(cmd[:, :3], own[:, :3])
+    # fingers close at step 5 and open at step 9: goal rows (demo step - 1) 3 and 7 are the last before each
+    assert cost.gate_rows(q) == (3, 7)
+
+
+def test_hold_until_the_grasp_frame_has_arrived():
+    q = _panda_demos(n=1)[0]
+    cost = make_cost("task_frame", num_keypoints=3, centres=3)
+    grip = cost.grip_targets(q, torch.zeros(2))[1:]
+    goal = Goal(torch.zeros(len(grip), 3, 3), grip=grip, gates=cost.gate_rows(q))
+    at_gate = q[4].numpy()  # goal row 3 is demo step 4
+    assert cost.hold(goal, 3, at_gate, 0.01) is None  # arrived: go on
+    away = at_gate.copy()
+    away[0] += 0.1  # ~5 cm off
+    assert cost.hold(goal, 3, away, 0.01) == 3
+    assert cost.hold(goal, 2, away, 0.01) is None  # not at a gate
+    assert cost.hold(goal, 7, q[8].numpy(), 0.01) is None  # the release gate (row 7 is demo step 8)
+    aside = q[8].numpy().copy()
+    aside[0] += 0.1  # the base turned: off to the side of the release point
+    assert cost.hold(goal, 7, aside, 0.01) == 7
+
+
+def test_controller_waits_at_a_gate_then_moves_on():
+    from visirl_planner.mpc import MpcController
+
+    k, steps = 3, 12
+    base = type(make_cost("weighted", num_keypoints=k))
+
+    class Gated(base):
+        arrived = False
+
+        def hold(self, goal, step, q, tolerance):
+            return None if self.arrived or step not in goal.gates else step
+
+    cost = Gated(num_keypoints=k)
+    goal = Goal(torch.arange(steps, dtype=torch.float32)[:, None, None].expand(steps, k, 3).clone(), gates=(4,))
+    ctrl = MpcController(LinearDynamics(k), cost, MpcConfig(horizon=3, iterations=1, max_hold=3), goal)
+    z, q = np.zeros((k, 3)), np.zeros(9)
+    seen = []
+    for _ in range(9):
+        ctrl.act(z, q)
+        seen.append((ctrl.goal_step - 1, ctrl.holding))  # the goal step this replan used
+    # steps 0-3 run with the clock; step 4 would plan past the gate: it waits at 3 for max_hold = 3 replans,
+    # then moves on
+    assert seen == [(0, None), (1, None), (2, None), (3, None), (3, 4), (3, 4), (3, 4), (4, None), (5, None)]
+    held = ctrl.goal.head(5).from_step(3)
+    assert held.steps == 1 and float(held.z[0, 0, 0]) == 4.0  # while waiting: the gate row only
+    ctrl.reset(goal)
+    cost.arrived = True
+    for _ in range(6):
+        ctrl.act(z, q)
+    assert ctrl.goal_step == 6 and ctrl.held == 0
+
+
+def test_calibration_episodes_join_the_cube_locator_unless_they_never_grasp():
+    from visirl_planner.irl import DemoBatch
+
+    q = _panda_demos(n=8, seed=3)
+    k, size = 4, 96
+    grasp = make_cost("task_frame", num_keypoints=k, image_size=size).grasp_points(q)[:, :2]
+    z = torch.rand(len(q), q.shape[1], k, 3, generator=torch.Generator().manual_seed(2)) * size
+    z[:, 0, 1, 0], z[:, 0, 1, 1] = grasp[:, 0] * 200, grasp[:, 1] * 200 + 40
+    q_none = q[6:].clone()
+    q_none[:, :, 7:] = 0.04  # these two never close their fingers
+    calib = DemoBatch(torch.cat([z[3:6], z[6:]]), torch.cat([q[3:6], q_none]), [q.shape[1]] * 5, list("abcde"))
+    cost = make_cost("task_frame", num_keypoints=k, image_size=size)
+    cost.prepare(z[:3], q[:3], size, calibration=calib)
+    assert cost.calibration_episodes == 6 and int(cost.locator_k) == 1
+    torch.testing.assert_close(cost.locate(z[7, 0]), grasp[7], atol=5e-3, rtol=0)

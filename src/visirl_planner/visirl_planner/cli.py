@@ -19,6 +19,9 @@ def add_train_parser(train_verbs) -> None:
     p.add_argument("--dynamics", required=True, type=Path, help="dynamics checkpoint")
     p.add_argument("--held-out", nargs="*", default=[], type=Path,
                    help="demonstration folders for the held-out IRL loss (seeds never used for training)")
+    p.add_argument("--calibration", nargs="*", default=[], type=Path,
+                   help="further episode folders (e.g. exploration data) whose grasps calibrate the task_frame "
+                        "cost's cube locator, beside the demos")
     p.add_argument("--out", required=True, type=Path, help="cost checkpoint to write (.safetensors)")
     p.add_argument("--no-resume", action="store_true", help="start afresh even if --out exists")
     add_config_flags(p, IrlConfig)
@@ -38,11 +41,14 @@ def cmd_train_irl(args) -> int:
         dynamics = load_dynamics(args.dynamics)
         demos = make_demo_batch(load_sequences(args.demos, args.keypoints), log=log)
         held = make_demo_batch(load_sequences(args.held_out, args.keypoints), log=log) if args.held_out else None
+        calib = (make_demo_batch(load_sequences(args.calibration, args.keypoints), log=lambda _t: None)
+                 if args.calibration else None)
         if args.no_resume and args.out.exists():
             args.out.unlink()
-        record = train_irl(dynamics, demos, args.out, cfg, held_out=held,
+        record = train_irl(dynamics, demos, args.out, cfg, held_out=held, calibration=calib,
                            data_info={"demos": [str(d) for d in args.demos], "keypoints": str(args.keypoints),
-                                      "dynamics": str(args.dynamics)})
+                                      "dynamics": str(args.dynamics),
+                                      "calibration": [str(d) for d in args.calibration]})
     except (ValueError, BagError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -50,6 +56,10 @@ def cmd_train_irl(args) -> int:
     print(f"irl ({cfg.cost}): {cfg.iterations} outer iterations on {len(demos.names)} demos in "
           f"{record.get('seconds', 0):.0f} s; IRL loss {record['initial_loss']:.4f} -> {record['final_loss']:.4f}"
           f"{val} -> {args.out} (+ {args.out.stem}_loss.png)")
+    if "locator" in record:
+        loc = record["locator"]
+        print(f"cube locator: keypoint {loc['keypoint']}, {loc['episodes']} episodes, leave-one-out error "
+              f"{loc['loo_error_cm']} cm")
     return 0
 
 

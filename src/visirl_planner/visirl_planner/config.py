@@ -37,6 +37,11 @@ class MpcConfig:
     """Planned joints: 'model' (the dynamics model's prediction), 'commanded' (they follow the commands, as a
     position-controlled arm does within a step; keypoints still from the model), or 'auto' (what the cost
     asks for: 'commanded' for task_frame, 'model' for the others)."""
+    hold_tolerance: float = 0.01
+    """Phase stopping (for goals with gates, task_frame's grasp and release): the goal is not moved past a gate
+    until the measured grasp point is within this distance (m) of it."""
+    max_hold: int = 10
+    """At most this many 5 Hz steps of waiting at one gate, then the goal moves on anyway (0: never wait)."""
     within_data_weight: float = 0.0
     """Penalty weight on planned arm joints beyond `within_data_sigma` std of the dynamics' training data
     (0 = off): a trust region against exploiting the model where it has no data."""
@@ -62,6 +67,8 @@ class MpcConfig:
             raise ValueError("MpcConfig: lr, max_joint_step and max_finger_step must be positive")
         if self.joint_rollout not in ("auto", "model", "commanded"):
             raise ValueError(f"MpcConfig: joint_rollout must be auto, model or commanded, got {self.joint_rollout!r}")
+        if not self.hold_tolerance > 0 or self.max_hold < 0:
+            raise ValueError("MpcConfig: hold_tolerance > 0, max_hold >= 0")
         if self.within_data_weight < 0 or not self.within_data_sigma > 0:
             raise ValueError("MpcConfig: within_data_weight >= 0, within_data_sigma > 0")
         if not 2 <= self.population or not 1 <= self.elites < self.population or not self.init_std > 0:

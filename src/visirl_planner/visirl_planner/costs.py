@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -38,6 +39,9 @@ class Goal:
     grip: torch.Tensor | None = None
     """Optional grasp-frame targets per step (T_g, 4) / (B, T_g, 4): x, y, z (m, robot base frame) and finger
     opening (m), for costs that score the plan's joints through forward kinematics (`task_frame`)."""
+    gates: tuple[int, ...] = ()
+    """Rows a controller should not plan past before the robot has arrived there (see `Cost.hold`): e.g. the
+    grasp, where the fingers close, and the release. Empty: a purely time-indexed goal."""
 
     def __post_init__(self) -> None:
         self.z = torch.as_tensor(self.z)
@@ -79,6 +83,12 @@ class Goal:
         if self.grip is None:
             raise ValueError("Goal: this goal has no grasp-frame targets (the task_frame cost needs them)")
         return self._steps("grip", self.grip, steps, -2)
+
+    def head(self, rows: int) -> "Goal":
+        """The goal's first `rows` rows (a goal shorter than the plan repeats its last row: wait there)."""
+        cut = lambda x: None if x is None else x[..., :rows, :]  # noqa: E731
+        return Goal(self.z[..., :rows, :, :], cut(self.q), self.t0, self.total, cut(self.grip),
+                    tuple(g for g in self.gates if g < rows))
 
     def final(self) -> torch.Tensor:
         """The last step's keypoints: (K, 3) or (B, K, 3)."""
@@ -144,18 +154,27 @@ def make_cost(name: str, **kwargs) -> "Cost":
 class Cost(nn.Module):
     name = "cost"
 
-    def prepare(self, demos_z: torch.Tensor, demos_q: torch.Tensor, image_size: int) -> None:
+    def prepare(self, demos_z: torch.Tensor, demos_q: torch.Tensor, image_size: int, calibration=None) -> None:
         """Called once before IRL with the (padded) demonstrations (D, T, K, 3) px / (D, T, 9): costs that take
-        fixed quantities from them (targets, a cube locator) set them here. Default: nothing."""
+        fixed quantities from them (targets, a cube locator) set them here; `calibration`: further episodes
+        (a `visirl_planner.irl.DemoBatch`, e.g. exploration data) for such quantities. Default: nothing."""
 
-    def demo_goal(self, demos_z: torch.Tensor, demos_q: torch.Tensor) -> Goal:
-        """What IRL plans each demonstration against (relative demos: itself, from its first step on)."""
+    def demo_goal(self, demos_z: torch.Tensor, demos_q: torch.Tensor, demos_u: torch.Tensor | None = None) -> Goal:
+        """What IRL plans each demonstration against (relative demos: itself, from its first step on);
+        demos_u: the demonstrator's commands (D, T, 8), for costs that score commanded joints."""
         return Goal(demos_z[:, 1:])
 
-    def episode_goal(self, demos_z: torch.Tensor, demos_q: torch.Tensor, z0: torch.Tensor) -> Goal:
+    def episode_goal(self, demos_z: torch.Tensor, demos_q: torch.Tensor, z0: torch.Tensor,
+                     demos_u: torch.Tensor | None = None) -> Goal:
         """What a policy plans towards from the first keypoints z0 (K, 3) of an episode: by default the
         paper's relative demo nearest in keypoints (`Goal.nearest_relative`)."""
         return Goal.nearest_relative(demos_z, z0)[0]
+
+    def hold(self, goal: Goal, step: int, q: np.ndarray, tolerance: float) -> int | None:
+        """Phase stopping: when moving the goal on to `step` would plan past one of its `gates` that the
+        measured joints q (9,) have not reached (within `tolerance`, in the cost's own measure), that gate's
+        row (the controller then waits there); else None. Default: never (a time-indexed goal)."""
+        return None
 
     def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:  # pragma: no cover - interface
         raise NotImplementedError
@@ -342,7 +361,7 @@ class RelationalCost(Cost):
         xy = _xy(z, image_size)
         return (xy[..., self.pair_i, :] - xy[..., self.pair_j, :]).pow(2).sum(-1).add(1e-8).sqrt()
 
-    def prepare(self, demos_z, demos_q, image_size: int) -> None:
+    def prepare(self, demos_z, demos_q, image_size: int, calibration=None) -> None:
         self.init_targets(demos_z, image_size)
 
     @torch.no_grad()
@@ -377,6 +396,9 @@ class WithinData(Cost):
         self.register_buffer("mean", dynamics.in_mean[3 * k:3 * k + 7].detach().clone())
         self.register_buffer("std", dynamics.in_std[3 * k:3 * k + 7].detach().clone())
         self.name = f"{cost.name}+within_data"
+
+    def hold(self, goal: Goal, step: int, q: np.ndarray, tolerance: float) -> int | None:
+        return self.inner.hold(goal, step, q, tolerance)
 
     def _excess(self, q: torch.Tensor) -> torch.Tensor:
         return torch.relu((q[:, 1:, :7] - self.mean).abs() - self.k_sigma * self.std)

@@ -168,7 +168,7 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=Non
         dynamics = load_dynamics(models / "dynamics.safetensors")
         batch = make_demo_batch(load_sequences([demos], models / "keypoints.safetensors", progress=False),
                                 log=lambda _t: None)
-        return MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg, batch.q)
+        return MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg, batch.q, batch.u)
     raise ValueError(f"unknown policy {name!r} (expert, bc, replay, fm, irl:<cost>)")
 
 

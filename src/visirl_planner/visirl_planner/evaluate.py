@@ -171,19 +171,21 @@ class MpcPolicy(FivePolicy):
     (for the paper's costs the relative demo nearest in keypoints)."""
 
     def __init__(self, name: str, detector, dynamics, cost, demos_z: torch.Tensor, mpc_cfg,
-                 demos_q: torch.Tensor | None = None):
+                 demos_q: torch.Tensor | None = None, demos_u: torch.Tensor | None = None):
         from visirl_planner.mpc import MpcController
 
         super().__init__(detector)
         self.name = name
         self.demos_z = demos_z  # (D, T, K, 3)
         self.demos_q = demos_q  # (D, T, 9)
+        self.demos_u = demos_u  # (D, T, 8) the demonstrator's commands
         self.cost = cost
         self.ctrl = MpcController(dynamics, cost, mpc_cfg)
 
     def reset(self, obs, env) -> None:
         super().reset(obs, env)
-        self.ctrl.reset(self.cost.episode_goal(self.demos_z, self.demos_q, torch.from_numpy(self.keypoints(obs.rgb))))
+        z0 = torch.from_numpy(self.keypoints(obs.rgb))
+        self.ctrl.reset(self.cost.episode_goal(self.demos_z, self.demos_q, z0, self.demos_u))
 
     def decide(self, z, q, q_prev):
         return self.ctrl.act(z, q, q_prev=q_prev)

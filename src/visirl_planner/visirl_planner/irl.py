@@ -30,12 +30,18 @@ CHECKPOINT_KIND = "cost"
 
 @dataclass
 class DemoBatch:
-    """Demonstrations padded to a common length: z (D, T, K, 3) px, q (D, T, 9), true lengths (D,)."""
+    """Demonstrations padded to a common length: z (D, T, K, 3) px, q (D, T, 9), true lengths (D,), and the
+    demonstrator's commands u (D, T, 8) where known."""
 
     z: torch.Tensor
     q: torch.Tensor
     lengths: list[int]
     names: list[str]
+    u: torch.Tensor | None = None
+
+    def subset(self, idx) -> "DemoBatch":
+        return DemoBatch(self.z[idx], self.q[idx], [self.lengths[i] for i in idx], [self.names[i] for i in idx],
+                         None if self.u is None else self.u[idx])
 
 
 def make_demo_batch(seqs, log=print) -> DemoBatch:
@@ -56,8 +62,8 @@ def make_demo_batch(seqs, log=print) -> DemoBatch:
     def pad(a):
         return np.concatenate([a, np.repeat(a[-1:], t - len(a), axis=0)])
 
-    return DemoBatch(torch.from_numpy(np.stack([pad(s.z) for s in seqs])).float(),
-                     torch.from_numpy(np.stack([pad(s.q) for s in seqs])).float(), lengths, [s.name for s in seqs])
+    stack = lambda name: torch.from_numpy(np.stack([pad(getattr(s, name)) for s in seqs])).float()  # noqa: E731
+    return DemoBatch(stack("z"), stack("q"), lengths, [s.name for s in seqs], stack("u"))
 
 
 def build_cost(cfg: IrlConfig, num_keypoints: int, horizon: int, image_size: int = 64):
@@ -88,7 +94,7 @@ class BilevelIrl:
         """z_hat (D, T, K, 3): the rollout of the actions the inner loop finds for each demo's start."""
         z0, q0 = demos.z[:, 0], demos.q[:, 0]
         state = PlanState(z0, q0, q0)
-        goal = self.cost.demo_goal(demos.z, demos.q)  # relative demos: each planned from and scored against itself
+        goal = self.cost.demo_goal(demos.z, demos.q, demos.u)  # relative demos: each planned from and scored against itself
         horizon = demos.z.shape[1] - 1
         if horizon != self.mpc.cfg.horizon:  # e.g. held-out demos of another length
             self.mpc = self.planner(horizon)
@@ -106,7 +112,7 @@ class BilevelIrl:
 def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_out: DemoBatch | None = None,
               resume: bool = True, progress: bool = True, stop_after: int | None = None,
               on_progress=None, data_info: dict | None = None, should_stop=None, progress_every: int = 10,
-              max_seconds: float | None = None) -> dict:
+              max_seconds: float | None = None, calibration: DemoBatch | None = None) -> dict:
     """Train (or resume) psi; writes the checkpoint, <stem>.json and <stem>_loss.png; returns the record.
 
     on_progress(step, total, loss, metrics) is called every `progress_every` steps (the trainer node publishes
@@ -121,12 +127,16 @@ def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_
     if k != dynamics.cfg.num_keypoints:
         raise ValueError(f"demonstrations have K={k} keypoints, the dynamics model expects K={dynamics.cfg.num_keypoints}")
     cost, cost_kw = build_cost(cfg, k, horizon, dynamics.cfg.image_size)
-    cost.prepare(demos.z, demos.q, dynamics.cfg.image_size)
+    cost.prepare(demos.z, demos.q, dynamics.cfg.image_size, calibration)
     optim = torch.optim.Adam(cost.parameters(), lr=cfg.outer_lr)
     irl = BilevelIrl(dynamics, cost, cfg, horizon)
     config = {"irl": asdict(cfg), "cost": cfg.cost, "cost_kwargs": cost_kw, "num_keypoints": k,
               "image_size": dynamics.cfg.image_size, "horizon": horizon}
     record = {"config": config, "curve": [], "val_curve": [], "demos": demos.names, "data": data_info or {}}
+    if hasattr(cost, "locator_loo"):  # task_frame: how well its cube locator was calibrated
+        record["locator"] = {"episodes": int(getattr(cost, "calibration_episodes", len(demos.names))),
+                             "keypoint": int(cost.locator_k),
+                             "loo_error_cm": round(100 * float(cost.locator_loo[int(cost.locator_k)]), 2)}
     step = 0
     if resume and out.exists():
         tensors, meta = load_checkpoint(out, CHECKPOINT_KIND)
@@ -152,8 +162,7 @@ def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_
         batch = demos
         if cfg.batch_size and cfg.batch_size < len(demos.names):
             idx = np.random.default_rng([cfg.seed, step]).choice(len(demos.names), cfg.batch_size, replace=False)
-            batch = DemoBatch(demos.z[idx], demos.q[idx], [demos.lengths[i] for i in idx],
-                              [demos.names[i] for i in idx])
+            batch = demos.subset(idx)
         loss = irl.loss(batch)
         optim.zero_grad(set_to_none=True)
         if not torch.isfinite(loss):

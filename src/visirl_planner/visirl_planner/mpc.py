@@ -184,7 +184,12 @@ def make_planner(dynamics, config: MpcConfig) -> Planner:
 class MpcController:
     """Receding horizon: each `act()` replans from the current keypoints and joints and returns the first
     action as an absolute command (8,), clamped to the joint limits. The previous plan, shifted by one
-    step, warm-starts the next. The goal's step t is compared with plan step t of the replan at time t."""
+    step, warm-starts the next. The goal's step t is compared with plan step 1 of the replan at time t.
+
+    Phase stopping (as in movement primitives): where the goal has gates (`Goal.gates`) and the cost's `hold`
+    says the robot has not arrived at one, the goal waits there (its later rows are cut off) instead of running
+    on with the clock, for at most `max_hold` steps per gate. `held` counts the steps waited, so the goal step
+    is the episode step minus `held`."""
 
     def __init__(self, dynamics, cost: Cost, config: MpcConfig, goal: Goal | None = None):
         from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
@@ -203,16 +208,32 @@ class MpcController:
     def reset(self, goal: Goal | None = None) -> None:
         if goal is not None:
             self.goal = goal
-        self.t = 0
+        self.t = 0  # episode step (5 Hz) of the next replan
+        self.held = 0  # steps waited at gates so far
+        self.waited: dict[int, int] = {}  # per gate row
+        self.holding: int | None = None  # the gate row waited at in the last replan
         self.q_prev: np.ndarray | None = None
         self.last: PlanResult | None = None
 
-    def goal_now(self) -> Goal:
-        return self.goal.from_step(self.t)
+    @property
+    def goal_step(self) -> int:
+        return self.t - self.held
+
+    def goal_now(self, q: np.ndarray | None = None) -> Goal:
+        """The goal from the current goal step; with q, decide phase stopping first (see the class)."""
+        self.holding = None
+        if q is not None and self.goal.gates and self.cfg.max_hold > 0:
+            gate = self.cost.hold(self.goal, self.goal_step, q, self.cfg.hold_tolerance)
+            if gate is not None and self.waited.get(gate, 0) < self.cfg.max_hold:
+                self.waited[gate] = self.waited.get(gate, 0) + 1
+                self.held = self.t - (gate - 1)  # goal step gate - 1: plan step 1 aims at the gate row
+                self.holding = gate
+                return self.goal.head(gate + 1).from_step(self.goal_step)
+        return self.goal.from_step(self.goal_step)
 
     def act(self, z: np.ndarray, q: np.ndarray, q_prev: np.ndarray | None = None, t: int | None = None) -> np.ndarray:
         """Replan and return the absolute command (8,). q_prev: the joints one 5 Hz step (0.2 s) ago (default:
-        those of the previous call); t: the goal step to plan from (default: one more than the last call)."""
+        those of the previous call); t: the episode step to plan at (default: one more than the last call)."""
         if self.goal is None:
             raise RuntimeError("MpcController: no goal set")
         if t is not None:
@@ -223,7 +244,7 @@ class MpcController:
         warm = None
         if self.cfg.warm_start and self.last is not None:
             warm = torch.cat([self.last.du[:, 1:], self.last.du[:, -1:]], dim=1)
-        self.last = self.planner.plan(PlanState.single(z, q, q_prev), self.cost, self.goal_now(), warm)
+        self.last = self.planner.plan(PlanState.single(z, q, q_prev), self.cost, self.goal_now(q), warm)
         self.q_prev = q
         self.t += 1
         du = self.last.du[0, 0].numpy().astype(np.float64)

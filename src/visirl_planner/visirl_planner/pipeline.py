@@ -5,7 +5,7 @@ Stages (each writes into OUT and records `OUT/stages/<name>.json` with a hash of
 inputs' hashes; a re-run skips a stage whose hash matches and whose outputs exist, and training stages resume
 from their checkpoints when interrupted):
 
-  demos, heldout_demos, explore  ->  keypoints  ->  dynamics  ->  irl_<cost> (x4), fm, bc, replay  ->  eval_<policy>
+  demos, heldout_demos, explore  ->  keypoints  ->  dynamics  ->  irl_<cost> (x5), fm, bc, replay  ->  eval_<policy>
   ->  report
 """
 
@@ -35,19 +35,24 @@ class PipelineConfig:
     """Demonstrations on other seeds, for held-out IRL losses."""
     explore_episodes: int = 60
     """Exploration episodes (noisy expert with held joint offsets) for keypoints and dynamics."""
-    image_size: int = 64
-    """Camera image size (px)."""
-    num_keypoints: int = 16
-    """K of the detector (16 put keypoints on the cube and on the gripper here; 10 did not)."""
+    image_size: int = 96
+    """Camera image size (px): at 96 px one keypoint locates the small cube on the ground to ~1 cm (at 64 px
+    ~3 cm, too coarse to grasp it)."""
+    num_keypoints: int = 10
+    """K of the detector."""
     keypoint_iterations: int = 2500
     """Keypoint autoencoder steps."""
-    foreground_weight: float = 5.0
-    """Keypoint loss weight of pixels that differ from the median frame."""
+    foreground_weight: float = 0.0
+    """Keypoint loss weight of pixels that differ from the median frame (0: plain reconstruction)."""
     dynamics_iterations: int = 3000
     """Dynamics model steps."""
-    costs: tuple[str, ...] = ("weighted", "time_dependent", "rbf", "relational")
-    """IRL cost parameterisations to learn (task_frame is not in the default yet: at this image size its cube
-    locator is off by ~3 cm and it needs a larger planner budget than the other costs' evaluation uses)."""
+    costs: tuple[str, ...] = ("weighted", "time_dependent", "rbf", "relational", "task_frame")
+    """IRL cost parameterisations to learn (task_frame's cube locator is calibrated on the demos and the
+    exploration episodes)."""
+    task_frame_mpc: tuple[str, ...] = ("iterations=30", "lr=0.02", "max_finger_step=0.08")
+    """MpcConfig fields (FIELD=VALUE) of the task_frame policy's evaluation: it tracks a grasp-frame path and
+    needs a larger planner budget than the other costs' default; a finger step of 0.08 m lets it close in one
+    step as the demonstrator did, instead of half-closing the fingers ahead of the grasp."""
     irl_iterations: int = 2000
     """Outer IRL iterations per cost (the paper's 5000 is `train irl`'s default; 2000 fits the time budget)."""
     fm_iterations: int = 20
@@ -67,9 +72,30 @@ class PipelineConfig:
         unknown = [c for c in self.costs if c not in LEARNABLE_COSTS]
         if unknown:
             raise ValueError(f"PipelineConfig: unknown cost(s) {', '.join(unknown)} (known: {', '.join(LEARNABLE_COSTS)})")
+        self.mpc_for("irl:task_frame")  # FIELD=VALUE pairs that MpcConfig accepts
         if min(self.keypoint_iterations, self.dynamics_iterations, self.irl_iterations, self.fm_iterations,
                self.bc_iterations, self.threads) < 1:
             raise ValueError("PipelineConfig: iteration counts and threads must be >= 1")
+
+    def mpc_for(self, policy: str):
+        """The MpcConfig a policy is evaluated with."""
+        from visirl_planner.config import MpcConfig
+        from visirl_tools.configs import from_mapping
+
+        if policy != "irl:task_frame":
+            return MpcConfig()
+        pairs = [item.partition("=") for item in self.task_frame_mpc]
+        bad = [k for k, eq, _v in pairs if not eq]
+        if bad:
+            raise ValueError(f"PipelineConfig.task_frame_mpc: expected FIELD=VALUE, got {', '.join(bad)}")
+        return from_mapping(MpcConfig, {k.strip(): yaml_value(v) for k, _eq, v in pairs})
+
+
+def yaml_value(text: str):
+    """A scalar written on a command line or in YAML: 30 -> 30, 0.02 -> 0.02, true -> True."""
+    import yaml
+
+    return yaml.safe_load(text)
 
 
 def _hash(data) -> str:
@@ -113,7 +139,7 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     from visirl_perception.config import KeypointConfig, TrainKeypointsConfig
     from visirl_perception.train import load_frames, train_keypoints
     from visirl_planner.baselines import fit_replay, train_bc, train_fm
-    from visirl_planner.config import BcConfig, FmConfig, IrlConfig, MpcConfig, ReplayConfig
+    from visirl_planner.config import BcConfig, FmConfig, IrlConfig, ReplayConfig
     from visirl_planner.irl import make_demo_batch, train_irl
     from visirl_sim.record import COLLECT_EXPERT, record_episodes
 
@@ -154,11 +180,14 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     demos = lambda: make_demo_batch(load_sequences([data / "demos"], kp_path, progress=False), log=quiet)  # noqa: E731
     held = lambda: (make_demo_batch(load_sequences([data / "heldout_demos"], kp_path, progress=False), log=quiet)  # noqa: E731
                     if cfg.heldout_demos else None)
+    calibration = lambda: make_demo_batch(load_sequences([data / "explore"], kp_path, progress=False), log=quiet)  # noqa: E731
     for cost in cfg.costs:
         icfg = IrlConfig(cost=cost, iterations=cfg.irl_iterations, threads=cfg.threads, seed=cfg.seed)
         path = models / f"irl_{cost}.safetensors"
         r.stage(f"irl_{cost}", asdict(icfg), ["dynamics", "heldout_demos"], [path.with_suffix(".json")],
-                lambda icfg=icfg, path=path: train_irl(load_dynamics(dyn_path), demos(), path, icfg, held_out=held()))
+                lambda icfg=icfg, path=path: train_irl(
+                    load_dynamics(dyn_path), demos(), path, icfg, held_out=held(),
+                    calibration=calibration() if icfg.cost == "task_frame" else None))
     fcfg = FmConfig(iterations=cfg.fm_iterations)
     r.stage("fm", asdict(fcfg), ["dynamics"], [models / "fm.safetensors"],
             lambda: train_fm(load_dynamics(dyn_path), demos(), models / "fm.safetensors", fcfg))
@@ -173,12 +202,12 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     deps = {"expert": [], "bc": ["bc"], "replay": ["replay"], "fm": ["fm"],
             **{f"irl:{c}": [f"irl_{c}"] for c in cfg.costs}}
     ev.mkdir(exist_ok=True)
-    mpc = MpcConfig()
     for pol in policies:
         tag = pol.replace(":", "_")
+        mpc = cfg.mpc_for(pol)
         r.stage(f"eval_{tag}", {"episodes": cfg.eval_episodes, "seed": cfg.eval_seed, "mpc": asdict(mpc)},
                 deps[pol] + ["demos"], [ev / f"{tag}.json"],
-                lambda pol=pol, tag=tag: _evaluate(pol, tag, models, data / "demos", ev, cfg, mpc))
+                lambda pol=pol, tag=tag, mpc=mpc: _evaluate(pol, tag, models, data / "demos", ev, cfg, mpc))
     report = write_report(out, cfg, policies, r.timings)
     return report
 

@@ -31,6 +31,8 @@ POS_SCALE = 0.05
 """m: grasp-point errors are measured in units of 5 cm."""
 OPEN_SCALE = 0.01
 """m: finger-opening errors in units of 1 cm."""
+RELEASE_HEIGHT = 0.02
+"""m: at the release gate the grasp frame may be this much above the demo's release height."""
 _DOWN = (0.0, 0.0, -1.0)
 
 
@@ -117,11 +119,20 @@ class TaskFrameCost(Cost):
     # --- the cube locator and the goals ---------------------------------------------------------------------
 
     @torch.no_grad()
-    def prepare(self, demos_z, demos_q, image_size: int) -> None:
-        """Fit the cube locator on the demonstrations (grasp points by forward kinematics)."""
+    def prepare(self, demos_z, demos_q, image_size: int, calibration=None) -> None:
+        """Fit the cube locator on the demonstrations and the `calibration` episodes (DemoBatch; e.g. the
+        exploration data, whose noisy expert also grasps): the grasp points by forward kinematics, where the
+        fingers began to close. Calibration episodes without a grasp are left out."""
         self.image_size = int(image_size)
-        grasp = self.grasp_points(demos_q)
-        k, w, loo = fit_locator(demos_z[:, 0], grasp[:, :2], image_size)
+        z0, grasp = demos_z[:, 0], self.grasp_points(demos_q)
+        if calibration is not None and len(calibration.names):
+            keep = [i for i, n in enumerate(calibration.lengths)
+                    if landmarks(calibration.q[i].numpy(), n)[0] < n - 1]
+            if keep:
+                z0 = torch.cat([z0, calibration.z[keep, 0]])
+                grasp = torch.cat([grasp, self.grasp_points(calibration.q[keep], [calibration.lengths[i] for i in keep])])
+        self.calibration_episodes = len(z0)
+        k, w, loo = fit_locator(z0, grasp[:, :2], image_size)
         self.locator_k.fill_(k)
         self.locator_w.copy_(w)
         self.locator_loo.copy_(loo)
@@ -142,9 +153,13 @@ class TaskFrameCost(Cost):
         return _quad(uv) @ self.locator_w
 
     @torch.no_grad()
-    def grip_targets(self, demo_q: torch.Tensor, shift_xy: torch.Tensor) -> torch.Tensor:
+    def grip_targets(self, demo_q: torch.Tensor, shift_xy: torch.Tensor, demo_u: torch.Tensor | None = None
+                     ) -> torch.Tensor:
         """(T, 4) grasp-frame targets of one demo (T, 9), moved by shift_xy (2,) until the grasp and blending
-        back to the demo's own path (world frame) by the release."""
+        back to the demo's own path (world frame) by the release. The opening target of step t >= 1 is the
+        demonstrator's finger *command* of step t - 1 (demo_u (T, 8)) where given: plans roll the joints out
+        as commanded, and a demo holding the cube measured 5 cm between its fingers while commanding them shut
+        (the squeeze that holds it); without demo_u, the measured opening."""
         p, _ = self.fk(demo_q)
         tg, tr = landmarks(demo_q.numpy())
         t = torch.arange(len(demo_q), dtype=torch.float32)
@@ -152,22 +167,53 @@ class TaskFrameCost(Cost):
         beta[: tg + 1] = 1.0
         p = p.clone()
         p[:, :2] += beta[:, None] * shift_xy[None]
-        return torch.cat([p, finger_opening(demo_q)[:, None]], dim=-1)
+        opening = finger_opening(demo_q).clone()
+        if demo_u is not None:
+            opening[1:] = 2 * torch.as_tensor(demo_u, dtype=opening.dtype)[:-1, 7]
+        return torch.cat([p, opening[:, None]], dim=-1)
+
+    @staticmethod
+    def gate_rows(demo_q: torch.Tensor) -> tuple[int, ...]:
+        """Rows of the goal (row r is demo step r + 1) where the controller should wait for the robot to
+        arrive: the last step before the fingers close on the cube (grasp step - 1), and the last before they
+        open over the target (release step - 1). Measured and commanded openings agree on these rows: the
+        command of step t - 1 is the opening target of step t."""
+        tg, tr = landmarks(demo_q.numpy())
+        return tuple(sorted({tg - 2, tr - 2} - {-1, -2}))
 
     @torch.no_grad()
-    def demo_goal(self, demos_z, demos_q) -> Goal:
-        grip = torch.stack([self.grip_targets(q, torch.zeros(2)) for q in demos_q])
+    def demo_goal(self, demos_z, demos_q, demos_u=None) -> Goal:
+        grip = torch.stack([self.grip_targets(q, torch.zeros(2), None if demos_u is None else demos_u[i])
+                            for i, q in enumerate(demos_q)])
         return Goal(demos_z[:, 1:], grip=grip[:, 1:])
 
     @torch.no_grad()
-    def episode_goal(self, demos_z, demos_q, z0) -> Goal:
-        """The demo whose grasp point is nearest the cube located in z0, its path moved onto that cube."""
+    def episode_goal(self, demos_z, demos_q, z0, demos_u=None) -> Goal:
+        """The demo whose grasp point is nearest the cube located in z0, its path moved onto that cube, with
+        gates at its grasp and release."""
         cube = self.locate(z0)
         grasp = self.grasp_points(demos_q)[:, :2]
         d = int(((grasp - cube) ** 2).sum(-1).argmin())
-        grip = self.grip_targets(demos_q[d], cube - grasp[d])
+        u = None if demos_u is None else demos_u[d]
+        grip = self.grip_targets(demos_q[d], cube - grasp[d], u)
         rel = Goal.relative(demos_z[d], torch.as_tensor(z0, dtype=torch.float32)).z
-        return Goal(rel[1:], None, 0, len(demos_q[d]) - 1, grip[1:])
+        return Goal(rel[1:], None, 0, len(demos_q[d]) - 1, grip[1:], self.gate_rows(demos_q[d]))
+
+    def hold(self, goal: Goal, step: int, q, tolerance: float) -> int | None:
+        """The gate row `step` would plan past while the grasp frame (forward kinematics of q) has not arrived:
+        at the grasp, farther than `tolerance` from the row's target; at the release (the last of two gates),
+        farther than `tolerance` in xy or more than RELEASE_HEIGHT above it (the cube in the hand may rest on
+        the target above the height the demo let go at, which depends on where the demo held its cube)."""
+        if step not in goal.gates or goal.grip is None:
+            return None
+        with torch.no_grad():
+            p, _ = self.fk(torch.as_tensor(np.asarray(q), dtype=torch.float32))
+        err = p - goal.grip[step, :3]
+        if len(goal.gates) > 1 and step == goal.gates[-1]:
+            arrived = float(err[:2].norm()) <= tolerance and float(err[2]) <= RELEASE_HEIGHT
+        else:
+            arrived = float(err.norm()) <= tolerance
+        return None if arrived else step
 
     # --- the cost -------------------------------------------------------------------------------------------
 

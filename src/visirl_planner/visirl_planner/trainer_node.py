@@ -3,7 +3,7 @@
 Reads demonstration bag folders, trains the cost named by `cost` through the learned dynamics, publishes
 /visirl/training_progress (visirl_msgs/TrainingProgress) while it trains, and writes atomic checkpoints to
 `output`. Stopping it (Ctrl-C, SIGTERM) checkpoints at the current iteration; starting it again with the same
-parameters resumes there. Every IrlConfig field is a parameter; plus demos, held_out (string arrays),
+parameters resumes there. Every IrlConfig field is a parameter; plus demos, held_out, calibration (string arrays),
 keypoints, dynamics, output, and exit_when_done (shut the node down when training has finished).
 """
 
@@ -29,6 +29,8 @@ class TrainerNode(Node):
         self.config = declare_config(self, IrlConfig)
         self.demos = [str(d) for d in declare(self, "demos", [""], "demonstration folders (./visirl demos)") if d]
         self.held_out = [str(d) for d in declare(self, "held_out", [""], "held-out demonstration folders") if d]
+        self.calibration = [str(d) for d in declare(self, "calibration", [""], "episode folders calibrating the "
+                                                    "task_frame cube locator (e.g. exploration data)") if d]
         self.keypoints = str(declare(self, "keypoints", "", "keypoint checkpoint"))
         self.dynamics_path = str(declare(self, "dynamics", "", "dynamics checkpoint"))
         self.output = str(declare(self, "output", "", "cost checkpoint to write (.safetensors)"))
@@ -48,6 +50,8 @@ class TrainerNode(Node):
         self.batch = make_demo_batch(load_sequences(self.demos, self.keypoints, progress=False), log=note)
         self.held = (make_demo_batch(load_sequences(self.held_out, self.keypoints, progress=False), log=note)
                      if self.held_out else None)
+        self.calib = (make_demo_batch(load_sequences(self.calibration, self.keypoints, progress=False),
+                                      log=lambda _t: None) if self.calibration else None)
         self.pub = self.create_publisher(TrainingProgress, "/visirl/training_progress",
                                          QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.stop = threading.Event()
@@ -64,7 +68,7 @@ class TrainerNode(Node):
 
         try:
             self.result = train_irl(self.dynamics, self.batch, Path(self.output), self.config, held_out=self.held,
-                                    progress=False, on_progress=self.publish, should_stop=self.stop.is_set)
+                                    calibration=self.calib, progress=False, on_progress=self.publish, should_stop=self.stop.is_set)
             if self.stop.is_set() and self.result.get("final_loss") is None:
                 self.get_logger().info("trainer_node: stopped; checkpoint written, a restart resumes")
             else:
