@@ -111,6 +111,26 @@ def test_missing_files_and_bad_parameters_are_clear_errors(make_node, files, tmp
         _node(make_node, files, planner="random")
     with pytest.raises(ValueError, match="unknown cost"):
         _node(make_node, files, cost="nope")
+    with pytest.raises(ValueError, match="task_frame cost needs .* demonstrations' joints"):
+        _node(make_node, files, cost="task_frame")  # this goal file holds keypoints only
+
+
+def test_goal_files_keep_the_demonstrations_joints_and_commands(tmp_path):
+    from visirl_planner.goals import GoalError, load_goal, load_goal_demos
+
+    kp, q, u = np.ones((2, 4, K, 3)), np.zeros((2, 4, 9)), np.zeros((2, 4, 8))
+    q[1, 2, 3] = 0.5
+    save_goal(tmp_path / "g.npz", kp, 96, joints=q, commands=u)
+    kp2, size, q2, u2 = load_goal_demos(tmp_path / "g.npz", expected_k=K)
+    assert size == 96 and q2.shape == (2, 4, 9) and u2.shape == (2, 4, 8) and q2[1, 2, 3] == 0.5
+    assert load_goal(tmp_path / "g.npz")[0].shape == (2, 4, K, 3)
+    save_goal(tmp_path / "one.npz", kp[0], 96, joints=q[0], commands=u[0])  # one demonstration: D = 1
+    assert load_goal_demos(tmp_path / "one.npz")[2].shape == (1, 4, 9)
+    with pytest.raises(GoalError, match="joints must be"):
+        save_goal(tmp_path / "bad.npz", kp, 96, joints=q[:, :3])
+    np.savez(tmp_path / "nan.npz", keypoints=kp, image_size=np.array(96), joints=np.full((2, 4, 9), np.nan))
+    with pytest.raises(GoalError, match="nan.npz: joints must be finite"):
+        load_goal_demos(tmp_path / "nan.npz")
 
 
 def test_the_params_file_names_only_declared_parameters():

@@ -183,10 +183,6 @@ def cmd_eval(args) -> int:
     if args.ros and args.policy in ("bc", "replay"):
         print(f"error: --ros: {args.policy} has no node; --ros runs expert, fm and irl:<cost>", file=sys.stderr)
         return 1
-    if args.ros and args.policy == "irl:task_frame":
-        print("error: --ros: mpc_node's goal files hold keypoints only, the task_frame cost also needs the demos' "
-              "joints (not yet supported); run it in process", file=sys.stderr)
-        return 1
     if args.episodes < 1 or args.threads < 1:
         print("error: --episodes and --threads must be >= 1", file=sys.stderr)
         return 1
@@ -227,7 +223,8 @@ def cmd_eval(args) -> int:
             args.record.mkdir(parents=True, exist_ok=True)
         try:
             results, seconds = run_episodes_ros(args.policy, args.models, getattr(policy, "demos_z", None), mpc_cfg,
-                                                sim, seeds, record=args.record)
+                                                sim, seeds, record=args.record, demos_q=getattr(policy, "demos_q", None),
+                                                demos_u=getattr(policy, "demos_u", None))
         except (RuntimeError, ValueError, BagError, CheckpointError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1

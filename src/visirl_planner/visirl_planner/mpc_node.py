@@ -3,9 +3,11 @@
 Subscribes /keypoints (visirl_msgs/Keypoints), /joint_states (sensor_msgs/JointState) and /visirl/episode
 (a new episode re-anchors the goal and resets the plan). Publishes /joint_commands (std_msgs/Float64MultiArray,
 8 values, within the joint limits).
-Goal: a goal file (`./visirl goal`): keypoints per 5 Hz step of one demonstration or of a set of them. With
-goal_mode 'relative' (the paper's relative demos) the demonstration nearest to the first keypoints seen in an
-episode is shifted to start there; 'absolute' uses the first demonstration as is.
+Goal: a goal file (`./visirl goal`): keypoints (and joints, commands) per 5 Hz step of one demonstration or of a
+set of them. With goal_mode 'relative' the cost makes each episode's goal from the first keypoints seen in it
+(`Cost.episode_goal`: for the paper's costs the demonstration nearest in keypoints, shifted to start there; for
+task_frame the grasp-frame path of the demo nearest the located cube, which needs the goal file's joints);
+'absolute' uses the first demonstration as is.
 step_mode 'timer' (default, a live robot): replans from a timer at `rate_hz` (5 Hz or faster) and publishes the
 plan's first action. Watchdog: if the newest keypoints or joint states are older than `stale_after` s, the node
 stops planning, commands the last measured joint positions (hold) and logs once; it resumes when data flows again.
@@ -31,7 +33,7 @@ from std_msgs.msg import Float64MultiArray
 from visirl_msgs.msg import EpisodeStatus, Keypoints
 from visirl_planner.config import MpcConfig
 from visirl_planner.costs import COSTS, Goal, make_cost
-from visirl_planner.goals import load_goal
+from visirl_planner.goals import load_goal_demos
 from visirl_planner.mpc import CommandRamp, MpcController
 from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
 from visirl_tools.convert import MessageError, joint_state_to_arrays, msg_to_keypoints
@@ -78,7 +80,9 @@ class MpcNode(Node):
 
         self.dynamics = load_dynamics(dynamics_path)
         self.k = self.dynamics.cfg.num_keypoints
-        self.goal_keypoints, _ = load_goal(goal_path, expected_k=self.k)
+        self.goal_keypoints, _, goal_q, goal_u = load_goal_demos(goal_path, expected_k=self.k)
+        self.goal_joints = None if goal_q is None else torch.from_numpy(goal_q)
+        self.goal_commands = None if goal_u is None else torch.from_numpy(goal_u)
         if cost_path:  # a learned cost (./visirl train irl): its name and arguments come from the checkpoint
             from visirl_planner.irl import load_cost
 
@@ -88,6 +92,11 @@ class MpcNode(Node):
             cost_name = f"{cost.name} from {cost_path}"
         else:
             cost = make_cost(cost_name, num_keypoints=self.k)
+        if getattr(cost, "needs_demo_joints", False) and (self.goal_joints is None or self.goal_mode != "relative"):
+            raise ValueError(f"mpc_node: the {cost.name} cost needs goal_mode 'relative' and a goal file with the "
+                             f"demonstrations' joints ({goal_path} has {'none' if self.goal_joints is None else 'them'}; "
+                             "./visirl goal writes them)")
+        self.cost = cost
         self.controller = MpcController(self.dynamics, cost, self.config)
         self.bad = LogOnce(self.get_logger())
         self.keypoints: tuple[float, np.ndarray] | None = None  # (receive time, (K, 3))
@@ -118,7 +127,8 @@ class MpcNode(Node):
     def make_goal(self, kp: np.ndarray) -> Goal:
         """The goal of an episode that starts with keypoints `kp` (see the module docstring)."""
         if self.goal_mode == "relative":
-            return Goal.nearest_relative(torch.from_numpy(self.goal_keypoints), torch.from_numpy(kp))[0]
+            return self.cost.episode_goal(torch.from_numpy(self.goal_keypoints), self.goal_joints,
+                                          torch.from_numpy(kp), self.goal_commands)
         return Goal.from_demo(torch.from_numpy(self.goal_keypoints[0]))
 
     # --- input -------------------------------------------------------------------------------

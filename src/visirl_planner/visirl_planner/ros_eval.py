@@ -29,11 +29,12 @@ def _positions(msg) -> dict[str, np.ndarray]:
 
 def run_episodes_ros(policy: str, models: Path, demos_z, mpc_cfg, sim, seeds, record: Path | None = None,
                      progress: bool = True, startup_timeout: float = 90.0,
-                     episode_timeout: float = 600.0) -> tuple[list[EpisodeResult], list[float]]:
+                     episode_timeout: float = 600.0, demos_q=None, demos_u=None
+                     ) -> tuple[list[EpisodeResult], list[float]]:
     """One episode per seed through the live graph: (EpisodeResult as the in-process `run_episodes` gives,
     seconds per episode). RuntimeError (one line) when a node does not come up or exits, or an episode does not
     finish in time. demos_z: the demonstrations' keypoints (D, T, K, 3) mpc_node takes its goal from (None for
-    the expert)."""
+    the expert), with their joints demos_q (D, T, 9) and commands demos_u (D, T, 8) where known."""
     from dataclasses import asdict
 
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -67,7 +68,9 @@ def run_episodes_ros(policy: str, models: Path, demos_z, mpc_cfg, sim, seeds, re
             from visirl_planner.goals import save_goal
 
             kp_ckpt = models / "keypoints.safetensors"
-            goal = save_goal(Path(tmp) / "goal.npz", np.asarray(demos_z), sim.image_size, source="demonstrations")
+            arr = lambda a: None if a is None else np.asarray(a)  # noqa: E731
+            goal = save_goal(Path(tmp) / "goal.npz", np.asarray(demos_z), sim.image_size, source="demonstrations",
+                             joints=arr(demos_q), commands=arr(demos_u))
             cost = models / ("fm.safetensors" if policy == "fm" else f"irl_{policy[4:]}.safetensors")
             mpc_params = {k: v for k, v in asdict(mpc_cfg).items() if not isinstance(v, (list, tuple)) or v}
             commands.append([executable("visirl_perception", "keypoint_node"),

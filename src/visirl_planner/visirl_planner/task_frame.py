@@ -96,6 +96,8 @@ class TaskFrameCost(Cost):
 
     joint_rollout = "commanded"
     """Plans roll the joints out as commanded (visirl_planner.mpc.CommandedJoints): this cost scores joints."""
+    needs_demo_joints = True
+    """Its goals come from the demonstrations' joints (and commands), not from their keypoints alone."""
 
     def __init__(self, num_keypoints: int, centres: int = 5, action_weight: float = 1e-3, image_size: int = 64):
         super().__init__()
