@@ -192,3 +192,65 @@ def test_calibration_episodes_join_the_cube_locator_unless_they_never_grasp():
     cost.prepare(z[:3], q[:3], size, calibration=calib)
     assert cost.calibration_episodes == 6 and int(cost.locator_k) == 1
     torch.testing.assert_close(cost.locate(z[7, 0]), grasp[7], atol=5e-3, rtol=0)
+
+
+def test_controller_retries_from_the_start_pose_with_a_new_goal():
+    from visirl_planner.mpc import MpcController
+
+    k, steps = 3, 12
+    base = type(make_cost("weighted", num_keypoints=k))
+
+    class Retrying(base):
+        back = False
+
+        def failed(self, goal, step, q):
+            return step == 3
+
+        def home_goal(self, goal, q_start):
+            return Goal(torch.full((1, k, 3), -1.0), gates=(0,))
+
+        def hold(self, goal, step, q, tolerance):
+            return None if self.back or goal.z[0, 0, 0] != -1.0 else 0
+
+    cost = Retrying(num_keypoints=k)
+    made = []
+
+    def regoal(z):
+        made.append(np.asarray(z).copy())
+        return Goal(torch.full((steps, k, 3), float(len(made))))
+
+    first = Goal(torch.zeros(steps, k, 3))
+    ctrl = MpcController(LinearDynamics(k), cost, MpcConfig(horizon=3, iterations=1, max_retries=1), first)
+    ctrl.reset(first, regoal=regoal)
+    z, q = np.zeros((k, 3)), np.zeros(9)
+    for _ in range(4):  # goal steps 0..3: the attempt fails at step 3
+        ctrl.act(z, q)
+    assert ctrl.returning is not None and ctrl.retries == 1 and not made
+    ctrl.act(z, q)  # still on the way back
+    cost.back = True
+    ctrl.act(z + 5, q)  # back at the start pose: a new goal from what is seen now, from its step 0
+    assert len(made) == 1 and made[0][0, 0] == 5 and ctrl.returning is None and ctrl.goal.z[0, 0, 0] == 1.0
+    assert ctrl.goal_step == 1  # that replan used the new goal's step 0
+    for _ in range(4):
+        ctrl.act(z, q)
+    assert ctrl.returning is None and ctrl.retries == 1  # max_retries = 1: the second failure is not retried
+    ctrl.reset(first)  # without regoal: no retries at all
+    for _ in range(5):
+        ctrl.act(z, q)
+    assert ctrl.retries == 0 and ctrl.returning is None
+
+
+def test_task_frame_sees_a_missed_grasp_by_its_fingers():
+    q = _panda_demos(n=1)[0]
+    cost = make_cost("task_frame", num_keypoints=3, centres=3)
+    grip = cost.grip_targets(q, torch.zeros(2))[1:]
+    goal = Goal(torch.zeros(len(grip), 3, 3), grip=grip, gates=cost.gate_rows(q))
+    holding, empty = q[7].numpy().copy(), q[7].numpy().copy()
+    holding[7:] = 0.025  # 5 cm: the cube between the fingers
+    empty[7:] = 0.002
+    g = goal.gates[0]
+    assert not cost.failed(goal, g + 3, holding) and cost.failed(goal, g + 3, empty)
+    assert not cost.failed(goal, g + 1, empty) and not cost.failed(goal, g + 6, empty)  # only just after closing
+    home = cost.home_goal(goal, q[0].numpy())
+    assert home.steps == 1 and home.gates == (0,) and cost.hold(home, 0, q[0].numpy(), 0.03) is None
+    assert cost.hold(home, 0, q[6].numpy(), 0.001) == 0

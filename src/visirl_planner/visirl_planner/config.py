@@ -42,6 +42,11 @@ class MpcConfig:
     until the measured grasp point is within this distance (m) of it."""
     max_hold: int = 10
     """At most this many 5 Hz steps of waiting at one gate, then the goal moves on anyway (0: never wait)."""
+    max_retries: int = 2
+    """Retries per episode when the cost sees that an attempt failed (task_frame: the fingers closed on nothing
+    or did not close): go back to the start pose, make a new goal from what is seen there, try again (0: off)."""
+    retry_home_tolerance: float = 0.03
+    """m: how close to the start pose the grasp frame must come back before the new goal is made."""
     within_data_weight: float = 0.0
     """Penalty weight on planned arm joints beyond `within_data_sigma` std of the dynamics' training data
     (0 = off): a trust region against exploiting the model where it has no data."""
@@ -69,6 +74,8 @@ class MpcConfig:
             raise ValueError(f"MpcConfig: joint_rollout must be auto, model or commanded, got {self.joint_rollout!r}")
         if not self.hold_tolerance > 0 or self.max_hold < 0:
             raise ValueError("MpcConfig: hold_tolerance > 0, max_hold >= 0")
+        if self.max_retries < 0 or not self.retry_home_tolerance > 0:
+            raise ValueError("MpcConfig: max_retries >= 0, retry_home_tolerance > 0")
         if self.within_data_weight < 0 or not self.within_data_sigma > 0:
             raise ValueError("MpcConfig: within_data_weight >= 0, within_data_sigma > 0")
         if not 2 <= self.population or not 1 <= self.elites < self.population or not self.init_std > 0:

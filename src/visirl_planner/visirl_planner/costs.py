@@ -176,6 +176,16 @@ class Cost(nn.Module):
         row (the controller then waits there); else None. Default: never (a time-indexed goal)."""
         return None
 
+    def failed(self, goal: Goal, step: int, q: np.ndarray) -> bool:
+        """Whether the measured joints q (9,) at goal step `step` show that the attempt has failed (e.g. the
+        fingers closed on nothing), so that the controller may go back and try again. Default: never."""
+        return False
+
+    def home_goal(self, goal: Goal, q_start: np.ndarray) -> Goal | None:
+        """A one-row goal back to where the episode of `goal` started (joints q_start), for a retry; None: no
+        retries."""
+        return None
+
     def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:  # pragma: no cover - interface
         raise NotImplementedError
 
@@ -399,6 +409,12 @@ class WithinData(Cost):
 
     def hold(self, goal: Goal, step: int, q: np.ndarray, tolerance: float) -> int | None:
         return self.inner.hold(goal, step, q, tolerance)
+
+    def failed(self, goal: Goal, step: int, q: np.ndarray) -> bool:
+        return self.inner.failed(goal, step, q)
+
+    def home_goal(self, goal: Goal, q_start: np.ndarray) -> Goal | None:
+        return self.inner.home_goal(goal, q_start)
 
     def _excess(self, q: torch.Tensor) -> torch.Tensor:
         return torch.relu((q[:, 1:, :7] - self.mean).abs() - self.k_sigma * self.std)

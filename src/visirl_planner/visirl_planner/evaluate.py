@@ -184,8 +184,12 @@ class MpcPolicy(FivePolicy):
 
     def reset(self, obs, env) -> None:
         super().reset(obs, env)
-        z0 = torch.from_numpy(self.keypoints(obs.rgb))
-        self.ctrl.reset(self.cost.episode_goal(self.demos_z, self.demos_q, z0, self.demos_u))
+        self.ctrl.reset(self.goal_from(self.keypoints(obs.rgb)), regoal=self.goal_from)
+
+    def goal_from(self, z: np.ndarray):
+        """The cost's episode goal from keypoints z (K, 3) seen now (at the start, or back there for a retry)."""
+        return self.cost.episode_goal(self.demos_z, self.demos_q, torch.as_tensor(z, dtype=torch.float32),
+                                      self.demos_u)
 
     def decide(self, z, q, q_prev):
         return self.ctrl.act(z, q, q_prev=q_prev)

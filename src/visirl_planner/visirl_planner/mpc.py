@@ -189,7 +189,15 @@ class MpcController:
     Phase stopping (as in movement primitives): where the goal has gates (`Goal.gates`) and the cost's `hold`
     says the robot has not arrived at one, the goal waits there (its later rows are cut off) instead of running
     on with the clock, for at most `max_hold` steps per gate. `held` counts the steps waited, so the goal step
-    is the episode step minus `held`."""
+    is the episode step minus `held`.
+
+    Retries: given `regoal` (a function from the keypoints seen now to a new goal, e.g. the cost's
+    `episode_goal` over the demonstrations), when the cost says the attempt has failed (`Cost.failed`) the
+    controller goes back to the start pose (`Cost.home_goal`), and once there (or after RETURN_STEPS) makes a new
+    goal from what it sees and starts it from its first step; at most `max_retries` times per episode."""
+
+    RETURN_STEPS = 15
+    """At most this many 5 Hz steps on the way back before the new goal is made anyway."""
 
     def __init__(self, dynamics, cost: Cost, config: MpcConfig, goal: Goal | None = None):
         from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
@@ -205,9 +213,13 @@ class MpcController:
         self.lower, self.upper = COMMAND_LOWER, COMMAND_UPPER
         self.reset()
 
-    def reset(self, goal: Goal | None = None) -> None:
+    def reset(self, goal: Goal | None = None, regoal=None) -> None:
         if goal is not None:
             self.goal = goal
+        self.regoal = regoal
+        self.retries = 0
+        self.returning: tuple[Goal, int] | None = None  # (goal back to the start pose, step the return began)
+        self.q_start: np.ndarray | None = None
         self.t = 0  # episode step (5 Hz) of the next replan
         self.held = 0  # steps waited at gates so far
         self.waited: dict[int, int] = {}  # per gate row
@@ -218,6 +230,26 @@ class MpcController:
     @property
     def goal_step(self) -> int:
         return self.t - self.held
+
+    def _retry(self, z: np.ndarray, q: np.ndarray) -> Goal | None:
+        """The goal to plan with while going back for a retry (None: not going back); see the class."""
+        if self.returning is not None:
+            home, since = self.returning
+            if (self.cost.hold(home, 0, q, self.cfg.retry_home_tolerance) is None
+                    or self.t - since >= self.RETURN_STEPS):
+                self.returning = None
+                self.goal = self.regoal(z)  # seen from (near) the start pose, as at the start of the episode
+                self.held, self.waited = self.t, {}  # the new goal starts at its step 0 now
+                return None
+            return home
+        if (self.regoal is not None and self.retries < self.cfg.max_retries and self.q_start is not None
+                and self.cost.failed(self.goal, self.goal_step, q)):
+            home = self.cost.home_goal(self.goal, self.q_start)
+            if home is not None:
+                self.retries += 1
+                self.returning = (home, self.t)
+                return home
+        return None
 
     def goal_now(self, q: np.ndarray | None = None) -> Goal:
         """The goal from the current goal step; with q, decide phase stopping first (see the class)."""
@@ -241,10 +273,15 @@ class MpcController:
         q = np.asarray(q, dtype=np.float64)
         if q_prev is None:
             q_prev = q if self.q_prev is None else self.q_prev
+        if self.q_start is None:
+            self.q_start = q.copy()
         warm = None
         if self.cfg.warm_start and self.last is not None:
             warm = torch.cat([self.last.du[:, 1:], self.last.du[:, -1:]], dim=1)
-        self.last = self.planner.plan(PlanState.single(z, q, q_prev), self.cost, self.goal_now(q), warm)
+        goal = self._retry(np.asarray(z), q)
+        if goal is None:
+            goal = self.goal_now(q)
+        self.last = self.planner.plan(PlanState.single(z, q, q_prev), self.cost, goal, warm)
         self.q_prev = q
         self.t += 1
         du = self.last.du[0, 0].numpy().astype(np.float64)

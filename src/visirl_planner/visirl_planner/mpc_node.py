@@ -179,7 +179,7 @@ class MpcNode(Node):
             self.anchor_time = None
         kp, q = self.keypoints[1], self.joints[-1][1]
         if self.anchor_time is None:
-            self.controller.reset(self.make_goal(kp))
+            self.controller.reset(self.make_goal(kp), regoal=self.make_goal)
             self.anchor_time = now
         step = int((now - self.anchor_time) / LEARNING_DT)
         cmd = self.controller.act(kp, q, q_prev=self._q_at(now - LEARNING_DT), t=step)
@@ -197,7 +197,7 @@ class MpcNode(Node):
         step = int(status.step)
         if status.episode != self.episode or step == 0:
             self.episode = status.episode
-            self.controller.reset(self.make_goal(kp))
+            self.controller.reset(self.make_goal(kp), regoal=self.make_goal)
             self.ramp.reset(q[:8])
             self.q_decided = q.copy()
         if self.ramp.due(step):

@@ -31,6 +31,10 @@ POS_SCALE = 0.05
 """m: grasp-point errors are measured in units of 5 cm."""
 OPEN_SCALE = 0.01
 """m: finger-opening errors in units of 1 cm."""
+MISSED_OPENING = 0.03
+"""m: fingers closer than this after closing at the grasp do not hold the cube (it is 5 cm wide)."""
+OPEN = 0.08
+"""m: the fingers' opening when open."""
 RELEASE_HEIGHT = 0.02
 """m: at the release gate the grasp frame may be this much above the demo's release height."""
 _DOWN = (0.0, 0.0, -1.0)
@@ -216,6 +220,23 @@ class TaskFrameCost(Cost):
         else:
             arrived = float(err.norm()) <= tolerance
         return None if arrived else step
+
+    def failed(self, goal: Goal, step: int, q) -> bool:
+        """From two to four steps after the fingers were commanded shut at the grasp (goal steps grasp gate + 3
+        to + 5), their measured opening says whether they hold the cube: below MISSED_OPENING they closed on
+        nothing, or on its edge. (Fingers that stay open were seen carrying a cube wedged between them: not
+        counted as failed.)"""
+        if not goal.gates or not goal.gates[0] + 3 <= step <= goal.gates[0] + 5:
+            return False
+        return float(q[7] + q[8]) < MISSED_OPENING
+
+    @torch.no_grad()
+    def home_goal(self, goal: Goal, q_start) -> Goal:
+        """The grasp frame where the episode started, fingers open, as a one-row goal whose row is a gate (so
+        `hold` says when the robot is back); weighted as the start of the episode."""
+        p, _ = self.fk(torch.as_tensor(np.asarray(q_start), dtype=torch.float32))
+        grip = torch.cat([p, torch.tensor([OPEN])])[None]
+        return Goal(torch.zeros(1, self.k, 3), None, 0, goal.total, grip, (0,))
 
     # --- the cost -------------------------------------------------------------------------------------------
 
