@@ -10,6 +10,7 @@ keypoint_iterations: 2500
 foreground_weight: 0.0
 dynamics_iterations: 3000
 costs: [weighted, time_dependent, rbf, relational, task_frame]
+task_frame_calibration: [heldout_demos]   # data folders calibrating task_frame's cube locator beside the demos
 task_frame_mpc: [iterations=30, lr=0.02, max_finger_step=0.08]   # MpcConfig fields of the task_frame policy
 irl_iterations: 2000       # train irl's default is the paper's 5000
 fm_iterations: 20

@@ -71,3 +71,28 @@ def _eval_ros_agrees(out: Path, env: dict) -> None:
     kp, size = load_goal(out / "goal.npz", expected_k=4)
     assert kp.shape[0] == 2 and kp.shape[2:] == (4, 3) and size == 64
     assert abs(ros["steps"] - local["steps"]) <= 6 and abs(ros["final_distance"] - local["final_distance"]) < 0.02
+
+
+def test_a_stage_resumes_when_interrupted_and_starts_afresh_when_its_settings_change(tmp_path):
+    import pytest
+
+    from visirl_planner.pipeline import Runner
+
+    ckpt = tmp_path / "model.ckpt"
+    seen = []
+
+    def train(fail=False):
+        seen.append(ckpt.read_text() if ckpt.exists() else None)  # what the stage would resume from
+        ckpt.write_text("step 5")
+        if fail:
+            raise KeyboardInterrupt
+        (tmp_path / "done.json").write_text("{}")
+
+    run = lambda config, **kw: Runner(tmp_path, PipelineConfig(**TINY), log=lambda _t: None).stage(  # noqa: E731
+        "train", config, [], [tmp_path / "done.json"], lambda: train(**kw), checkpoints=(ckpt,))
+    assert run({"lr": 1}) and seen == [None]
+    assert not run({"lr": 1})  # cached
+    with pytest.raises(KeyboardInterrupt):
+        run({"lr": 2}, fail=True)  # new settings: the old checkpoint is not resumed
+    assert seen[-1] is None
+    assert run({"lr": 2}) and seen[-1] == "step 5"  # the interrupted run with the same settings resumes

@@ -47,8 +47,11 @@ class PipelineConfig:
     dynamics_iterations: int = 3000
     """Dynamics model steps."""
     costs: tuple[str, ...] = ("weighted", "time_dependent", "rbf", "relational", "task_frame")
-    """IRL cost parameterisations to learn (task_frame's cube locator is calibrated on the demos and the
-    exploration episodes)."""
+    """IRL cost parameterisations to learn."""
+    task_frame_calibration: tuple[str, ...] = ("heldout_demos",)
+    """Data folders (of this pipeline: heldout_demos, explore) whose grasps calibrate task_frame's cube locator
+    beside the 20 demos; () for the demos alone. The exploration episodes' grasp points are several cm off their
+    cube (the held joint offsets), so they are not the default."""
     task_frame_mpc: tuple[str, ...] = ("iterations=30", "lr=0.02", "max_finger_step=0.08")
     """MpcConfig fields (FIELD=VALUE) of the task_frame policy's evaluation: it tracks a grasp-frame path and
     needs a larger planner budget than the other costs' default; a finger step of 0.08 m lets it close in one
@@ -73,6 +76,10 @@ class PipelineConfig:
         if unknown:
             raise ValueError(f"PipelineConfig: unknown cost(s) {', '.join(unknown)} (known: {', '.join(LEARNABLE_COSTS)})")
         self.mpc_for("irl:task_frame")  # FIELD=VALUE pairs that MpcConfig accepts
+        bad = [f for f in self.task_frame_calibration if f not in ("heldout_demos", "explore")]
+        if bad:
+            raise ValueError(f"PipelineConfig.task_frame_calibration: unknown folder(s) {', '.join(bad)} "
+                             "(heldout_demos, explore)")
         if min(self.keypoint_iterations, self.dynamics_iterations, self.irl_iterations, self.fm_iterations,
                self.bc_iterations, self.threads) < 1:
             raise ValueError("PipelineConfig: iteration counts and threads must be >= 1")
@@ -109,23 +116,31 @@ class Runner:
         self.hashes: dict[str, str] = {}
         self.timings: dict[str, float] = {}
 
-    def stage(self, name: str, config: dict, deps: list[str], outputs: list[Path], run) -> bool:
-        """Run `run()` unless a finished record with the same hash exists; returns True when it ran."""
+    def stage(self, name: str, config: dict, deps: list[str], outputs: list[Path], run,
+              checkpoints: tuple[Path, ...] = ()) -> bool:
+        """Run `run()` unless a finished record with the same hash exists; returns True when it ran.
+        `checkpoints`: what the stage resumes from; kept when the same stage was interrupted (its record says
+        started, same hash), deleted when the settings or inputs changed (a new training starts afresh)."""
         h = _hash({"config": config, "deps": [self.hashes[d] for d in deps]})
         self.hashes[name] = h
         record = self.out / "stages" / f"{name}.json"
-        if record.is_file():
-            done = json.loads(record.read_text())
-            if done.get("hash") == h and all(p.exists() for p in outputs):
-                self.log(f"[{name}] cached ({done.get('seconds', 0):.0f} s when it ran)")
-                self.timings[name] = 0.0
-                return False
-        self.log(f"[{name}] running")
+        prev = json.loads(record.read_text()) if record.is_file() else {}
+        if prev.get("hash") == h and prev.get("done", True) and all(p.exists() for p in outputs):
+            self.log(f"[{name}] cached ({prev.get('seconds', 0):.0f} s when it ran)")
+            self.timings[name] = 0.0
+            return False
+        if prev.get("hash") != h:
+            for c in checkpoints:
+                c.unlink(missing_ok=True)
+        record.write_text(json.dumps({"hash": h, "done": False}))
+        self.log(f"[{name}] running" + (" (resuming)" if prev.get("hash") == h and any(c.exists() for c in checkpoints)
+                                         else ""))
         t0 = time.monotonic()
         run()
         dt = time.monotonic() - t0
         self.timings[name] = dt
-        record.write_text(json.dumps({"hash": h, "seconds": dt, "outputs": [str(p) for p in outputs]}, indent=1))
+        record.write_text(json.dumps({"hash": h, "done": True, "seconds": dt, "outputs": [str(p) for p in outputs]},
+                                     indent=1))
         self.log(f"[{name}] done in {dt:.0f} s")
         return True
 
@@ -170,31 +185,37 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     ktcfg = TrainKeypointsConfig(iterations=cfg.keypoint_iterations, foreground_weight=cfg.foreground_weight,
                                  threads=cfg.threads, seed=cfg.seed)
     r.stage("keypoints", {"model": asdict(kcfg), "train": asdict(ktcfg)}, ["demos", "explore"], [kp_path.with_suffix(".json")],
-            lambda: train_keypoints(load_frames(train_dirs, ktcfg.frame_rate_hz), kp_path, kcfg, ktcfg))
+            lambda: train_keypoints(load_frames(train_dirs, ktcfg.frame_rate_hz), kp_path, kcfg, ktcfg),
+            checkpoints=(kp_path,))
     dyn_path = models / "dynamics.safetensors"
     dcfg = DynamicsConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size)
     dtcfg = TrainDynamicsConfig(iterations=cfg.dynamics_iterations, threads=cfg.threads, seed=cfg.seed)
     r.stage("dynamics", {"model": asdict(dcfg), "train": asdict(dtcfg)}, ["keypoints"], [dyn_path.with_suffix(".json")],
-            lambda: train_dynamics(load_sequences(train_dirs, kp_path, all_phases=True), dyn_path, dcfg, dtcfg))
+            lambda: train_dynamics(load_sequences(train_dirs, kp_path, all_phases=True), dyn_path, dcfg, dtcfg),
+            checkpoints=(dyn_path,))
     quiet = lambda _t: None  # noqa: E731
     demos = lambda: make_demo_batch(load_sequences([data / "demos"], kp_path, progress=False), log=quiet)  # noqa: E731
     held = lambda: (make_demo_batch(load_sequences([data / "heldout_demos"], kp_path, progress=False), log=quiet)  # noqa: E731
                     if cfg.heldout_demos else None)
-    calibration = lambda: make_demo_batch(load_sequences([data / "explore"], kp_path, progress=False), log=quiet)  # noqa: E731
+    calibration = lambda: (make_demo_batch(load_sequences([data / f for f in cfg.task_frame_calibration], kp_path,  # noqa: E731
+                                                          progress=False), log=quiet)
+                           if cfg.task_frame_calibration else None)
     for cost in cfg.costs:
         icfg = IrlConfig(cost=cost, iterations=cfg.irl_iterations, threads=cfg.threads, seed=cfg.seed)
         path = models / f"irl_{cost}.safetensors"
-        r.stage(f"irl_{cost}", asdict(icfg), ["dynamics", "heldout_demos"], [path.with_suffix(".json")],
+        extra = {"calibration": list(cfg.task_frame_calibration)} if cost == "task_frame" else {}
+        r.stage(f"irl_{cost}", {**asdict(icfg), **extra}, ["dynamics", "heldout_demos"], [path.with_suffix(".json")],
                 lambda icfg=icfg, path=path: train_irl(
                     load_dynamics(dyn_path), demos(), path, icfg, held_out=held(),
-                    calibration=calibration() if icfg.cost == "task_frame" else None))
+                    calibration=calibration() if icfg.cost == "task_frame" else None), checkpoints=(path,))
     fcfg = FmConfig(iterations=cfg.fm_iterations)
     r.stage("fm", asdict(fcfg), ["dynamics"], [models / "fm.safetensors"],
-            lambda: train_fm(load_dynamics(dyn_path), demos(), models / "fm.safetensors", fcfg))
+            lambda: train_fm(load_dynamics(dyn_path), demos(), models / "fm.safetensors", fcfg),
+            checkpoints=(models / "fm.safetensors",))
     bcfg = BcConfig(iterations=cfg.bc_iterations, seed=cfg.seed)
     r.stage("bc", asdict(bcfg), ["keypoints"], [models / "bc.safetensors"],
             lambda: train_bc(load_sequences([data / "demos"], kp_path, all_phases=True), models / "bc.safetensors",
-                             bcfg, cfg.image_size))
+                             bcfg, cfg.image_size), checkpoints=(models / "bc.safetensors",))
     rcfg = ReplayConfig()
     r.stage("replay", asdict(rcfg), ["keypoints"], [models / "replay.safetensors"],
             lambda: fit_replay(load_sequences([data / "demos"], kp_path), models / "replay.safetensors", rcfg))

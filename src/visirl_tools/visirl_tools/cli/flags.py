@@ -23,6 +23,7 @@ def add_config_flags(p: argparse.ArgumentParser, cls: type, exclude: tuple[str, 
             p.add_argument(flag, dest=f"{cls.__name__}.{f.name}",
                            nargs="+" if not f.default or isinstance(f.default[0], str) else len(f.default),
                            type=type(f.default[0]) if f.default else float, default=None,
+                           metavar=type(f.default[0]).__name__.upper() if f.default else "FLOAT",
                            help=f"{docs.get(f.name, '')} (default {' '.join(map(str, f.default))})")
             continue
         p.add_argument(flag, dest=f"{cls.__name__}.{f.name}", type=type(f.default), default=None,
