@@ -6,7 +6,7 @@ mpc_node:
   ros__parameters:
     dynamics: runs/pipeline/models/dynamics.safetensors
     cost: keypoint_goal            # a hand-written cost; or set cost_checkpoint to a learned one
-    cost_checkpoint: ""            # e.g. runs/pipeline/models/irl_rbf.safetensors
+    cost_checkpoint: ""            # e.g. runs/pipeline/models/irl_rbf.safetensors (irl_task_frame: set iterations 30, lr 0.02, max_finger_step 0.08)
     goal: runs/goal.npz            # ./visirl goal --demo runs/pipeline/data/demos ... (all demos: nearest is used)
     goal_mode: relative
     step_mode: timer               # timer (live robot) | sim_steps (lockstep simulator, ./visirl eval --ros)
@@ -19,10 +19,13 @@ mpc_node:
     iterations: 8
     lr: 0.01
     optimizer: adam                # adam | gd
+    hold_tolerance: 0.01           # phase stopping at goals with gates (task_frame's grasp and release), m
+    max_retries: 2                 # task_frame: after a missed grasp, back to the start pose and try again
 trainer_node:
   ros__parameters:
     demos: [runs/pipeline/data/demos]
     held_out: [runs/pipeline/data/heldout_demos]
+    calibration: [""]              # task_frame's cube locator: further episodes beside the demos, e.g. [runs/pipeline/data/heldout_demos]
     keypoints: runs/pipeline/models/keypoints.safetensors
     dynamics: runs/pipeline/models/dynamics.safetensors
     output: runs/trainer/irl_rbf.safetensors

@@ -144,7 +144,7 @@ def test_the_params_file_names_only_declared_parameters():
     data = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "planner.yaml").read_text())
     mpc_extra = {"dynamics", "cost", "cost_checkpoint", "goal", "goal_mode", "rate_hz", "stale_after", "threads",
                  "step_mode", "control_per_step"}
-    trainer_extra = {"demos", "held_out", "keypoints", "dynamics", "output", "exit_when_done"}
+    trainer_extra = {"demos", "held_out", "calibration", "keypoints", "dynamics", "output", "exit_when_done"}
     assert set(data["mpc_node"]["ros__parameters"]) <= set(MpcConfig.__dataclass_fields__) | mpc_extra
     assert set(data["trainer_node"]["ros__parameters"]) <= set(IrlConfig.__dataclass_fields__) | trainer_extra
 

@@ -47,6 +47,8 @@ class MpcConfig:
     or did not close): go back to the start pose, make a new goal from what is seen there, try again (0: off)."""
     retry_home_tolerance: float = 0.03
     """m: how close to the start pose the grasp frame must come back before the new goal is made."""
+    retry_return_steps: int = 15
+    """At most this many 5 Hz steps on the way back; then the new goal is made anyway."""
     within_data_weight: float = 0.0
     """Penalty weight on planned arm joints beyond `within_data_sigma` std of the dynamics' training data
     (0 = off): a trust region against exploiting the model where it has no data."""
@@ -74,8 +76,8 @@ class MpcConfig:
             raise ValueError(f"MpcConfig: joint_rollout must be auto, model or commanded, got {self.joint_rollout!r}")
         if not self.hold_tolerance > 0 or self.max_hold < 0:
             raise ValueError("MpcConfig: hold_tolerance > 0, max_hold >= 0")
-        if self.max_retries < 0 or not self.retry_home_tolerance > 0:
-            raise ValueError("MpcConfig: max_retries >= 0, retry_home_tolerance > 0")
+        if self.max_retries < 0 or not self.retry_home_tolerance > 0 or self.retry_return_steps < 1:
+            raise ValueError("MpcConfig: max_retries >= 0, retry_home_tolerance > 0, retry_return_steps >= 1")
         if self.within_data_weight < 0 or not self.within_data_sigma > 0:
             raise ValueError("MpcConfig: within_data_weight >= 0, within_data_sigma > 0")
         if not 2 <= self.population or not 1 <= self.elites < self.population or not self.init_std > 0:

@@ -68,12 +68,12 @@ def make_demo_batch(seqs, log=print) -> DemoBatch:
 
 def build_cost(cfg: IrlConfig, num_keypoints: int, horizon: int, image_size: int = 64):
     kw = {}
-    if cfg.cost == "task_frame":
-        kw["image_size"] = int(image_size)
     if cfg.cost == "time_dependent":
         kw["horizon"] = horizon
     if cfg.cost in ("rbf", "relational", "task_frame"):
         kw["centres"] = cfg.rbf_centres
+    if cfg.cost == "task_frame":
+        kw["image_size"] = int(image_size)
     return make_cost(cfg.cost, num_keypoints=num_keypoints, **kw), kw
 
 

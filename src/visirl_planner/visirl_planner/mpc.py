@@ -193,11 +193,9 @@ class MpcController:
 
     Retries: given `regoal` (a function from the keypoints seen now to a new goal, e.g. the cost's
     `episode_goal` over the demonstrations), when the cost says the attempt has failed (`Cost.failed`) the
-    controller goes back to the start pose (`Cost.home_goal`), and once there (or after RETURN_STEPS) makes a new
-    goal from what it sees and starts it from its first step; at most `max_retries` times per episode."""
-
-    RETURN_STEPS = 15
-    """At most this many 5 Hz steps on the way back before the new goal is made anyway."""
+    controller goes back to the start pose (`Cost.home_goal`), and once there (or after `retry_return_steps`)
+    makes a new goal from what it sees and starts it from its first step; at most `max_retries` times per
+    episode."""
 
     def __init__(self, dynamics, cost: Cost, config: MpcConfig, goal: Goal | None = None):
         from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
@@ -236,7 +234,7 @@ class MpcController:
         if self.returning is not None:
             home, since = self.returning
             if (self.cost.hold(home, 0, q, self.cfg.retry_home_tolerance) is None
-                    or self.t - since >= self.RETURN_STEPS):
+                    or self.t - since >= self.cfg.retry_return_steps):
                 self.returning = None
                 self.goal = self.regoal(z)  # seen from (near) the start pose, as at the start of the episode
                 self.held, self.waited = self.t, {}  # the new goal starts at its step 0 now
