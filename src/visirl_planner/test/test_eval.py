@@ -129,3 +129,19 @@ def test_replay_recovers_commands_that_are_a_linear_function_of_the_start_keypoi
         np.testing.assert_allclose(model.commands(s.z[0]), s.u, atol=1e-5)
     with pytest.raises(ValueError, match="at least 2"):
         fit_replay(seqs[:1], tmp_path / "x.safetensors", ReplayConfig())
+
+
+def test_task_frame_evaluates_with_its_planner_settings_unless_flags_say_otherwise():
+    import argparse
+
+    from visirl_planner.config import MpcConfig
+    from visirl_planner.eval_cli import add_parser, mpc_config
+
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers())
+    base = ["eval", "--episodes", "1", "--seed", "0"]
+    tf = mpc_config(parser.parse_args(base + ["--policy", "irl:task_frame"]), "irl:task_frame")
+    assert (tf.iterations, tf.lr, tf.max_finger_step) == (30, 0.02, 0.08)
+    tf = mpc_config(parser.parse_args(base + ["--policy", "irl:task_frame", "--iterations", "12"]), "irl:task_frame")
+    assert (tf.iterations, tf.lr) == (12, 0.02)
+    assert mpc_config(parser.parse_args(base + ["--policy", "irl:rbf"]), "irl:rbf") == MpcConfig()

@@ -139,6 +139,18 @@ def add_parser(verbs) -> None:
     p.set_defaults(func=cmd_eval)
 
 
+def mpc_config(args, policy: str):
+    """The MpcConfig of an evaluation: the flags given, over the policy's defaults (for irl:task_frame the
+    pipeline's `task_frame_mpc`: it needs a larger planner budget than MpcConfig's defaults)."""
+    from dataclasses import asdict
+
+    from visirl_planner.pipeline import PipelineConfig
+    from visirl_tools.configs import from_mapping
+
+    given = {k.split(".", 1)[1]: v for k, v in vars(args).items() if k.startswith("MpcConfig.") and v is not None}
+    return from_mapping(type(PipelineConfig().mpc_for(policy)), {**asdict(PipelineConfig().mpc_for(policy)), **given})
+
+
 def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=None):
     """The policy `name` from the models folder; `detector`: the keypoint detector if already loaded."""
     from visirl_planner.evaluate import BcPolicyRunner, ExpertPolicy, MpcPolicy
@@ -173,12 +185,10 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=Non
 
 
 def cmd_eval(args) -> int:
-    from visirl_planner.config import MpcConfig
     from visirl_planner.evaluate import frame_strip, run_episodes, summarize, write_gif
     from visirl_sim.config import SimConfig
     from visirl_tools.bag import BagError
     from visirl_tools.checkpoint import CheckpointError
-    from visirl_tools.cli.flags import config_from_args
 
     if args.ros and args.policy in ("bc", "replay"):
         print(f"error: --ros: {args.policy} has no node; --ros runs expert, fm and irl:<cost>", file=sys.stderr)
@@ -200,7 +210,7 @@ def cmd_eval(args) -> int:
         print(f"error: {args.record}: exists and is not empty", file=sys.stderr)
         return 1
     try:
-        mpc_cfg = config_from_args(args, MpcConfig)
+        mpc_cfg = mpc_config(args, args.policy)
         detector = None
         if args.policy != "expert":
             from visirl_perception.train import load_detector
