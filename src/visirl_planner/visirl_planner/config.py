@@ -44,7 +44,8 @@ class MpcConfig:
     """At most this many 5 Hz steps of waiting at one gate, then the goal moves on anyway (0: never wait)."""
     max_retries: int = 2
     """Retries per episode when the cost sees that an attempt failed (task_frame: the fingers closed on nothing
-    or did not close): go back to the start pose, make a new goal from what is seen there, try again (0: off)."""
+    or on the cube's edge): go back to the start pose, make a new goal from what is seen there, try again
+    (0: off)."""
     retry_home_tolerance: float = 0.03
     """m: how close to the start pose the grasp frame must come back before the new goal is made."""
     retry_return_steps: int = 15

@@ -147,8 +147,9 @@ def mpc_config(args, policy: str):
     from visirl_planner.pipeline import PipelineConfig
     from visirl_tools.configs import from_mapping
 
+    base = PipelineConfig().mpc_for(policy)
     given = {k.split(".", 1)[1]: v for k, v in vars(args).items() if k.startswith("MpcConfig.") and v is not None}
-    return from_mapping(type(PipelineConfig().mpc_for(policy)), {**asdict(PipelineConfig().mpc_for(policy)), **given})
+    return from_mapping(type(base), {**asdict(base), **given})
 
 
 def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=None):

@@ -46,7 +46,7 @@ class PipelineConfig:
     """Keypoint loss weight of pixels that differ from the median frame (0: plain reconstruction)."""
     dynamics_iterations: int = 3000
     """Dynamics model steps."""
-    costs: tuple[str, ...] = ("weighted", "time_dependent", "rbf", "relational", "task_frame")
+    costs: tuple[str, ...] = LEARNABLE_COSTS
     """IRL cost parameterisations to learn."""
     task_frame_calibration: tuple[str, ...] = ("heldout_demos",)
     """Data folders (of this pipeline: heldout_demos, explore) whose grasps calibrate task_frame's cube locator
@@ -87,22 +87,11 @@ class PipelineConfig:
     def mpc_for(self, policy: str):
         """The MpcConfig a policy is evaluated with."""
         from visirl_planner.config import MpcConfig
-        from visirl_tools.configs import from_mapping
+        from visirl_tools.configs import from_mapping, parse_assignments
 
         if policy != "irl:task_frame":
             return MpcConfig()
-        pairs = [item.partition("=") for item in self.task_frame_mpc]
-        bad = [k for k, eq, _v in pairs if not eq]
-        if bad:
-            raise ValueError(f"PipelineConfig.task_frame_mpc: expected FIELD=VALUE, got {', '.join(bad)}")
-        return from_mapping(MpcConfig, {k.strip(): yaml_value(v) for k, _eq, v in pairs})
-
-
-def yaml_value(text: str):
-    """A scalar written on a command line or in YAML: 30 -> 30, 0.02 -> 0.02, true -> True."""
-    import yaml
-
-    return yaml.safe_load(text)
+        return from_mapping(MpcConfig, parse_assignments(self.task_frame_mpc, "PipelineConfig.task_frame_mpc"))
 
 
 def _hash(data) -> str:

@@ -68,9 +68,8 @@ def run_episodes_ros(policy: str, models: Path, demos_z, mpc_cfg, sim, seeds, re
             from visirl_planner.goals import save_goal
 
             kp_ckpt = models / "keypoints.safetensors"
-            arr = lambda a: None if a is None else np.asarray(a)  # noqa: E731
-            goal = save_goal(Path(tmp) / "goal.npz", np.asarray(demos_z), sim.image_size, source="demonstrations",
-                             joints=arr(demos_q), commands=arr(demos_u))
+            goal = save_goal(Path(tmp) / "goal.npz", demos_z, sim.image_size, source="demonstrations",
+                             joints=demos_q, commands=demos_u)
             cost = models / ("fm.safetensors" if policy == "fm" else f"irl_{policy[4:]}.safetensors")
             mpc_params = {k: v for k, v in asdict(mpc_cfg).items() if not isinstance(v, (list, tuple)) or v}
             commands.append([executable("visirl_perception", "keypoint_node"),

@@ -132,11 +132,11 @@ class TaskFrameCost(Cost):
         self.image_size = int(image_size)
         z0, grasp = demos_z[:, 0], self.grasp_points(demos_q)
         if calibration is not None and len(calibration.names):
-            keep = [i for i, n in enumerate(calibration.lengths)
-                    if landmarks(calibration.q[i].numpy(), n)[0] < n - 1]
+            steps = [landmarks(q.numpy(), n)[0] for q, n in zip(calibration.q, calibration.lengths)]
+            keep = [i for i, n in enumerate(calibration.lengths) if steps[i] < n - 1]
             if keep:
                 z0 = torch.cat([z0, calibration.z[keep, 0]])
-                grasp = torch.cat([grasp, self.grasp_points(calibration.q[keep], [calibration.lengths[i] for i in keep])])
+                grasp = torch.cat([grasp, torch.stack([self.fk(calibration.q[i, steps[i]])[0] for i in keep])])
         self.calibration_episodes = len(z0)
         k, w, loo = fit_locator(z0, grasp[:, :2], image_size)
         self.locator_k.fill_(k)
@@ -144,13 +144,9 @@ class TaskFrameCost(Cost):
         self.locator_loo.copy_(loo)
 
     @torch.no_grad()
-    def grasp_points(self, demos_q: torch.Tensor, lengths=None) -> torch.Tensor:
+    def grasp_points(self, demos_q: torch.Tensor) -> torch.Tensor:
         """(D, 3) grasp-frame position of each demo at its grasp step."""
-        out = []
-        for i, q in enumerate(demos_q):
-            tg, _ = landmarks(q.numpy(), None if lengths is None else lengths[i])
-            out.append(self.fk(q[tg])[0])
-        return torch.stack(out)
+        return torch.stack([self.fk(q[landmarks(q.numpy())[0]])[0] for q in demos_q])
 
     @torch.no_grad()
     def locate(self, z0: torch.Tensor) -> torch.Tensor:

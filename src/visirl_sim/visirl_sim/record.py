@@ -272,11 +272,11 @@ def _cmd_demos(args) -> int:
 
 
 def _cmd_collect(args) -> int:
-    expert = dict(COLLECT_EXPERT, seed=args.seed)
-    for item in args.expert:
-        key, sep, value = item.partition("=")
-        if not sep:
-            print(f"error: --expert {item!r}: expected FIELD=VALUE", file=sys.stderr)
-            return 1
-        expert[key] = yaml.safe_load(value)
-    return _run(args, "explore", args.episodes, expert)
+    from visirl_tools.configs import parse_assignments
+
+    try:
+        given = parse_assignments(args.expert, "--expert")
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return _run(args, "explore", args.episodes, {**COLLECT_EXPERT, "seed": args.seed, **given})

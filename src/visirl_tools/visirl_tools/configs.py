@@ -44,6 +44,20 @@ def from_mapping(cls: type[T], values: Mapping[str, Any]) -> T:
     return cls(**kwargs)
 
 
+def parse_assignments(items, what: str) -> dict[str, Any]:
+    """FIELD=VALUE strings (command-line flags, YAML lists) as a dict, each value read as a YAML scalar
+    (30 -> 30, 0.02 -> 0.02, true -> True); ValueError naming `what` and the item without '='."""
+    import yaml
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"{what} {item!r}: expected FIELD=VALUE")
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
 def to_dict(config: Any) -> dict[str, Any]:
     """Plain dict of a config (tuples as lists), e.g. to store in a checkpoint or a YAML file."""
     return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()}
