@@ -18,7 +18,7 @@ mpc_node:
     horizon: 10
     iterations: 8
     lr: 0.01
-    optimizer: adam                # adam | gd
+    optimizer: adam                # adam | gd | ngd (normalised gradient steps)
     hold_tolerance: 0.01           # phase stopping at goals with gates (task_frame's grasp and release), m
     max_retries: 2                 # task_frame: after a missed grasp, back to the start pose and try again
 trainer_node:
@@ -30,5 +30,7 @@ trainer_node:
     dynamics: runs/pipeline/models/dynamics.safetensors
     output: runs/trainer/irl_rbf.safetensors
     cost: rbf
-    iterations: 5000
+    iterations: 5000               # the paper's; task_frame placed the cube best at 1500-2000 (README)
+    inner_optimizer: gd            # gd (the paper's) | ngd
+    joint_loss_weight: 0.0         # > 0: the arm joints' error in L_IRL too
     exit_when_done: true

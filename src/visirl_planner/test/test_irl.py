@@ -24,11 +24,13 @@ def _demos(dyn, n=4, steps=6, seed=0, dtype=torch.float32):
     return DemoBatch(z, q, [steps] * n, [f"d{i}" for i in range(n)])
 
 
+@pytest.mark.parametrize("variant", [{}, {"joint_loss_weight": 0.5}, {"inner_optimizer": "ngd"}],
+                         ids=["paper", "joint_loss", "ngd"])
 @pytest.mark.parametrize("name", LEARNABLE)
-def test_outer_gradient_through_inner_steps_matches_finite_differences(name):
+def test_outer_gradient_through_inner_steps_matches_finite_differences(name, variant):
     dyn = LinearDynamics(K, dtype=torch.float64)
     demos = _demos(dyn, dtype=torch.float64)
-    cfg = IrlConfig(cost=name, inner_steps=3, inner_lr=0.05, max_joint_step=10.0)
+    cfg = IrlConfig(cost=name, inner_steps=3, inner_lr=0.05, max_joint_step=10.0, **variant)
     kw = {"horizon": 5} if name == "time_dependent" else {"centres": 3} if name in ("rbf", "relational", "task_frame") else {}
     cost = make_cost(name, num_keypoints=K, **kw).double()
     with torch.no_grad():  # a generic point, not the symmetric initial one
@@ -48,6 +50,20 @@ def test_outer_gradient_through_inner_steps_matches_finite_differences(name):
         flat[i] = old
         fd = (up - down) / (2 * eps)
         assert abs(fd - grad.view(-1)[i].item()) <= 1e-5 * max(1.0, abs(fd)), (name, i, fd, grad.view(-1)[i].item())
+
+
+def test_joint_loss_term_adds_the_joint_error_of_the_inner_plan():
+    dyn = LinearDynamics(K, dtype=torch.float64)
+    demos = _demos(dyn, dtype=torch.float64)
+    cost = make_cost("weighted", num_keypoints=K).double()
+    plain = BilevelIrl(dyn, cost, IrlConfig(cost="weighted"), horizon=5)
+    joint = BilevelIrl(dyn, cost, IrlConfig(cost="weighted", joint_loss_weight=2.0), horizon=5)
+    _, q_hat = plain.predict(demos, create_graph=False)
+    err = (q_hat[..., :7] - demos.q[..., :7]).pow(2).sum((1, 2)).mean()
+    assert float(err) > 0
+    torch.testing.assert_close(joint.loss(demos, False), plain.loss(demos, False) + 2.0 * err)
+    with pytest.raises(ValueError, match="joint_loss_weight"):
+        IrlConfig(joint_loss_weight=-1.0)
 
 
 @pytest.mark.parametrize("name", LEARNABLE)

@@ -20,7 +20,8 @@ def _problem(b=1):
     return dyn, PlanState(z0, torch.zeros(b, 9), torch.zeros(b, 9)), goal
 
 
-@pytest.mark.parametrize("planner,optimizer", [("gradient", "gd"), ("gradient", "adam"), ("cem", "adam")])
+@pytest.mark.parametrize("planner,optimizer", [("gradient", "gd"), ("gradient", "adam"), ("gradient", "ngd"),
+                                               ("cem", "adam")])
 def test_planners_drive_a_quadratic_cost_down(planner, optimizer):
     dyn, state, goal = _problem()
     cost = make_cost("keypoint_goal", num_keypoints=K, action_weight=0.0)
@@ -31,6 +32,26 @@ def test_planners_drive_a_quadratic_cost_down(planner, optimizer):
     r = p.plan(state, cost, goal)
     assert float(r.cost) < 0.05 * start
     assert torch.all(r.du.abs() <= p.bounds + 1e-6)
+
+
+def test_normalised_gradient_steps_are_scale_free_and_move_lr_in_rms():
+    dyn, state, goal = _problem(b=2)
+    cost = make_cost("keypoint_goal", num_keypoints=K, action_weight=0.0)
+    mpc = GradientMPC(dyn, MpcConfig(optimizer="ngd", horizon=4, iterations=1, lr=0.03, lr_decay=False,
+                                     max_joint_step=10.0, max_finger_step=10.0))  # no clipping
+    du = mpc.optimize(state, cost, goal)
+    torch.testing.assert_close(du.pow(2).mean((1, 2)).sqrt(), torch.full((2,), 0.03))  # per plan
+
+    class Times10(type(cost)):
+        def per_candidate(self, traj, goal):
+            return 10.0 * super().per_candidate(traj, goal)
+
+        def forward(self, traj, goal):
+            return self.per_candidate(traj, goal).sum()
+
+    ten = Times10(num_keypoints=K, action_weight=0.0)
+    ten.load_state_dict(cost.state_dict())
+    torch.testing.assert_close(mpc.optimize(state, ten, goal), du)  # the cost's scale does not matter
 
 
 def test_gradient_through_inner_steps_matches_finite_differences():

@@ -23,7 +23,9 @@ class MpcConfig:
     lr: float = 0.01
     """alpha, the step size on the actions (with 'adam': about the rad each iteration may move each action)."""
     optimizer: str = "adam"
-    """Inner update: 'gd' (plain gradient descent, as in the paper) or 'adam' (scale-free steps)."""
+    """Inner update: 'gd' (plain gradient descent, as in the paper), 'adam' (scale-free steps per action), or
+    'ngd' (normalised gradient descent: each step moves a plan's whole action sequence by lr in RMS along the
+    gradient; scale-free in the cost, and differentiable from the first step, unlike Adam's)."""
     lr_decay: bool = True
     """Shrink the step size linearly to lr/N over the N iterations, so that the last steps refine (Adam's
     steps are ~lr in every coordinate and would otherwise make the plan dither around the optimum)."""
@@ -67,8 +69,8 @@ class MpcConfig:
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
             raise ValueError(f"MpcConfig: planner must be one of {', '.join(PLANNERS)}, got {self.planner!r}")
-        if self.optimizer not in ("gd", "adam"):
-            raise ValueError(f"MpcConfig: optimizer must be 'gd' or 'adam', got {self.optimizer!r}")
+        if self.optimizer not in ("gd", "adam", "ngd"):
+            raise ValueError(f"MpcConfig: optimizer must be 'gd', 'adam' or 'ngd', got {self.optimizer!r}")
         if not 1 <= self.horizon <= 100 or not 1 <= self.iterations <= 1000:
             raise ValueError("MpcConfig: horizon in [1, 100], iterations in [1, 1000]")
         if not self.lr > 0 or not self.max_joint_step > 0 or not self.max_finger_step > 0:
@@ -98,9 +100,16 @@ class IrlConfig:
     inner_steps: int = 1
     """N, gradient steps on the actions per outer iteration (from u_init = 0)."""
     inner_lr: float = 0.01
-    """alpha, the inner gradient step size."""
+    """alpha, the inner gradient step size (with inner_optimizer 'ngd': rad, RMS over the plan's actions)."""
+    inner_optimizer: str = "gd"
+    """The inner update: 'gd' (the paper's gradient steps) or 'ngd' (normalised gradient steps, scale-free in
+    the cost like the MPC's Adam: psi then learns the terms' ratios, not the step's size)."""
     max_joint_step: float = 0.25
     """Inner action bound (rad per 5 Hz step), as in the MPC."""
+    joint_loss_weight: float = 0.0
+    """Weight of the joint-state term in L_IRL: + w * sum_t ||q_demo,t - q_hat_t||^2 over the 7 arm joints
+    (rad), beside the keypoints (0 = the paper's keypoint-only loss). The state the dynamics predicts is
+    keypoints *and* joints; with keypoints alone the inner step can match the demos by moving less."""
     rbf_centres: int = 5
     """J, radial basis functions over time (rbf and relational costs)."""
     batch_size: int = 0
@@ -120,6 +129,10 @@ class IrlConfig:
             raise ValueError("IrlConfig: iterations, inner_steps, checkpoint_every, rbf_centres must be >= 1")
         if not (self.outer_lr > 0 and self.inner_lr > 0 and self.max_joint_step > 0):
             raise ValueError("IrlConfig: outer_lr, inner_lr and max_joint_step must be positive")
+        if self.inner_optimizer not in ("gd", "ngd"):
+            raise ValueError(f"IrlConfig: inner_optimizer must be 'gd' or 'ngd', got {self.inner_optimizer!r}")
+        if not self.joint_loss_weight >= 0:
+            raise ValueError("IrlConfig: joint_loss_weight must be >= 0")
         if self.batch_size < 0 or self.threads < 1:
             raise ValueError("IrlConfig: batch_size >= 0, threads >= 1")
 

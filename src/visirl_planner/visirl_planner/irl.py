@@ -86,12 +86,13 @@ class BilevelIrl:
 
     def planner(self, horizon: int) -> GradientMPC:
         cfg = self.cfg
-        return GradientMPC(joint_rollout(self.dynamics, self.cost), MpcConfig(optimizer="gd", lr=cfg.inner_lr, lr_decay=False,
+        return GradientMPC(joint_rollout(self.dynamics, self.cost), MpcConfig(optimizer=cfg.inner_optimizer, lr=cfg.inner_lr, lr_decay=False,
                                                     iterations=cfg.inner_steps, horizon=horizon,
                                                     max_joint_step=cfg.max_joint_step))
 
-    def predict(self, demos: DemoBatch, create_graph: bool = True) -> torch.Tensor:
-        """z_hat (D, T, K, 3): the rollout of the actions the inner loop finds for each demo's start."""
+    def predict(self, demos: DemoBatch, create_graph: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        """(z_hat (D, T, K, 3), q_hat (D, T, 9)): the rollout of the actions the inner loop finds for each
+        demo's start."""
         z0, q0 = demos.z[:, 0], demos.q[:, 0]
         state = PlanState(z0, q0, q0)
         goal = self.cost.demo_goal(demos.z, demos.q, demos.u)  # relative demos: each planned from and scored against itself
@@ -99,14 +100,17 @@ class BilevelIrl:
         if horizon != self.mpc.cfg.horizon:  # e.g. held-out demos of another length
             self.mpc = self.planner(horizon)
         du = self.mpc.optimize(state, self.cost, goal, create_graph=create_graph)
-        z_hat, _ = self.mpc.dynamics.rollout(z0, q0, q0, du)
-        return z_hat
+        return self.mpc.dynamics.rollout(z0, q0, q0, du)
 
     def loss(self, demos: DemoBatch, create_graph: bool = True) -> torch.Tensor:
-        """L_IRL = sum_t ||z_demo,t - z_hat_t||^2 (x, y / image size), averaged over demos."""
-        z_hat = self.predict(demos, create_graph)
+        """L_IRL = sum_t ||z_demo,t - z_hat_t||^2 (x, y / image size), averaged over demos; plus
+        `joint_loss_weight` * sum_t ||q_demo,t - q_hat_t||^2 (arm joints, rad) where that is on."""
+        z_hat, q_hat = self.predict(demos, create_graph)
         n = self.dynamics.cfg.image_size
-        return ((z_hat[..., :2] - demos.z[..., :2]) / n).pow(2).sum((1, 2, 3)).mean()
+        loss = ((z_hat[..., :2] - demos.z[..., :2]) / n).pow(2).sum((1, 2, 3))
+        if self.cfg.joint_loss_weight > 0:
+            loss = loss + self.cfg.joint_loss_weight * (q_hat[..., :7] - demos.q[..., :7]).pow(2).sum((1, 2))
+        return loss.mean()
 
 
 def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_out: DemoBatch | None = None,

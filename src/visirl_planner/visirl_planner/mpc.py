@@ -101,6 +101,8 @@ class GradientMPC(Planner):
             g = self.gradient(state, cost, goal, du, create_graph)
             if cfg.optimizer == "gd":
                 step = lr * g
+            elif cfg.optimizer == "ngd":  # each plan's sequence moves lr in RMS, whatever the cost's scale
+                step = lr * g / torch.sqrt(g.pow(2).mean(tuple(range(1, g.ndim)), keepdim=True) + 1e-16)
             else:  # Adam (beta 0.9, 0.999), written out so that it stays differentiable; bias corrections as floats
                 m = 0.1 * g if m is None else torch.lerp(m, g, 0.1)
                 v = 0.001 * g * g if v is None else torch.lerp(v, g * g, 0.001)
