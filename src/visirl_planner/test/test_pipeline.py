@@ -26,6 +26,7 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tmp_path, ros_subprocess_env
     ran = [t for t in logs if t.endswith("running")]
     assert len(ran) == 22  # 3 data + keypoints + dynamics + 5 irl + fm + bc + replay + 9 evaluations
     _eval_ros_agrees(tmp_path, ros_subprocess_env)
+    _bench_irl_curve_runs(tmp_path, ros_subprocess_env)
     # Nothing changed: everything is cached. One eval setting changed: only the evaluations run again.
     logs.clear()
     run_pipeline(tmp_path, PipelineConfig(**TINY), log=logs.append)
@@ -44,6 +45,25 @@ def test_the_yaml_file_holds_the_defaults():
     values = yaml.safe_load(path.read_text())
     defaults = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(PipelineConfig()).items()}
     assert values == defaults
+
+
+def _bench_irl_curve_runs(out: Path, env: dict) -> None:
+    """`bench irl-curve` on the pipeline's models: one IRL run resumed from 1 to 2 iterations, evaluated at each."""
+    import subprocess
+
+    from visirl_tools.testing import cli_command
+
+    res = subprocess.run(cli_command("bench", "irl-curve", "--models", str(out / "models"), "--demos",
+                                     str(out / "data" / "demos"), "--held-out", str(out / "data" / "heldout_demos"),
+                                     "--cost", "weighted", "--at", "2", "1", "--episodes", "1", "--out",
+                                     str(out / "curve"), "--json", str(out / "curve.json")),
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    rows = json.loads((out / "curve.json").read_text())
+    assert [r["iterations"] for r in rows] == [1, 2] and all(r["episodes"] == 1 for r in rows)
+    assert all(r["held_out_loss"] >= 0 for r in rows), rows
+    assert (out / "curve" / "irl_curve.png").stat().st_size > 1000
+    assert "resuming" in res.stdout + res.stderr  # the second point continued the first run
 
 
 def _eval_ros_agrees(out: Path, env: dict) -> None:

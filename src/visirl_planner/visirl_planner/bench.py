@@ -246,3 +246,133 @@ def cmd_bench_irl(args) -> int:
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
     return 0
+
+
+# --- bench irl-curve ---------------------------------------------------------------------------
+
+
+def add_irl_curve_bench_parser(bench_verbs) -> None:
+    p = bench_verbs.add_parser("irl-curve", help="closed-loop success against outer IRL iterations, for one cost",
+                               description="Train one cost's psi by bi-level IRL and, at each of the given outer "
+                                           "iterations (one run, resumed from checkpoint to checkpoint), evaluate "
+                                           "the MPC with it in closed loop on the same held-out scenes: success "
+                                           "(95 %% CI) beside the held-out IRL loss. Writes a PNG of both curves.")
+    p.add_argument("--models", required=True, type=Path,
+                   help="folder with keypoints.safetensors and dynamics.safetensors (e.g. runs/pipeline/models)")
+    p.add_argument("--demos", required=True, type=Path, help="demonstration folder")
+    p.add_argument("--held-out", nargs="*", default=[], type=Path, help="held-out demonstration folders")
+    p.add_argument("--calibration", nargs="*", default=[], type=Path,
+                   help="task_frame: further episodes for the cube locator (the pipeline gives its held-out demos)")
+    p.add_argument("--cost", default="task_frame", help="cost to train (default %(default)s)")
+    p.add_argument("--at", nargs="+", type=int, default=[1, 1000, 2000, 3000, 5000],
+                   help="outer iterations to evaluate at (default %(default)s)")
+    p.add_argument("--episodes", type=int, default=20, help="scenes per evaluation (default %(default)s)")
+    p.add_argument("--seed", type=int, default=20000, help="first scene seed (default %(default)s)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default %(default)s)")
+    p.add_argument("--out", type=Path, default=Path("runs/bench_irl_curve"), help="folder for the run and the plot")
+    p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    p.set_defaults(func=cmd_bench_irl_curve)
+
+
+def cmd_bench_irl_curve(args) -> int:
+    import shutil
+
+    import torch
+
+    from visirl_dynamics.data import load_sequences
+    from visirl_dynamics.train import load_dynamics
+    from visirl_perception.train import load_detector
+    from visirl_planner.config import LEARNABLE_COSTS
+    from visirl_planner.eval_cli import make_policy
+    from visirl_planner.evaluate import run_episodes, summarize
+    from visirl_planner.irl import BilevelIrl, IrlConfig, load_cost, make_demo_batch, train_irl
+    from visirl_planner.pipeline import PipelineConfig
+    from visirl_sim.config import SimConfig
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+
+    if args.cost not in LEARNABLE_COSTS:
+        print(f"error: unknown cost {args.cost!r} (one of {', '.join(sorted(LEARNABLE_COSTS))})", file=sys.stderr)
+        return 1
+    if min(args.at) < 1 or args.episodes < 1 or args.threads < 1:
+        print("error: --at, --episodes and --threads must be >= 1", file=sys.stderr)
+        return 1
+    torch.set_num_threads(args.threads)
+    try:
+        dynamics = load_dynamics(args.models / "dynamics.safetensors")
+        detector = load_detector(args.models / "keypoints.safetensors")
+        def load(dirs):
+            if not dirs:
+                return None
+            seqs = load_sequences(dirs, args.models / "keypoints.safetensors", progress=False)
+            return make_demo_batch(seqs, log=lambda _t: None)
+
+        demos, held, calib = load([args.demos]), load(args.held_out), load(args.calibration)
+    except (ValueError, BagError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    shutil.rmtree(args.out, ignore_errors=True)
+    models = args.out / "models"
+    models.mkdir(parents=True)
+    for name in ("keypoints.safetensors", "dynamics.safetensors"):
+        shutil.copy(args.models / name, models / name)
+    ckpt = models / f"irl_{args.cost}.safetensors"
+    policy_name = f"irl:{args.cost}"
+    cfg = IrlConfig(cost=args.cost, iterations=max(args.at), threads=args.threads)
+    mpc_cfg = PipelineConfig().mpc_for(policy_name)
+    sim = SimConfig(image_size=detector.cfg.image_size)
+    seeds = range(args.seed, args.seed + args.episodes)
+    rows = []
+    for k in sorted(set(args.at)):
+        train_irl(dynamics, demos, ckpt, cfg, held_out=held, progress=False, stop_after=k, calibration=calib)
+        torch.set_num_threads(args.threads)
+        row = {"iterations": k}
+        if held is not None:
+            cost = load_cost(ckpt)
+            row["held_out_loss"] = float(BilevelIrl(dynamics, cost, cfg, held.z.shape[1] - 1)
+                                           .loss(held, create_graph=False))
+        policy = make_policy(policy_name, models, args.demos, mpc_cfg, sim, detector)
+        s = summarize(run_episodes(policy, seeds, sim))
+        row.update(successes=s["successes"], episodes=s["episodes"], ci95=s["ci95"],
+                   final_distance_cm_median=s["final_distance_cm_median"])
+        rows.append(row)
+        print(f"  {k:>6d} iterations: {s['successes']}/{s['episodes']} "
+              f"({100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} %)"
+              + (f", held-out L_IRL {row['held_out_loss']:.3f}" if "held_out_loss" in row else ""), flush=True)
+    png = _plot_irl_curve(rows, args.out / "irl_curve.png", policy_name)
+    print(f"irl-curve ({policy_name}, {args.episodes} scenes from seed {args.seed}; {args.models}):")
+    print(f"  {'iterations':>10s} {'success':>10s} {'95 % CI':>10s} {'held-out L_IRL':>15s}")
+    for r in rows:
+        print(f"  {r['iterations']:>10d} {r['successes']:>4d}/{r['episodes']:<5d} "
+              f"{100 * r['ci95'][0]:>4.0f}-{100 * r['ci95'][1]:.0f} % {r.get('held_out_loss', float('nan')):>15.3f}")
+    print(f"  plot: {png}")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+def _plot_irl_curve(rows: list[dict], path: Path, title: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    it = [r["iterations"] for r in rows]
+    rate = [100 * r["successes"] / r["episodes"] for r in rows]
+    lo = [100 * r["ci95"][0] for r in rows]
+    hi = [100 * r["ci95"][1] for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
+    ax.plot(it, rate, "o-", color="tab:blue", label="success")
+    ax.fill_between(it, lo, hi, color="tab:blue", alpha=0.15, label="95 % CI")
+    ax.set_xlabel("outer IRL iterations")
+    ax.set_ylabel("closed-loop success (%)", color="tab:blue")
+    ax.set_ylim(0, 100)
+    if all("held_out_loss" in r for r in rows):
+        ax2 = ax.twinx()
+        ax2.plot(it, [r["held_out_loss"] for r in rows], "s--", color="tab:red")
+        ax2.set_ylabel("held-out L_IRL", color="tab:red")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     from visirl_dynamics.bench import add_bench_parser as add_dynamics_bench
     from visirl_perception.bench import add_bench_parser as add_keypoints_bench
     from visirl_planner.bench import add_bench_parser as add_mpc_bench
-    from visirl_planner.bench import add_irl_bench_parser
+    from visirl_planner.bench import add_irl_bench_parser, add_irl_curve_bench_parser
     from visirl_sim.bench import add_bench_parser
 
     add_bench_parser(bench_verbs)
@@ -38,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_dynamics_bench(bench_verbs)
     add_mpc_bench(bench_verbs)
     add_irl_bench_parser(bench_verbs)
+    add_irl_curve_bench_parser(bench_verbs)
     train = verbs.add_parser("train", help="train a stage (keypoints, dynamics, irl, and the fm / bc baselines)",
                              description="Train a stage of the pipeline from recorded bags.")
     train_verbs = train.add_subparsers(dest="train_verb", required=True, metavar="<keypoints|dynamics|irl|fm|bc>")
