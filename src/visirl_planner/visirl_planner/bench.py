@@ -256,7 +256,7 @@ def add_irl_curve_bench_parser(bench_verbs) -> None:
                                description="Train one cost's psi by bi-level IRL and, at each of the given outer "
                                            "iterations (one run, resumed from checkpoint to checkpoint), evaluate "
                                            "the MPC with it in closed loop on the same held-out scenes: success "
-                                           "(95 %% CI) beside the held-out IRL loss. Writes a PNG of both curves.")
+                                           "(95 % CI) beside the held-out IRL loss. Writes a PNG of both curves.")
     p.add_argument("--models", required=True, type=Path,
                    help="folder with keypoints.safetensors and dynamics.safetensors (e.g. runs/pipeline/models)")
     p.add_argument("--demos", required=True, type=Path, help="demonstration folder")
@@ -269,7 +269,8 @@ def add_irl_curve_bench_parser(bench_verbs) -> None:
     p.add_argument("--episodes", type=int, default=20, help="scenes per evaluation (default %(default)s)")
     p.add_argument("--seed", type=int, default=20000, help="first scene seed (default %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default %(default)s)")
-    p.add_argument("--out", type=Path, default=Path("runs/bench_irl_curve"), help="folder for the run and the plot")
+    p.add_argument("--out", type=Path, default=Path("runs/bench_irl_curve"),
+                   help="folder for the run and the plot (replaced)")
     p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     p.set_defaults(func=cmd_bench_irl_curve)
 
