@@ -270,7 +270,7 @@ def add_irl_curve_bench_parser(bench_verbs) -> None:
     p.add_argument("--seed", type=int, default=20000, help="first scene seed (default %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default %(default)s)")
     p.add_argument("--out", type=Path, default=Path("runs/bench_irl_curve"),
-                   help="folder for the run and the plot (replaced)")
+                   help="folder for the cost checkpoint and the plot (replaced)")
     p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     p.set_defaults(func=cmd_bench_irl_curve)
 
@@ -284,9 +284,8 @@ def cmd_bench_irl_curve(args) -> int:
     from visirl_dynamics.train import load_dynamics
     from visirl_perception.train import load_detector
     from visirl_planner.config import LEARNABLE_COSTS
-    from visirl_planner.eval_cli import make_policy
-    from visirl_planner.evaluate import run_episodes, summarize
-    from visirl_planner.irl import BilevelIrl, IrlConfig, load_cost, make_demo_batch, train_irl
+    from visirl_planner.evaluate import MpcPolicy, run_episodes, summarize
+    from visirl_planner.irl import IrlConfig, load_cost, make_demo_batch, train_irl
     from visirl_planner.pipeline import PipelineConfig
     from visirl_sim.config import SimConfig
     from visirl_tools.bag import BagError
@@ -302,6 +301,7 @@ def cmd_bench_irl_curve(args) -> int:
     try:
         dynamics = load_dynamics(args.models / "dynamics.safetensors")
         detector = load_detector(args.models / "keypoints.safetensors")
+
         def load(dirs):
             if not dirs:
                 return None
@@ -313,11 +313,8 @@ def cmd_bench_irl_curve(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     shutil.rmtree(args.out, ignore_errors=True)
-    models = args.out / "models"
-    models.mkdir(parents=True)
-    for name in ("keypoints.safetensors", "dynamics.safetensors"):
-        shutil.copy(args.models / name, models / name)
-    ckpt = models / f"irl_{args.cost}.safetensors"
+    args.out.mkdir(parents=True)
+    ckpt = args.out / f"irl_{args.cost}.safetensors"
     policy_name = f"irl:{args.cost}"
     cfg = IrlConfig(cost=args.cost, iterations=max(args.at), threads=args.threads)
     mpc_cfg = PipelineConfig().mpc_for(policy_name)
@@ -325,14 +322,12 @@ def cmd_bench_irl_curve(args) -> int:
     seeds = range(args.seed, args.seed + args.episodes)
     rows = []
     for k in sorted(set(args.at)):
-        train_irl(dynamics, demos, ckpt, cfg, held_out=held, progress=False, stop_after=k, calibration=calib)
+        rec = train_irl(dynamics, demos, ckpt, cfg, held_out=held, progress=False, stop_after=k, calibration=calib)
         torch.set_num_threads(args.threads)
         row = {"iterations": k}
-        if held is not None:
-            cost = load_cost(ckpt)
-            row["held_out_loss"] = float(BilevelIrl(dynamics, cost, cfg, held.z.shape[1] - 1)
-                                           .loss(held, create_graph=False))
-        policy = make_policy(policy_name, models, args.demos, mpc_cfg, sim, detector)
+        if held is not None:  # train_irl scores the held-out demos at the step it stops at
+            row["held_out_loss"] = rec["val_curve"][-1][1]
+        policy = MpcPolicy(policy_name, detector, dynamics, load_cost(ckpt), demos.z, mpc_cfg, demos.q, demos.u)
         s = summarize(run_episodes(policy, seeds, sim))
         row.update(successes=s["successes"], episodes=s["episodes"], ci95=s["ci95"],
                    final_distance_cm_median=s["final_distance_cm_median"])
