@@ -111,6 +111,29 @@ def test_controller_commands_stay_within_joint_limits_and_warm_start():
     assert ctrl.t == 3 and ctrl.last is not None
 
 
+@pytest.mark.parametrize("commands", [True, False])
+def test_warm_start_keeps_the_absolute_commands_the_arm_did_not_reach(commands):
+    dyn, state, goal = _problem()
+    ctrl = MpcController(dyn, make_cost("keypoint_goal", num_keypoints=K),
+                         MpcConfig(horizon=4, iterations=5, warm_start_commands=commands), goal)
+    seen = []
+    plan = ctrl.planner.plan
+    ctrl.planner.plan = lambda st, cost, g, warm: seen.append(warm) or plan(st, cost, g, warm)
+    q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785, 0.04, 0.04])
+    ctrl.act(np.full((K, 3), 32.0), q0)
+    du = ctrl.last.du.clone()
+    q1 = q0.copy()
+    q1[:7] += 0.5 * du[0, 0, :7].numpy()  # the arm got half way; the fingers did not move (blocked)
+    ctrl.act(np.full((K, 3), 32.0), q1)
+    warm = seen[1][0]
+    torch.testing.assert_close(warm[1:], torch.cat([du[0, 2:], du[0, -1:]]))  # later steps: shifted as before
+    if commands:  # the second planned command, absolute, from where the arm is now
+        expected = torch.as_tensor(q0[:8]) + du[0, 0] + du[0, 1] - torch.as_tensor(q1[:8])
+        torch.testing.assert_close(warm[0], expected.to(warm.dtype))
+    else:
+        torch.testing.assert_close(warm[0], du[0, 1])
+
+
 def test_costs_registry_and_goal_helpers():
     assert "keypoint_goal" in COSTS
     with pytest.raises(ValueError, match="unknown cost 'nope'"):

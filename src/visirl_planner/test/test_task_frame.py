@@ -113,6 +113,30 @@ def test_planning_with_commanded_joints_reaches_a_grasp_target():
     torch.testing.assert_close(q[:, -1, :7], home[:, :7] + plan.du[:, :, :7].sum(1))
 
 
+def test_commanded_joints_stop_at_the_joint_limits_and_may_skip_the_model():
+    from visirl_sim.robot import COMMAND_UPPER
+
+    k = 3
+    dyn = LinearDynamics(k)
+    home = torch.tensor([[0.0, 1.6, 0.0, -2.2, 0.0, 1.9, 0.785, 0.03, 0.03]], dtype=torch.float64)
+    du = torch.zeros(1, 4, 8, dtype=torch.float64)
+    du[:, :, 1] = 0.1  # joint 2 runs into its upper limit (1.8326 rad) in the fourth step
+    du[:, :, 7] = 0.01  # the fingers into theirs (0.04 m each)
+    du.requires_grad_(True)
+    z, q = CommandedJoints(dyn).rollout(torch.zeros(1, k, 3, dtype=torch.float64), home, home, du)
+    torch.testing.assert_close(q[0, :, 1], torch.tensor([1.6, 1.7, 1.8, COMMAND_UPPER[1], COMMAND_UPPER[1]], dtype=torch.float64))
+    assert q[0, -1, 7:].detach().tolist() == pytest.approx([0.04, 0.04])
+    (g,) = torch.autograd.grad(q[0, -1, 1], du)
+    assert float(g[0, 0, 1]) == 0.0  # at the limit the commands pass no gradient: the plan moves other joints
+    moving = CommandedJoints(dyn).rollout(torch.zeros(1, k, 3, dtype=torch.float64), home, home, du.detach())[0]
+    assert float((moving[:, -1] - moving[:, 0]).abs().sum()) > 0  # the model moves the keypoints
+    still, _ = CommandedJoints(dyn, keypoints=False).rollout(torch.ones(1, k, 3, dtype=torch.float64), home, home, du)
+    assert still.shape == (1, 5, k, 3) and float((still - 1).abs().max()) == 0.0  # the model is not run
+    cost = make_cost("task_frame", num_keypoints=k, centres=3)
+    assert not joint_rollout(dyn, cost, keypoints=False).keypoints  # task_frame scores joints only
+    assert joint_rollout(dyn, cost).keypoints  # IRL's loss is on the keypoints
+
+
 def test_finger_targets_are_the_demonstrators_commands_and_gates_sit_before_grasp_and_release():
     q = _panda_demos(n=1)[0]
     cost = make_cost("task_frame", num_keypoints=3, centres=3)

@@ -35,6 +35,10 @@ class MpcConfig:
     """Bound on the finger command relative to its current opening (m per step)."""
     warm_start: bool = True
     """Start each replan from the previous plan shifted by one step (else from u = 0)."""
+    warm_start_commands: bool = True
+    """Warm-start with the previous plan's absolute commands, re-expressed relative to the joints measured
+    now: what the arm did not reach in the last step (fingers blocked by a held cube, tracking lag) stays in
+    the plan instead of being dropped by shifting the relative steps."""
     joint_rollout: str = "auto"
     """Planned joints: 'model' (the dynamics model's prediction), 'commanded' (they follow the commands, as a
     position-controlled arm does within a step; keypoints still from the model), or 'auto' (what the cost

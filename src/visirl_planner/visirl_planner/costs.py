@@ -153,6 +153,9 @@ def make_cost(name: str, **kwargs) -> "Cost":
 
 class Cost(nn.Module):
     name = "cost"
+    uses_keypoints = True
+    """Whether the cost reads the planned keypoints (a run-time planner rolling joints out as commanded skips
+    the model where it does not)."""
 
     def prepare(self, demos_z: torch.Tensor, demos_q: torch.Tensor, image_size: int, calibration=None) -> None:
         """Called once before IRL with the (padded) demonstrations (D, T, K, 3) px / (D, T, 9): costs that take

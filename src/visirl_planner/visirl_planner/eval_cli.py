@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from visirl_planner.config import LEARNABLE_COSTS
+
 TOPICS = {"/camera/image_raw": "sensor_msgs/msg/Image", "/joint_states": "sensor_msgs/msg/JointState",
           "/visirl/privileged": "visirl_msgs/msg/PrivilegedState", "/visirl/episode": "visirl_msgs/msg/EpisodeStatus",
           "/joint_commands": "std_msgs/msg/Float64MultiArray"}
@@ -115,8 +117,8 @@ def add_parser(verbs) -> None:
 
     p = verbs.add_parser("eval", help="closed-loop success of a policy on held-out scenes",
                          description=__doc__.split("\n\n")[0] + " Policies: expert, bc, replay, fm, irl:<cost>.")
-    p.add_argument("--policy", required=True, help="expert | bc | replay | fm | irl:<cost> (weighted, time_dependent, rbf, "
-                                                   "relational)")
+    p.add_argument("--policy", required=True,
+                   help=f"expert | bc | replay | fm | irl:<cost> ({', '.join(LEARNABLE_COSTS)})")
     p.add_argument("--models", type=Path, default=Path("runs/pipeline/models"),
                    help="folder with keypoints.safetensors, dynamics.safetensors, bc.safetensors, replay.safetensors, "
                         "fm.safetensors, "
@@ -200,7 +202,6 @@ def cmd_eval(args) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    from visirl_planner.config import LEARNABLE_COSTS
 
     learnable = sorted(LEARNABLE_COSTS)
     if args.policy not in ("expert", "bc", "replay", "fm") and not (args.policy.startswith("irl:") and args.policy[4:] in learnable):

@@ -157,26 +157,47 @@ class CEMPlanner(Planner):
 
 class CommandedJoints:
     """A dynamics model whose planned joints follow the commands exactly (q_t+1 = q_t + du_t, both fingers
-    moving by the finger command), its keypoints still predicted by the model. A position-controlled arm
-    reaches a 0.2 s command within the step; the model's learned joint correction on top of that is what a
-    planner scoring joints in Cartesian space exploited (planned 1 cm from the goal, 10 cm off in the sim)."""
+    moving by the finger command), within the joint limits that commands are clamped to; its keypoints still
+    predicted by the model. A position-controlled arm reaches a 0.2 s command within the step; the model's
+    learned joint correction on top of that is what a planner scoring joints in Cartesian space exploited
+    (planned 1 cm from the goal, 10 cm off in the sim). A joint at its limit passes no gradient to its
+    command, so the plan moves the others instead of pushing it further (a plan that did, with the
+    absolute warm start, stalled an arm 7 cm from the grasp).
 
-    def __init__(self, dynamics):
+    With `keypoints=False` the model is not run: the planned keypoints stay those seen now (for costs that
+    score joints only, `Cost.uses_keypoints`; a third less time per replan)."""
+
+    def __init__(self, dynamics, keypoints: bool = True):
+        from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
+
+        self.keypoints = bool(keypoints)
         self.model = dynamics
         self.cfg = dynamics.cfg
+        self.lower = torch.as_tensor(np.concatenate([COMMAND_LOWER, COMMAND_LOWER[7:]]))
+        self.upper = torch.as_tensor(np.concatenate([COMMAND_UPPER, COMMAND_UPPER[7:]]))
 
     def rollout(self, z0, q0, q_prev0, du):
-        z, _ = self.model.rollout(z0, q0, q_prev0, du)
+        if self.keypoints:
+            z, _ = self.model.rollout(z0, q0, q_prev0, du)
+        else:
+            z = z0[:, None].expand(-1, du.shape[1] + 1, -1, -1)
         step = torch.cat([du, du[..., 7:8]], dim=-1)
-        return z, torch.cat([q0[:, None], q0[:, None] + torch.cumsum(step, dim=1)], dim=1)
+        lower, upper = self.lower.to(q0.dtype), self.upper.to(q0.dtype)
+        qs = [q0]
+        for t in range(du.shape[1]):
+            qs.append(torch.clamp(qs[-1] + step[:, t], lower, upper))
+        return z, torch.stack(qs, dim=1)
 
 
-def joint_rollout(dynamics, cost, choice: str = "auto"):
+def joint_rollout(dynamics, cost, choice: str = "auto", keypoints: bool = True):
     """The dynamics a planner rolls out: the model itself ('model'), CommandedJoints ('commanded'), or what
-    the cost asks for ('auto': its `joint_rollout` attribute, default 'model')."""
+    the cost asks for ('auto': its `joint_rollout` attribute, default 'model'). keypoints=False lets
+    CommandedJoints skip the model where the cost does not read planned keypoints (`Cost.uses_keypoints`)."""
     if choice == "auto":
         choice = getattr(cost, "joint_rollout", "model")
-    return CommandedJoints(dynamics) if choice == "commanded" else dynamics
+    if choice != "commanded":
+        return dynamics
+    return CommandedJoints(dynamics, keypoints=keypoints or getattr(cost, "uses_keypoints", True))
 
 
 def make_planner(dynamics, config: MpcConfig) -> Planner:
@@ -205,7 +226,7 @@ class MpcController:
         from visirl_planner.costs import WithinData
 
         self.cfg = config
-        self.planner = make_planner(joint_rollout(dynamics, cost, config.joint_rollout), config)
+        self.planner = make_planner(joint_rollout(dynamics, cost, config.joint_rollout, keypoints=False), config)
         if config.within_data_weight > 0 and hasattr(dynamics, "in_mean"):
             cost = WithinData(cost, dynamics, config.within_data_weight, config.within_data_sigma)
         self.cost = cost
@@ -226,6 +247,7 @@ class MpcController:
         self.holding: int | None = None  # the gate row waited at in the last replan
         self.q_prev: np.ndarray | None = None
         self.last: PlanResult | None = None
+        self.last_q: np.ndarray | None = None  # the joints the last plan started from
 
     @property
     def goal_step(self) -> int:
@@ -278,10 +300,15 @@ class MpcController:
         warm = None
         if self.cfg.warm_start and self.last is not None:
             warm = torch.cat([self.last.du[:, 1:], self.last.du[:, -1:]], dim=1)
+            if self.cfg.warm_start_commands and self.last_q is not None:
+                # the previous plan's second command, absolute, as a step from the joints measured now
+                target = torch.as_tensor(self.last_q[:8], dtype=warm.dtype) + self.last.du[0, :2].sum(0)
+                warm[:, 0] = target - torch.as_tensor(q[:8], dtype=warm.dtype)
         goal = self._retry(np.asarray(z), q)
         if goal is None:
             goal = self.goal_now(q)
         self.last = self.planner.plan(PlanState.single(z, q, q_prev), self.cost, goal, warm)
+        self.last_q = q
         self.q_prev = q
         self.t += 1
         du = self.last.du[0, 0].numpy().astype(np.float64)

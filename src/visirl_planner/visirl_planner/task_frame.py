@@ -101,6 +101,9 @@ class TaskFrameCost(Cost):
     joint_rollout = "commanded"
     """Plans roll the joints out as commanded (visirl_planner.mpc.CommandedJoints): this cost scores joints."""
     needs_demo_joints = True
+    uses_keypoints = False
+    """It scores planned joints only, so the run-time planner need not predict keypoints (IRL still does: its
+    loss is on them)."""
     """Its goals come from the demonstrations' joints (and commands), not from their keypoints alone."""
 
     def __init__(self, num_keypoints: int, centres: int = 5, action_weight: float = 1e-3, image_size: int = 64):
