@@ -162,7 +162,7 @@ class CommandedJoints:
     learned joint correction on top of that is what a planner scoring joints in Cartesian space exploited
     (planned 1 cm from the goal, 10 cm off in the sim). A joint at its limit passes no gradient to its
     command, so the plan moves the others instead of pushing it further (a plan that did, with the
-    absolute warm start, stalled an arm 7 cm from the grasp).
+    absolute warm start, pushed joint 2 past its limit and let the gripper drift 9 cm from the grasp).
 
     With `keypoints=False` the model is not run: the planned keypoints stay those seen now (for costs that
     score joints only, `Cost.uses_keypoints`; a third less time per replan)."""
@@ -207,7 +207,9 @@ def make_planner(dynamics, config: MpcConfig) -> Planner:
 class MpcController:
     """Receding horizon: each `act()` replans from the current keypoints and joints and returns the first
     action as an absolute command (8,), clamped to the joint limits. The previous plan, shifted by one
-    step, warm-starts the next. The goal's step t is compared with plan step 1 of the replan at time t.
+    step, warm-starts the next (`warm_start_commands`: its first step re-aimed at the previous plan's next
+    absolute command, from the joints measured now). The goal's step t is compared with plan step 1 of the
+    replan at time t.
 
     Phase stopping (as in movement primitives): where the goal has gates (`Goal.gates`) and the cost's `hold`
     says the robot has not arrived at one, the goal waits there (its later rows are cut off) instead of running
