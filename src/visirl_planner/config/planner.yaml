@@ -19,6 +19,7 @@ mpc_node:
     iterations: 8
     lr: 0.01
     optimizer: adam                # adam | gd | ngd (normalised gradient steps)
+    warm_start_commands: true      # warm-start with the last plan's absolute commands (what the arm did not reach stays planned)
     hold_tolerance: 0.01           # phase stopping at goals with gates (task_frame's grasp and release), m
     max_retries: 2                 # task_frame: after a missed grasp, back to the start pose and try again
 trainer_node:
