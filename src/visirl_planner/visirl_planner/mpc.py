@@ -249,7 +249,6 @@ class MpcController:
         self.holding: int | None = None  # the gate row waited at in the last replan
         self.q_prev: np.ndarray | None = None
         self.last: PlanResult | None = None
-        self.last_q: np.ndarray | None = None  # the joints the last plan started from
 
     @property
     def goal_step(self) -> int:
@@ -302,16 +301,16 @@ class MpcController:
         warm = None
         if self.cfg.warm_start and self.last is not None:
             warm = torch.cat([self.last.du[:, 1:], self.last.du[:, -1:]], dim=1)
-            if self.cfg.warm_start_commands and self.last_q is not None:
-                # the previous plan's second command, absolute, as a step from the joints measured now
-                target = torch.as_tensor(self.last_q[:8], dtype=warm.dtype) + self.last.du[0, :2].sum(0)
+            if self.cfg.warm_start_commands and self.q_prev is not None:
+                # the previous plan's second command (it started from self.q_prev), absolute, as a step from the
+                # joints measured now
+                target = torch.as_tensor(self.q_prev[:8], dtype=warm.dtype) + self.last.du[0, :2].sum(0)
                 warm[:, 0] = target - torch.as_tensor(q[:8], dtype=warm.dtype)
         goal = self._retry(np.asarray(z), q)
         if goal is None:
             goal = self.goal_now(q)
         self.last = self.planner.plan(PlanState.single(z, q, q_prev), self.cost, goal, warm)
-        self.last_q = q
-        self.q_prev = q
+        self.q_prev = q  # the joints this plan started from
         self.t += 1
         du = self.last.du[0, 0].numpy().astype(np.float64)
         return np.clip(q[:8] + du, self.lower, self.upper)
