@@ -4,9 +4,13 @@ seed: 0                    # first demo seed; exploration seed + 1000, held-out 
 demos: 20                  # expert demonstrations (the paper's 20)
 heldout_demos: 10          # demos on other seeds, for held-out IRL losses
 explore_episodes: 60       # noisy-expert episodes with held joint offsets (keypoints, dynamics)
+explore_big_cube_jitter: 0.0   # m; > 0 moves the target cube between exploration episodes (a keypoint for it)
 image_size: 96
+camera_views: 1            # 2: a second camera beside the first (3D from keypoints; 2x render + detector cost)
+sim: []                    # further SimConfig fields, FIELD=VALUE (camera poses, ...) for every recording and evaluation
 num_keypoints: 10
 keypoint_iterations: 2500
+keypoint_batch_size: 16
 foreground_weight: 0.0
 dynamics_iterations: 3000
 costs: [weighted, time_dependent, rbf, relational, task_frame]

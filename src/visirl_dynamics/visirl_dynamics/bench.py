@@ -98,7 +98,6 @@ def action_response(model, detector, seed: int = 9003, delta: float = 0.1, image
     import torch
 
     from visirl_perception.keypoint_net import images_to_tensor
-    from visirl_sim.config import SimConfig
     from visirl_sim.panda_env import PandaPickPlaceEnv
 
     def detect(rgb):
@@ -106,7 +105,10 @@ def action_response(model, detector, seed: int = 9003, delta: float = 0.1, image
             return detector(images_to_tensor(rgb))[0].numpy()
 
     rows = []
-    with PandaPickPlaceEnv(SimConfig(image_size=image_size or detector.cfg.image_size)) as env:
+    from visirl_perception.train import sim_config_for
+
+    sim = sim_config_for(detector)
+    with PandaPickPlaceEnv(sim.replace(image_size=image_size) if image_size else sim) as env:
         obs = env.reset(seed)
         for _ in range(12):
             obs, _ = env.step(env.last_command)

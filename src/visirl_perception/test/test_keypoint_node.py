@@ -84,3 +84,27 @@ def test_missing_checkpoint_is_a_clear_error(make_node, tmp_path):
         make_node(cls=KeypointNode, parameter_overrides=[Parameter("checkpoint", value=str(tmp_path / "nope.safetensors"))])
     with pytest.raises(ValueError, match="checkpoint"):
         make_node(cls=KeypointNode)
+
+
+def test_two_view_images_become_keypoints_of_both_views(make_node, spin_until, tmp_path, frame):
+    """A two-camera detector takes the simulator's side-by-side image and publishes K keypoints in its pixels;
+    a one-camera image is the wrong size for it and is dropped."""
+    from dataclasses import asdict
+
+    from visirl_sim.config import SimConfig
+
+    cfg = KeypointConfig(num_keypoints=6, image_size=64, views=2)
+    torch.manual_seed(0)
+    path = tmp_path / "kp2.safetensors"
+    save_checkpoint(path, CHECKPOINT_KIND, Transporter(cfg), {"model": asdict(cfg), "train": {}}, 0)
+    with PandaPickPlaceEnv(SimConfig(camera_views=2)) as env:
+        two = env.reset(3).rgb
+    node, probe, pub, got = _setup(make_node, path)
+    assert spin_until(lambda: pub.get_subscription_count() > 0 and probe.count_publishers("/keypoints") > 0)
+    assert spin_until(lambda: pub.publish(rgb_to_image_msg(frame)) or node.bad.counts.get("size", 0) >= 1)
+    assert not got
+    assert spin_until(lambda: pub.publish(rgb_to_image_msg(two)) or bool(got))
+    kp = got[0]
+    assert (kp.width, kp.height) == (128, 64) and len(kp.x) == 6
+    assert all(0 <= x <= 64 for x in kp.x[:3]) and all(64 <= x <= 128 for x in kp.x[3:])
+    np.testing.assert_allclose(np.stack([kp.x, kp.y, kp.intensity], 1), node.detect(two), rtol=1e-5)

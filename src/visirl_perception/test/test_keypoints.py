@@ -139,3 +139,49 @@ def test_foreground_weighting_counts_object_pixels_more():
     assert weighted.item() != pytest.approx(plain.item(), rel=1e-3)  # the squares now weigh more
     with pytest.raises(ValueError):
         TrainKeypointsConfig(foreground_weight=-1)
+
+
+TWO = KeypointConfig(num_keypoints=6, image_size=32, channels=16, feature_channels=16, gaussian_std=0.15, views=2)
+
+
+def test_two_views_give_each_view_its_own_keypoints_in_side_by_side_pixels():
+    det = KeypointDetector(TWO).eval()
+    imgs = images_to_tensor(np.random.default_rng(2).integers(0, 255, (3, 32, 64, 3), dtype=np.uint8))
+    with torch.no_grad():
+        kp = det(imgs)
+        left, right = det.per_view(imgs[..., :32]), det.per_view(imgs[..., 32:])
+    assert kp.shape == (3, 6, 3)
+    # The first K/2 keypoints are the left view's, the rest the right view's, offset by one view width.
+    assert torch.all((kp[:, :3, 0] >= 0) & (kp[:, :3, 0] <= 32)) and torch.all((kp[:, 3:, 0] >= 32) & (kp[:, 3:, 0] <= 64))
+    torch.testing.assert_close(kp[:, :3], left)
+    torch.testing.assert_close(kp[:, 3:], right + torch.tensor([32.0, 0.0, 0.0]))
+    assert torch.all((kp[..., 1] >= 0) & (kp[..., 1] <= 32)) and torch.all((kp[..., 2] >= 0) & (kp[..., 2] <= 1))
+    for bad in ({"views": 3}, {"views": 2, "num_keypoints": 5}):
+        with pytest.raises(ValueError):
+            KeypointConfig(**bad)
+
+
+def test_two_view_training_reconstructs_both_views_and_finds_the_squares(tmp_path):
+    """Side-by-side episodes (the same squares, the right view mirrored): gradients reach every parameter,
+    the reconstruction is side by side, and each view's square is tracked by a keypoint of that view."""
+    episodes, centres = squares(8, seed=3)
+    two = [np.concatenate([e, e[:, :, ::-1]], axis=2) for e in episodes]
+    model = Transporter(TWO)
+    loss, _ = model.loss(images_to_tensor(two[0][:4]), images_to_tensor(two[1][:4]))
+    loss.backward()
+    assert not [n for n, p in model.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
+    assert model(images_to_tensor(two[0][:2]), images_to_tensor(two[0][2:4]))[0].shape == (2, 3, 32, 64)
+    cfg = TrainKeypointsConfig(iterations=300, batch_size=8, lr=2e-3, checkpoint_every=150, val_fraction=0.25,
+                               threads=1, seed=0)
+    train_keypoints(two, tmp_path / "kp.safetensors", TWO, cfg, progress=False)
+    det = load_detector(tmp_path / "kp.safetensors")
+    assert det.cfg.views == 2
+    with torch.no_grad():
+        kp = det(images_to_tensor(np.concatenate(two[-2:]))).numpy()
+    red = np.concatenate(centres[-2:])[:, 0]  # (N, 2) in the left view
+    mirrored = np.stack([64 - 1 - red[:, 0], red[:, 1]], axis=1)  # the same square in the right view
+    for view, truth in ((0, red), (1, mirrored)):
+        err = np.linalg.norm(kp[:, 3 * view:3 * view + 3, :2] - truth[:, None], axis=-1).mean(axis=0)
+        assert err.min() < 3.0, (view, err)
+    with pytest.raises(ValueError, match="64x32"):
+        train_keypoints(episodes, tmp_path / "other.safetensors", TWO, cfg, progress=False)

@@ -4,7 +4,10 @@ Quality (labels used only to measure): (a) a linear probe (ridge least squares) 
 privileged state: small-cube position, gripper position, finger opening; R^2 and mean error, fitted on
 the probe-training episodes and scored on held-out ones; (b) jitter: std (px) of each keypoint on a static
 scene under camera noise; (c) which keypoints follow which object: mean distance (px) of each keypoint to
-the image projection of the small cube, the big cube and the gripper.
+the image projection of the small cube, the big cube and the gripper, in the keypoint's own view.
+With two camera views (data recorded with --camera-views 2, a detector trained with --views 2) the labels
+are projected into each view with the cameras in the data's episodes.yaml, and the reference probe from the
+true projections uses both views: two views fix a 3D point, one cannot once the cube is lifted.
 Speed: detector frames/s at batch 1 on 1 and 2 threads; image -> keypoints latency through keypoint_node
 in its own process (p50/p95).
 """
@@ -47,12 +50,37 @@ def linear_probe(train_x, train_y, test_x, test_y, ridge: float = 1e-3) -> dict:
     return {"r2": [round(float(v), 4) for v in r2], "mean_error": float(err.mean()), "median_error": float(np.median(err))}
 
 
-def quality(detector, train_eps, test_eps) -> dict:
+def object_pixels(ep, cfg, view: int) -> np.ndarray:
+    """(T, 3, 2) image projections of the small cube, big cube and gripper in camera `view` of the
+    side-by-side image (view 0: as recorded; the others from the recorded positions and cfg's cameras)."""
+    if view == 0:
+        return ep.pixels
+    from visirl_sim.panda_env import project_points
+
+    pts = np.stack([ep.small_cube[:, :3], ep.big_cube[:, :3], ep.gripper[:, :3]], axis=1)  # (T, 3, 3)
+    return project_points(cfg, pts.reshape(-1, 3), view).reshape(len(ep), 3, 2)
+
+
+def recorded_sim_config(folders, image_size: int):
+    """A SimConfig with the cameras the episodes of `folders` were recorded with (the camera_* fields of
+    their episodes.yaml's `sim` overrides); ValueError if the folders' cameras differ."""
+    from visirl_sim.config import SimConfig
+    from visirl_sim.record import recorded_cameras
+
+    return SimConfig.from_mapping({**recorded_cameras(folders), "image_size": image_size})
+
+
+def quality(detector, train_eps, test_eps, sim=None) -> dict:
+    """sim: the SimConfig the episodes were recorded with (its cameras project the labels into each view);
+    default: the default cameras, as many views as the detector reads."""
     from visirl_perception.keypoint_net import detect_all
-    from visirl_sim.dataset import Episode  # noqa: F401  (type of the episodes)
+    from visirl_sim.config import SimConfig
 
     def stack(eps, fn):
         return np.concatenate([fn(e) for e in eps])
+
+    sim = sim or SimConfig(image_size=detector.cfg.image_size, camera_views=detector.cfg.views)
+    views = range(detector.cfg.views)
 
     kp_train = detect_all(detector, stack(train_eps, lambda e: e.images))
     kp_test = detect_all(detector, stack(test_eps, lambda e: e.images))
@@ -80,36 +108,39 @@ def quality(detector, train_eps, test_eps) -> dict:
         res_all["small_cube_on_ground_fitted_there"] = {"r2_xy": fit_ground["r2"],
                                                         "mean_error_cm": round(fit_ground["mean_error"] * 100, 2)}
         out[probe] = res_all
-    # Ceiling: the same probe from the TRUE image projection of the object (a perfect keypoint on it).
+    # Ceiling: the same probe from the TRUE image projections of the object in every view (a perfect keypoint
+    # on it in each).
     ceiling = {}
     for name, j, fn in (("small_cube_position", 0, targets[0][1]), ("gripper_position", 2, targets[1][1])):
-        ptr = np.concatenate([stack(train_eps, lambda e: e.pixels[:, j]), np.ones((len(kp_train), 1))], axis=1)
-        pte = np.concatenate([stack(test_eps, lambda e: e.pixels[:, j]), np.ones((len(kp_test), 1))], axis=1)
-        res = linear_probe(ptr, stack(train_eps, fn), pte, stack(test_eps, fn))
+        def true_px(eps, j=j):
+            return np.concatenate([stack(eps, lambda e: object_pixels(e, sim, v)[:, j]) for v in views]
+                                  + [np.ones((sum(len(e) for e in eps), 1))], axis=1)
+        res = linear_probe(true_px(train_eps), stack(train_eps, fn), true_px(test_eps), stack(test_eps, fn))
         ceiling[name] = {"r2": res["r2"], "mean_error_cm": round(res["mean_error"] * 100, 2)}
     out["true_pixel_probe"] = ceiling
-    # Which keypoint follows which object: mean pixel distance to each object's projection.
-    pix = stack(test_eps, lambda e: e.pixels)  # (N, 3, 2)
-    dist = np.linalg.norm(kp_test[:, :, None, :2] - pix[:, None, :, :], axis=-1).mean(axis=0)  # (K, 3)
+    # Which keypoint follows which object: mean pixel distance to each object's projection in the keypoint's
+    # own view.
+    per_view = detector.cfg.keypoints_per_view
     assignment = []
-    for k in range(dist.shape[0]):
-        j = int(np.argmin(dist[k]))
-        assignment.append({"keypoint": k, "nearest": OBJECTS[j], "mean_px": round(float(dist[k, j]), 2),
-                           "follows": bool(dist[k, j] < 4.0)})
+    for k in range(kp_test.shape[1]):
+        pix = stack(test_eps, lambda e: object_pixels(e, sim, k // per_view))  # (N, 3, 2)
+        dist = np.linalg.norm(kp_test[:, k, None, :2] - pix, axis=-1).mean(axis=0)  # (3,)
+        j = int(np.argmin(dist))
+        assignment.append({"keypoint": k, "view": k // per_view, "nearest": OBJECTS[j],
+                           "mean_px": round(float(dist[j]), 2), "follows": bool(dist[j] < 4.0)})
     out["keypoint_objects"] = assignment
     out["objects_followed"] = {o: [a["keypoint"] for a in assignment if a["follows"] and a["nearest"] == o]
                                for o in OBJECTS}
     return out
 
 
-def jitter(detector, image_size: int, noise_levels: int = 2, frames: int = 30, seed: int = 0) -> dict:
+def jitter(detector, sim, noise_levels: int = 2, frames: int = 30, seed: int = 0) -> dict:
     """Std (px) of each keypoint over frames of a static scene with Gaussian pixel noise (std 2 levels)."""
     from visirl_perception.keypoint_net import detect_all
-    from visirl_sim.config import SimConfig
     from visirl_sim.panda_env import PandaPickPlaceEnv
 
     rng = np.random.default_rng(seed)
-    with PandaPickPlaceEnv(SimConfig(image_size=image_size)) as env:
+    with PandaPickPlaceEnv(sim) as env:
         frame = env.reset(seed).rgb.astype(np.float32)
     noisy = np.clip(frame[None] + rng.normal(0, noise_levels, (frames, *frame.shape)), 0, 255).astype(np.uint8)
     kp = detect_all(detector, noisy)
@@ -122,7 +153,7 @@ def detector_speed(detector, image_size: int) -> dict:
     import torch
 
     torch.set_grad_enabled(False)
-    x = torch.rand(1, 3, image_size, image_size)
+    x = torch.rand(1, 3, image_size, detector.cfg.image_width)
     out = {}
     old = torch.get_num_threads()
     for threads in (1, 2):
@@ -140,20 +171,19 @@ def detector_speed(detector, image_size: int) -> dict:
     return out
 
 
-def node_latency(checkpoint: Path, image_size: int, count: int = 300) -> dict:
+def node_latency(checkpoint: Path, sim, count: int = 300, threads: int = 1) -> dict:
     """keypoint_node in its own process; this process publishes 30 Hz images and times the keypoints."""
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
 
     from visirl_msgs.msg import Keypoints
-    from visirl_sim.config import SimConfig
     from visirl_sim.panda_env import PandaPickPlaceEnv
     from visirl_tools.convert import rgb_to_image_msg, stamp_to_ns
     from visirl_tools.launch import check_alive, executable, launched, ros_args
     from visirl_tools.ros_env import session_domain_id
     from visirl_tools.rosnode import private_node, spin_until
 
-    with PandaPickPlaceEnv(SimConfig(image_size=image_size)) as env:
+    with PandaPickPlaceEnv(sim) as env:
         frames = [env.reset(s).rgb for s in range(10)]
     domain = session_domain_id(os.getpid() + 53)
     latencies: list[float] = []
@@ -164,7 +194,8 @@ def node_latency(checkpoint: Path, image_size: int, count: int = 300) -> dict:
         if t is not None:
             latencies.append((time.perf_counter_ns() - t) / 1e6)
 
-    command = [executable("visirl_perception", "keypoint_node"), *ros_args({"checkpoint": str(checkpoint)})]
+    command = [executable("visirl_perception", "keypoint_node"),
+               *ros_args({"checkpoint": str(checkpoint), "threads": threads})]
     with launched([command], dict(os.environ, ROS_DOMAIN_ID=str(domain))) as procs, \
             private_node("_visirl_latency_probe", domain) as (node, ex):
         node.create_subscription(Keypoints, "/keypoints", on_kp, 10)
@@ -184,7 +215,7 @@ def node_latency(checkpoint: Path, image_size: int, count: int = 300) -> dict:
             spin_until(ex, lambda t=next_t: time.monotonic() >= t, 1.0, step=0.002)
         spin_until(ex, lambda: not sent, 1.0)
     arr = np.asarray(latencies)
-    return {"received": len(arr), "sent": count, "p50_ms": round(float(np.percentile(arr, 50)), 2),
+    return {"threads": threads, "received": len(arr), "sent": count, "p50_ms": round(float(np.percentile(arr, 50)), 2),
             "p95_ms": round(float(np.percentile(arr, 95)), 2), "max_ms": round(float(arr.max()), 2)}
 
 
@@ -196,6 +227,8 @@ def add_bench_parser(bench_verbs) -> None:
                    help="episode folders to fit the linear probe on (e.g. the training data)")
     p.add_argument("--test-data", nargs="+", required=True, type=Path,
                    help="held-out episode folders (seeds never used for training)")
+    p.add_argument("--node-threads", type=int, default=1,
+                   help="keypoint_node's torch threads for the latency figure (default %(default)s)")
     p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     p.set_defaults(func=cmd_bench_keypoints)
 
@@ -209,13 +242,18 @@ def cmd_bench_keypoints(args) -> int:
         detector = load_detector(args.checkpoint)
         probe = [e for d in args.probe_data for e in load_dataset(d, rate_hz=5)]
         test = [e for d in args.test_data for e in load_dataset(d, rate_hz=5)]
+        sim = recorded_sim_config([*args.probe_data, *args.test_data], detector.cfg.image_size)
+        if sim.camera_views != detector.cfg.views:
+            raise ValueError(f"the data has {sim.camera_views} camera view(s), the detector reads {detector.cfg.views}")
     except (ValueError, BagError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     size = detector.cfg.image_size
     result = {"checkpoint": str(args.checkpoint), "num_keypoints": detector.cfg.num_keypoints, "image_size": size,
-              "quality": quality(detector, probe, test), "jitter": jitter(detector, size),
-              "speed": detector_speed(detector, size), "node_latency": node_latency(args.checkpoint, size)}
+              "views": detector.cfg.views, "cameras": [list(map(list, c)) for c in sim.cameras()],
+              "camera_fov_deg": sim.camera_fov_deg, "quality": quality(detector, probe, test, sim),
+              "jitter": jitter(detector, sim), "speed": detector_speed(detector, size),
+              "node_latency": node_latency(args.checkpoint, sim, threads=args.node_threads)}
     print(format_report(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
@@ -224,7 +262,8 @@ def cmd_bench_keypoints(args) -> int:
 
 def format_report(r: dict) -> str:
     q, j, s, n = r["quality"], r["jitter"], r["speed"], r["node_latency"]
-    lines = [f"keypoints: K={r['num_keypoints']}, {r['image_size']}px, probe fitted on {q['frames_probe_train']} "
+    lines = [f"keypoints: K={r['num_keypoints']}, {r.get('views', 1)} view(s) of {r['image_size']}px, probe fitted on "
+             f"{q['frames_probe_train']} "
              f"frames, scored on {q['frames_test']} held-out frames (5 Hz)"]
     for probe in ("linear", "quadratic"):
         lines.append(f"  {probe} probe:")
@@ -237,7 +276,7 @@ def format_report(r: dict) -> str:
                      f"{q[probe]['small_cube_on_ground_error_cm']} cm; probe fitted on ground frames: "
                      f"{g['mean_error_cm']} cm, R^2 xy {' / '.join(f'{x:.3f}' for x in g['r2_xy'])}")
     c = q["true_pixel_probe"]
-    lines.append(f"  reference, linear probe from the TRUE projections (a perfect keypoint): small cube "
+    lines.append(f"  reference, linear probe from the TRUE projections in each view (a perfect keypoint): small cube "
                  f"{c['small_cube_position']['mean_error_cm']} cm (R^2 {' / '.join(f'{x:.3f}' for x in c['small_cube_position']['r2'])}), "
                  f"gripper {c['gripper_position']['mean_error_cm']} cm")
     followed = ", ".join(f"{o}: {ks or 'none'}" for o, ks in q["objects_followed"].items())
@@ -246,6 +285,7 @@ def format_report(r: dict) -> str:
                  f"max {j['max_px']} px")
     lines.append(f"  detector frames/s at batch 1: {s['frames_per_s_1_thread']} (1 thread), "
                  f"{s['frames_per_s_2_thread']} (2 threads)")
-    lines.append(f"  image -> keypoints through keypoint_node (2 processes): p50 {n['p50_ms']} ms, p95 {n['p95_ms']} ms "
+    lines.append(f"  image -> keypoints through keypoint_node (2 processes, node threads {n.get('threads', 1)}): "
+                 f"p50 {n['p50_ms']} ms, p95 {n['p95_ms']} ms "
                  f"({n['received']}/{n['sent']} received)")
     return "\n".join(lines)

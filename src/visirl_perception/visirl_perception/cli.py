@@ -23,6 +23,7 @@ def add_train_parser(train_verbs) -> None:
 
 def cmd_train_keypoints(args) -> int:
     from visirl_perception.train import load_frames, train_keypoints  # torch: only when training
+    from visirl_sim.record import recorded_cameras
     from visirl_tools.bag import BagError
     from visirl_tools.checkpoint import CheckpointError
 
@@ -32,7 +33,7 @@ def cmd_train_keypoints(args) -> int:
         episodes = load_frames(args.data, train_cfg.frame_rate_hz)
         if args.no_resume and args.out.exists():
             args.out.unlink()
-        record = train_keypoints(episodes, args.out, model_cfg, train_cfg)
+        record = train_keypoints(episodes, args.out, model_cfg, train_cfg, cameras=recorded_cameras(args.data))
     except (ValueError, BagError, CheckpointError, FloatingPointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

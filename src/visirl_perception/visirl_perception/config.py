@@ -10,9 +10,12 @@ class KeypointConfig:
     """Architecture of the keypoint autoencoder."""
 
     num_keypoints: int = 10
-    """K, the number of keypoints."""
+    """K, the number of keypoints in all (with several views, K / views in each view)."""
     image_size: int = 64
-    """Input image width = height in pixels (the camera's size)."""
+    """Height of the input image in pixels, and the width of each view (the camera's image_size)."""
+    views: int = 1
+    """Camera views side by side in one image (the simulator's camera_views): the image is views x
+    image_size wide, and each view gets its own K / views keypoints from the same network."""
     channels: int = 32
     """Width of the first convolution block (the second block has twice this)."""
     feature_channels: int = 32
@@ -23,6 +26,8 @@ class KeypointConfig:
     def __post_init__(self) -> None:
         if not 1 <= self.num_keypoints <= 64:
             raise ValueError("KeypointConfig: num_keypoints must be in [1, 64]")
+        if self.views not in (1, 2) or self.num_keypoints % self.views:
+            raise ValueError("KeypointConfig: views must be 1 or 2 and divide num_keypoints")
         if self.image_size % 4 or not 16 <= self.image_size <= 256:
             raise ValueError("KeypointConfig: image_size must be a multiple of 4 in [16, 256]")
         if self.channels < 4 or self.feature_channels < 4:
@@ -31,8 +36,18 @@ class KeypointConfig:
             raise ValueError("KeypointConfig: gaussian_std must be in (0, 1)")
 
     @property
+    def keypoints_per_view(self) -> int:
+        """K / views: the heatmaps the network computes for each view."""
+        return self.num_keypoints // self.views
+
+    @property
+    def image_width(self) -> int:
+        """Width of the input image in pixels: views x image_size."""
+        return self.views * self.image_size
+
+    @property
     def map_size(self) -> int:
-        """Side of the heatmaps and feature maps (a quarter of the image)."""
+        """Side of the heatmaps and feature maps of one view (a quarter of the view)."""
         return self.image_size // 4
 
 

@@ -6,6 +6,9 @@ near 1 for a sharp confident peak, near 0 for a flat map, i.e. "the keypoint exi
 Transporter (training only, Kulkarni et al. 2019): features of a source frame are transported to where the
 target frame's keypoints are (Gaussian maps), and a decoder reconstructs the target frame from them.
 Shapes: images (B, 3, H, W) float in [0, 1]; keypoints (B, K, 3) = (x px, y px, intensity).
+Several views (`KeypointConfig.views`, W = views x H, side by side): the same network runs on each view as a
+square image and gives it K / views keypoints; keypoints of view v come after those of view v - 1 and their x
+includes the view's offset v x H, so they are pixel positions in the side-by-side image.
 """
 
 from __future__ import annotations
@@ -27,13 +30,23 @@ def _encoder(cfg: KeypointConfig, out_channels: int) -> nn.Sequential:
                          nn.Conv2d(2 * c, out_channels, 1))
 
 
+def split_views(images: torch.Tensor, views: int) -> torch.Tensor:
+    """(B, C, H, V*H) side-by-side views -> (V*B, C, H, H), view-major."""
+    return images if views == 1 else torch.cat(images.chunk(views, dim=3), dim=0)
+
+
+def join_views(images: torch.Tensor, views: int) -> torch.Tensor:
+    """Inverse of split_views: (V*B, C, H, H) -> (B, C, H, V*H)."""
+    return images if views == 1 else torch.cat(images.chunk(views, dim=0), dim=3)
+
+
 class KeypointDetector(nn.Module):
     """image (B, 3, H, W) in [0, 1] -> keypoints (B, K, 3): x, y in pixels, intensity in [0, 1]."""
 
     def __init__(self, cfg: KeypointConfig):
         super().__init__()
         self.cfg = cfg
-        self.net = _encoder(cfg, cfg.num_keypoints)
+        self.net = _encoder(cfg, cfg.keypoints_per_view)
         n = cfg.map_size
         # Pixel centres of the heatmap cells, in image pixels.
         centres = (torch.arange(n, dtype=torch.float32) + 0.5) * (cfg.image_size / n)
@@ -44,7 +57,24 @@ class KeypointDetector(nn.Module):
         return self.net(images)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return self.keypoints_from_heatmaps(self.heatmaps(images))
+        v = self.cfg.views
+        if v == 1:
+            return self.keypoints_from_heatmaps(self.heatmaps(images))
+        return self.join_keypoints(self.per_view(split_views(images, v)))
+
+    def per_view(self, views: torch.Tensor) -> torch.Tensor:
+        """Square single-view images (N, 3, H, H) -> (N, K / views, 3) keypoints in each view's own pixels."""
+        return self.keypoints_from_heatmaps(self.heatmaps(views))
+
+    def join_keypoints(self, kp: torch.Tensor) -> torch.Tensor:
+        """(V*B, K / V, 3) view-major per-view keypoints -> (B, K, 3) in side-by-side image pixels."""
+        v = self.cfg.views
+        if v == 1:
+            return kp
+        offset = torch.arange(v, dtype=kp.dtype, device=kp.device) * self.cfg.image_size
+        parts = [c + torch.stack([offset[i], offset.new_zeros(()), offset.new_zeros(())])
+                 for i, c in enumerate(kp.chunk(v, dim=0))]
+        return torch.cat(parts, dim=1)
 
     def keypoints_from_heatmaps(self, logits: torch.Tensor) -> torch.Tensor:
         b, k, n, _ = logits.shape
@@ -83,9 +113,12 @@ class Transporter(nn.Module):
         return gy[..., :, None] * gx[..., None, :]
 
     def forward(self, source: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        """Reconstruction of `target` (B, 3, H, W) and intermediate tensors (keypoints, maps)."""
+        """Reconstruction of `target` (B, 3, H, W) and intermediate tensors (keypoints, maps). With several
+        views each view is transported and reconstructed on its own (as V x B square frames)."""
+        v = self.cfg.views
+        source, target = split_views(source, v), split_views(target, v)
         both = torch.cat([source, target], dim=0)
-        kp = self.detector(both)
+        kp = self.detector.per_view(both)
         feats = self.features(both)
         b = source.shape[0]
         kp_s, kp_t = kp[:b], kp[b:]
@@ -94,8 +127,9 @@ class Transporter(nn.Module):
         keep = torch.prod(1 - g_s, dim=1, keepdim=True) * torch.prod(1 - g_t, dim=1, keepdim=True)
         moved = (g_t[:, :, None] * f_t[:, None]).sum(dim=1)  # target features at target keypoints
         transported = keep * f_s + moved
-        recon = torch.sigmoid(self.decoder(transported))
-        return recon, {"keypoints_source": kp_s, "keypoints_target": kp_t}
+        recon = join_views(torch.sigmoid(self.decoder(transported)), v)
+        join = self.detector.join_keypoints
+        return recon, {"keypoints_source": join(kp_s), "keypoints_target": join(kp_t)}
 
     def loss(self, source: torch.Tensor, target: torch.Tensor, background: torch.Tensor | None = None,
              foreground_weight: float = 0.0) -> tuple[torch.Tensor, dict[str, float]]:

@@ -52,13 +52,14 @@ class KeypointNode(Node):
         self.detector = load_detector(checkpoint).to(device)
         self.device = device
         self.size = self.detector.cfg.image_size
+        self.width = self.detector.cfg.image_width  # views side by side
         self.bad = LogOnce(self.get_logger())
         self.pub = self.create_publisher(Keypoints, "/keypoints", QoSProfile(depth=10,
                                                                              reliability=ReliabilityPolicy.RELIABLE))
         self.pub_overlay = self.create_publisher(Image, "/keypoints/image", 10)
         self.create_subscription(Image, "/camera/image_raw", self.on_image, qos_profile_sensor_data)
         self.get_logger().info(f"keypoint_node: {self.detector.cfg.num_keypoints} keypoints from {checkpoint} "
-                               f"({self.size}x{self.size} images)")
+                               f"({self.width}x{self.size} images, {self.detector.cfg.views} view(s))")
 
     @torch.no_grad()
     def detect(self, rgb: np.ndarray) -> np.ndarray:
@@ -67,7 +68,7 @@ class KeypointNode(Node):
 
     def on_image(self, msg: Image) -> None:
         try:
-            rgb = image_msg_to_rgb(msg, expected_hw=(self.size, self.size))
+            rgb = image_msg_to_rgb(msg, expected_hw=(self.size, self.width))
         except MessageError as exc:
             self.bad(exc.kind, f"dropped an image: {exc}")
             return

@@ -63,10 +63,13 @@ def _lr_at(cfg: TrainKeypointsConfig, step: int) -> float:
 
 def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: KeypointConfig,
                     cfg: TrainKeypointsConfig, resume: bool = True, progress: bool = True,
-                    stop_after: int | None = None) -> dict:
+                    stop_after: int | None = None, cameras: dict | None = None) -> dict:
     """Train (or resume) and write the checkpoint, its JSON record and the PNGs; returns the record.
 
     stop_after: end this call after that many steps (checkpointed), as if interrupted there.
+    cameras: the camera_* SimConfig fields the frames were recorded with, if not the defaults
+    (`visirl_sim.record.recorded_cameras`); kept in the checkpoint, so that whoever runs the detector
+    renders what it was trained on (`sim_config_for`).
     """
     from tqdm import tqdm
 
@@ -74,22 +77,27 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
     torch.set_num_threads(cfg.threads)
     if len(episodes) < 2:
         raise ValueError("need at least 2 episodes (one is held out for validation)")
-    size = episodes[0].shape[1]
-    if size != model_cfg.image_size or any(e.shape[1:] != (size, size, 3) for e in episodes):
-        raise ValueError(f"frames must all be {model_cfg.image_size}x{model_cfg.image_size} RGB "
-                         f"(got {sorted({e.shape[1:] for e in episodes})})")
+    shape = (model_cfg.image_size, model_cfg.image_width, 3)
+    if any(e.shape[1:] != shape for e in episodes):
+        raise ValueError(f"frames must all be {shape[1]}x{shape[0]} RGB (width x height; --views "
+                         f"{model_cfg.views}, --image-size {model_cfg.image_size}), got "
+                         f"{sorted({e.shape[1:] for e in episodes})}")
     n_val = max(1, int(round(cfg.val_fraction * len(episodes)))) if cfg.val_fraction else 0
     train_eps, val_eps = episodes[: len(episodes) - n_val], episodes[len(episodes) - n_val:]
     torch.manual_seed(cfg.seed)
     model = Transporter(model_cfg)
     optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    record = {"model": asdict(model_cfg), "train": asdict(cfg), "curve": [], "val_curve": [],
+    saved = {"model": asdict(model_cfg), "train": asdict(cfg), **({"cameras": dict(cameras)} if cameras else {})}
+    record = {"model": asdict(model_cfg), "train": asdict(cfg), **({"cameras": dict(cameras)} if cameras else {}),
+              "curve": [], "val_curve": [],
               "frames_train": int(sum(len(e) for e in train_eps)), "frames_val": int(sum(len(e) for e in val_eps))}
     step = 0
     if resume and out.exists():
         tensors, meta = load_checkpoint(out, CHECKPOINT_KIND)
         if meta["config"]["model"] != asdict(model_cfg):
             raise CheckpointError(f"{out}: was trained with another model config; use a new --out")
+        if meta["config"].get("cameras", {}) != saved.get("cameras", {}):
+            raise CheckpointError(f"{out}: was trained on frames of other cameras; use a new --out")
         step = restore(tensors, meta, model, optim)
         record = meta["extra"]["record"]
         print(f"resuming {out} at step {step}/{cfg.iterations}", file=sys.stderr)
@@ -123,7 +131,7 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
                 record["val_curve"].append([step, validation_loss(model, val_sampler, cfg.batch_size)])
             record["seconds"] = record.get("seconds", 0.0) + time.monotonic() - t0
             t0 = time.monotonic()
-            save_checkpoint(out, CHECKPOINT_KIND, model, {"model": asdict(model_cfg), "train": asdict(cfg)}, step,
+            save_checkpoint(out, CHECKPOINT_KIND, model, saved, step,
                             optim, extra={"record": record})
     bar.close()
     if step < cfg.iterations:
@@ -187,7 +195,8 @@ def plot_keypoint_grid(out: Path, model: Transporter, episodes: list[np.ndarray]
     source = images_to_tensor(np.repeat(ep[:1], n, axis=0))
     recon, info = model(source, target)
     kp = info["keypoints_target"].numpy()
-    fig, axes = plt.subplots(2, n, figsize=(2 * n, 4.2), dpi=110)
+    views = model.cfg.views
+    fig, axes = plt.subplots(2, n, figsize=(2 * n * views, 4.2), dpi=110)
     colors = plt.cm.tab20(np.linspace(0, 1, kp.shape[1]))
     for j in range(n):
         axes[0, j].imshow(ep[idx[j]])
@@ -216,6 +225,7 @@ def load_detector(path: str | Path):
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: bad model config in checkpoint ({exc})") from None
     detector = KeypointDetector(cfg)
+    detector.cameras = dict(meta["config"].get("cameras", {}))
     prefix = "model/detector."
     state = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
     try:
@@ -224,3 +234,12 @@ def load_detector(path: str | Path):
         raise CheckpointError(f"{path}: weights do not fit the detector ({str(exc).splitlines()[0]})") from None
     detector.eval()
     return detector
+
+
+def sim_config_for(detector, **fields):
+    """The SimConfig whose camera images `detector` reads: its image size, views and the cameras it was
+    trained on (from the checkpoint), plus `fields` (other SimConfig fields)."""
+    from visirl_sim.config import SimConfig
+
+    return SimConfig.from_mapping({**getattr(detector, "cameras", {}), **fields,
+                                   "image_size": detector.cfg.image_size, "camera_views": detector.cfg.views})

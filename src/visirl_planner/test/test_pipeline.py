@@ -116,3 +116,21 @@ def test_a_stage_resumes_when_interrupted_and_starts_afresh_when_its_settings_ch
         run({"lr": 2}, fail=True)  # new settings: the old checkpoint is not resumed
     assert seen[-1] is None
     assert run({"lr": 2}) and seen[-1] == "step 5"  # the interrupted run with the same settings resumes
+
+
+def test_two_camera_pipeline_runs_through_to_the_evaluations(tmp_path):
+    """camera_views 2: side-by-side images from recording to evaluation; K counts both views' keypoints."""
+    from visirl_perception.train import load_detector
+
+    cfg = PipelineConfig(**{**TINY, "camera_views": 2, "costs": ("weighted",), "sim": ("camera_fov_deg=40",)})
+    report = run_pipeline(tmp_path, cfg, log=lambda _t: None)
+    assert "| irl:weighted |" in report["table"] and "| expert | 1/1" in report["table"]
+    det = load_detector(tmp_path / "models" / "keypoints.safetensors")
+    assert (det.cfg.views, det.cfg.num_keypoints, det.cfg.keypoints_per_view) == (2, 4, 2)
+    index = yaml.safe_load((tmp_path / "data" / "demos" / "episodes.yaml").read_text())
+    assert index["sim"] == {"camera_fov_deg": 40.0, "camera_views": 2}
+    # The detector keeps its cameras: whoever runs it renders the scenes it was trained on.
+    from visirl_perception.train import sim_config_for
+
+    sim = sim_config_for(det)
+    assert (sim.camera_views, sim.camera_fov_deg, sim.image_size) == (2, 40.0, 64)

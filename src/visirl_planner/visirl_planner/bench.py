@@ -23,12 +23,13 @@ def latency(dynamics, detector, cfg, repeats: int = 100, rounds: int = 5) -> dic
     from visirl_perception.keypoint_net import images_to_tensor
     from visirl_planner.costs import Goal, make_cost
     from visirl_planner.mpc import PlanState, make_planner
-    from visirl_sim.config import SimConfig
     from visirl_sim.panda_env import PandaPickPlaceEnv
     from visirl_sim.robot import PandaKinematics
     from visirl_planner.reach import goal_image
 
-    with PandaPickPlaceEnv(SimConfig(image_size=detector.cfg.image_size)) as env:
+    from visirl_perception.train import sim_config_for
+
+    with PandaPickPlaceEnv(sim_config_for(detector)) as env:
         obs = env.reset(12345)
         kin = PandaKinematics()
         rgb_goal = goal_image(env, kin, 0.12)[0]
@@ -282,12 +283,11 @@ def cmd_bench_irl_curve(args) -> int:
 
     from visirl_dynamics.data import load_sequences
     from visirl_dynamics.train import load_dynamics
-    from visirl_perception.train import load_detector
+    from visirl_perception.train import load_detector, sim_config_for
     from visirl_planner.config import LEARNABLE_COSTS
     from visirl_planner.evaluate import MpcPolicy, run_episodes, summarize
     from visirl_planner.irl import IrlConfig, load_cost, make_demo_batch, train_irl
     from visirl_planner.pipeline import PipelineConfig
-    from visirl_sim.config import SimConfig
     from visirl_tools.bag import BagError
     from visirl_tools.checkpoint import CheckpointError
 
@@ -318,7 +318,7 @@ def cmd_bench_irl_curve(args) -> int:
     policy_name = f"irl:{args.cost}"
     cfg = IrlConfig(cost=args.cost, iterations=max(args.at), threads=args.threads)
     mpc_cfg = PipelineConfig().mpc_for(policy_name)
-    sim = SimConfig(image_size=detector.cfg.image_size)
+    sim = sim_config_for(detector)
     seeds = range(args.seed, args.seed + args.episodes)
     rows = []
     for k in sorted(set(args.at)):

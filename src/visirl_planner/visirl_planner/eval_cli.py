@@ -215,10 +215,11 @@ def cmd_eval(args) -> int:
         mpc_cfg = mpc_config(args, args.policy)
         detector = None
         if args.policy != "expert":
-            from visirl_perception.train import load_detector
+            from visirl_perception.train import load_detector, sim_config_for
 
             detector = load_detector(args.models / "keypoints.safetensors")
-        sim = SimConfig(image_size=64 if detector is None else detector.cfg.image_size)
+        # The scenes are rendered as the detector was trained: its image size, views and cameras.
+        sim = SimConfig(image_size=64) if detector is None else sim_config_for(detector)
         policy = make_policy(args.policy, args.models, args.demos, mpc_cfg, sim, detector)
     except (ValueError, BagError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -35,13 +35,25 @@ class PipelineConfig:
     """Demonstrations on other seeds, for held-out IRL losses."""
     explore_episodes: int = 60
     """Exploration episodes (noisy expert with held joint offsets) for keypoints and dynamics."""
+    explore_big_cube_jitter: float = 0.0
+    """SimConfig.big_cube_jitter of the exploration episodes (m): a target cube that moves between them gets
+    keypoints of its own (0: it never moves, and the detector leaves it to the background)."""
     image_size: int = 96
     """Camera image size (px): at 96 px one keypoint locates the small cube on the ground to ~1 cm (at 64 px
     ~3 cm, too coarse to grasp it)."""
+    camera_views: int = 1
+    """Cameras, side by side in one image (SimConfig.camera_views): 2 lets the keypoints fix 3D positions
+    (the probe in `bench keypoints`), at twice the render and detector cost."""
+    sim: tuple[str, ...] = ()
+    """Further SimConfig fields (FIELD=VALUE) of every recording and evaluation, e.g. camera poses
+    (camera_eye=[2.445,2.325,2.0] camera_fov_deg=15 ...); the detector keeps the cameras it was trained on."""
     num_keypoints: int = 10
-    """K of the detector."""
+    """K of the detector, over all views (K / camera_views per view)."""
     keypoint_iterations: int = 2500
     """Keypoint autoencoder steps."""
+    keypoint_batch_size: int = 16
+    """Frame pairs per keypoint step (with two views each pair is two square frames: 8 costs what 16 do
+    with one)."""
     foreground_weight: float = 0.0
     """Keypoint loss weight of pixels that differ from the median frame (0: plain reconstruction)."""
     dynamics_iterations: int = 3000
@@ -80,9 +92,30 @@ class PipelineConfig:
         if bad:
             raise ValueError(f"PipelineConfig.task_frame_calibration: unknown folder(s) {', '.join(bad)} "
                              "(heldout_demos, explore)")
-        if min(self.keypoint_iterations, self.dynamics_iterations, self.irl_iterations, self.fm_iterations,
+        if self.camera_views not in (1, 2) or self.num_keypoints % self.camera_views:
+            raise ValueError("PipelineConfig: camera_views must be 1 or 2 and divide num_keypoints")
+        self.sim_config()  # FIELD=VALUE pairs that SimConfig accepts
+        if not 0 <= self.explore_big_cube_jitter <= 0.1:
+            raise ValueError("PipelineConfig: explore_big_cube_jitter must be in [0, 0.1] m")
+        if min(self.keypoint_iterations, self.keypoint_batch_size, self.dynamics_iterations, self.irl_iterations, self.fm_iterations,
                self.bc_iterations, self.threads) < 1:
             raise ValueError("PipelineConfig: iteration counts and threads must be >= 1")
+
+    def sim_overrides(self) -> dict:
+        """The SimConfig fields this pipeline sets beyond the image size (camera_views, `sim`)."""
+        from visirl_tools.configs import parse_assignments
+
+        extra = parse_assignments(self.sim, "PipelineConfig.sim")
+        bad = sorted({"image_size", "camera_views"} & set(extra))
+        if bad:
+            raise ValueError(f"PipelineConfig.sim: set {', '.join(bad)} by its own field")
+        return {**extra, **({"camera_views": self.camera_views} if self.camera_views != 1 else {})}
+
+    def sim_config(self):
+        """The SimConfig of every recording and evaluation of this pipeline."""
+        from visirl_sim.config import SimConfig
+
+        return SimConfig.from_mapping({**self.sim_overrides(), "image_size": self.image_size})
 
     def mpc_for(self, policy: str):
         """The MpcConfig a policy is evaluated with."""
@@ -145,7 +178,7 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     from visirl_planner.baselines import fit_replay, train_bc, train_fm
     from visirl_planner.config import BcConfig, FmConfig, IrlConfig, ReplayConfig
     from visirl_planner.irl import make_demo_batch, train_irl
-    from visirl_sim.record import COLLECT_EXPERT, record_episodes
+    from visirl_sim.record import COLLECT_EXPERT, record_episodes, recorded_cameras
 
     out = Path(out)
     r = Runner(out, cfg, log)
@@ -153,28 +186,39 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     models.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
 
-    def record(folder: Path, n: int, seed: int, kind: str, expert: dict | None = None):
+    def record(folder: Path, n: int, seed: int, kind: str, expert: dict | None = None, extra: dict | None = None):
         def run():
             shutil.rmtree(folder, ignore_errors=True)  # a half-recorded folder is redone
-            record_episodes(folder, n, seed, cfg.image_size, kind, expert_params=expert)
+            checked = cfg.sim_config()  # types as the fields have them (15 -> 15.0)
+            sim = {k: list(v) if isinstance(v, tuple) else v
+                   for k, v in ((k, getattr(checked, k)) for k in cfg.sim_overrides())}
+            record_episodes(folder, n, seed, cfg.image_size, kind, expert_params=expert,
+                            sim={**sim, **(extra or {})} or None)
         return run
 
-    r.stage("demos", {"n": cfg.demos, "seed": cfg.seed, "size": cfg.image_size}, [], [data / "demos" / "episodes.yaml"],
+    # Stage keys name the simulator settings only when there are any, so default runs keep their caches.
+    views = {"sim": cfg.sim_overrides()} if cfg.sim_overrides() else {}
+
+    r.stage("demos", {"n": cfg.demos, "seed": cfg.seed, "size": cfg.image_size, **views}, [], [data / "demos" / "episodes.yaml"],
             record(data / "demos", cfg.demos, cfg.seed, "demo"))
-    r.stage("heldout_demos", {"n": cfg.heldout_demos, "seed": cfg.seed + 5000, "size": cfg.image_size}, [],
+    r.stage("heldout_demos", {"n": cfg.heldout_demos, "seed": cfg.seed + 5000, "size": cfg.image_size, **views}, [],
             [data / "heldout_demos" / "episodes.yaml"],
             record(data / "heldout_demos", max(cfg.heldout_demos, 1), cfg.seed + 5000, "demo"))
     expert = dict(COLLECT_EXPERT, seed=cfg.seed + 1000)
-    r.stage("explore", {"n": cfg.explore_episodes, "seed": cfg.seed + 1000, "size": cfg.image_size, "expert": expert},
+    jitter = {"big_cube_jitter": cfg.explore_big_cube_jitter} if cfg.explore_big_cube_jitter else {}
+    r.stage("explore", {"n": cfg.explore_episodes, "seed": cfg.seed + 1000, "size": cfg.image_size, "expert": expert,
+                        **views, **jitter},
             [], [data / "explore" / "episodes.yaml"],
-            record(data / "explore", cfg.explore_episodes, cfg.seed + 1000, "explore", expert))
+            record(data / "explore", cfg.explore_episodes, cfg.seed + 1000, "explore", expert, jitter))
     train_dirs = [data / "explore", data / "demos"]
     kp_path = models / "keypoints.safetensors"
-    kcfg = KeypointConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size)
-    ktcfg = TrainKeypointsConfig(iterations=cfg.keypoint_iterations, foreground_weight=cfg.foreground_weight,
-                                 threads=cfg.threads, seed=cfg.seed)
-    r.stage("keypoints", {"model": asdict(kcfg), "train": asdict(ktcfg)}, ["demos", "explore"], [kp_path.with_suffix(".json")],
-            lambda: train_keypoints(load_frames(train_dirs, ktcfg.frame_rate_hz), kp_path, kcfg, ktcfg),
+    kcfg = KeypointConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size, views=cfg.camera_views)
+    ktcfg = TrainKeypointsConfig(iterations=cfg.keypoint_iterations, batch_size=cfg.keypoint_batch_size,
+                                 foreground_weight=cfg.foreground_weight, threads=cfg.threads, seed=cfg.seed)
+    kkey = {k: v for k, v in asdict(kcfg).items() if k != "views" or v != 1}
+    r.stage("keypoints", {"model": kkey, "train": asdict(ktcfg)}, ["demos", "explore"], [kp_path.with_suffix(".json")],
+            lambda: train_keypoints(load_frames(train_dirs, ktcfg.frame_rate_hz), kp_path, kcfg, ktcfg,
+                                    cameras=recorded_cameras(train_dirs)),
             checkpoints=(kp_path,))
     dyn_path = models / "dynamics.safetensors"
     dcfg = DynamicsConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size)
@@ -225,9 +269,7 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
 def _evaluate(policy: str, tag: str, models: Path, demos: Path, ev: Path, cfg: PipelineConfig, mpc) -> None:
     from visirl_planner.eval_cli import make_policy
     from visirl_planner.evaluate import frame_strip, run_episodes, summarize, write_gif
-    from visirl_sim.config import SimConfig
-
-    sim = SimConfig(image_size=cfg.image_size)
+    sim = cfg.sim_config()
     pol = make_policy(policy, models, demos, mpc, sim)
     frames: list = []
     results = run_episodes(pol, range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes), sim, frames_of_first=frames)

@@ -72,12 +72,13 @@ def run_reach(dynamics, detector, cost_factory, mpc_cfg, seeds, steps: int = 40,
     from visirl_perception.keypoint_net import images_to_tensor
     from visirl_planner.costs import Goal
     from visirl_planner.mpc import MpcController
-    from visirl_sim.config import SimConfig
     from visirl_sim.panda_env import PandaPickPlaceEnv
     from visirl_sim.robot import PandaKinematics
 
-    size = image_size or detector.cfg.image_size
-    sim = SimConfig(image_size=size)
+    from visirl_perception.train import sim_config_for
+
+    sim = sim_config_for(detector)
+    sim = sim.replace(image_size=image_size) if image_size else sim
     kin = PandaKinematics()
     results = []
 

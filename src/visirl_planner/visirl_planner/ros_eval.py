@@ -58,7 +58,7 @@ def run_episodes_ros(policy: str, models: Path, demos_z, mpc_cfg, sim, seeds, re
     # (still in flight when the episode ends) cannot step the next episode.
     sim_params = {"mode": "lockstep", "lockstep_timeout": 2.0, "lockstep_wait_subscribers": 2 if expert else 1,
                   "lockstep_stop_at_done": True, "seed": seeds[0], "image_size": sim.image_size,
-                  "max_steps": sim.max_steps}
+                  "max_steps": sim.max_steps, **_non_default_fields(sim)}
     commands = [[executable("visirl_sim", "sim_node"), *ros_args(sim_params)]]
     with tempfile.TemporaryDirectory(prefix="visirl_eval_ros_") as tmp:
         if expert:
@@ -162,3 +162,12 @@ def write_index(record: Path, policy: str, sim, first_seed: int, results: list[E
     episodes = [{"index": i, "seed": r.seed, "steps": r.steps, "success": r.success, "reason": r.reason,
                  "bag": f"eval_{i:03d}", "seconds": t} for i, (r, t) in enumerate(zip(results, seconds))]
     write_episodes_index(record, eval_index(policy, sim, first_seed, episodes))
+
+
+def _non_default_fields(sim) -> dict:
+    """The SimConfig fields of `sim` that differ from the defaults (cameras, views, ...), as ROS parameters."""
+    from visirl_sim.config import SimConfig
+    from visirl_tools.configs import to_dict
+
+    mine, default = to_dict(sim), to_dict(SimConfig())
+    return {k: v for k, v in mine.items() if v != default[k] and k not in ("image_size", "max_steps")}

@@ -146,6 +146,46 @@ def test_camera_and_projection(env):
         assert abs(u - xs.mean()) < 2.0 and abs(v - ys.mean()) < 2.0, (name, u, v, xs.mean(), ys.mean())
 
 
+def test_two_cameras_render_side_by_side_and_project_into_their_view(env):
+    one = env.reset(5).rgb
+    with PandaPickPlaceEnv(SimConfig(render_segmentation=True, camera_views=2)) as two_env:
+        obs = two_env.reset(5)
+        n = two_env.config.image_size
+        assert obs.rgb.shape == (n, 2 * n, 3) and obs.segmentation.shape == (n, 2 * n)
+        np.testing.assert_array_equal(obs.rgb[:, :n], one)  # the left view is the one-camera image
+        assert np.abs(obs.rgb[:, n:].astype(int) - one).mean() > 5  # the right view is another camera
+        for body in (two_env.small_cube, two_env.big_cube):
+            pos = np.asarray(two_env.client.getBasePositionAndOrientation(body)[0])
+            for view in (0, 1):
+                u, v = two_env.project(pos[None], view)[0]
+                ys, xs = np.nonzero(obs.segmentation[:, view * n:(view + 1) * n] == body)
+                assert len(xs) > 0 and abs(u - view * n - xs.mean()) < 2.0 and abs(v - ys.mean()) < 2.0
+    with pytest.raises(ValueError, match="camera_views"):
+        SimConfig(camera_views=3)
+
+
+def test_big_cube_jitter_moves_the_target_per_seed_and_keeps_the_spawn_distance():
+    cfg = SimConfig(big_cube_jitter=0.05)
+    with PandaPickPlaceEnv(cfg) as a, PandaPickPlaceEnv(cfg) as b:
+        seen = []
+        for seed in range(8):
+            a.reset(seed)
+            b.reset(seed)
+            big = np.asarray(a.client.getBasePositionAndOrientation(a.big_cube)[0][:2])
+            small = np.asarray(a.client.getBasePositionAndOrientation(a.small_cube)[0][:2])
+            np.testing.assert_allclose(big, a.big_cube_xy, atol=1e-6)
+            np.testing.assert_array_equal(a.big_cube_xy, b.big_cube_xy)  # same seed, same scene
+            assert np.all(np.abs(big - np.asarray(cfg.big_cube_xy)) <= 0.05 + 1e-9)
+            assert np.linalg.norm(small - big) >= cfg.min_cube_distance - 1e-9
+            seen.append(big)
+        assert np.ptp(np.asarray(seen), axis=0).min() > 0.02  # it does move
+    with PandaPickPlaceEnv() as fixed:
+        fixed.reset(3)
+        np.testing.assert_array_equal(fixed.big_cube_xy, SimConfig().big_cube_xy)
+    with pytest.raises(ValueError, match="big_cube_jitter"):
+        SimConfig(big_cube_jitter=0.5)
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="multiple of control_hz"):
         SimConfig(physics_hz=250)

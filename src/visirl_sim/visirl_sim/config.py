@@ -29,6 +29,14 @@ class SimConfig:
     """Near clipping plane (m)."""
     camera_far: float = 4.0
     """Far clipping plane (m)."""
+    camera_views: int = 1
+    """Cameras: 1, or 2 for a second camera (camera2_eye -> camera2_target, same intrinsics) rendered to the
+    right of the first in one side-by-side image, image_size high and camera_views x image_size wide. Two
+    views fix a point in 3D; one view cannot once the cube leaves the ground."""
+    camera2_eye: tuple[float, float, float] = (1.2, -0.95, 1.0)
+    """Position of the second camera (m); the default mirrors the first across the x-z plane (84 deg apart)."""
+    camera2_target: tuple[float, float, float] = (0.41, 0.03, 0.28)
+    """Point the second camera looks at (m)."""
     render_depth: bool = False
     """Also return a depth image (metres) with each observation."""
     render_segmentation: bool = False
@@ -55,6 +63,9 @@ class SimConfig:
     """Edge of the stationary target cube (m)."""
     big_cube_xy: tuple[float, float] = (0.5, 0.0)
     """Centre of the target cube on the ground (m)."""
+    big_cube_jitter: float = 0.0
+    """Perception data only: each reset moves the target cube by up to this much (m) in x and in y from
+    big_cube_xy (uniform, from the seed), so that a keypoint detector sees it move. 0 (fixed) for the task."""
     region_x: tuple[float, float] = (0.32, 0.68)
     """Range of the small cube's spawn x (m)."""
     region_y: tuple[float, float] = (-0.28, 0.28)
@@ -78,6 +89,7 @@ class SimConfig:
         check(16 <= self.image_size <= 512, f"image_size must be in [16, 512], got {self.image_size}")
         check(0 < self.camera_fov_deg < 180, "camera_fov_deg must be in (0, 180)")
         check(0 < self.camera_near < self.camera_far, "need 0 < camera_near < camera_far")
+        check(self.camera_views in (1, 2), f"camera_views must be 1 or 2, got {self.camera_views}")
         check(self.physics_hz > 0 and self.control_hz > 0 and self.learning_hz > 0, "rates must be positive")
         check(self.physics_hz % self.control_hz == 0, "physics_hz must be a multiple of control_hz")
         check(self.control_hz % self.learning_hz == 0, "control_hz must be a multiple of learning_hz")
@@ -87,6 +99,7 @@ class SimConfig:
         check(self.small_cube_mass > 0, "small_cube_mass must be positive")
         check(self.region_x[0] < self.region_x[1] and self.region_y[0] < self.region_y[1], "empty spawn region")
         check(self.min_cube_distance >= 0, "min_cube_distance must be >= 0")
+        check(0 <= self.big_cube_jitter <= 0.1, "big_cube_jitter must be in [0, 0.1] m")
         check(0 <= self.max_yaw_deg <= 180, "max_yaw_deg must be in [0, 180]")
         check(self.friction > 0 and self.finger_force > 0, "friction and finger_force must be positive")
         check(len(self.home_joints) == 7, "home_joints needs 7 values")
@@ -94,6 +107,16 @@ class SimConfig:
         far = max(math.hypot(x - self.big_cube_xy[0], y - self.big_cube_xy[1])
                   for x in self.region_x for y in self.region_y)
         check(far > self.min_cube_distance, "no spawn position is min_cube_distance away from the big cube")
+
+    @property
+    def image_width(self) -> int:
+        """Width of the camera image in pixels: camera_views side-by-side views of image_size each."""
+        return self.camera_views * self.image_size
+
+    def cameras(self) -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
+        """(eye, target) of each view, left to right."""
+        views = [(self.camera_eye, self.camera_target), (self.camera2_eye, self.camera2_target)]
+        return views[: self.camera_views]
 
     @property
     def substeps(self) -> int:

@@ -45,7 +45,8 @@ def pose_array(msg: PrivilegedState, name: str) -> np.ndarray:
 
 
 def camera_info_msg(config: SimConfig, frame_id: str) -> CameraInfo:
-    """Pinhole intrinsics of the square simulated camera (no distortion)."""
+    """Pinhole intrinsics of the square simulated camera (no distortion); with two views, of the first (left)
+    one: the second has the same intrinsics, its pixels offset by image_size in u."""
     import math
 
     n = config.image_size

@@ -61,6 +61,19 @@ class Outcome:
     reason: str  # empty while running and on success
 
 
+def project_points(cfg: SimConfig, points: np.ndarray, view: int = 0) -> np.ndarray:
+    """World points (N, 3) m -> (N, 2) pixels (u right, v down) of camera `view` in the side-by-side image."""
+    eye, target = cfg.cameras()[view]
+    v = np.asarray(pb.computeViewMatrix(eye, target, [0, 0, 1])).reshape(4, 4).T
+    p = np.asarray(pb.computeProjectionMatrixFOV(cfg.camera_fov_deg, 1.0, cfg.camera_near,
+                                                 cfg.camera_far)).reshape(4, 4).T
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    clip = (p @ v @ np.concatenate([pts, np.ones((len(pts), 1))], axis=1).T).T
+    ndc = clip[:, :2] / clip[:, 3:4]
+    n = cfg.image_size
+    return np.stack([(ndc[:, 0] + 1) * 0.5 * n + view * n, (1 - ndc[:, 1]) * 0.5 * n], axis=1)
+
+
 class PandaPickPlaceEnv:
     """The pick-and-place world. `reset(seed)` is deterministic: the same seed gives the same episode."""
 
@@ -68,11 +81,12 @@ class PandaPickPlaceEnv:
         self.config = config or SimConfig()
         self.client = connect()
         self.robot = self.small_cube = self.big_cube = -1
+        self.big_cube_xy = np.asarray(self.config.big_cube_xy, dtype=float)  # this episode's (see big_cube_jitter)
         self.seed: int | None = None
         self.step_count = 0
         self._success_streak = 0
         self._command = np.zeros(8)
-        self._view, self._proj = self._camera_matrices()
+        self._views, self._proj = self._camera_matrices()
         self._rng = np.random.default_rng(0)
 
     # --- scene ---------------------------------------------------------------------------
@@ -92,9 +106,12 @@ class PandaPickPlaceEnv:
         # A plain grey ground: the checker texture costs render time and is clutter for keypoints.
         c.changeVisualShape(plane, -1, textureUniqueId=-1, rgbaColor=[0.55, 0.55, 0.52, 1])
         self.robot = load_panda(c, cfg.low_poly, cfg.friction)
+        # Drawn only when jittered, so that the scenes of big_cube_jitter = 0 do not depend on it.
+        jitter = self._rng.uniform(-cfg.big_cube_jitter, cfg.big_cube_jitter, 2) if cfg.big_cube_jitter else 0.0
+        self.big_cube_xy = np.asarray(cfg.big_cube_xy) + jitter
         x, y, yaw = small_cube_xy_yaw if small_cube_xy_yaw is not None else self.sample_small_cube(self._rng)
         half_b, half_s = cfg.big_cube_size / 2, cfg.small_cube_size / 2
-        self.big_cube = self._box(half_b, 0.0, (0.2, 0.35, 0.85, 1), (*cfg.big_cube_xy, half_b), 0.0)
+        self.big_cube = self._box(half_b, 0.0, (0.2, 0.35, 0.85, 1), (*self.big_cube_xy, half_b), 0.0)
         self.small_cube = self._box(half_s, cfg.small_cube_mass, (0.9, 0.15, 0.1, 1), (x, y, half_s), yaw)
         for i, q in zip(ARM_INDICES, cfg.home_joints):
             c.resetJointState(self.robot, i, q)
@@ -109,10 +126,11 @@ class PandaPickPlaceEnv:
     def sample_small_cube(self, rng: np.random.Generator) -> tuple[float, float, float]:
         """A spawn pose (x, y, yaw) uniform in the region, at least min_cube_distance from the big cube."""
         cfg = self.config
+        bx, by = self.big_cube_xy
         while True:
             x = rng.uniform(*cfg.region_x)
             y = rng.uniform(*cfg.region_y)
-            if math.hypot(x - cfg.big_cube_xy[0], y - cfg.big_cube_xy[1]) >= cfg.min_cube_distance:
+            if math.hypot(x - bx, y - by) >= cfg.min_cube_distance:
                 yaw = math.radians(rng.uniform(-cfg.max_yaw_deg, cfg.max_yaw_deg))
                 return float(x), float(y), float(yaw)
 
@@ -173,37 +191,37 @@ class PandaPickPlaceEnv:
 
     def _camera_matrices(self):
         cfg = self.config
-        view = pb.computeViewMatrix(cfg.camera_eye, cfg.camera_target, [0, 0, 1])
+        views = [pb.computeViewMatrix(eye, target, [0, 0, 1]) for eye, target in cfg.cameras()]
         proj = pb.computeProjectionMatrixFOV(cfg.camera_fov_deg, 1.0, cfg.camera_near, cfg.camera_far)
-        return view, proj
+        return views, proj
 
     def render(self):
-        """(rgb (H, W, 3) uint8, depth (H, W) m or None, segmentation (H, W) or None) with TinyRenderer."""
+        """(rgb (H, W, 3) uint8, depth (H, W) m or None, segmentation (H, W) or None) with TinyRenderer;
+        W = camera_views x H, the views side by side."""
         cfg = self.config
         n = cfg.image_size
         flags = 0 if cfg.render_segmentation else pb.ER_NO_SEGMENTATION_MASK
-        _w, _h, rgba, depth_buf, seg = self.client.getCameraImage(
-            n, n, self._view, self._proj, renderer=pb.ER_TINY_RENDERER, shadow=int(cfg.shadows), flags=flags,
-            lightDirection=[0.6, 0.4, 1.0])
-        rgb = np.asarray(rgba, dtype=np.uint8).reshape(n, n, 4)[:, :, :3].copy()
-        depth = None
-        if cfg.render_depth:
-            z = np.asarray(depth_buf, dtype=np.float32).reshape(n, n)
-            near, far = cfg.camera_near, cfg.camera_far
-            depth = (far * near / (far - (far - near) * z)).astype(np.float32)
-        segm = np.asarray(seg, dtype=np.int32).reshape(n, n) if cfg.render_segmentation else None
+        rgbs, depths, segs = [], [], []
+        for view in self._views:
+            _w, _h, rgba, depth_buf, seg = self.client.getCameraImage(
+                n, n, view, self._proj, renderer=pb.ER_TINY_RENDERER, shadow=int(cfg.shadows), flags=flags,
+                lightDirection=[0.6, 0.4, 1.0])
+            rgbs.append(np.asarray(rgba, dtype=np.uint8).reshape(n, n, 4)[:, :, :3])
+            if cfg.render_depth:
+                z = np.asarray(depth_buf, dtype=np.float32).reshape(n, n)
+                near, far = cfg.camera_near, cfg.camera_far
+                depths.append((far * near / (far - (far - near) * z)).astype(np.float32))
+            if cfg.render_segmentation:
+                segs.append(np.asarray(seg, dtype=np.int32).reshape(n, n))
+        rgb = np.concatenate(rgbs, axis=1) if len(rgbs) > 1 else rgbs[0].copy()
+        depth = np.concatenate(depths, axis=1) if depths else None
+        segm = np.concatenate(segs, axis=1) if segs else None
         return rgb, depth, segm
 
-    def project(self, points: np.ndarray) -> np.ndarray:
-        """World points (N, 3) m -> pixel coordinates (N, 2) (u right, v down) in the camera image."""
-        view = np.asarray(self._view).reshape(4, 4).T
-        proj = np.asarray(self._proj).reshape(4, 4).T
-        pts = np.concatenate([np.asarray(points, dtype=np.float64).reshape(-1, 3),
-                              np.ones((len(np.atleast_2d(points)), 1))], axis=1)
-        clip = (proj @ view @ pts.T).T
-        ndc = clip[:, :2] / clip[:, 3:4]
-        n = self.config.image_size
-        return np.stack([(ndc[:, 0] + 1) * 0.5 * n, (1 - ndc[:, 1]) * 0.5 * n], axis=1)
+    def project(self, points: np.ndarray, view: int = 0) -> np.ndarray:
+        """World points (N, 3) m -> pixel coordinates (N, 2) (u right, v down) in the camera image; `view`
+        picks the camera (its u includes the view's offset in the side-by-side image)."""
+        return project_points(self.config, points, view)
 
     def privileged(self) -> Privileged:
         c = self.client
@@ -226,7 +244,7 @@ class PandaPickPlaceEnv:
         top = cfg.big_cube_size
         on_top = pos[2] > top + cfg.small_cube_size / 2 - 0.01
         half = cfg.big_cube_size / 2
-        inside = abs(pos[0] - cfg.big_cube_xy[0]) <= half and abs(pos[1] - cfg.big_cube_xy[1]) <= half
+        inside = abs(pos[0] - self.big_cube_xy[0]) <= half and abs(pos[1] - self.big_cube_xy[1]) <= half
         at_rest = np.linalg.norm(lin) < 0.02 and np.linalg.norm(ang) < 0.5
         released = len(c.getContactPoints(self.robot, self.small_cube)) == 0
         return bool(on_top and inside and at_rest and released)
@@ -246,13 +264,13 @@ class PandaPickPlaceEnv:
         pos, _ = c.getBasePositionAndOrientation(self.small_cube)
         held = len(c.getContactPoints(self.robot, self.small_cube)) > 0
         half = cfg.big_cube_size / 2
-        inside = abs(pos[0] - cfg.big_cube_xy[0]) <= half and abs(pos[1] - cfg.big_cube_xy[1]) <= half
+        inside = abs(pos[0] - self.big_cube_xy[0]) <= half and abs(pos[1] - self.big_cube_xy[1]) <= half
         if pos[2] > cfg.big_cube_size + cfg.small_cube_size / 2 - 0.01 and inside:
             return "cube on target but still held" if held else "cube on target but moving"
         if held:
             return "cube still in the gripper" if pos[2] > cfg.small_cube_size else "gripper touching the cube"
         if pos[2] < cfg.small_cube_size:
-            moved = math.hypot(pos[0] - cfg.big_cube_xy[0], pos[1] - cfg.big_cube_xy[1]) < cfg.big_cube_size
+            moved = math.hypot(pos[0] - self.big_cube_xy[0], pos[1] - self.big_cube_xy[1]) < cfg.big_cube_size
             return "cube dropped beside the target" if moved else "cube on the ground"
         return "cube leaning on the target"
 

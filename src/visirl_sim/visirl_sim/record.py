@@ -128,8 +128,10 @@ class Recorder:
 
 def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str, storage: str = "mcap",
                     expert_params: dict | None = None, max_attempts: int | None = None,
-                    progress: bool = True) -> list[EpisodeRecord]:
-    """Record `count` episodes (kind 'demo': successful ones only) into `out`; returns their records."""
+                    progress: bool = True, sim: dict | None = None) -> list[EpisodeRecord]:
+    """Record `count` episodes (kind 'demo': successful ones only) into `out`; returns their records.
+    sim: SimConfig fields for sim_node beyond the image size, e.g. {"camera_views": 2} for side-by-side
+    images of two cameras; they are written to the index."""
     from tqdm import tqdm
 
     from visirl_msgs.srv import ResetEpisode
@@ -146,7 +148,7 @@ def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     max_steps = 480
     sim_params = {"mode": "lockstep", "lockstep_timeout": 0.0, "lockstep_wait_subscribers": 2,  # expert + us
-                  "seed": seed, "image_size": image_size, "max_steps": max_steps}
+                  "seed": seed, "image_size": image_size, "max_steps": max_steps, **(sim or {})}
     commands = [[executable("visirl_sim", "sim_node"), *ros_args(sim_params)],
                 [executable("visirl_sim", "expert_node"), *ros_args(expert_params or {})]]
     records: list[EpisodeRecord] = []
@@ -207,7 +209,7 @@ def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str
             bar.close()
             if rec.bag is not None:
                 rec.close()
-    index = {"kind": kind, "image_size": image_size, "storage": storage, "first_seed": seed,
+    index = {"kind": kind, "image_size": image_size, **({"sim": dict(sim)} if sim else {}), "storage": storage, "first_seed": seed,
              "expert": expert_params or {}, "control_hz": 30, "learning_hz": 5,
              "episodes": [vars(r) for r in records]}
     write_episodes_index(out, index)
@@ -221,10 +223,31 @@ def write_episodes_index(out: Path, index: dict) -> None:
     os.replace(tmp, Path(out) / "episodes.yaml")
 
 
+def recorded_cameras(folders) -> dict:
+    """The camera settings (camera_* SimConfig fields that differ from the defaults) the episodes of `folders`
+    were recorded with, from their episodes.yaml; {} for the default camera. ValueError if they differ."""
+    import json
+
+    seen = {}
+    for d in folders:
+        index = Path(d) / "episodes.yaml"
+        sim = (yaml.safe_load(index.read_text()) or {}).get("sim", {}) if index.exists() else {}
+        seen[str(d)] = {k: v for k, v in sim.items() if k.startswith("camera")}
+    if len({json.dumps(v, sort_keys=True) for v in seen.values()}) > 1:
+        raise ValueError("the data folders were recorded with different cameras: "
+                         + "; ".join(f"{d}: {v or 'defaults'}" for d, v in seen.items()))
+    return next(iter(seen.values()), {})
+
+
 def _add_common(p: argparse.ArgumentParser, default_seed: int) -> None:
     p.add_argument("--out", required=True, type=Path, help="output folder (new or empty)")
     p.add_argument("--seed", type=int, default=default_seed, help="seed of the first episode (default %(default)s)")
     p.add_argument("--image-size", type=int, default=64, help="camera image size in px (default %(default)s)")
+    p.add_argument("--camera-views", type=int, choices=(1, 2), default=1,
+                   help="1 camera, or 2 side by side (SimConfig.camera_views; default %(default)s)")
+    p.add_argument("--sim", nargs="+", default=[], metavar="FIELD=VALUE",
+                   help="override other SimConfig fields of sim_node, e.g. camera_fov_deg=15 "
+                        "camera_eye=[2.4,2.3,2.0] (written to episodes.yaml, where readers of the data find them)")
     p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap", help="bag storage (default mcap)")
 
 
@@ -242,6 +265,9 @@ def add_parsers(verbs) -> None:
     p.add_argument("--expert", nargs="+", default=[], metavar="FIELD=VALUE",
                    help="override ExpertConfig fields of the exploration expert (defaults: "
                         + ", ".join(f"{k}={v}" for k, v in COLLECT_EXPERT.items()) + ")")
+    p.add_argument("--big-cube-jitter", type=float, default=0.0, metavar="M",
+                   help="move the target cube by up to M metres in x and y per episode, so that a keypoint detector "
+                        "trained on these episodes sees it move (SimConfig.big_cube_jitter; default 0)")
     _add_common(p, 1000)
     p.set_defaults(func=_cmd_collect)
 
@@ -254,7 +280,20 @@ def _run(args, kind: str, count: int, expert: dict) -> int:
         return 1
     t0 = time.monotonic()
     try:
-        records = record_episodes(args.out, count, args.seed, args.image_size, kind, args.storage, expert)
+        from visirl_sim.config import SimConfig
+        from visirl_tools.configs import parse_assignments
+
+        sim = parse_assignments(args.sim, "--sim")
+        if args.camera_views != 1:
+            sim["camera_views"] = args.camera_views
+        if getattr(args, "big_cube_jitter", 0.0):
+            sim["big_cube_jitter"] = args.big_cube_jitter
+        if "image_size" in sim:
+            raise ValueError("--sim image_size: use --image-size")
+        # Validated before any node starts, and with the fields' types (15 -> 15.0 for a float parameter).
+        checked = SimConfig.from_mapping({**sim, "image_size": args.image_size})
+        sim = {k: list(v) if isinstance(v, tuple) else v for k, v in ((k, getattr(checked, k)) for k in sim)}
+        records = record_episodes(args.out, count, args.seed, args.image_size, kind, args.storage, expert, sim=sim)
     except (FileExistsError, RuntimeError, BagError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

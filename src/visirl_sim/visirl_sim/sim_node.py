@@ -1,8 +1,8 @@
 """sim_node: the PyBullet pick-and-place world on the ROS graph.
 
 Publishes (reliable; every step unless noted)
-  /camera/image_raw      sensor_msgs/Image rgb8, image_size x image_size
-  /camera/camera_info    sensor_msgs/CameraInfo (transient local, once)
+  /camera/image_raw      sensor_msgs/Image rgb8, image_size high, camera_views x image_size wide (views side by side)
+  /camera/camera_info    sensor_msgs/CameraInfo (transient local, once; the first view's intrinsics)
   /camera/depth/image_raw  sensor_msgs/Image 32FC1, metres (only with render_depth)
   /joint_states          sensor_msgs/JointState, 9 joints (panda_joint1..7, panda_finger_joint1..2)
   /clock                 rosgraph_msgs/Clock, sim time (when publish_clock)
@@ -117,7 +117,7 @@ class SimNode(Node):
         else:
             self.timer = self.create_timer(period, self.step_once)
         self.get_logger().info(
-            f"sim_node: {self.mode} mode, {self.config.image_size}px camera at {self.config.control_hz} Hz, "
+            f"sim_node: {self.mode} mode, {self.config.camera_views} x {self.config.image_size}px camera at {self.config.control_hz} Hz, "
             f"episode {self.episode} seed {self.seed}")
 
     # --- episodes ------------------------------------------------------------------------

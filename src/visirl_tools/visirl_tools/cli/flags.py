@@ -20,15 +20,26 @@ def add_config_flags(p: argparse.ArgumentParser, cls: type, exclude: tuple[str, 
                            help=f"{docs.get(f.name, '')} (default {'on' if f.default else 'off'})")
             continue
         if isinstance(f.default, tuple):
+            kind = _element_type(f)
             p.add_argument(flag, dest=f"{cls.__name__}.{f.name}",
-                           nargs="+" if not f.default or isinstance(f.default[0], str) else len(f.default),
-                           type=type(f.default[0]) if f.default else float, default=None,
-                           metavar=type(f.default[0]).__name__.upper() if f.default else "FLOAT",
-                           help=f"{docs.get(f.name, '')} (default {' '.join(map(str, f.default))})")
+                           nargs="+" if not f.default or kind is str else len(f.default),
+                           type=kind, default=None, metavar=kind.__name__.upper(),
+                           help=f"{docs.get(f.name, '')} (default {' '.join(map(str, f.default)) or 'none'})")
             continue
         p.add_argument(flag, dest=f"{cls.__name__}.{f.name}", type=type(f.default), default=None,
                        metavar=type(f.default).__name__.upper(),
                        help=f"{docs.get(f.name, '')} (default {f.default})")
+
+
+def _element_type(f: dataclasses.Field) -> type:
+    """Element type of a tuple field: from its default, or for an empty default from its annotation."""
+    if f.default:
+        return type(f.default[0])
+    annotation = f.type if isinstance(f.type, str) else repr(f.type)
+    for name, kind in (("str", str), ("int", int)):
+        if f"[{name}" in annotation:
+            return kind
+    return float
 
 
 def config_from_args(args: argparse.Namespace, cls: type, **fixed):

@@ -1,0 +1,80 @@
+"""`bench keypoints`' quality figures with two camera views, on episodes made in process."""
+
+import numpy as np
+import pytest
+import yaml
+
+from visirl_perception.bench import object_pixels, quality, recorded_sim_config
+from visirl_perception.keypoint_net import KeypointConfig, KeypointDetector
+from visirl_sim.config import SimConfig
+from visirl_sim.dataset import Episode
+from visirl_sim.expert import ScriptedExpert
+from visirl_sim.panda_env import PandaPickPlaceEnv
+
+SIM = SimConfig(image_size=32, camera_views=2)
+
+
+def _episode(env: PandaPickPlaceEnv, seed: int, every: int = 6) -> Episode:
+    """The expert's episode at 5 Hz as an Episode (images, poses and view-0 projections, as a bag gives them)."""
+    obs = env.reset(seed)
+    pv = env.privileged()
+    expert = ScriptedExpert(env.config)
+    expert.reset(obs.joint_position, pv.small_cube_pose, pv.big_cube_pose, seed)
+    rows = []
+    while not expert.done and env.step_count < 400:
+        if env.step_count % every == 0:
+            pv = env.privileged()
+            rows.append((obs.rgb, obs.joint_position, pv.small_cube_pose, pv.big_cube_pose, pv.gripper_pose,
+                         pv.finger_opening, np.stack([pv.pixels[k] for k in ("small_cube", "big_cube", "gripper")])))
+        obs, _ = env.step(expert.act(obs.joint_position))
+    cols = [np.stack(c) for c in zip(*rows)]
+    t = len(rows)
+    return Episode(f"ep{seed}", 5.0, np.arange(t) * every, np.arange(t), cols[0], cols[1], np.zeros((t, 9)),
+                   np.zeros((t, 8)), cols[2], cols[3], cols[4], cols[5], cols[6], seed=seed)
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    with PandaPickPlaceEnv(SIM) as env:
+        return [_episode(env, s) for s in (1, 2, 3, 4)]
+
+
+def test_labels_are_projected_into_each_view(episodes):
+    with PandaPickPlaceEnv(SIM) as env:
+        env.reset(1)
+        pv = env.privileged()
+        pts = np.stack([pv.small_cube_pose[:3], pv.big_cube_pose[:3], pv.gripper_pose[:3]])
+        right = env.project(pts, view=1)
+    np.testing.assert_allclose(object_pixels(episodes[0], SIM, 1)[0], right, atol=1e-6)
+    np.testing.assert_array_equal(object_pixels(episodes[0], SIM, 0), episodes[0].pixels)
+    assert np.all((right[:, 0] >= 32) & (right[:, 0] < 64))
+
+
+def test_two_view_quality_reports_every_keypoint_in_its_view_and_a_3d_ceiling(episodes):
+    det = KeypointDetector(KeypointConfig(num_keypoints=4, image_size=32, views=2)).eval()
+    q = quality(det, episodes[:3], episodes[3:], SIM)
+    assert [a["view"] for a in q["keypoint_objects"]] == [0, 0, 1, 1]
+    for probe in ("linear", "quadratic"):
+        assert len(q[probe]["small_cube_position"]["r2"]) == 3
+    # True projections in two views fix a point in 3D: a perfect keypoint's probe is within about a
+    # centimetre, several times better than from the left view alone.
+    import dataclasses
+
+    left = [dataclasses.replace(e, images=e.images[:, :, :32]) for e in episodes]
+    one = quality(KeypointDetector(KeypointConfig(num_keypoints=2, image_size=32)).eval(), left[:3], left[3:],
+                  SIM.replace(camera_views=1))
+    for name in ("small_cube_position", "gripper_position"):
+        two_err = q["true_pixel_probe"][name]["mean_error_cm"]
+        assert two_err < 2.0 and two_err < 0.5 * one["true_pixel_probe"][name]["mean_error_cm"], (name, two_err, one)
+
+
+def test_the_recorded_cameras_are_read_and_must_agree(tmp_path):
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    for d, sim in ((a, {"camera_views": 2, "camera_fov_deg": 20.0, "big_cube_jitter": 0.05}),
+                   (b, {"camera_views": 2, "camera_fov_deg": 20.0}), (c, {})):
+        d.mkdir()
+        (d / "episodes.yaml").write_text(yaml.safe_dump({"kind": "explore", "sim": sim}))
+    cfg = recorded_sim_config([a, b], 96)  # the scene (big_cube_jitter) may differ, the cameras may not
+    assert (cfg.camera_views, cfg.camera_fov_deg, cfg.image_size, cfg.big_cube_jitter) == (2, 20.0, 96, 0.0)
+    with pytest.raises(ValueError, match="different cameras"):
+        recorded_sim_config([a, c], 96)
