@@ -39,6 +39,21 @@ def episodes():
         return [_episode(env, s) for s in (1, 2, 3, 4)]
 
 
+def test_arm_links_are_projected_from_the_recorded_joints(episodes):
+    from visirl_perception.bench import link_pixels
+    from visirl_sim.robot import ARM_LINK_NAMES, PandaKinematics
+
+    kin = PandaKinematics()
+    try:
+        pix = link_pixels(episodes[0], SIM, 0, kin)
+    finally:
+        kin.close()
+    assert pix.shape == (len(episodes[0]), len(ARM_LINK_NAMES), 2)
+    # The hand sits 0.105 m above the grasp point: its projection is a few pixels from the gripper's.
+    hand = pix[:, ARM_LINK_NAMES.index("hand")]
+    assert np.all(np.linalg.norm(hand - episodes[0].pixels[:, 2], axis=1) < 6.0)
+
+
 def test_labels_are_projected_into_each_view(episodes):
     with PandaPickPlaceEnv(SIM) as env:
         env.reset(1)
@@ -54,6 +69,7 @@ def test_two_view_quality_reports_every_keypoint_in_its_view_and_a_3d_ceiling(ep
     det = KeypointDetector(KeypointConfig(num_keypoints=4, image_size=32, views=2)).eval()
     q = quality(det, episodes[:3], episodes[3:], SIM)
     assert [a["view"] for a in q["keypoint_objects"]] == [0, 0, 1, 1]
+    assert set(q["objects_followed"]) == {"small_cube", "big_cube", "gripper", "arm"}
     for probe in ("linear", "quadratic"):
         assert len(q[probe]["small_cube_position"]["r2"]) == 3
     # True projections in two views fix a point in 3D: a perfect keypoint's probe is within about a

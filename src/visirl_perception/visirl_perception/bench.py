@@ -4,7 +4,8 @@ Quality (labels used only to measure): (a) a linear probe (ridge least squares) 
 privileged state: small-cube position, gripper position, finger opening; R^2 and mean error, fitted on
 the probe-training episodes and scored on held-out ones; (b) jitter: std (px) of each keypoint on a static
 scene under camera noise; (c) which keypoints follow which object: mean distance (px) of each keypoint to
-the image projection of the small cube, the big cube and the gripper, in the keypoint's own view.
+the image projection of the small cube, the big cube, the gripper (grasp point) and each arm link (from the
+recorded joints by forward kinematics), in the keypoint's own view.
 With two camera views (data recorded with --camera-views 2, a detector trained with --views 2) the labels
 are projected into each view with the cameras in the data's episodes.yaml, and the reference probe from the
 true projections uses both views: two views fix a 3D point, one cannot once the cube is lifted.
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-OBJECTS = ("small_cube", "big_cube", "gripper")
+OBJECTS = ("small_cube", "big_cube", "gripper")  # + the arm's links (visirl_sim.robot.ARM_LINKS)
 
 
 def _features(kp: np.ndarray, quadratic: bool = False) -> np.ndarray:
@@ -48,6 +49,15 @@ def linear_probe(train_x, train_y, test_x, test_y, ridge: float = 1e-3) -> dict:
     r2 = 1 - ss_res / np.maximum(ss_tot, 1e-12)
     err = np.linalg.norm(test_y - pred, axis=1) if test_y.shape[1] > 1 else np.abs(test_y - pred)[:, 0]
     return {"r2": [round(float(v), 4) for v in r2], "mean_error": float(err.mean()), "median_error": float(np.median(err))}
+
+
+def link_pixels(ep, cfg, view: int, kin) -> np.ndarray:
+    """(T, L, 2) image projections of the Panda's links (visirl_sim.robot.ARM_LINKS, from the recorded
+    joints by forward kinematics) in camera `view`."""
+    from visirl_sim.panda_env import project_points
+
+    pts = np.stack([kin.link_positions(q) for q in ep.joint_position])  # (T, L, 3)
+    return project_points(cfg, pts.reshape(-1, 3), view).reshape(len(ep), -1, 2)
 
 
 def object_pixels(ep, cfg, view: int) -> np.ndarray:
@@ -119,18 +129,30 @@ def quality(detector, train_eps, test_eps, sim=None) -> dict:
         ceiling[name] = {"r2": res["r2"], "mean_error_cm": round(res["mean_error"] * 100, 2)}
     out["true_pixel_probe"] = ceiling
     # Which keypoint follows which object: mean pixel distance to each object's projection in the keypoint's
-    # own view.
+    # own view; the arm's objects are its links (from the recorded joints by forward kinematics).
+    from visirl_sim.robot import ARM_LINK_NAMES, PandaKinematics
+
+    kin = PandaKinematics()
+    try:
+        names = list(OBJECTS) + [f"arm:{n}" for n in ARM_LINK_NAMES]
+        targets = {v: stack(test_eps, lambda e, v=v: np.concatenate([object_pixels(e, sim, v),
+                                                                     link_pixels(e, sim, v, kin)], axis=1))
+                   for v in views}  # view -> (N, 3 + L, 2)
+    finally:
+        kin.close()
     per_view = detector.cfg.keypoints_per_view
     assignment = []
     for k in range(kp_test.shape[1]):
-        pix = stack(test_eps, lambda e: object_pixels(e, sim, k // per_view))  # (N, 3, 2)
-        dist = np.linalg.norm(kp_test[:, k, None, :2] - pix, axis=-1).mean(axis=0)  # (3,)
+        pix = targets[k // per_view]
+        dist = np.linalg.norm(kp_test[:, k, None, :2] - pix, axis=-1).mean(axis=0)  # (3 + L,)
         j = int(np.argmin(dist))
-        assignment.append({"keypoint": k, "view": k // per_view, "nearest": OBJECTS[j],
+        assignment.append({"keypoint": k, "view": k // per_view, "nearest": names[j],
                            "mean_px": round(float(dist[j]), 2), "follows": bool(dist[j] < 4.0)})
     out["keypoint_objects"] = assignment
-    out["objects_followed"] = {o: [a["keypoint"] for a in assignment if a["follows"] and a["nearest"] == o]
-                               for o in OBJECTS}
+    out["objects_followed"] = {o: [a["keypoint"] for a in assignment if a["follows"]
+                                   and a["nearest"].split(":")[0] == o] for o in (*OBJECTS, "arm")}
+    out["arm_links_followed"] = sorted({a["nearest"][4:] for a in assignment
+                                        if a["follows"] and a["nearest"].startswith("arm:")})
     return out
 
 
@@ -280,7 +302,8 @@ def format_report(r: dict) -> str:
                  f"{c['small_cube_position']['mean_error_cm']} cm (R^2 {' / '.join(f'{x:.3f}' for x in c['small_cube_position']['r2'])}), "
                  f"gripper {c['gripper_position']['mean_error_cm']} cm")
     followed = ", ".join(f"{o}: {ks or 'none'}" for o, ks in q["objects_followed"].items())
-    lines.append(f"  keypoints following objects (< 4 px on average): {followed}")
+    lines.append(f"  keypoints following objects (< 4 px on average; gripper = the grasp point between the "
+                 f"fingertips): {followed}; arm links followed: {', '.join(q.get('arm_links_followed', [])) or 'none'}")
     lines.append(f"  jitter on a static scene (pixel noise std {j['noise_std_levels']}): mean {j['mean_px']} px, "
                  f"max {j['max_px']} px")
     lines.append(f"  detector frames/s at batch 1: {s['frames_per_s_1_thread']} (1 thread), "

@@ -29,6 +29,10 @@ COMMAND_NAMES = ARM_JOINTS + ["panda_finger_joint1"]
 ARM_INDICES = list(range(7))
 FINGER_INDICES = [9, 10]
 GRASP_LINK = 11  # panda_grasptarget: between the fingertips, 0.105 m below the hand
+# The Panda's visible links (panda_link1..7, panda_hand, both fingers) and their names.
+ARM_LINKS = (0, 1, 2, 3, 4, 5, 6, 8, 9, 10)
+ARM_LINK_NAMES = ("link1", "link2", "link3", "link4", "link5", "link6", "link7", "hand", "left_finger",
+                  "right_finger")
 
 # From panda.urdf (radians, rad/s; fingers in m, m/s).
 ARM_LOWER = np.array([-2.9671, -1.8326, -2.9671, -3.1416, -2.9671, -0.0873, -2.9671])
@@ -152,6 +156,15 @@ class PandaKinematics:
         self._set(q)
         state = self.client.getLinkState(self.robot, GRASP_LINK, computeForwardKinematics=True)
         return np.asarray(state[4]), np.asarray(state[5])
+
+    def link_positions(self, q: np.ndarray, links=ARM_LINKS) -> np.ndarray:
+        """World positions (L, 3) m of the links' centres of mass for joints q (7 arm, or 9 with the fingers)."""
+        self._set(q)
+        if len(q) >= 9:
+            for j, v in zip(FINGER_INDICES, q[7:9]):
+                self.client.resetJointState(self.robot, j, float(v))
+        return np.asarray([self.client.getLinkState(self.robot, i, computeForwardKinematics=True)[0]
+                           for i in links])
 
     def close(self) -> None:
         self.client.disconnect()
