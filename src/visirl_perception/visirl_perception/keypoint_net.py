@@ -46,6 +46,9 @@ class KeypointDetector(nn.Module):
     def __init__(self, cfg: KeypointConfig):
         super().__init__()
         self.cfg = cfg
+        # The camera_* SimConfig fields of the frames it was trained on, if not the defaults (set from the
+        # checkpoint by load_detector; visirl_perception.train.sim_config_for renders with them).
+        self.cameras: dict = {}
         self.net = _encoder(cfg, cfg.keypoints_per_view)
         n = cfg.map_size
         # Pixel centres of the heatmap cells, in image pixels.
@@ -71,10 +74,8 @@ class KeypointDetector(nn.Module):
         v = self.cfg.views
         if v == 1:
             return kp
-        offset = torch.arange(v, dtype=kp.dtype, device=kp.device) * self.cfg.image_size
-        parts = [c + torch.stack([offset[i], offset.new_zeros(()), offset.new_zeros(())])
-                 for i, c in enumerate(kp.chunk(v, dim=0))]
-        return torch.cat(parts, dim=1)
+        return torch.cat([c + c.new_tensor([i * self.cfg.image_size, 0.0, 0.0])
+                          for i, c in enumerate(kp.chunk(v, dim=0))], dim=1)
 
     def keypoints_from_heatmaps(self, logits: torch.Tensor) -> torch.Tensor:
         b, k, n, _ = logits.shape

@@ -87,9 +87,9 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
     torch.manual_seed(cfg.seed)
     model = Transporter(model_cfg)
     optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    saved = {"model": asdict(model_cfg), "train": asdict(cfg), **({"cameras": dict(cameras)} if cameras else {})}
-    record = {"model": asdict(model_cfg), "train": asdict(cfg), **({"cameras": dict(cameras)} if cameras else {}),
-              "curve": [], "val_curve": [],
+    seen = {"cameras": dict(cameras)} if cameras else {}
+    saved = {"model": asdict(model_cfg), "train": asdict(cfg), **seen}
+    record = {**saved, "curve": [], "val_curve": [],
               "frames_train": int(sum(len(e) for e in train_eps)), "frames_val": int(sum(len(e) for e in val_eps))}
     step = 0
     if resume and out.exists():
@@ -241,5 +241,5 @@ def sim_config_for(detector, **fields):
     trained on (from the checkpoint), plus `fields` (other SimConfig fields)."""
     from visirl_sim.config import SimConfig
 
-    return SimConfig.from_mapping({**getattr(detector, "cameras", {}), **fields,
+    return SimConfig.from_mapping({**detector.cameras, **fields,
                                    "image_size": detector.cfg.image_size, "camera_views": detector.cfg.views})
