@@ -47,6 +47,15 @@ def test_the_yaml_file_holds_the_defaults():
     assert values == defaults
 
 
+def test_the_two_camera_yaml_file_is_a_valid_config():
+    from visirl_tools.configs import from_mapping
+
+    path = Path(__file__).resolve().parents[3] / "config" / "pipeline_two_views.yaml"
+    cfg = from_mapping(PipelineConfig, yaml.safe_load(path.read_text()))
+    sim = cfg.sim_config()
+    assert (cfg.camera_views, cfg.num_keypoints, sim.camera_views, sim.camera_fov_deg) == (2, 20, 2, 15.0)
+
+
 def _bench_irl_curve_runs(out: Path, env: dict) -> None:
     """`bench irl-curve` on the pipeline's models: one IRL run resumed from 1 to 2 iterations, evaluated at each."""
     import subprocess

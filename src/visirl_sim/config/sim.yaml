@@ -11,12 +11,14 @@ sim_node:
     auto_reset: false
     camera_frame_id: camera
     image_size: 64
+    camera_views: 1         # 2: a second camera (camera2_eye -> camera2_target) beside the first, one side-by-side image
     control_hz: 30
     physics_hz: 240
     max_steps: 480
     small_cube_size: 0.05
     big_cube_size: 0.09
     big_cube_xy: [0.5, 0.0]
+    big_cube_jitter: 0.0    # m; > 0 moves the target cube per episode (perception data only)
     region_x: [0.32, 0.68]
     region_y: [-0.28, 0.28]
     min_cube_distance: 0.14
