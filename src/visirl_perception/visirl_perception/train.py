@@ -190,12 +190,13 @@ def plot_keypoint_grid(out: Path, model: Transporter, episodes: list[np.ndarray]
 
     model.eval()
     ep = episodes[0]
+    views = model.cfg.views
+    n = n if views == 1 else max(3, n // views + 1)  # side-by-side frames are wider: fewer per row
     idx = np.linspace(0, len(ep) - 1, n).astype(int)
     target = images_to_tensor(ep[idx])
     source = images_to_tensor(np.repeat(ep[:1], n, axis=0))
     recon, info = model(source, target)
     kp = info["keypoints_target"].numpy()
-    views = model.cfg.views
     fig, axes = plt.subplots(2, n, figsize=(2 * n * views, 4.2), dpi=110)
     colors = plt.cm.tab20(np.linspace(0, 1, kp.shape[1]))
     for j in range(n):
