@@ -97,8 +97,8 @@ class PipelineConfig:
         self.sim_config()  # FIELD=VALUE pairs that SimConfig accepts
         if not 0 <= self.explore_big_cube_jitter <= 0.1:
             raise ValueError("PipelineConfig: explore_big_cube_jitter must be in [0, 0.1] m")
-        if min(self.keypoint_iterations, self.keypoint_batch_size, self.dynamics_iterations, self.irl_iterations, self.fm_iterations,
-               self.bc_iterations, self.threads) < 1:
+        if min(self.keypoint_iterations, self.keypoint_batch_size, self.dynamics_iterations, self.irl_iterations,
+               self.fm_iterations, self.bc_iterations, self.threads) < 1:
             raise ValueError("PipelineConfig: iteration counts and threads must be >= 1")
 
     def sim_overrides(self) -> dict:
@@ -178,7 +178,7 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     from visirl_planner.baselines import fit_replay, train_bc, train_fm
     from visirl_planner.config import BcConfig, FmConfig, IrlConfig, ReplayConfig
     from visirl_planner.irl import make_demo_batch, train_irl
-    from visirl_sim.record import COLLECT_EXPERT, record_episodes, recorded_cameras
+    from visirl_sim.record import COLLECT_EXPERT, record_episodes, recorded_cameras, typed_sim_fields
 
     out = Path(out)
     r = Runner(out, cfg, log)
@@ -189,25 +189,22 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     def record(folder: Path, n: int, seed: int, kind: str, expert: dict | None = None, extra: dict | None = None):
         def run():
             shutil.rmtree(folder, ignore_errors=True)  # a half-recorded folder is redone
-            checked = cfg.sim_config()  # types as the fields have them (15 -> 15.0)
-            sim = {k: list(v) if isinstance(v, tuple) else v
-                   for k, v in ((k, getattr(checked, k)) for k in cfg.sim_overrides())}
-            record_episodes(folder, n, seed, cfg.image_size, kind, expert_params=expert,
-                            sim={**sim, **(extra or {})} or None)
+            sim = typed_sim_fields({**cfg.sim_overrides(), **(extra or {})}, cfg.image_size)
+            record_episodes(folder, n, seed, cfg.image_size, kind, expert_params=expert, sim=sim or None)
         return run
 
     # Stage keys name the simulator settings only when there are any, so default runs keep their caches.
-    views = {"sim": cfg.sim_overrides()} if cfg.sim_overrides() else {}
+    sim_key = {"sim": cfg.sim_overrides()} if cfg.sim_overrides() else {}
 
-    r.stage("demos", {"n": cfg.demos, "seed": cfg.seed, "size": cfg.image_size, **views}, [], [data / "demos" / "episodes.yaml"],
+    r.stage("demos", {"n": cfg.demos, "seed": cfg.seed, "size": cfg.image_size, **sim_key}, [], [data / "demos" / "episodes.yaml"],
             record(data / "demos", cfg.demos, cfg.seed, "demo"))
-    r.stage("heldout_demos", {"n": cfg.heldout_demos, "seed": cfg.seed + 5000, "size": cfg.image_size, **views}, [],
+    r.stage("heldout_demos", {"n": cfg.heldout_demos, "seed": cfg.seed + 5000, "size": cfg.image_size, **sim_key}, [],
             [data / "heldout_demos" / "episodes.yaml"],
             record(data / "heldout_demos", max(cfg.heldout_demos, 1), cfg.seed + 5000, "demo"))
     expert = dict(COLLECT_EXPERT, seed=cfg.seed + 1000)
     jitter = {"big_cube_jitter": cfg.explore_big_cube_jitter} if cfg.explore_big_cube_jitter else {}
     r.stage("explore", {"n": cfg.explore_episodes, "seed": cfg.seed + 1000, "size": cfg.image_size, "expert": expert,
-                        **views, **jitter},
+                        **sim_key, **jitter},
             [], [data / "explore" / "episodes.yaml"],
             record(data / "explore", cfg.explore_episodes, cfg.seed + 1000, "explore", expert, jitter))
     train_dirs = [data / "explore", data / "demos"]

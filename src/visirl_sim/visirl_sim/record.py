@@ -223,6 +223,17 @@ def write_episodes_index(out: Path, index: dict) -> None:
     os.replace(tmp, Path(out) / "episodes.yaml")
 
 
+def typed_sim_fields(fields: dict, image_size: int) -> dict:
+    """SimConfig fields given as FIELD=VALUE (or YAML) validated and with their fields' types (15 -> 15.0 for a
+    float, tuples as lists), ready to be ROS parameters of sim_node; ValueError naming a bad field."""
+    from visirl_sim.config import SimConfig
+
+    if "image_size" in fields:
+        raise ValueError("image_size is set on its own (--image-size), not among the SimConfig fields")
+    checked = SimConfig.from_mapping({**fields, "image_size": image_size})
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in ((k, getattr(checked, k)) for k in fields)}
+
+
 def recorded_cameras(folders) -> dict:
     """The camera settings (camera_* SimConfig fields that differ from the defaults) the episodes of `folders`
     were recorded with, from their episodes.yaml; {} for the default camera. ValueError if they differ."""
@@ -280,7 +291,6 @@ def _run(args, kind: str, count: int, expert: dict) -> int:
         return 1
     t0 = time.monotonic()
     try:
-        from visirl_sim.config import SimConfig
         from visirl_tools.configs import parse_assignments
 
         sim = parse_assignments(args.sim, "--sim")
@@ -288,11 +298,7 @@ def _run(args, kind: str, count: int, expert: dict) -> int:
             sim["camera_views"] = args.camera_views
         if getattr(args, "big_cube_jitter", 0.0):
             sim["big_cube_jitter"] = args.big_cube_jitter
-        if "image_size" in sim:
-            raise ValueError("--sim image_size: use --image-size")
-        # Validated before any node starts, and with the fields' types (15 -> 15.0 for a float parameter).
-        checked = SimConfig.from_mapping({**sim, "image_size": args.image_size})
-        sim = {k: list(v) if isinstance(v, tuple) else v for k, v in ((k, getattr(checked, k)) for k in sim)}
+        sim = typed_sim_fields(sim, args.image_size)  # validated before any node starts
         records = record_episodes(args.out, count, args.seed, args.image_size, kind, args.storage, expert, sim=sim)
     except (FileExistsError, RuntimeError, BagError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
