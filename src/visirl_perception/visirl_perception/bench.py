@@ -82,14 +82,14 @@ def recorded_sim_config(folders, image_size: int):
 
 def quality(detector, train_eps, test_eps, sim=None) -> dict:
     """sim: the SimConfig the episodes were recorded with (its cameras project the labels into each view);
-    default: the default cameras, as many views as the detector reads."""
+    default: the cameras the detector was trained on."""
     from visirl_perception.keypoint_net import detect_all
-    from visirl_sim.config import SimConfig
+    from visirl_perception.train import sim_config_for
 
     def stack(eps, fn):
         return np.concatenate([fn(e) for e in eps])
 
-    sim = sim or SimConfig(image_size=detector.cfg.image_size, camera_views=detector.cfg.views)
+    sim = sim or sim_config_for(detector)
     views = range(detector.cfg.views)
 
     kp_train = detect_all(detector, stack(train_eps, lambda e: e.images))

@@ -61,12 +61,19 @@ class Outcome:
     reason: str  # empty while running and on success
 
 
-def project_points(cfg: SimConfig, points: np.ndarray, view: int = 0) -> np.ndarray:
-    """World points (N, 3) m -> (N, 2) pixels (u right, v down) of camera `view` in the side-by-side image."""
-    eye, target = cfg.cameras()[view]
-    v = np.asarray(pb.computeViewMatrix(eye, target, [0, 0, 1])).reshape(4, 4).T
-    p = np.asarray(pb.computeProjectionMatrixFOV(cfg.camera_fov_deg, 1.0, cfg.camera_near,
-                                                 cfg.camera_far)).reshape(4, 4).T
+def camera_matrices(cfg: SimConfig) -> tuple[list, list]:
+    """PyBullet view matrices of every camera (left to right) and the shared projection matrix."""
+    views = [pb.computeViewMatrix(eye, target, [0, 0, 1]) for eye, target in cfg.cameras()]
+    proj = pb.computeProjectionMatrixFOV(cfg.camera_fov_deg, 1.0, cfg.camera_near, cfg.camera_far)
+    return views, proj
+
+
+def project_points(cfg: SimConfig, points: np.ndarray, view: int = 0, matrices=None) -> np.ndarray:
+    """World points (N, 3) m -> (N, 2) pixels (u right, v down) of camera `view` in the side-by-side image.
+    matrices: camera_matrices(cfg) if already at hand."""
+    views, proj = matrices or camera_matrices(cfg)
+    v = np.asarray(views[view]).reshape(4, 4).T
+    p = np.asarray(proj).reshape(4, 4).T
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     clip = (p @ v @ np.concatenate([pts, np.ones((len(pts), 1))], axis=1).T).T
     ndc = clip[:, :2] / clip[:, 3:4]
@@ -86,7 +93,7 @@ class PandaPickPlaceEnv:
         self.step_count = 0
         self._success_streak = 0
         self._command = np.zeros(8)
-        self._views, self._proj = self._camera_matrices()
+        self._cameras = camera_matrices(self.config)  # (views, projection), fixed for the config
         self._rng = np.random.default_rng(0)
 
     # --- scene ---------------------------------------------------------------------------
@@ -189,12 +196,6 @@ class PandaPickPlaceEnv:
             obs.rgb, obs.depth, obs.segmentation = self.render()
         return obs
 
-    def _camera_matrices(self):
-        cfg = self.config
-        views = [pb.computeViewMatrix(eye, target, [0, 0, 1]) for eye, target in cfg.cameras()]
-        proj = pb.computeProjectionMatrixFOV(cfg.camera_fov_deg, 1.0, cfg.camera_near, cfg.camera_far)
-        return views, proj
-
     def render(self):
         """(rgb (H, W, 3) uint8, depth (H, W) m or None, segmentation (H, W) or None) with TinyRenderer;
         W = camera_views x H, the views side by side."""
@@ -202,9 +203,10 @@ class PandaPickPlaceEnv:
         n = cfg.image_size
         flags = 0 if cfg.render_segmentation else pb.ER_NO_SEGMENTATION_MASK
         rgbs, depths, segs = [], [], []
-        for view in self._views:
+        views, proj = self._cameras
+        for view in views:
             _w, _h, rgba, depth_buf, seg = self.client.getCameraImage(
-                n, n, view, self._proj, renderer=pb.ER_TINY_RENDERER, shadow=int(cfg.shadows), flags=flags,
+                n, n, view, proj, renderer=pb.ER_TINY_RENDERER, shadow=int(cfg.shadows), flags=flags,
                 lightDirection=[0.6, 0.4, 1.0])
             rgbs.append(np.asarray(rgba, dtype=np.uint8).reshape(n, n, 4)[:, :, :3])
             if cfg.render_depth:
@@ -221,7 +223,7 @@ class PandaPickPlaceEnv:
     def project(self, points: np.ndarray, view: int = 0) -> np.ndarray:
         """World points (N, 3) m -> pixel coordinates (N, 2) (u right, v down) in the camera image; `view`
         picks the camera (its u includes the view's offset in the side-by-side image)."""
-        return project_points(self.config, points, view)
+        return project_points(self.config, points, view, self._cameras)
 
     def privileged(self) -> Privileged:
         c = self.client
