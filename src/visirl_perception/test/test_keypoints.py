@@ -9,6 +9,8 @@ from visirl_perception.train import PairSampler, TrainKeypointsConfig, load_dete
 from visirl_tools.checkpoint import CheckpointError
 
 SMALL = KeypointConfig(num_keypoints=4, image_size=32, channels=16, feature_channels=16, gaussian_std=0.15)
+FINE = KeypointConfig(num_keypoints=4, image_size=32, channels=16, feature_channels=16, gaussian_std=0.15,
+                      heatmap_stride=2)  # heatmaps and transported features at half the image size
 
 
 def squares(n_episodes=6, length=12, size=32, seed=0):
@@ -31,15 +33,21 @@ def squares(n_episodes=6, length=12, size=32, seed=0):
     return episodes, centres
 
 
-def test_shapes_and_ranges():
-    det = KeypointDetector(SMALL).eval()
+@pytest.mark.parametrize("cfg", [SMALL, FINE], ids=["stride4", "stride2"])
+def test_shapes_and_ranges(cfg):
+    det = KeypointDetector(cfg).eval()
     imgs = images_to_tensor(np.random.default_rng(0).integers(0, 255, (5, 32, 32, 3), dtype=np.uint8))
     kp = det(imgs)
     assert kp.shape == (5, 4, 3)
+    assert det.heatmaps(imgs).shape == (5, 4, 32 // cfg.heatmap_stride, 32 // cfg.heatmap_stride)
     assert torch.all((kp[..., :2] >= 0) & (kp[..., :2] <= 32))
     assert torch.all((kp[..., 2] >= 0) & (kp[..., 2] <= 1))
+    recon, _ = Transporter(cfg)(imgs, imgs.flip(0))
+    assert recon.shape == imgs.shape
     with pytest.raises(ValueError):
         KeypointConfig(image_size=30)
+    with pytest.raises(ValueError):
+        KeypointConfig(heatmap_stride=3)
 
 
 def test_detector_is_a_pure_function_of_one_image():
@@ -51,8 +59,9 @@ def test_detector_is_a_pure_function_of_one_image():
     torch.testing.assert_close(batch, single)
 
 
-def test_gradients_reach_every_parameter():
-    model = Transporter(SMALL)
+@pytest.mark.parametrize("cfg", [SMALL, FINE], ids=["stride4", "stride2"])
+def test_gradients_reach_every_parameter(cfg):
+    model = Transporter(cfg)
     episodes, _ = squares(2)
     src, tgt = images_to_tensor(episodes[0][:4]), images_to_tensor(episodes[1][:4])
     loss, _ = model.loss(src, tgt)
@@ -61,11 +70,12 @@ def test_gradients_reach_every_parameter():
     assert not missing, missing
 
 
-def test_training_on_squares_lowers_the_loss_and_finds_the_squares(tmp_path):
+@pytest.mark.parametrize("model_cfg", [SMALL, FINE], ids=["stride4", "stride2"])
+def test_training_on_squares_lowers_the_loss_and_finds_the_squares(tmp_path, model_cfg):
     episodes, centres = squares(8, seed=3)
     cfg = TrainKeypointsConfig(iterations=300, batch_size=16, lr=2e-3, checkpoint_every=150, frame_rate_hz=10,
                                val_fraction=0.25, threads=1, seed=0)
-    record = train_keypoints(episodes, tmp_path / "kp.safetensors", SMALL, cfg, progress=False)
+    record = train_keypoints(episodes, tmp_path / "kp.safetensors", model_cfg, cfg, progress=False)
     curve = np.array(record["curve"])
     assert curve[-5:, 1].mean() < 0.5 * curve[:5, 1].mean()
     det = load_detector(tmp_path / "kp.safetensors")

@@ -22,6 +22,10 @@ class KeypointConfig:
     """Channels of the transported feature map."""
     gaussian_std: float = 0.1
     """Std of the Gaussian keypoint maps in normalised [-1, 1] coordinates (0.05 froze keypoints here)."""
+    heatmap_stride: int = 4
+    """Image pixels per heatmap cell: 4 (heatmaps a quarter of the view), or 2 for finer heatmaps and
+    transported feature maps (the encoders' second block then runs at half resolution: about 2.6x the
+    cost at the same channels, so pair it with fewer channels)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.num_keypoints <= 64:
@@ -32,6 +36,8 @@ class KeypointConfig:
             raise ValueError("KeypointConfig: image_size must be a multiple of 4 in [16, 256]")
         if self.channels < 4 or self.feature_channels < 4:
             raise ValueError("KeypointConfig: channels and feature_channels must be >= 4")
+        if self.heatmap_stride not in (2, 4):
+            raise ValueError("KeypointConfig: heatmap_stride must be 2 or 4")
         if not 0 < self.gaussian_std < 1:
             raise ValueError("KeypointConfig: gaussian_std must be in (0, 1)")
 
@@ -47,8 +53,8 @@ class KeypointConfig:
 
     @property
     def map_size(self) -> int:
-        """Side of the heatmaps and feature maps of one view (a quarter of the view)."""
-        return self.image_size // 4
+        """Side of the heatmaps and feature maps of one view (image_size / heatmap_stride)."""
+        return self.image_size // self.heatmap_stride
 
 
 @dataclass(frozen=True)

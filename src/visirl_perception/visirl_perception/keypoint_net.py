@@ -26,8 +26,8 @@ def _conv(cin: int, cout: int, k: int, stride: int = 1) -> nn.Sequential:
 
 def _encoder(cfg: KeypointConfig, out_channels: int) -> nn.Sequential:
     c = cfg.channels
-    return nn.Sequential(_conv(3, c, 5, 2), _conv(c, c, 3), _conv(c, 2 * c, 3, 2), _conv(2 * c, 2 * c, 3),
-                         nn.Conv2d(2 * c, out_channels, 1))
+    return nn.Sequential(_conv(3, c, 5, 2), _conv(c, c, 3), _conv(c, 2 * c, 3, cfg.heatmap_stride // 2),
+                         _conv(2 * c, 2 * c, 3), nn.Conv2d(2 * c, out_channels, 1))
 
 
 def split_views(images: torch.Tensor, views: int) -> torch.Tensor:
@@ -96,10 +96,13 @@ class Transporter(nn.Module):
         self.detector = KeypointDetector(cfg)
         self.features = _encoder(cfg, cfg.feature_channels)
         c = cfg.channels
+        # One 2x upsampling per halving of the encoders (two at heatmap_stride 4, one at 2).
+        def up() -> list[nn.Module]:
+            return [nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False)]
+
         self.decoder = nn.Sequential(
-            _conv(cfg.feature_channels, 2 * c, 3), nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False),
-            _conv(2 * c, c, 3), nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False),
-            _conv(c, c, 3), nn.Conv2d(c, 3, 3, padding=1),
+            _conv(cfg.feature_channels, 2 * c, 3), *(up() if cfg.heatmap_stride == 4 else []),
+            _conv(2 * c, c, 3), *up(), _conv(c, c, 3), nn.Conv2d(c, 3, 3, padding=1),
         )
 
     def gaussian_maps(self, keypoints: torch.Tensor) -> torch.Tensor:
