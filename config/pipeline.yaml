@@ -9,6 +9,7 @@ image_size: 96
 camera_views: 1            # 2: a second camera beside the first (3D from keypoints; 2x render + detector cost)
 sim: []                    # further SimConfig fields, FIELD=VALUE (camera poses, ...) for every recording and evaluation
 num_keypoints: 10
+keypoint_model: []         # further KeypointConfig fields, FIELD=VALUE (heatmap_stride=2, channels=16, ...)
 keypoint_iterations: 2500
 keypoint_batch_size: 16
 foreground_weight: 0.0

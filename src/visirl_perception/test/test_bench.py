@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import yaml
 
-from visirl_perception.bench import object_pixels, quality, recorded_sim_config
+from visirl_perception.bench import format_report, linear_probe, object_pixels, quality, recorded_sim_config
 from visirl_perception.keypoint_net import KeypointConfig, KeypointDetector
 from visirl_sim.config import SimConfig
 from visirl_sim.dataset import Episode
@@ -70,8 +70,13 @@ def test_two_view_quality_reports_every_keypoint_in_its_view_and_a_3d_ceiling(ep
     q = quality(det, episodes[:3], episodes[3:], SIM)
     assert [a["view"] for a in q["keypoint_objects"]] == [0, 0, 1, 1]
     assert set(q["objects_followed"]) == {"small_cube", "big_cube", "gripper", "arm"}
-    for probe in ("linear", "quadratic"):
+    for probe in ("linear", "linear_huber", "quadratic"):
         assert len(q[probe]["small_cube_position"]["r2"]) == 3
+    report = format_report({"num_keypoints": 4, "views": 2, "image_size": 32, "quality": q,
+                            "jitter": {"noise_std_levels": 2, "mean_px": 0.1, "max_px": 0.2},
+                            "speed": {"frames_per_s_1_thread": 300, "frames_per_s_2_thread": 400},
+                            "node_latency": {"p50_ms": 5.0, "p95_ms": 7.0, "received": 3, "sent": 3}})
+    assert "Huber fit" in report and report.count("target R^2 >= 0.95 and <= 1 cm: ") == 4, report
     # True projections in two views fix a point in 3D: a perfect keypoint's probe is within about a
     # centimetre, several times better than from the left view alone.
     import dataclasses
@@ -94,3 +99,22 @@ def test_the_recorded_cameras_are_read_and_must_agree(tmp_path):
     assert (cfg.camera_views, cfg.camera_fov_deg, cfg.image_size, cfg.big_cube_jitter) == (2, 20.0, 96, 0.0)
     with pytest.raises(ValueError, match="different cameras"):
         recorded_sim_config([a, c], 96)
+
+
+def test_huber_probe_is_one_linear_map_robust_to_outlying_training_frames():
+    """10 % of the training frames carry labels unrelated to the features (a lost cube): least squares is
+    dragged by them, the Huber fit recovers the map; with clean data both fits agree."""
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=(6, 3))
+    x = np.c_[rng.normal(size=(2000, 5)), np.ones(2000)]
+    y = x @ w + rng.normal(scale=0.01, size=(2000, 3))
+    xt, yt = x[1500:], y[1500:]
+    clean_ls = linear_probe(x[:1500], y[:1500], xt, yt)
+    clean_huber = linear_probe(x[:1500], y[:1500], xt, yt, huber=True)
+    assert abs(clean_ls["mean_error"] - clean_huber["mean_error"]) < 0.002
+    bad = y[:1500].copy()
+    lost = rng.random(1500) < 0.1
+    bad[lost] = rng.normal(scale=5.0, size=(lost.sum(), 3))
+    ls, hub = linear_probe(x[:1500], bad, xt, yt), linear_probe(x[:1500], bad, xt, yt, huber=True)
+    assert hub["mean_error"] < 0.05 < ls["mean_error"], (hub, ls)
+    assert min(hub["r2"]) > 0.99

@@ -2,7 +2,9 @@
 
 Quality (labels used only to measure): (a) a linear probe (ridge least squares) from the K keypoints to
 privileged state: small-cube position, gripper position, finger opening; R^2 and mean error, fitted on
-the probe-training episodes and scored on held-out ones; (b) jitter: std (px) of each keypoint on a static
+the probe-training episodes and scored on held-out ones; the same linear probe fitted with a Huber loss
+(robust to the ~10 % of training frames where a tumbling or hidden cube drags a least-squares fit), scored
+on the same held-out frames, all of them; (b) jitter: std (px) of each keypoint on a static
 scene under camera noise; (c) which keypoints follow which object: mean distance (px) of each keypoint to
 the image projection of the small cube, the big cube, the gripper (grasp point) and each arm link (from the
 recorded joints by forward kinematics), in the keypoint's own view.
@@ -37,12 +39,25 @@ def _features(kp: np.ndarray, quadratic: bool = False) -> np.ndarray:
     return np.concatenate(parts + [np.ones((len(kp), 1))], axis=1)
 
 
-def linear_probe(train_x, train_y, test_x, test_y, ridge: float = 1e-3) -> dict:
-    """Ridge fit train -> R^2 per output column and mean Euclidean error on test."""
+HUBER_K = 1.345
+"""Huber threshold in robust scale units (1.4826 x the median residual norm): the usual 95 %-efficiency one."""
+
+
+def linear_probe(train_x, train_y, test_x, test_y, ridge: float = 1e-3, huber: bool = False,
+                 iterations: int = 30) -> dict:
+    """Ridge fit train -> R^2 per output column and mean Euclidean error on test. huber: fit by iteratively
+    reweighted least squares under a Huber loss on each frame's residual norm (frames with residuals above
+    HUBER_K robust scales weigh HUBER_K x scale / residual), still one linear map; test frames are all scored."""
     mu, sd = train_x.mean(0), train_x.std(0) + 1e-8
     sd[-1], mu[-1] = 1.0, 0.0
     a, b = (train_x - mu) / sd, (test_x - mu) / sd
-    w = np.linalg.solve(a.T @ a + ridge * len(a) * np.eye(a.shape[1]), a.T @ train_y)
+    weights = np.ones(len(a))
+    for _ in range(iterations if huber else 1):
+        aw = a * weights[:, None]
+        w = np.linalg.solve(a.T @ aw + ridge * weights.sum() * np.eye(a.shape[1]), aw.T @ train_y)
+        res = np.linalg.norm(a @ w - train_y, axis=1)
+        scale = 1.4826 * np.median(res)
+        weights = np.minimum(1.0, HUBER_K * scale / np.maximum(res, 1e-12))
     pred = b @ w
     ss_res = ((test_y - pred) ** 2).sum(0)
     ss_tot = ((test_y - test_y.mean(0)) ** 2).sum(0)
@@ -100,21 +115,22 @@ def quality(detector, train_eps, test_eps, sim=None) -> dict:
     out = {"frames_probe_train": len(kp_train), "frames_test": len(kp_test)}
     on_ground = stack(test_eps, lambda e: e.small_cube[:, 2] < 0.03)
     on_ground_train = stack(train_eps, lambda e: e.small_cube[:, 2] < 0.03)
-    for probe, quadratic in (("linear", False), ("quadratic", True)):
+    for probe, quadratic, huber in (("linear", False, False), ("linear_huber", False, True),
+                                    ("quadratic", True, False)):
         xtr, xte = _features(kp_train, quadratic), _features(kp_test, quadratic)
         res_all = {}
         for name, fn in targets:
             ytr, yte = stack(train_eps, fn), stack(test_eps, fn)
-            res = linear_probe(xtr, ytr, xte, yte)
+            res = linear_probe(xtr, ytr, xte, yte, huber=huber)
             res_all[name] = {"r2": res["r2"], "mean_error_cm": round(res["mean_error"] * 100, 2),
                              "median_error_cm": round(res["median_error"] * 100, 2)}
         # The small cube while it lies on the ground (before the grasp), scored separately: with the
         # all-frames probe, and with a probe fitted on ground frames only (what a grasp needs to know).
         ytr_c, yte_c = stack(train_eps, targets[0][1]), stack(test_eps, targets[0][1])
-        ground = linear_probe(xtr, ytr_c, xte[on_ground], yte_c[on_ground])
+        ground = linear_probe(xtr, ytr_c, xte[on_ground], yte_c[on_ground], huber=huber)
         res_all["small_cube_on_ground_error_cm"] = round(ground["mean_error"] * 100, 2)
         fit_ground = linear_probe(xtr[on_ground_train], ytr_c[on_ground_train][:, :2], xte[on_ground],
-                                  yte_c[on_ground][:, :2])
+                                  yte_c[on_ground][:, :2], huber=huber)
         res_all["small_cube_on_ground_fitted_there"] = {"r2_xy": fit_ground["r2"],
                                                         "mean_error_cm": round(fit_ground["mean_error"] * 100, 2)}
         out[probe] = res_all
@@ -287,12 +303,21 @@ def format_report(r: dict) -> str:
     lines = [f"keypoints: K={r['num_keypoints']}, {r.get('views', 1)} view(s) of {r['image_size']}px, probe fitted on "
              f"{q['frames_probe_train']} "
              f"frames, scored on {q['frames_test']} held-out frames (5 Hz)"]
-    for probe in ("linear", "quadratic"):
-        lines.append(f"  {probe} probe:")
+    titles = {"linear": "linear probe (least squares)",
+              "linear_huber": "linear probe, Huber fit (same map, robust fit; all held-out frames scored)",
+              "quadratic": "quadratic probe (least squares)"}
+    for probe in ("linear", "linear_huber", "quadratic"):
+        if probe not in q:
+            continue
+        lines.append(f"  {titles[probe]}:")
         for name in ("small_cube_position", "gripper_position", "finger_opening"):
             v = q[probe][name]
+            target = ""
+            if probe != "quadratic" and name != "finger_opening":
+                met = min(v["r2"]) >= 0.95 and v["mean_error_cm"] <= 1.0
+                target = f"   target R^2 >= 0.95 and <= 1 cm: {'met' if met else 'not met'}"
             lines.append(f"    {name:22s} R^2 {' / '.join(f'{x:.3f}' for x in v['r2'])}   "
-                         f"error mean {v['mean_error_cm']} cm, median {v['median_error_cm']} cm")
+                         f"error mean {v['mean_error_cm']} cm, median {v['median_error_cm']} cm{target}")
         g = q[probe]["small_cube_on_ground_fitted_there"]
         lines.append(f"    small cube on the ground (before the grasp): mean error "
                      f"{q[probe]['small_cube_on_ground_error_cm']} cm; probe fitted on ground frames: "

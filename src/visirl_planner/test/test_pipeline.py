@@ -4,6 +4,7 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
+import pytest
 import yaml
 
 from visirl_planner.pipeline import PipelineConfig, run_pipeline
@@ -54,6 +55,15 @@ def test_the_two_camera_yaml_file_is_a_valid_config():
     cfg = from_mapping(PipelineConfig, yaml.safe_load(path.read_text()))
     sim = cfg.sim_config()
     assert (cfg.camera_views, cfg.num_keypoints, sim.camera_views, sim.camera_fov_deg) == (2, 20, 2, 15.0)
+
+
+def test_keypoint_model_fields_are_validated():
+    cfg = PipelineConfig(keypoint_model=("heatmap_stride=2", "channels=16"), num_keypoints=20, camera_views=2)
+    k = cfg.keypoint_config()
+    assert (k.heatmap_stride, k.channels, k.num_keypoints, k.views) == (2, 16, 20, 2)
+    for bad in (("heatmap_stride=3",), ("num_keypoints=8",), ("no_such_field=1",), ("channels",)):
+        with pytest.raises(ValueError):
+            PipelineConfig(keypoint_model=bad)
 
 
 def _bench_irl_curve_runs(out: Path, env: dict) -> None:

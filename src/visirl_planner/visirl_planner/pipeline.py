@@ -49,6 +49,9 @@ class PipelineConfig:
     (camera_eye=[2.445,2.325,2.0] camera_fov_deg=15 ...); the detector keeps the cameras it was trained on."""
     num_keypoints: int = 10
     """K of the detector, over all views (K / camera_views per view)."""
+    keypoint_model: tuple[str, ...] = ()
+    """Further KeypointConfig fields (FIELD=VALUE) of the detector, e.g. heatmap_stride=2 channels=16 (finer
+    heatmaps at fewer channels: config/pipeline_two_views.yaml); K, image size and views have their own fields."""
     keypoint_iterations: int = 2500
     """Keypoint autoencoder steps."""
     keypoint_batch_size: int = 16
@@ -95,6 +98,7 @@ class PipelineConfig:
         if self.camera_views not in (1, 2) or self.num_keypoints % self.camera_views:
             raise ValueError("PipelineConfig: camera_views must be 1 or 2 and divide num_keypoints")
         self.sim_config()  # FIELD=VALUE pairs that SimConfig accepts
+        self.keypoint_config()  # and KeypointConfig
         if not 0 <= self.explore_big_cube_jitter <= 0.1:
             raise ValueError("PipelineConfig: explore_big_cube_jitter must be in [0, 0.1] m")
         if min(self.keypoint_iterations, self.keypoint_batch_size, self.dynamics_iterations, self.irl_iterations,
@@ -116,6 +120,18 @@ class PipelineConfig:
         from visirl_sim.config import SimConfig
 
         return SimConfig.from_mapping({**self.sim_overrides(), "image_size": self.image_size})
+
+    def keypoint_config(self):
+        """The detector's KeypointConfig: K, image size and views from their fields, `keypoint_model` for the rest."""
+        from visirl_perception.config import KeypointConfig
+        from visirl_tools.configs import from_mapping, parse_assignments
+
+        extra = parse_assignments(self.keypoint_model, "PipelineConfig.keypoint_model")
+        bad = sorted({"num_keypoints", "image_size", "views"} & set(extra))
+        if bad:
+            raise ValueError(f"PipelineConfig.keypoint_model: set {', '.join(bad)} by its own field")
+        return from_mapping(KeypointConfig, {**extra, "num_keypoints": self.num_keypoints,
+                                             "image_size": self.image_size, "views": self.camera_views})
 
     def mpc_for(self, policy: str):
         """The MpcConfig a policy is evaluated with."""
@@ -173,7 +189,7 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
     from visirl_dynamics.data import load_sequences
     from visirl_dynamics.train import load_dynamics, train_dynamics
-    from visirl_perception.config import KeypointConfig, TrainKeypointsConfig
+    from visirl_perception.config import TrainKeypointsConfig
     from visirl_perception.train import load_frames, train_keypoints
     from visirl_planner.baselines import fit_replay, train_bc, train_fm
     from visirl_planner.config import BcConfig, FmConfig, IrlConfig, ReplayConfig
@@ -209,10 +225,12 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
             record(data / "explore", cfg.explore_episodes, cfg.seed + 1000, "explore", expert, jitter))
     train_dirs = [data / "explore", data / "demos"]
     kp_path = models / "keypoints.safetensors"
-    kcfg = KeypointConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size, views=cfg.camera_views)
+    kcfg = cfg.keypoint_config()
     ktcfg = TrainKeypointsConfig(iterations=cfg.keypoint_iterations, batch_size=cfg.keypoint_batch_size,
                                  foreground_weight=cfg.foreground_weight, threads=cfg.threads, seed=cfg.seed)
-    kkey = {k: v for k, v in asdict(kcfg).items() if k != "views" or v != 1}
+    # Fields added after the first runs stay out of the key at their defaults, so those runs keep their caches.
+    later = {"views": 1, "heatmap_stride": 4}
+    kkey = {k: v for k, v in asdict(kcfg).items() if k not in later or v != later[k]}
     r.stage("keypoints", {"model": kkey, "train": asdict(ktcfg)}, ["demos", "explore"], [kp_path.with_suffix(".json")],
             lambda: train_keypoints(load_frames(train_dirs, ktcfg.frame_rate_hz), kp_path, kcfg, ktcfg,
                                     cameras=recorded_cameras(train_dirs)),
