@@ -54,7 +54,8 @@ def test_the_two_camera_yaml_file_is_a_valid_config():
     path = Path(__file__).resolve().parents[3] / "config" / "pipeline_two_views.yaml"
     cfg = from_mapping(PipelineConfig, yaml.safe_load(path.read_text()))
     sim = cfg.sim_config()
-    assert (cfg.camera_views, cfg.num_keypoints, sim.camera_views, sim.camera_fov_deg) == (2, 20, 2, 15.0)
+    assert (cfg.camera_views, cfg.num_keypoints, sim.camera_views, sim.camera_fov_deg) == (2, 20, 2, 7.0)
+    assert cfg.keypoint_config().heatmap_stride == 2
 
 
 def test_keypoint_model_fields_are_validated():
