@@ -7,7 +7,7 @@ keypoint_batch_size: 8       # frame pairs of two views: the step costs what 16 
 keypoint_model:              # finer heatmaps (a cell is 2 px) at half the channels: faster than the default net
   - heatmap_stride=2
   - channels=16
-  - gaussian_std=0.07
+  - gaussian_std=0.04
 foreground_weight: 5.0       # pixels that differ from the median frame count 6x (the small cube matters more)
 explore_big_cube_jitter: 0.08   # the target cube moves between exploration episodes: it gets keypoints
 sim:                         # both cameras 5x as far as the default one, 7 deg field of view (nearly affine)
