@@ -3,8 +3,8 @@
 Quality (labels used only to measure): (a) a linear probe (ridge least squares) from the K keypoints to
 privileged state: small-cube position, gripper position, finger opening; R^2 and mean error, fitted on
 the probe-training episodes and scored on held-out ones; the same linear probe fitted with a Huber loss
-(robust to the ~10 % of training frames where a tumbling or hidden cube drags a least-squares fit), scored
-on the same held-out frames, all of them; (b) jitter: std (px) of each keypoint on a static
+(robust to the ~5 % of training frames where the cube keypoint is lost, mostly hidden by the hand at the
+grasp, and which drag a least-squares fit), scored on the same held-out frames, all of them; (b) jitter: std (px) of each keypoint on a static
 scene under camera noise; (c) which keypoints follow which object: mean distance (px) of each keypoint to
 the image projection of the small cube, the big cube, the gripper (grasp point) and each arm link (from the
 recorded joints by forward kinematics), in the keypoint's own view.

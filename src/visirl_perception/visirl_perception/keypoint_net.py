@@ -1,6 +1,7 @@
 """Unsupervised keypoints: a Transporter-style autoencoder with a keypoint bottleneck (torch, no rclpy).
 
-KeypointDetector (the part that runs on the robot): image -> K heatmaps -> spatial softmax -> soft-argmax
+KeypointDetector (the part that runs on the robot): image -> K heatmaps (a quarter of the view's size, or
+half with KeypointConfig.heatmap_stride 2) -> spatial softmax -> soft-argmax
 (x, y) in pixels + an intensity in [0, 1] (the heatmap's expected sigmoid activation under its own softmax:
 near 1 for a sharp confident peak, near 0 for a flat map, i.e. "the keypoint exists").
 Transporter (training only, Kulkarni et al. 2019): features of a source frame are transported to where the
