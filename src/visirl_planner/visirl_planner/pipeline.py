@@ -107,12 +107,7 @@ class PipelineConfig:
 
     def sim_overrides(self) -> dict:
         """The SimConfig fields this pipeline sets beyond the image size (camera_views, `sim`)."""
-        from visirl_tools.configs import parse_assignments
-
-        extra = parse_assignments(self.sim, "PipelineConfig.sim")
-        bad = sorted({"image_size", "camera_views"} & set(extra))
-        if bad:
-            raise ValueError(f"PipelineConfig.sim: set {', '.join(bad)} by its own field")
+        extra = _assignments(self.sim, "sim", {"image_size", "camera_views"})
         return {**extra, **({"camera_views": self.camera_views} if self.camera_views != 1 else {})}
 
     def sim_config(self):
@@ -124,12 +119,9 @@ class PipelineConfig:
     def keypoint_config(self):
         """The detector's KeypointConfig: K, image size and views from their fields, `keypoint_model` for the rest."""
         from visirl_perception.config import KeypointConfig
-        from visirl_tools.configs import from_mapping, parse_assignments
+        from visirl_tools.configs import from_mapping
 
-        extra = parse_assignments(self.keypoint_model, "PipelineConfig.keypoint_model")
-        bad = sorted({"num_keypoints", "image_size", "views"} & set(extra))
-        if bad:
-            raise ValueError(f"PipelineConfig.keypoint_model: set {', '.join(bad)} by its own field")
+        extra = _assignments(self.keypoint_model, "keypoint_model", {"num_keypoints", "image_size", "views"})
         return from_mapping(KeypointConfig, {**extra, "num_keypoints": self.num_keypoints,
                                              "image_size": self.image_size, "views": self.camera_views})
 
@@ -141,6 +133,17 @@ class PipelineConfig:
         if policy != "irl:task_frame":
             return MpcConfig()
         return from_mapping(MpcConfig, parse_assignments(self.task_frame_mpc, "PipelineConfig.task_frame_mpc"))
+
+
+def _assignments(items, field: str, own: set[str]) -> dict:
+    """A PipelineConfig FIELD=VALUE list as a dict; ValueError for fields that PipelineConfig sets itself."""
+    from visirl_tools.configs import parse_assignments
+
+    extra = parse_assignments(items, f"PipelineConfig.{field}")
+    bad = sorted(own & set(extra))
+    if bad:
+        raise ValueError(f"PipelineConfig.{field}: set {', '.join(bad)} by its own field")
+    return extra
 
 
 def _hash(data) -> str:
