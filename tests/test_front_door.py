@@ -1,7 +1,11 @@
 """The ./visirl front door: help on every verb, the run verb, env, and one-line errors."""
 
+import hashlib
 import os
+import re
+import shutil
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -55,7 +59,7 @@ def test_every_verb_has_help(verb):
      "/no/"),
     (["pipeline", "--costs", "nope", "--out", "/tmp/never"], "nope"),
     (["eval", "--policy", "nope", "--models", str(ROOT), "--episodes", "1"], "nope"),
-    (["run", "visirl_planner", "trainer_node", "--ros-args", "-p", "output:=/tmp/c.safetensors"], "demos"),
+    (["run", "visirl_learning", "trainer_node", "--ros-args", "-p", "output:=/tmp/c.safetensors"], "demos"),
     (["run", "visirl_planner", "mpc_node", "--ros-args", "-p", "dynamics:=/no/dyn.safetensors", "-p", "goal:=/no/g.npz"],
      "/no/dyn.safetensors"),
 ])
@@ -94,3 +98,185 @@ def test_unchanged_workspace_adds_little_time():
         times.append(time.monotonic() - t0)
         assert res.returncode == 0 and "synthetic_keypoints" in res.stdout
     assert sorted(times)[1] <= 3.0, times
+
+
+# ---------------------------------------------------------------------------------------------
+# Usage, interpreter checks, broken and moved .venv. These run a copy of the script in a throwaway
+# checkout under tmp_path (ROOT is where the script lies), so the real .venv, build/ and install/
+# are never touched; colcon there is a stand-in script, so nothing is really built.
+# ---------------------------------------------------------------------------------------------
+
+BASE_PYTHON = getattr(sys, "_base_executable", sys.executable)  # the 3.11 the real .venv was made with
+
+FAKE_COLCON = """#!{venv}/bin/python
+# Stand-in for colcon: what colcon --symlink-install does that matters here, an executable whose #!
+# line names the interpreter colcon runs with.
+import os, sys
+assert sys.argv[1] == "build", sys.argv
+os.makedirs("install/pkg/lib/pkg", exist_ok=True)
+with open("install/setup.bash", "w") as f:
+    f.write("")
+with open("install/pkg/lib/pkg/node", "w") as f:
+    f.write("#!" + sys.executable + "\\n")
+with open("install/local_setup.sh", "w") as f:
+    f.write('_colcon_prefix_sh_COLCON_CURRENT_PREFIX="' + os.path.abspath("install") + '"\\n')
+"""
+
+
+def fake_checkout(where: Path) -> Path:
+    """A checkout with just what the front door reads: the script, requirements.txt, colcon files, src/."""
+    (where / "src").mkdir(parents=True)
+    shutil.copy2(VISIRL, where / "visirl")
+    (where / "requirements.txt").write_text("# nothing pinned in this test checkout\n")
+    (where / "colcon.meta").write_text("{}\n")
+    (where / "colcon_defaults.yaml").write_text("{}\n")
+    return where
+
+
+def make_venv(root: Path, with_colcon=True) -> Path:
+    """A real Python 3.11 venv without pip (fast to make); marked as holding requirements.txt."""
+    venv = root / ".venv"
+    subprocess.run([BASE_PYTHON, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=60)
+    digest = hashlib.sha1((root / "requirements.txt").read_bytes()).hexdigest()
+    (venv / ".visirl-requirements").write_text(digest + "\n")
+    if with_colcon:
+        colcon = venv / "bin" / "colcon"
+        colcon.write_text(FAKE_COLCON.format(venv=venv))
+        colcon.chmod(0o755)
+    return venv
+
+
+def front_door(root: Path, *args, **extra_env):
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith(("ROS_", "AMENT", "COLCON", "VIRTUAL_ENV", "VISIRL_", "CMAKE_PREFIX"))}
+    env.update(extra_env)
+    return subprocess.run([str(root / "visirl"), *args], cwd=root, capture_output=True, text=True,
+                          timeout=60, env=env)
+
+
+def one_line_error(res) -> str:
+    err = res.stderr.strip()
+    assert res.returncode == 2, (res.returncode, res.stderr)
+    assert len(err.splitlines()) == 1 and err.startswith("visirl: error: "), err
+    return err
+
+
+def shebang(path: Path) -> str:
+    return path.read_text().splitlines()[0]
+
+
+def test_usage_lists_every_verb():
+    res = visirl("--help", timeout=10)
+    assert res.returncode == 0, res.stderr
+    for words in ["setup", "build", "env", "test", "pipeline", "run <pkg> <exe>", "topic list|info|echo|hz|pub",
+                  "bag record|info|play", "demos | collect", "train keypoints|dynamics|irl|fm|bc|replay",
+                  "eval --policy", "bench sim|keypoints|dynamics|mpc|irl|irl-curve", "goal"]:
+        assert words in res.stdout, words
+
+
+def test_visirl_python_of_another_version_is_refused(tmp_path):
+    root = fake_checkout(tmp_path / "checkout")
+    fake = tmp_path / "python3.12"
+    fake.write_text(f'#!/bin/sh\n[ "$1" = --version ] && {{ echo "Python 3.12.1"; exit 0; }}\nexec {BASE_PYTHON} "$@"\n')
+    fake.chmod(0o755)
+    err = one_line_error(front_door(root, "build", VISIRL_PYTHON=str(fake)))
+    assert f"VISIRL_PYTHON={fake} is Python 3.12.1 (needs 3.11)" in err
+    assert not (root / ".venv").exists()
+
+
+def test_visirl_python_that_is_missing_is_named(tmp_path):
+    root = fake_checkout(tmp_path / "checkout")
+    err = one_line_error(front_door(root, "build", VISIRL_PYTHON=str(tmp_path / "no-python")))
+    assert f"VISIRL_PYTHON={tmp_path / 'no-python'} not found" in err
+
+
+def test_visirl_python_3_11_is_accepted(tmp_path):
+    root = fake_checkout(tmp_path / "checkout")
+    make_venv(root)
+    res = front_door(root, "build", VISIRL_PYTHON=BASE_PYTHON)
+    assert res.returncode == 0, res.stderr
+
+
+def test_venv_without_pip_is_one_line(tmp_path):
+    root = fake_checkout(tmp_path / "checkout")
+    venv = make_venv(root, with_colcon=False)
+    (venv / ".visirl-requirements").unlink()  # so the front door wants to pip install
+    err = one_line_error(front_door(root, "build"))
+    assert ".venv has no pip" in err and f"remove {venv} and run again" in err
+
+
+def test_venv_of_another_python_is_one_line(tmp_path):
+    root = fake_checkout(tmp_path / "checkout")
+    venv = make_venv(root)
+    cfg = venv / "pyvenv.cfg"
+    cfg.write_text(re.sub(r"(?m)^version\s*=.*$", "version = 3.12.1", cfg.read_text()))
+    err = one_line_error(front_door(root, "build"))
+    assert f".venv was made by Python 3.12 (needs 3.11): remove {venv} and run again" in err
+
+
+def test_venv_with_a_dangling_python_is_one_line(tmp_path):
+    root = fake_checkout(tmp_path / "checkout")
+    (root / ".venv" / "bin").mkdir(parents=True)
+    (root / ".venv" / "bin" / "python").symlink_to(tmp_path / "gone" / "python3.11")
+    err = one_line_error(front_door(root, "build"))
+    assert f"points at {tmp_path / 'gone' / 'python3.11'}, which does not exist" in err
+    assert f"remove {root / '.venv'} and run again" in err
+
+
+def test_venv_marker_of_the_older_form_needs_no_reinstall(tmp_path):
+    """.visirl-requirements used to hash requirements.txt's path too: a venv marked so is not reinstalled."""
+    root = fake_checkout(tmp_path / "checkout")
+    venv = make_venv(root)  # no pip: a reinstall would fail
+    req = root / "requirements.txt"
+    line = f"{hashlib.sha1(req.read_bytes()).hexdigest()}  {req}\n"
+    (venv / ".visirl-requirements").write_text(hashlib.sha1(line.encode()).hexdigest() + "\n")
+    res = front_door(root, "build")
+    assert res.returncode == 0, res.stderr
+    assert (venv / ".visirl-requirements").read_text().strip() == hashlib.sha1(req.read_bytes()).hexdigest()
+
+
+@pytest.mark.parametrize("how", ["move", "copy"])
+def test_moved_checkout_repairs_its_scripts(tmp_path, how):
+    old = fake_checkout(tmp_path / "old")
+    make_venv(old)
+    res = front_door(old, "build")
+    assert res.returncode == 0, res.stderr
+    assert shebang(old / "install/pkg/lib/pkg/node") == f"#!{old}/.venv/bin/python"
+    (old / "build" / "stale").write_text("made in the old place")
+    (old / "install" / "stale").write_text("made in the old place")
+
+    new = tmp_path / "new"
+    if how == "move":
+        old.rename(new)
+    else:
+        shutil.copytree(old, new, symlinks=True)
+    res = front_door(new, "build")
+    assert res.returncode == 0, res.stderr
+    assert f"the checkout moved from {old}" in res.stderr
+    venv = new / ".venv"
+    assert shebang(venv / "bin/colcon") == f"#!{venv}/bin/python"
+    assert f'VIRTUAL_ENV="{venv}"' in (venv / "bin/activate").read_text()
+    assert shebang(new / "install/pkg/lib/pkg/node") == f"#!{venv}/bin/python"
+    assert not (new / "build" / "stale").exists() and not (new / "install" / "stale").exists()
+    assert (venv / ".visirl-root").read_text().strip() == str(new)
+    assert (new / "install" / ".visirl-root").read_text().strip() == str(new)
+    if how == "copy":  # the original is left as it was
+        assert shebang(old / ".venv/bin/colcon") == f"#!{old}/.venv/bin/python"
+
+    res = front_door(new, "build")  # repaired once: the next call finds nothing to repair
+    assert res.returncode == 0, res.stderr
+    assert "moved" not in res.stderr
+
+
+def test_install_from_before_the_marker_is_recognised_as_moved(tmp_path):
+    """install/ made before .visirl-root existed: colcon's own prefix line tells where it was made."""
+    old = fake_checkout(tmp_path / "old")
+    make_venv(old)
+    assert front_door(old, "build").returncode == 0
+    for marker in [old / "install/.visirl-root", old / "build/.visirl-root", old / ".venv/.visirl-root"]:
+        marker.unlink(missing_ok=True)
+    old.rename(tmp_path / "new")
+    res = front_door(tmp_path / "new", "build")
+    assert res.returncode == 0, res.stderr
+    assert res.stderr.count(f"the checkout moved from {old}") == 2, res.stderr  # .venv and build/install
+    assert shebang(tmp_path / "new/install/pkg/lib/pkg/node") == f"#!{tmp_path}/new/.venv/bin/python"

@@ -7,6 +7,8 @@
   <maintainer email="dev@visirl.invalid">visirl developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>visirl_perception</exec_depend>
+  <exec_depend>visirl_sim</exec_depend>
   <exec_depend>visirl_tools</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

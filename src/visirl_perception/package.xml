@@ -9,7 +9,9 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+
   <exec_depend>visirl_msgs</exec_depend>
+  <exec_depend>visirl_sim</exec_depend>
   <exec_depend>visirl_tools</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

@@ -1,6 +1,4 @@
 """Package visirl_planner (ament_python): executables are installed to lib/visirl_planner, where `./visirl run` finds them."""
-from glob import glob
-
 from setuptools import find_packages, setup
 
 PACKAGE = "visirl_planner"
@@ -12,19 +10,17 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="visirl developers",
     maintainer_email="dev@visirl.invalid",
-    description='Gradient-based visual MPC, learned costs, bi-level IRL, AIRL with TD-MPC, the MPC and trainer nodes.',
+    description='What runs on the robot to choose actions: costs, kinematics, goals, visual MPC, the policy interface, mpc_node.',
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
             "mpc_node = visirl_planner.mpc_node:main",
-            "trainer_node = visirl_planner.trainer_node:main",
         ],
     },
 )

@@ -1,6 +1,4 @@
 """Package visirl_sim (ament_python): executables are installed to lib/visirl_sim, where `./visirl run` finds them."""
-from glob import glob
-
 from setuptools import find_packages, setup
 
 PACKAGE = "visirl_sim"
@@ -12,7 +10,6 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

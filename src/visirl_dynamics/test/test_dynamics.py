@@ -1,6 +1,7 @@
 """Dynamics model: exact rollouts, gradients, training on a toy world, checkpoints, data alignment."""
 
 from dataclasses import asdict
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -169,12 +170,99 @@ def test_hand_written_reverse_mode_equals_autograd(kw):
     torch.testing.assert_close(m.rollout_vjp(cache, gz, gq), ref, rtol=1e-4, atol=1e-4)
 
 
+class _ArmDetector:
+    """A keypoint detector that is a known function of the image: centroids (px) of the Panda's grey pixels
+    (r = g = b, not the white sky; the table is (128, 128, 121)): the light links, the dark hand, and the
+    light links weighted towards the top and towards the bottom of the image. So each joint's response is real
+    and different, where a random KeypointDetector's soft-argmax barely moves (~0.01 px)."""
+
+    cfg = SimpleNamespace(image_size=64, views=1)
+    cameras: dict = {}
+
+    def __call__(self, images: torch.Tensor) -> torch.Tensor:
+        r, g, b = images.unbind(1)
+        grey = ((r - b).abs() < 0.02) & ((r - g).abs() < 0.02) & (r < 0.99)
+        light, dark = (grey & (r > 0.5)).float(), (grey & (r <= 0.5)).float()
+        h, w = images.shape[-2:]
+        ys, xs = torch.meshgrid(torch.arange(h) + 0.5, torch.arange(w) + 0.5, indexing="ij")
+        masks = torch.stack([light, dark, light * (1 - ys / h), light * ys / h], 1)
+        n = masks.sum((-2, -1)).clamp_min(1e-6)
+        return torch.stack([(masks * xs).sum((-2, -1)) / n, (masks * ys).sum((-2, -1)) / n, (n > 1).float()], -1)
+
+
+class _LinearModel:
+    """A dynamics "model" whose keypoint response is known: z' = z + du[:7] @ A / delta (A: (7, K, 2) px)."""
+
+    def __init__(self, response: np.ndarray, delta: float):
+        self.a = torch.as_tensor(response, dtype=torch.float32).reshape(7, -1) / delta
+
+    def rollout(self, z0, q0, q_prev0, du):
+        zs = [z0]
+        for t in range(du.shape[1]):
+            dxy = (du[:, t, :7] @ self.a).reshape(z0.shape[0], -1, 2)
+            zs.append(zs[-1] + torch.cat([dxy, torch.zeros_like(dxy[..., :1])], -1))
+        return torch.stack(zs, 1), None
+
+
+def _sim_response(det, seed: int, delta: float):
+    """The simulator's keypoint response, computed here on its own (a fresh episode per joint, no saved
+    states): from the settled home pose (12 steps holding the command), one 5 Hz step (6 sim steps at 30 Hz)
+    commanding the measured joints with arm joint j `delta` rad further. -> z0 (K, 3), q0 (9,), (7, K, 2) px."""
+    from visirl_perception.keypoint_net import images_to_tensor
+    from visirl_perception.train import sim_config_for
+    from visirl_sim.panda_env import PandaPickPlaceEnv
+
+    response = []
+    for j in range(7):
+        with PandaPickPlaceEnv(sim_config_for(det)) as env:
+            obs = env.reset(seed)
+            for _ in range(12):
+                obs, _ = env.step(env.last_command)
+            z0, q0 = det(images_to_tensor(obs.rgb))[0].numpy(), obs.joint_position.copy()
+            cmd = q0[:8].copy()  # 7 arm joints + the finger
+            cmd[j] += delta
+            for _ in range(6):
+                obs, _ = env.step(cmd)
+            response.append(det(images_to_tensor(obs.rgb))[0].numpy()[:, :2] - z0[:, :2])
+    return z0, q0, np.array(response)
+
+
+def _cosine(a, b) -> float:
+    return float((a * b).sum() / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-9))
+
+
 def test_action_response_compares_sim_and_model_per_joint():
     from visirl_dynamics.bench import action_response
-    from visirl_perception.keypoint_net import KeypointConfig, KeypointDetector
 
-    torch.manual_seed(0)
-    det = KeypointDetector(KeypointConfig(num_keypoints=K, image_size=64, channels=8)).eval()
-    r = action_response(_model(), det)
-    assert [x["joint"] for x in r["joints"]] == list(range(1, 8))
-    assert all(x["sim_px"] >= 0 and x["model_px"] >= 0 and -1.01 <= x["cosine"] <= 1.01 for x in r["joints"])
+    det, seed, delta = _ArmDetector(), 9003, 0.1
+    z0, q0, real = _sim_response(det, seed, delta)
+    real_px = np.linalg.norm(real, axis=-1).sum(-1)  # (7,) sum of |dz| over the keypoints
+    assert np.all(real_px > 0.5), real_px  # every arm joint moves the arm in view
+    flat = real.reshape(7, -1)
+    between = np.array([[_cosine(a, b) for b in flat] for a in flat])[~np.eye(7, dtype=bool)]
+    assert np.all(np.abs(between) < 0.98), between  # distinct responses: comparing the wrong joints shows
+
+    # A model with exactly the simulator's response: the same magnitudes and cosine 1 for every joint; the
+    # negated model: cosine -1.
+    for sign in (1, -1):
+        r = action_response(_LinearModel(sign * real, delta), det, seed=seed, delta=delta)
+        assert [x["joint"] for x in r["joints"]] == list(range(1, 8))
+        for x, px in zip(r["joints"], real_px):
+            assert x["sim_px"] == pytest.approx(px, abs=0.02), x
+            assert x["model_px"] == pytest.approx(px, abs=0.02), x
+            assert x["cosine"] == pytest.approx(sign, abs=0.01), x
+
+    # A real DynamicsModel: its response is the change of its one-step prediction that the joint step makes
+    # (against the prediction without it, not against z0: the model also predicts a drift).
+    model = _model()
+    t = lambda a: torch.as_tensor(a, dtype=torch.float32)[None]  # noqa: E731
+    r = action_response(model, det, seed=seed, delta=delta)
+    with torch.no_grad():
+        base = model.rollout(t(z0), t(q0), t(q0), torch.zeros(1, 1, 8))[0][0, 1, :, :2].numpy()
+        for j, x in enumerate(r["joints"]):
+            du = torch.zeros(1, 1, 8)
+            du[0, 0, j] = delta
+            pred = model.rollout(t(z0), t(q0), t(q0), du)[0][0, 1, :, :2].numpy() - base
+            assert pred.any()
+            assert x["model_px"] == pytest.approx(np.linalg.norm(pred, axis=-1).sum(), abs=0.02), x
+            assert x["cosine"] == pytest.approx(_cosine(real[j], pred), abs=0.01), x

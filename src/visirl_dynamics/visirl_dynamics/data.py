@@ -18,10 +18,14 @@ import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from visirl_tools.bag import BagError
+
+if TYPE_CHECKING:
+    import torch
 
 CONTROL_PER_STEP = 6  # 30 Hz control steps per 5 Hz learning step
 
@@ -183,3 +187,43 @@ def make_windows(seqs: list[Sequence], horizon: int) -> Windows:
         raise ValueError(f"no sequence is longer than {horizon} steps")
     return Windows(np.stack(zs).astype(np.float32), np.stack(qs).astype(np.float32),
                    np.stack(us).astype(np.float32))
+
+
+@dataclass
+class DemoBatch:
+    """Demonstrations padded to a common length: z (D, T, K, 3) px, q (D, T, 9), true lengths (D,), and the
+    demonstrator's commands u (D, T, 8) where known."""
+
+    z: torch.Tensor
+    q: torch.Tensor
+    lengths: list[int]
+    names: list[str]
+    u: torch.Tensor | None = None
+
+    def subset(self, idx) -> "DemoBatch":
+        return DemoBatch(self.z[idx], self.q[idx], [self.lengths[i] for i in idx], [self.names[i] for i in idx],
+                         None if self.u is None else self.u[idx])
+
+
+def make_demo_batch(seqs, log=print) -> DemoBatch:
+    """Stack demo sequences (visirl_dynamics.data.Sequence); ValueError for mixed K or fewer than 2 steps."""
+    if not seqs:
+        raise ValueError("no demonstrations")
+    ks = sorted({int(s.z.shape[1]) for s in seqs})
+    if len(ks) > 1:
+        raise ValueError(f"demonstrations have different numbers of keypoints: K in {ks}")
+    short = [s.name for s in seqs if len(s) < 2]
+    if short:
+        raise ValueError(f"demonstrations with fewer than 2 steps: {', '.join(short)}")
+    t = max(len(s) for s in seqs)
+    lengths = [len(s) for s in seqs]
+    if len(set(lengths)) > 1:
+        log(f"demonstrations have {min(lengths)}-{t} steps: shorter ones are padded with their last step")
+
+    def pad(a):
+        return np.concatenate([a, np.repeat(a[-1:], t - len(a), axis=0)])
+
+    import torch
+
+    stack = lambda name: torch.from_numpy(np.stack([pad(getattr(s, name)) for s in seqs])).float()  # noqa: E731
+    return DemoBatch(stack("z"), stack("q"), lengths, [s.name for s in seqs], stack("u"))

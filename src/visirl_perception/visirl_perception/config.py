@@ -22,7 +22,7 @@ class KeypointConfig:
     """Channels of the transported feature map."""
     gaussian_std: float = 0.1
     """Std of the Gaussian keypoint maps in normalised [-1, 1] coordinates (at heatmap_stride 4, 0.05 froze
-    keypoints; at 2, 0.04 trains and gave the best probes: config/pipeline_two_views.yaml)."""
+    keypoints; at 2, 0.04 trains and gave the best probes: src/visirl_bringup/config/pipeline_two_views.yaml)."""
     heatmap_stride: int = 4
     """Image pixels per heatmap cell: 4 (heatmaps a quarter of the view), or 2 for finer heatmaps and
     transported feature maps (the encoders' second block then runs at half resolution: about 2.6x the

@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from visirl_planner.config import MpcConfig
-from visirl_planner.costs import COSTS, Cost, Goal, Trajectory, make_cost
+from visirl_planner.registry import COSTS, make_cost
+from visirl_planner.costs import Cost, Goal, Trajectory
 from visirl_planner.mpc import GradientMPC, MpcController, PlanState, make_planner
 from visirl_planner.toy import LinearDynamics
 

@@ -133,22 +133,6 @@ def test_goal_files_keep_the_demonstrations_joints_and_commands(tmp_path):
         load_goal_demos(tmp_path / "nan.npz")
 
 
-def test_the_params_file_names_only_declared_parameters():
-    """config/planner.yaml stays in step with the nodes' parameters."""
-    from pathlib import Path
-
-    import yaml
-
-    from visirl_planner.config import IrlConfig, MpcConfig
-
-    data = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "planner.yaml").read_text())
-    mpc_extra = {"dynamics", "cost", "cost_checkpoint", "goal", "goal_mode", "rate_hz", "stale_after", "threads",
-                 "step_mode", "control_per_step"}
-    trainer_extra = {"demos", "held_out", "calibration", "keypoints", "dynamics", "output", "exit_when_done"}
-    assert set(data["mpc_node"]["ros__parameters"]) <= set(MpcConfig.__dataclass_fields__) | mpc_extra
-    assert set(data["trainer_node"]["ros__parameters"]) <= set(IrlConfig.__dataclass_fields__) | trainer_extra
-
-
 def test_sim_steps_mode_answers_every_step_and_ramps_between_decisions(make_node, spin_until, files):
     """A lockstep simulator's steps in (keypoints, joints, status with one stamp), one command per step out:
     a decision at steps 0 and 6, the same as the in-process controller's, ramped over the steps in between."""
@@ -157,9 +141,11 @@ def test_sim_steps_mode_answers_every_step_and_ramps_between_decisions(make_node
     from visirl_dynamics.train import load_dynamics
     from visirl_msgs.msg import EpisodeStatus
     from visirl_planner.config import MpcConfig
-    from visirl_planner.costs import Goal, make_cost
+    from visirl_planner.costs import Goal
+    from visirl_planner.registry import make_cost
     from visirl_planner.goals import load_goal
-    from visirl_planner.mpc import CommandRamp, MpcController
+    from visirl_planner.mpc import MpcController
+    from visirl_planner.policy import CommandRamp
 
     node = _node(make_node, files, step_mode="sim_steps")
     got, pub_kp, pub_q = _io(make_node)
@@ -200,7 +186,7 @@ def test_sim_steps_mode_answers_every_step_and_ramps_between_decisions(make_node
 
 def test_command_ramp_and_nearest_relative_goal():
     from visirl_planner.costs import Goal
-    from visirl_planner.mpc import CommandRamp
+    from visirl_planner.policy import CommandRamp
 
     ramp = CommandRamp(3)
     ramp.reset(np.zeros(8))

@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from visirl_planner.config import MpcConfig
-from visirl_planner.costs import Goal, make_cost
+from visirl_planner.costs import Goal
+from visirl_planner.registry import make_cost
 from visirl_planner.kinematics import PandaFK
 from visirl_planner.mpc import CommandedJoints, GradientMPC, PlanState, joint_rollout
 from visirl_planner.task_frame import fit_locator, landmarks
@@ -202,7 +203,7 @@ def test_controller_waits_at_a_gate_then_moves_on():
 
 
 def test_calibration_episodes_join_the_cube_locator_unless_they_never_grasp():
-    from visirl_planner.irl import DemoBatch
+    from visirl_dynamics.data import DemoBatch
 
     q = _panda_demos(n=8, seed=3)
     k, size = 4, 96

@@ -145,12 +145,6 @@ def register_cost(name: str):
     return deco
 
 
-def make_cost(name: str, **kwargs) -> "Cost":
-    if name not in COSTS:
-        raise ValueError(f"unknown cost {name!r} (known: {', '.join(sorted(COSTS))})")
-    return COSTS[name](**kwargs)
-
-
 class Cost(nn.Module):
     name = "cost"
     uses_keypoints = True
@@ -160,7 +154,7 @@ class Cost(nn.Module):
     def prepare(self, demos_z: torch.Tensor, demos_q: torch.Tensor, image_size: int, calibration=None) -> None:
         """Called once before IRL with the (padded) demonstrations (D, T, K, 3) px / (D, T, 9): costs that take
         fixed quantities from them (targets, a cube locator) set them here; `calibration`: further episodes
-        (a `visirl_planner.irl.DemoBatch`, e.g. exploration data) for such quantities. Default: nothing."""
+        (a `visirl_learning.irl.DemoBatch`, e.g. exploration data) for such quantities. Default: nothing."""
 
     def demo_goal(self, demos_z: torch.Tensor, demos_q: torch.Tensor, demos_u: torch.Tensor | None = None) -> Goal:
         """What IRL plans each demonstration against (relative demos: itself, from its first step on);
@@ -266,7 +260,7 @@ class KeypointGoalCost(Cost):
         return gz, gq, 2 * self.action_weight * traj.du
 
 
-# --- learnable costs (psi = their nn.Parameters), learned by bi-level IRL (visirl_planner.irl) ------------
+# --- learnable costs (psi = their nn.Parameters), learned by bi-level IRL (visirl_learning.irl) ------------
 
 
 def _xy(z: torch.Tensor, image_size: int) -> torch.Tensor:
@@ -434,5 +428,3 @@ class WithinData(Cost):
         extra[:, 1:, :7] = 2 * self.weight * self._excess(traj.q) * torch.sign(traj.q[:, 1:, :7] - self.mean)
         return gz, extra if gq is None else gq + extra, gu
 
-
-from visirl_planner import task_frame  # noqa: E402,F401  (registers the task_frame cost; it builds on the above)

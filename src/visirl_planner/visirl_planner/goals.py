@@ -82,7 +82,7 @@ def goal_from_demo(bag: str | Path, keypoints_ckpt: str | Path) -> tuple[np.ndar
     bag = Path(bag)
     if (bag / "episodes.yaml").is_file():
         from visirl_dynamics.data import load_sequences
-        from visirl_planner.irl import make_demo_batch
+        from visirl_dynamics.data import make_demo_batch
 
         batch = make_demo_batch(load_sequences([bag], keypoints_ckpt, progress=False), log=lambda _t: None)
         return batch.z.numpy(), batch.q.numpy(), batch.u.numpy()

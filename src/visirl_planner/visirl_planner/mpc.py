@@ -314,34 +314,3 @@ class MpcController:
         self.t += 1
         du = self.last.du[0, 0].numpy().astype(np.float64)
         return np.clip(q[:8] + du, self.lower, self.upper)
-
-
-class CommandRamp:
-    """A 5 Hz decision streamed at the 30 Hz control rate: every `per_step` control steps a new command is
-    decided, and the steps in between move linearly from the previous command to it (like the expert's moving
-    target), so the arm is not jerked to each new command. Shared by the in-process policies and mpc_node."""
-
-    def __init__(self, per_step: int = 6):
-        if per_step < 1:
-            raise ValueError("CommandRamp: per_step must be >= 1")
-        self.per_step = per_step
-        self.reset(None)
-
-    def reset(self, command: np.ndarray | None) -> None:
-        """Start an episode from the command in force (None: the first decision is applied at once)."""
-        self.prev = None if command is None else np.asarray(command, dtype=np.float64).copy()
-        self.ramp: list[np.ndarray] = []
-
-    def due(self, step: int) -> bool:
-        """Whether control step `step` of the episode takes a new decision."""
-        return step % self.per_step == 0 or not self.ramp
-
-    def decide(self, command: np.ndarray) -> None:
-        command = np.asarray(command, dtype=np.float64)
-        prev = command if self.prev is None else self.prev
-        self.ramp = [prev + (k + 1) / self.per_step * (command - prev) for k in range(self.per_step)]
-        self.prev = command
-
-    def command(self, step: int) -> np.ndarray:
-        """The command for control step `step` (after `decide` at the last due step)."""
-        return self.ramp[step % self.per_step]

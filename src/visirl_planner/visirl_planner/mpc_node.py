@@ -32,9 +32,11 @@ from std_msgs.msg import Float64MultiArray
 
 from visirl_msgs.msg import EpisodeStatus, Keypoints
 from visirl_planner.config import MpcConfig
-from visirl_planner.costs import COSTS, Goal, make_cost
+from visirl_planner.registry import COSTS, make_cost
+from visirl_planner.costs import Goal
 from visirl_planner.goals import load_goal_demos
-from visirl_planner.mpc import CommandRamp, MpcController
+from visirl_planner.mpc import MpcController
+from visirl_planner.policy import CommandRamp
 from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
 from visirl_tools.convert import MessageError, joint_state_to_arrays, msg_to_keypoints
 from visirl_tools.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
@@ -84,7 +86,7 @@ class MpcNode(Node):
         self.goal_joints = None if goal_q is None else torch.from_numpy(goal_q)
         self.goal_commands = None if goal_u is None else torch.from_numpy(goal_u)
         if cost_path:  # a learned cost (./visirl train irl): its name and arguments come from the checkpoint
-            from visirl_planner.irl import load_cost
+            from visirl_planner.registry import load_cost
 
             cost = load_cost(cost_path)
             if cost.k != self.k:

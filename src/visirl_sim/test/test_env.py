@@ -59,26 +59,70 @@ def test_spawn_region_and_distance(env):
         assert z == pytest.approx(cfg.small_cube_size / 2, abs=1e-3)
 
 
-def _place_cube(env, xyz):
+def _place_cube(env, xyz, steps: int = 45):
+    """Put the small cube at xyz and step; the outcome of each step."""
     env.client.resetBasePositionAndOrientation(env.small_cube, list(xyz), [0, 0, 0, 1])
     env.client.resetBaseVelocity(env.small_cube, [0, 0, 0], [0, 0, 0])
-    for _ in range(20):
-        _, outcome = env.step(None, render=False)
-    return outcome
+    return [env.step(None, render=False)[1] for _ in range(steps)]
 
 
-def test_success_when_resting_on_top(env):
+def test_success_when_resting_on_top_for_the_hold_time(env):
+    """Success is decided once the cube has rested on the target for success_hold_s (30 steps), not before."""
+    from visirl_sim.success import hold_steps
+
+    env.reset(0)
+    cfg = env.config
+    assert hold_steps(cfg) == 30
+    top = cfg.big_cube_size + cfg.small_cube_size / 2 + 0.002
+    outcomes = _place_cube(env, (cfg.big_cube_xy[0] + 0.01, cfg.big_cube_xy[1] - 0.01, top))
+    first = next(k for k, o in enumerate(outcomes) if o.success)
+    assert env.is_success() and outcomes[first].done
+    # it settles within a few steps, then 30 steps at rest; no success decided inside the hold
+    assert 29 <= first <= 36 and not any(o.success or o.done for o in outcomes[:first])
+
+
+def test_a_cube_that_slides_off_is_no_success(env):
+    """On top for a moment, pushed off by the arm's swing: the streak breaks and nothing is counted."""
     env.reset(0)
     cfg = env.config
     top = cfg.big_cube_size + cfg.small_cube_size / 2 + 0.002
-    outcome = _place_cube(env, (cfg.big_cube_xy[0] + 0.01, cfg.big_cube_xy[1] - 0.01, top))
-    assert env.is_success() and outcome.success and outcome.done
+    env.client.resetBasePositionAndOrientation(env.small_cube, [cfg.big_cube_xy[0] + 0.03, cfg.big_cube_xy[1], top],
+                                               [0, 0, 0, 1])
+    env.client.resetBaseVelocity(env.small_cube, [0.8, 0, 0], [0, 0, 0])  # sliding off at 80 cm/s
+    outcomes = [env.step(None, render=False)[1] for _ in range(45)]
+    assert not any(o.success for o in outcomes) and not env.is_success()
+
+
+def test_success_monitor_and_the_bag_recheck_agree_on_recorded_poses():
+    """The two sides of visirl_sim.success on one trajectory: resting, then sliding, then resting again."""
+    from visirl_sim.config import SimConfig
+    from visirl_sim.success import SuccessMonitor, hold_steps, placed_steps
+
+    cfg = SimConfig()
+    n = hold_steps(cfg)
+    top = cfg.big_cube_size + cfg.small_cube_size / 2
+    t = 3 * n
+    cube = np.tile([*cfg.big_cube_xy, top], (t, 1))
+    cube[n - 5: n, 0] += np.linspace(0, 0.02, 5)  # slides 2 cm within 5 steps (12 cm/s) before rest #2
+    cube[n:, 0] += 0.02
+    big = np.tile([*cfg.big_cube_xy, cfg.big_cube_size / 2], (t, 1))
+    gripper = cube + [0, 0, 0.2]  # far away: released
+    opening = np.full(t, 0.08)
+    ok = placed_steps(cube, big, gripper, opening, cfg)
+    assert ok[: n - 5].all() and not ok[n - 4: n].any() and ok[n:].all()
+    monitor = SuccessMonitor(cfg)
+    velocity = np.concatenate([[0.0], np.diff(cube[:, 0]) * cfg.control_hz])
+    done = [monitor.update(c, cfg.big_cube_xy, [v, 0, 0], [0, 0, 0], 0) for c, v in zip(cube, velocity)]
+    assert done.index(True) == 2 * n - 1  # the first streak broke at the slide; the second lasted n steps
+    # held (the fingers shut on it, the hand at it): never placed from the bag, never from the contacts
+    assert not placed_steps(cube, big, cube, np.full(t, 0.05), cfg).any()
+    assert not SuccessMonitor(cfg).update(cube[0], cfg.big_cube_xy, [0, 0, 0], [0, 0, 0], robot_contacts=2)
 
 
 def test_no_success_beside_the_target(env):
     env.reset(0)
     cfg = env.config
-    outcome = _place_cube(env, (cfg.big_cube_xy[0] + 0.12, cfg.big_cube_xy[1], cfg.small_cube_size / 2))
+    outcome = _place_cube(env, (cfg.big_cube_xy[0] + 0.12, cfg.big_cube_xy[1], cfg.small_cube_size / 2))[-1]
     assert not env.is_success() and not outcome.success
     assert env.failure_reason() in ("cube dropped beside the target", "cube on the ground")
 

@@ -82,6 +82,8 @@ def test_bad_commands_are_dropped_or_clamped_and_the_sim_keeps_running(make_node
     for data in ([0.1] * 3, [float("nan")] * 8, [float("inf")] * 9):
         pub.publish(Float64MultiArray(data=data))
     assert spin_until(lambda: sim.bad.counts.get("length", 0) == 1 and sim.bad.counts.get("nan", 0) == 2)
+    steps = sim.total_steps  # all three handled; a command they had left pending is applied by the next step
+    assert spin_until(lambda: sim.total_steps >= steps + 2)
     np.testing.assert_array_equal(sim.env.last_command, before)  # nothing applied
     pub.publish(Float64MultiArray(data=[100.0] * 8))
     assert spin_until(lambda: sim.bad.counts.get("clamped", 0) == 1)
@@ -95,16 +97,24 @@ def test_lockstep_steps_once_per_command(make_node, spin_until):
     probe, got = _collect(make_node, ("/visirl/episode", EpisodeStatus))
     pub = probe.create_publisher(Float64MultiArray, "/joint_commands", 10)
     client = probe.create_client(ResetEpisode, "/sim/reset")
-    assert spin_until(lambda: client.service_is_ready() and pub.get_subscription_count() > 0)
-    spin_until(lambda: False, 0.3)
-    assert got["/visirl/episode"] == []  # lockstep: nothing before the first reset
+    assert spin_until(lambda: client.service_is_ready() and pub.get_subscription_count() > 0
+                      and sim.pub_episode.get_subscription_count() > 0)
+    # lockstep: nothing before the first reset, not even for a command. Wait until the sim has handled that
+    # command (or published something), then reset: the sim's messages arrive in order, so anything it had
+    # published before the reset would come before the reset's step 0.
+    pub.publish(Float64MultiArray(data=sim.env.last_command.tolist()))
+    assert spin_until(lambda: sim.bad.counts.get("not_started") or got["/visirl/episode"])
+    assert got["/visirl/episode"] == [] and sim.bad.counts.get("not_started") == 1
     future = client.call_async(ResetEpisode.Request(seed=1))
     assert spin_until(lambda: future.done() and got["/visirl/episode"])
+    assert [(s.seed, s.step) for s in got["/visirl/episode"]] == [(1, 0)]
     for k in range(3):
         pub.publish(Float64MultiArray(data=sim.env.last_command.tolist()))
-        assert spin_until(lambda: len(got["/visirl/episode"]) == k + 2)
-    spin_until(lambda: False, 0.3)
-    assert [s.step for s in got["/visirl/episode"]] == [0, 1, 2, 3]
+        assert spin_until(lambda: len(got["/visirl/episode"]) >= k + 2)
+    # Once per command: a second step from any of them would come before the next reset's step 0.
+    future = client.call_async(ResetEpisode.Request(seed=2))
+    assert spin_until(lambda: future.done() and got["/visirl/episode"][-1].seed == 2)
+    assert [(s.seed, s.step) for s in got["/visirl/episode"]] == [(1, 0), (1, 1), (1, 2), (1, 3), (2, 0)]
 
 
 def test_invalid_parameter_is_a_clear_error(make_node):
@@ -147,14 +157,17 @@ def test_lockstep_stop_at_done_ignores_commands_until_the_reset(make_node, spin_
     probe, got = _collect(make_node, ("/visirl/episode", EpisodeStatus))
     pub = probe.create_publisher(Float64MultiArray, "/joint_commands", 10)
     client = probe.create_client(ResetEpisode, "/sim/reset")
-    assert spin_until(lambda: client.service_is_ready() and pub.get_subscription_count() > 0)
+    assert spin_until(lambda: client.service_is_ready() and pub.get_subscription_count() > 0
+                      and sim.pub_episode.get_subscription_count() > 0)
     future = client.call_async(ResetEpisode.Request(seed=1))
     assert spin_until(lambda: future.done() and got["/visirl/episode"])
     for k in range(4):  # the episode ends at step 2 (max_steps); the later commands step nothing
         pub.publish(Float64MultiArray(data=sim.env.last_command.tolist()))
-        spin_until(lambda: False, 0.15)
-    assert [(s.step, s.done) for s in got["/visirl/episode"]] == [(0, False), (1, False), (2, True)]
+        # handled: it stepped (a message came) or it was refused (counted)
+        assert spin_until(lambda: len(got["/visirl/episode"]) - 1 + sim.bad.counts.get("after_done", 0) >= k + 1)
     assert sim.bad.counts.get("after_done") == 2  # counted, logged once
+    # A step from a refused command would arrive before the reset's step 0 (the sim's messages come in order).
     future = client.call_async(ResetEpisode.Request(seed=2))
-    assert spin_until(lambda: future.done() and len(got["/visirl/episode"]) == 4)
-    assert got["/visirl/episode"][-1].step == 0 and got["/visirl/episode"][-1].seed == 2
+    assert spin_until(lambda: future.done() and got["/visirl/episode"][-1].seed == 2)
+    assert [(s.seed, s.step, s.done) for s in got["/visirl/episode"]] == [(1, 0, False), (1, 1, False),
+                                                                          (1, 2, True), (2, 0, False)]

@@ -1,6 +1,6 @@
 """Configuration of the pick-and-place world. One dataclass, validated on construction.
 
-ROS parameters (sim_node), YAML files (config/sim.yaml) and CLI flags map onto these fields by name.
+ROS parameters (sim_node), YAML files (src/visirl_bringup/config/sim.yaml) and CLI flags map onto these fields by name.
 """
 
 from __future__ import annotations
@@ -54,6 +54,9 @@ class SimConfig:
     """Rate of the learning data (downsampled from control_hz; control_hz must be a multiple of it)."""
     max_steps: int = 480
     """Episode length limit in control steps (16 s at 30 Hz)."""
+    success_hold_s: float = 1.0
+    """s the placed cube must stay at rest on the target, released, before the episode counts as a success
+    (the episode runs on meanwhile; see visirl_sim.success)."""
 
     small_cube_size: float = 0.05
     """Edge of the small cube to pick (m)."""
@@ -94,6 +97,7 @@ class SimConfig:
         check(self.physics_hz % self.control_hz == 0, "physics_hz must be a multiple of control_hz")
         check(self.control_hz % self.learning_hz == 0, "control_hz must be a multiple of learning_hz")
         check(self.max_steps > 0, "max_steps must be positive")
+        check(0 < self.success_hold_s <= 10, "success_hold_s must be in (0, 10] s")
         check(0.01 <= self.small_cube_size <= 0.08, "small_cube_size must be in [0.01, 0.08] (the gripper opens 8 cm)")
         check(self.big_cube_size > self.small_cube_size, "big_cube_size must exceed small_cube_size")
         check(self.small_cube_mass > 0, "small_cube_mass must be positive")

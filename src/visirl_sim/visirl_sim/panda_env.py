@@ -17,6 +17,7 @@ import numpy as np
 import pybullet as pb
 import pybullet_data
 from visirl_sim.config import SimConfig
+from visirl_sim.success import SuccessMonitor
 from visirl_sim.robot import (ARM_EFFORT, ARM_INDICES, COMMAND_VEL_LIMIT, FINGER_INDICES, GRASP_LINK,
                               clamp_command, connect, load_panda, normalize_command)
 
@@ -39,6 +40,9 @@ class Observation:
     """(H, W) float32 metres along the view axis, when SimConfig.render_depth."""
     segmentation: np.ndarray | None = None
     """(H, W) int32 body id per pixel (-1 background), when SimConfig.render_segmentation."""
+    last_command: np.ndarray | None = None
+    """(8,) the joint command in force (the last one sent, clamped to the joint limits), as a real robot's
+    controller reports it."""
 
 
 @dataclass
@@ -91,7 +95,7 @@ class PandaPickPlaceEnv:
         self.big_cube_xy = np.asarray(self.config.big_cube_xy, dtype=float)  # this episode's (see big_cube_jitter)
         self.seed: int | None = None
         self.step_count = 0
-        self._success_streak = 0
+        self._success = SuccessMonitor(self.config)
         self._command = np.zeros(8)
         self._cameras = camera_matrices(self.config)  # (views, projection), fixed for the config
         self._rng = np.random.default_rng(0)
@@ -127,7 +131,7 @@ class PandaPickPlaceEnv:
         self._command = np.concatenate([cfg.home_joints, [0.04]])
         self._apply(self._command)
         self.step_count = 0
-        self._success_streak = 0
+        self._success.reset()
         return self.observe()
 
     def sample_small_cube(self, rng: np.random.Generator) -> tuple[float, float, float]:
@@ -191,7 +195,7 @@ class PandaPickPlaceEnv:
 
     def observe(self, render: bool = True) -> Observation:
         pos, vel, eff = self.joint_state()
-        obs = Observation(None, pos, vel, eff, self.step_count)
+        obs = Observation(None, pos, vel, eff, self.step_count, last_command=self._command.copy())
         if render:
             obs.rgb, obs.depth, obs.segmentation = self.render()
         return obs
@@ -239,22 +243,28 @@ class PandaPickPlaceEnv:
     # --- task ----------------------------------------------------------------------------
 
     def is_success(self) -> bool:
-        """Small cube resting on top of the big cube, inside its footprint, released (no robot contact)."""
-        cfg, c = self.config, self.client
+        """This step's state is placed (visirl_sim.success.placed): the small cube resting on top of the big
+        cube, inside its footprint, released (no robot contact), at rest. Success needs it to last."""
+        c = self.client
         pos, _ = c.getBasePositionAndOrientation(self.small_cube)
         lin, ang = c.getBaseVelocity(self.small_cube)
-        top = cfg.big_cube_size
-        on_top = pos[2] > top + cfg.small_cube_size / 2 - 0.01
-        half = cfg.big_cube_size / 2
-        inside = abs(pos[0] - self.big_cube_xy[0]) <= half and abs(pos[1] - self.big_cube_xy[1]) <= half
-        at_rest = np.linalg.norm(lin) < 0.02 and np.linalg.norm(ang) < 0.5
-        released = len(c.getContactPoints(self.robot, self.small_cube)) == 0
-        return bool(on_top and inside and at_rest and released)
+        monitor = SuccessMonitor(self.config)
+        monitor.needed = 1
+        return monitor.update(pos, self.big_cube_xy, lin, ang, len(c.getContactPoints(self.robot, self.small_cube)))
 
-    def outcome(self, settle_steps: int = 5) -> Outcome:
-        """Success once `is_success` has held for `settle_steps` control steps; failure at max_steps."""
-        self._success_streak = self._success_streak + 1 if self.is_success() else 0
-        if self._success_streak >= settle_steps:
+    @property
+    def longest_placed_steps(self) -> int:
+        """The longest run of consecutive placed steps in this episode so far (visirl_sim.success)."""
+        return self._success.longest
+
+    def outcome(self) -> Outcome:
+        """Success once the placed state has held for SimConfig.success_hold_s (visirl_sim.success); failure
+        at max_steps."""
+        c = self.client
+        pos, _ = c.getBasePositionAndOrientation(self.small_cube)
+        lin, ang = c.getBaseVelocity(self.small_cube)
+        if self._success.update(pos, self.big_cube_xy, lin, ang,
+                                len(c.getContactPoints(self.robot, self.small_cube))):
             return Outcome(True, True, "")
         if self.step_count >= self.config.max_steps:
             return Outcome(False, True, self.failure_reason())

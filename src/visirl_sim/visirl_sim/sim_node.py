@@ -19,7 +19,7 @@ Modes (parameter `mode`): realtime (steps at control_hz wall clock), fast (as fa
 the latest command), lockstep (after each step waits for a command, up to lockstep_timeout s, so a
 controller in another process is in the loop at full speed: what demos and evaluation use; the first
 episode starts with the first /sim/reset call).
-Every field of SimConfig is a parameter too (see config/sim.yaml).
+Every field of SimConfig is a parameter too (see src/visirl_bringup/config/sim.yaml).
 """
 
 from __future__ import annotations

@@ -102,4 +102,4 @@ def ros_subprocess_env() -> dict[str, str]:
 
 def cli_command(*args: str) -> list[str]:
     """argv that runs `./visirl <args>`'s Python side in this interpreter (no bootstrap round trip)."""
-    return [sys.executable, "-m", "visirl_tools.cli", *args]
+    return [sys.executable, "-m", "visirl_bringup.cli", *args]

@@ -1,0 +1,25 @@
+# ./visirl pipeline --config src/visirl_bringup/config/pipeline.yaml   (flags override; these are the defaults)
+# Every field of visirl_bringup.pipeline.PipelineConfig; see `./visirl pipeline --help`.
+seed: 0                    # first demo seed; exploration seed + 1000, held-out demos seed + 5000
+demos: 20                  # expert demonstrations (the paper's 20)
+heldout_demos: 10          # demos on other seeds, for held-out IRL losses
+explore_episodes: 60       # noisy-expert episodes with held joint offsets (keypoints, dynamics)
+explore_big_cube_jitter: 0.0   # m; > 0 moves the target cube between exploration episodes (a keypoint for it)
+image_size: 96
+camera_views: 1            # 2: a second camera beside the first (3D from keypoints; 2x render + detector cost)
+sim: []                    # further SimConfig fields, FIELD=VALUE (camera poses, ...) for every recording and evaluation
+num_keypoints: 10
+keypoint_model: []         # further KeypointConfig fields, FIELD=VALUE (heatmap_stride=2, channels=16, ...)
+keypoint_iterations: 2500
+keypoint_batch_size: 16
+foreground_weight: 0.0
+dynamics_iterations: 3000
+costs: [weighted, time_dependent, rbf, relational, task_frame]
+task_frame_calibration: [heldout_demos]   # data folders calibrating task_frame's cube locator beside the demos
+task_frame_mpc: [iterations=30, lr=0.02, max_finger_step=0.08]   # MpcConfig fields of the task_frame policy
+irl_iterations: 2000       # train irl's default is the paper's 5000
+fm_iterations: 20
+bc_iterations: 3000
+eval_episodes: 30          # the README table uses 100 (./visirl eval --episodes 100)
+eval_seed: 20000
+threads: 2

@@ -1,0 +1,25 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>visirl_bringup</name>
+  <version>0.1.0</version>
+  <description>What starts and chains the others: evaluation in process and through the ROS graph, the pipeline, cross-stage benchmarks, configs and parameter files, the verb dispatcher behind ./visirl.</description>
+  <maintainer email="dev@visirl.invalid">visirl developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+
+  <exec_depend>visirl_dynamics</exec_depend>
+  <exec_depend>visirl_learning</exec_depend>
+  <exec_depend>visirl_msgs</exec_depend>
+  <exec_depend>visirl_perception</exec_depend>
+  <exec_depend>visirl_planner</exec_depend>
+  <exec_depend>visirl_sim</exec_depend>
+  <exec_depend>visirl_tools</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,112 @@
+"""Evaluation: success counting agrees with the simulator's predicate, also re-checked from recorded bags."""
+
+import numpy as np
+import pytest
+
+from visirl_bringup.bags import EpisodeBags
+from visirl_bringup.evaluate import run_episodes, summarize
+from visirl_bringup.policies import ExpertPolicy
+from visirl_planner.policy import Policy
+from visirl_sim.success import success_from_bag
+from visirl_sim.config import SimConfig
+from visirl_sim.dataset import load_dataset
+
+
+class Hold(Policy):
+    name = "hold"
+
+    def act(self, obs):
+        return None
+
+
+@pytest.mark.parametrize("policy,expected", [("expert", True), ("hold", False)])
+def test_success_counts_agree_with_the_sim_and_with_the_bags(policy, expected, tmp_path):
+    sim = SimConfig(max_steps=240)
+    pol = ExpertPolicy(sim) if policy == "expert" else Hold()
+    bags = EpisodeBags(tmp_path / "bags", policy, sim, 7)
+    results = run_episodes(pol, [7, 8], sim, recorder=bags, progress=False)
+    bags.finish()
+    assert [r.success for r in results] == [expected, expected]
+    assert [success_from_bag(tmp_path / "bags" / f"eval_00{i}", sim) for i in range(2)] == [expected, expected]
+    eps = load_dataset(tmp_path / "bags", rate_hz=None)  # the bags read like recorded demos
+    assert [e.success for e in eps] == [expected, expected] and len(eps[0]) == results[0].steps + 1  # + step 0
+    s = summarize(results)
+    assert s["successes"] == (2 if expected else 0) and s["episodes"] == 2
+    if not expected:
+        assert s["failures"] == {"cube on the ground": 2} and results[0].steps == 240
+
+
+def test_eval_through_the_ros_graph_agrees_with_in_process_and_with_its_bags(tmp_path, ros_subprocess_env):
+    """`./visirl eval --ros`: sim_node (lockstep) and expert_node as processes give the same episodes, step for
+    step, as the in-process loop; bags recorded from the graph re-check to the same success."""
+    import json
+    import subprocess
+
+    from visirl_tools.testing import cli_command
+
+    out = {}
+    for mode in ("in_process", "ros"):
+        args = ["eval", "--policy", "expert", "--episodes", "2", "--seed", "7", "--json", str(tmp_path / f"{mode}.json")]
+        if mode == "ros":
+            args += ["--ros", "--record", str(tmp_path / "bags")]
+        res = subprocess.run(cli_command(*args), env=ros_subprocess_env, capture_output=True, text=True, timeout=180)
+        assert res.returncode == 0, res.stderr[-2000:]
+        out[mode] = json.loads((tmp_path / f"{mode}.json").read_text())
+    fields = ("seed", "success", "steps", "reason", "reached", "lifted", "over_target")
+    assert [[e[f] for f in fields] for e in out["ros"]["episodes"]] == \
+        [[e[f] for f in fields] for e in out["in_process"]["episodes"]]
+    for a, b in zip(out["ros"]["episodes"], out["in_process"]["episodes"]):
+        assert abs(a["final_distance"] - b["final_distance"]) < 1e-6
+    s = out["ros"]["summary"]
+    assert s["through"] == "ROS graph" and s["successes"] == 2 and s["rechecked_from_bags"] == 2 and s["recheck_agrees"]
+    eps = load_dataset(tmp_path / "bags", rate_hz=None)
+    assert len(eps) == 2 and [len(e) for e in eps] == [e["steps"] + 1 for e in out["ros"]["episodes"]]
+
+
+def test_eval_ros_refuses_bc(ros_subprocess_env):
+    import subprocess
+
+    from visirl_tools.testing import cli_command
+
+    res = subprocess.run(cli_command("eval", "--policy", "bc", "--ros"), env=ros_subprocess_env, capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 1 and "no node" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_replay_recovers_commands_that_are_a_linear_function_of_the_start_keypoints(tmp_path):
+    from visirl_dynamics.data import Sequence
+    from visirl_learning.baselines import fit_replay, load_replay
+    from visirl_learning.config import ReplayConfig
+
+    rng = np.random.default_rng(1)
+    a = rng.normal(0, 0.01, (6, 8))
+    seqs = []
+    for e in range(12):
+        z = np.repeat(np.concatenate([rng.uniform(10, 50, (1, 3, 2)), np.ones((1, 3, 1))], -1), 10, 0)
+        u = np.tile(z[0, :, :2].reshape(-1) @ a, (10, 1)) * np.linspace(1, 2, 10)[:, None]
+        u[:, 7] = np.where(np.arange(10) < 5, 0.04, 0.0)  # fingers close at step 5
+        seqs.append(Sequence(f"d{e}@0", z.astype(np.float32), np.zeros((10, 9)), u, np.zeros((10, 3)),
+                             np.zeros((10, 3)), ["a"] * 10))
+    rec = fit_replay(seqs[:10], tmp_path / "replay.safetensors", ReplayConfig(ridges=(1e-6, 10.0)))
+    assert rec["ridge"] == 1e-6 and rec["steps"] == 10  # exact linear data: the weakest ridge wins
+    model = load_replay(tmp_path / "replay.safetensors")
+    for s in seqs[10:]:  # unseen scenes
+        np.testing.assert_allclose(model.commands(s.z[0]), s.u, atol=1e-5)
+    with pytest.raises(ValueError, match="at least 2"):
+        fit_replay(seqs[:1], tmp_path / "x.safetensors", ReplayConfig())
+
+
+def test_task_frame_evaluates_with_its_planner_settings_unless_flags_say_otherwise():
+    import argparse
+
+    from visirl_planner.config import MpcConfig
+    from visirl_bringup.eval_cli import add_parser, mpc_config
+
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers())
+    base = ["eval", "--episodes", "1", "--seed", "0"]
+    tf = mpc_config(parser.parse_args(base + ["--policy", "irl:task_frame"]), "irl:task_frame")
+    assert (tf.iterations, tf.lr, tf.max_finger_step) == (30, 0.02, 0.08)
+    tf = mpc_config(parser.parse_args(base + ["--policy", "irl:task_frame", "--iterations", "12"]), "irl:task_frame")
+    assert (tf.iterations, tf.lr) == (12, 0.02)
+    assert mpc_config(parser.parse_args(base + ["--policy", "irl:rbf"]), "irl:rbf") == MpcConfig()

@@ -1,0 +1,335 @@
+"""The main job on a tiny config: every stage runs, the report has the table, a re-run skips what is done."""
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from visirl_bringup.pipeline import PipelineConfig, Runner, run_pipeline
+
+TINY = dict(demos=2, heldout_demos=1, explore_episodes=2, image_size=64, num_keypoints=4, keypoint_iterations=10,
+            dynamics_iterations=10, irl_iterations=3, fm_iterations=2, bc_iterations=10, eval_episodes=1, threads=1)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """One tiny pipeline run shared by this module's tests: (folder, report, log lines)."""
+    out = tmp_path_factory.mktemp("tiny_pipeline")
+    logs: list[str] = []
+    report = run_pipeline(out, PipelineConfig(**TINY), log=logs.append)
+    return out, report, logs
+
+
+def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run, ros_subprocess_env):
+    tmp_path, report, logs = tiny_run
+    logs = list(logs)
+    table = report["table"]
+    for policy in ("expert", "bc", "replay", "fm", "irl:weighted", "irl:time_dependent", "irl:rbf", "irl:relational",
+                   "irl:task_frame"):
+        assert f"| {policy} |" in table
+    assert "| expert | 1/1" in table  # the expert succeeds on the held-out scene
+    assert (tmp_path / "report" / "README.md").read_text().count("|") > 20
+    assert (tmp_path / "report" / "irl_loss.png").stat().st_size > 1000
+    assert (tmp_path / "report" / "expert_rollout.gif").stat().st_size > 1000
+    ran = [t for t in logs if t.endswith("running")]
+    assert len(ran) == 22  # 3 data + keypoints + dynamics + 5 irl + fm + bc + replay + 9 evaluations
+    _eval_ros_agrees(tmp_path, ros_subprocess_env)
+    _bench_irl_curve_runs(tmp_path, ros_subprocess_env)
+    # Nothing changed: everything is cached. One eval setting changed: only the evaluations run again.
+    logs.clear()
+    run_pipeline(tmp_path, PipelineConfig(**TINY), log=logs.append)
+    assert not [t for t in logs if t.endswith("running")]
+    logs.clear()
+    run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_seed": 20001}), log=logs.append)
+    assert sorted(t.split("]")[0][1:] for t in logs if t.endswith("running")) == sorted(
+        ["eval_expert", "eval_bc", "eval_replay", "eval_fm", "eval_irl_weighted", "eval_irl_time_dependent", "eval_irl_rbf",
+         "eval_irl_relational", "eval_irl_task_frame"])
+    summary = json.loads((tmp_path / "eval" / "expert.json").read_text())["summary"]
+    assert summary["episodes"] == 1
+
+
+def test_the_yaml_file_holds_the_defaults():
+    path = Path(__file__).resolve().parents[1] / "config" / "pipeline.yaml"
+    values = yaml.safe_load(path.read_text())
+    defaults = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(PipelineConfig()).items()}
+    assert values == defaults
+
+
+def test_the_two_camera_yaml_file_is_a_valid_config():
+    from visirl_tools.configs import from_mapping
+
+    path = Path(__file__).resolve().parents[1] / "config" / "pipeline_two_views.yaml"
+    cfg = from_mapping(PipelineConfig, yaml.safe_load(path.read_text()))
+    sim = cfg.sim_config()
+    assert (cfg.camera_views, cfg.num_keypoints, sim.camera_views, sim.camera_fov_deg) == (2, 20, 2, 7.0)
+    assert cfg.keypoint_config().heatmap_stride == 2
+
+
+def test_keypoint_model_fields_are_validated():
+    cfg = PipelineConfig(keypoint_model=("heatmap_stride=2", "channels=16"), num_keypoints=20, camera_views=2)
+    k = cfg.keypoint_config()
+    assert (k.heatmap_stride, k.channels, k.num_keypoints, k.views) == (2, 16, 20, 2)
+    for bad in (("heatmap_stride=3",), ("num_keypoints=8",), ("no_such_field=1",), ("channels",)):
+        with pytest.raises(ValueError):
+            PipelineConfig(keypoint_model=bad)
+
+
+def _bench_irl_curve_runs(out: Path, env: dict) -> None:
+    """`bench irl-curve` on the pipeline's models: one IRL run resumed from 1 to 2 iterations, evaluated at each."""
+    import subprocess
+
+    from visirl_tools.testing import cli_command
+
+    res = subprocess.run(cli_command("bench", "irl-curve", "--models", str(out / "models"), "--demos",
+                                     str(out / "data" / "demos"), "--held-out", str(out / "data" / "heldout_demos"),
+                                     "--cost", "weighted", "--at", "2", "1", "--episodes", "1", "--out",
+                                     str(out / "curve"), "--json", str(out / "curve.json")),
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    rows = json.loads((out / "curve.json").read_text())
+    assert [r["iterations"] for r in rows] == [1, 2] and all(r["episodes"] == 1 for r in rows)
+    assert all(r["held_out_loss"] >= 0 for r in rows), rows
+    assert (out / "curve" / "irl_curve.png").stat().st_size > 1000
+    assert "resuming" in res.stdout + res.stderr  # the second point continued the first run
+
+
+def _eval_ros_agrees(out: Path, env: dict) -> None:
+    """The learned models through the ROS graph (sim_node, keypoint_node, mpc_node as processes): the same
+    episode as the pipeline's in-process evaluation, up to float rounding of a different thread count."""
+    import subprocess
+
+    from visirl_tools.testing import cli_command
+
+    res = subprocess.run(cli_command("eval", "--policy", "irl:rbf", "--ros", "--episodes", "1", "--models",
+                                     str(out / "models"), "--demos", str(out / "data" / "demos"), "--json",
+                                     str(out / "ros.json")), env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    ros = json.loads((out / "ros.json").read_text())["episodes"][0]
+    local = json.loads((out / "eval" / "irl_rbf.json").read_text())["episodes"][0]
+    assert (ros["seed"], ros["success"], ros["reason"]) == (local["seed"], local["success"], local["reason"])
+    # A goal file from the whole demo folder: every demo, for mpc_node to start from the nearest.
+    res = subprocess.run(cli_command("goal", "--demo", str(out / "data" / "demos"), "--keypoints",
+                                     str(out / "models" / "keypoints.safetensors"), "--out", str(out / "goal.npz")),
+                         env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    from visirl_planner.goals import load_goal
+
+    kp, size = load_goal(out / "goal.npz", expected_k=4)
+    assert kp.shape[0] == 2 and kp.shape[2:] == (4, 3) and size == 64
+    assert abs(ros["steps"] - local["steps"]) <= 6 and abs(ros["final_distance"] - local["final_distance"]) < 0.02
+
+
+def test_a_stage_resumes_when_interrupted_and_starts_afresh_when_its_settings_change(tmp_path):
+    import pytest
+
+    from visirl_bringup.pipeline import Runner
+
+    ckpt = tmp_path / "model.ckpt"
+    seen = []
+
+    def train(fail=False):
+        seen.append(ckpt.read_text() if ckpt.exists() else None)  # what the stage would resume from
+        ckpt.write_text("step 5")
+        if fail:
+            raise KeyboardInterrupt
+        (tmp_path / "done.json").write_text("{}")
+
+    run = lambda config, **kw: Runner(tmp_path, PipelineConfig(**TINY), log=lambda _t: None).stage(  # noqa: E731
+        "keypoints", config, [], [tmp_path / "done.json"], lambda: train(**kw), checkpoints=(ckpt,))
+    assert run({"lr": 1}) and seen == [None]
+    assert not run({"lr": 1})  # cached
+    with pytest.raises(KeyboardInterrupt):
+        run({"lr": 2}, fail=True)  # new settings: the old checkpoint is not resumed
+    assert seen[-1] is None
+    assert run({"lr": 2}) and seen[-1] == "step 5"  # the interrupted run with the same settings resumes
+
+
+def test_two_camera_pipeline_runs_through_to_the_evaluations(tmp_path):
+    """camera_views 2: side-by-side images from recording to evaluation; K counts both views' keypoints."""
+    from visirl_perception.train import load_detector
+
+    cfg = PipelineConfig(**{**TINY, "camera_views": 2, "costs": ("weighted",), "sim": ("camera_fov_deg=40",)})
+    report = run_pipeline(tmp_path, cfg, log=lambda _t: None)
+    assert "| irl:weighted |" in report["table"] and "| expert | 1/1" in report["table"]
+    det = load_detector(tmp_path / "models" / "keypoints.safetensors")
+    assert (det.cfg.views, det.cfg.num_keypoints, det.cfg.keypoints_per_view) == (2, 4, 2)
+    index = yaml.safe_load((tmp_path / "data" / "demos" / "episodes.yaml").read_text())
+    assert index["sim"] == {"camera_fov_deg": 40.0, "camera_views": 2}
+    # The detector keeps its cameras: whoever runs it renders the scenes it was trained on.
+    from visirl_perception.train import sim_config_for
+
+    sim = sim_config_for(det)
+    assert (sim.camera_views, sim.camera_fov_deg, sim.image_size) == (2, 40.0, 64)
+
+
+def test_stage_keys_follow_the_code_the_stage_runs(tmp_path, monkeypatch):
+    """A change to a module a stage runs (or imports, directly or not) changes its key; other stages keep theirs."""
+    import visirl_bringup.pipeline as pipeline
+    from visirl_tools import code_version as cv
+
+    base = {kind: cv.code_version(*mods) for kind, mods in pipeline.STAGE_CODE.items()}
+    closure = cv.module_closure(*pipeline.STAGE_CODE["eval"])
+    assert "visirl_planner.mpc" in closure and "visirl_sim.success" in closure  # imported on the way
+    assert "visirl_planner.mpc" not in cv.module_closure(*pipeline.STAGE_CODE["keypoints"])
+    real_read = Path.read_bytes
+    mpc_file = closure["visirl_planner.mpc"]
+    monkeypatch.setattr(Path, "read_bytes", lambda self: real_read(self) + (b"# fixed" if self == mpc_file else b""))
+    after = {kind: cv.code_version(*mods) for kind, mods in pipeline.STAGE_CODE.items()}
+    assert after["eval"] != base["eval"] and after["irl"] != base["irl"]
+    assert after["keypoints"] == base["keypoints"] and after["record"] == base["record"]
+    runner = Runner(tmp_path, PipelineConfig(**TINY), log=lambda _t: None)
+    assert runner.code("eval_irl_task_frame") == after["eval"] and runner.code("heldout_demos") == after["record"]
+    with pytest.raises(KeyError, match="STAGE_CODE"):
+        runner.code("unknown")
+
+
+# --- policies see only the observation ----------------------------------------------------------------------
+
+
+class LeakError(AssertionError):
+    pass
+
+
+class SealedEnv:
+    """A PandaPickPlaceEnv that raises on any access while a policy runs (`sealed`), and makes PyBullet itself
+    raise then too, so a policy that kept a reference to the simulator, or queries PyBullet directly, fails."""
+
+    def __init__(self, env):
+        object.__setattr__(self, "_env", env)
+        object.__setattr__(self, "_sealed", False)
+
+    def __getattr__(self, name):
+        if object.__getattribute__(self, "_sealed"):
+            raise LeakError(f"a policy read the environment: .{name}")
+        return getattr(object.__getattribute__(self, "_env"), name)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        object.__getattribute__(self, "_env").close()
+
+    def guard(self, policy):
+        """The policy, with the environment and PyBullet sealed while its reset / act run."""
+        import contextlib
+
+        import pybullet
+
+        sealed_env = self
+
+        @contextlib.contextmanager
+        def sealed():
+            saved = {k: v for k, v in vars(pybullet).items() if callable(v) and not k.startswith("_")}
+
+            def leak(name):
+                def f(*a, **k):
+                    raise LeakError(f"a policy called pybullet.{name}")
+                return f
+
+            object.__setattr__(sealed_env, "_sealed", True)
+            for k in saved:
+                setattr(pybullet, k, leak(k))
+            try:
+                yield
+            finally:
+                for k, v in saved.items():
+                    setattr(pybullet, k, v)
+                object.__setattr__(sealed_env, "_sealed", False)
+
+        class Guarded(type(policy)):
+            def __init__(self):  # noqa: D107  (wraps an existing policy)
+                self.__dict__ = policy.__dict__
+
+            def reset(self, obs):
+                _check_observation(obs)
+                with sealed():
+                    return policy.reset(obs)
+
+            def act(self, obs):
+                _check_observation(obs)
+                with sealed():
+                    return policy.act(obs)
+
+        return Guarded()
+
+
+def _check_observation(obs) -> None:
+    """What a policy is handed holds arrays and numbers only: no simulator inside."""
+    from visirl_sim.panda_env import Observation
+
+    assert type(obs) is Observation
+    for name, value in vars(obs).items():
+        assert value is None or isinstance(value, (np.ndarray, int)), f"observation field {name}: {type(value)}"
+    assert obs.rgb is not None and obs.last_command.shape == (8,)
+
+
+def _sealed_run(policy, sim, steps: int = 14):
+    from visirl_bringup.evaluate import run_episodes
+    from visirl_sim.panda_env import PandaPickPlaceEnv
+
+    with SealedEnv(PandaPickPlaceEnv(sim)) as env:
+        return run_episodes(env.guard(policy), [20000], sim, progress=False, env=env)
+
+
+def test_every_learned_policy_runs_on_the_observation_alone(tiny_run):
+    """bc, replay, fm and every irl:<cost> for a few steps with the simulator sealed while they decide; the
+    registry holds all of them, and the expert is the only privileged policy."""
+    from visirl_bringup.policies import ExpertPolicy, learned_policies, make_policy
+    from visirl_planner.config import MpcConfig
+    from visirl_planner.policy import PrivilegedPolicy
+
+    out, _report, _logs = tiny_run
+    sim = PipelineConfig(**TINY).sim_config().replace(max_steps=14)
+    names = learned_policies()
+    assert {"bc", "replay", "fm", "irl:weighted", "irl:time_dependent", "irl:rbf", "irl:relational",
+            "irl:task_frame"} <= set(names)
+    for name in names:
+        policy = make_policy(name, out / "models", out / "data" / "demos", MpcConfig(iterations=2), sim)
+        assert not isinstance(policy, PrivilegedPolicy), name
+        (result,) = _sealed_run(policy, sim)
+        assert result.steps == 14, name
+    assert isinstance(ExpertPolicy(sim), PrivilegedPolicy)
+
+
+def test_a_planted_policy_that_reads_the_simulator_fails(tiny_run):
+    from visirl_bringup.policies import make_policy
+    from visirl_planner.config import MpcConfig
+    from visirl_planner.policy import Policy
+
+    out, _report, _logs = tiny_run
+    sim = PipelineConfig(**TINY).sim_config().replace(max_steps=14)
+
+    class Peeking(Policy):
+        """Keeps the environment it was built with and reads the cube's pose (the old act(obs, env) habit)."""
+        name = "peeking"
+        env = None
+
+        def act(self, obs):
+            return None if self.env is None else self.env.privileged().small_cube_pose
+
+    class Global(Policy):
+        """Asks PyBullet directly for body 2's pose."""
+        name = "global"
+
+        def act(self, obs):
+            import pybullet
+
+            pybullet.getBasePositionAndOrientation(2, physicsClientId=0)
+
+    from visirl_bringup.evaluate import run_episodes
+    from visirl_sim.panda_env import PandaPickPlaceEnv
+
+    with SealedEnv(PandaPickPlaceEnv(sim)) as env:
+        peeking = Peeking()
+        peeking.env = env
+        with pytest.raises(LeakError, match="privileged"):
+            run_episodes(env.guard(peeking), [20000], sim, progress=False, env=env)
+    with pytest.raises(LeakError, match="pybullet.getBasePositionAndOrientation"):
+        _sealed_run(Global(), sim)
+    # the real policies pass the same harness (the MPC one is the most complex)
+    assert _sealed_run(make_policy("irl:task_frame", out / "models", out / "data" / "demos",
+                                   MpcConfig(iterations=2), sim), sim)[0].steps == 14

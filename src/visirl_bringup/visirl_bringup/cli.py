@@ -1,0 +1,67 @@
+"""`python -m visirl_bringup.cli <verb> ...` — the verb dispatcher that `./visirl` runs after bootstrapping."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from visirl_tools.cli import bag, topic
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="./visirl", description="visirl command-line tools")
+    verbs = parser.add_subparsers(dest="verb", required=True, metavar="<verb>")
+    topic.add_parser(verbs)
+    bag.add_parser(verbs)
+    from visirl_sim import record  # job verbs of the stage packages
+
+    record.add_parsers(verbs)
+    from visirl_planner.goals import add_goal_parser
+
+    add_goal_parser(verbs)
+    from visirl_bringup.eval_cli import add_parser as add_eval_parser
+
+    add_eval_parser(verbs)
+    from visirl_bringup.pipeline import add_parser as add_pipeline_parser
+
+    add_pipeline_parser(verbs)
+    bench = verbs.add_parser("bench", help="benchmarks that print measured figures",
+                             description="Benchmarks: each prints the figures it measures on this machine.")
+    bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim|keypoints|dynamics|mpc|irl>")
+    from visirl_dynamics.bench import add_bench_parser as add_dynamics_bench
+    from visirl_perception.bench import add_bench_parser as add_keypoints_bench
+    from visirl_bringup.bench import add_bench_parser as add_mpc_bench
+    from visirl_bringup.bench import add_irl_bench_parser, add_irl_curve_bench_parser
+    from visirl_sim.bench import add_bench_parser
+
+    add_bench_parser(bench_verbs)
+    add_keypoints_bench(bench_verbs)
+    add_dynamics_bench(bench_verbs)
+    add_mpc_bench(bench_verbs)
+    add_irl_bench_parser(bench_verbs)
+    add_irl_curve_bench_parser(bench_verbs)
+    train = verbs.add_parser("train", help="train a stage (keypoints, dynamics, irl, and the fm / bc baselines)",
+                             description="Train a stage of the pipeline from recorded bags.")
+    train_verbs = train.add_subparsers(dest="train_verb", required=True, metavar="<keypoints|dynamics|irl|fm|bc>")
+    from visirl_dynamics.cli import add_train_parser as add_dynamics_train
+    from visirl_perception.cli import add_train_parser
+    from visirl_learning.cli import add_baseline_parsers
+    from visirl_learning.cli import add_train_parser as add_irl_train
+
+    add_train_parser(train_verbs)
+    add_dynamics_train(train_verbs)
+    add_irl_train(train_verbs)
+    add_baseline_parsers(train_verbs)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

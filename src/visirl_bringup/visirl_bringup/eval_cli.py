@@ -1,0 +1,151 @@
+"""`./visirl eval`: success rate of a policy on held-out scenes, with bags and figures on request."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from visirl_learning.config import LEARNABLE_COSTS
+
+def add_parser(verbs) -> None:
+    from visirl_planner.config import MpcConfig
+    from visirl_tools.cli.flags import add_config_flags
+
+    p = verbs.add_parser("eval", help="closed-loop success of a policy on held-out scenes",
+                         description=__doc__.split("\n\n")[0] + " Policies: expert, bc, replay, fm, irl:<cost>.")
+    p.add_argument("--policy", required=True,
+                   help=f"expert | bc | replay | fm | irl:<cost> ({', '.join(LEARNABLE_COSTS)})")
+    p.add_argument("--models", type=Path, default=Path("runs/pipeline/models"),
+                   help="folder with keypoints.safetensors, dynamics.safetensors, bc.safetensors, replay.safetensors, "
+                        "fm.safetensors, "
+                        "irl_<cost>.safetensors (default %(default)s)")
+    p.add_argument("--demos", type=Path, default=Path("runs/pipeline/data/demos"),
+                   help="demonstrations the MPC policies take their relative goal from (default %(default)s)")
+    p.add_argument("--episodes", type=int, default=100, help="number of scenes (default %(default)s)")
+    p.add_argument("--seed", type=int, default=20000, help="first scene seed; held out: demos use 0.., exploration "
+                                                           "1000.. (default %(default)s)")
+    p.add_argument("--json", type=Path, help="write the figures to this JSON file")
+    p.add_argument("--record", type=Path, help="write every rollout as a bag into this (new) folder")
+    p.add_argument("--figures", type=Path, help="write a frame strip PNG and a rollout GIF of the first episode here")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads of the in-process policy (default %(default)s, as mpc_node; on a 2-core "
+                        "machine two evaluations side by side beat one with 2 threads)")
+    p.add_argument("--ros", action="store_true",
+                   help="run through the ROS graph: sim_node (lockstep), keypoint_node and mpc_node (or expert_node) "
+                        "as processes, in a ROS domain of their own (policies expert, fm, irl:<cost>)")
+    add_config_flags(p, MpcConfig, exclude=("seed",))
+    p.set_defaults(func=cmd_eval)
+
+
+def mpc_config(args, policy: str):
+    """The MpcConfig of an evaluation: the flags given, over the policy's defaults (for irl:task_frame the
+    pipeline's `task_frame_mpc`: it needs a larger planner budget than MpcConfig's defaults)."""
+    from dataclasses import asdict
+
+    from visirl_bringup.pipeline import PipelineConfig
+    from visirl_tools.configs import from_mapping
+
+    base = PipelineConfig().mpc_for(policy)
+    given = {k.split(".", 1)[1]: v for k, v in vars(args).items() if k.startswith("MpcConfig.") and v is not None}
+    return from_mapping(type(base), {**asdict(base), **given})
+
+
+def cmd_eval(args) -> int:
+    from visirl_bringup.bags import EpisodeBags
+    from visirl_bringup.policies import check_policy_name, make_policy
+    from visirl_sim.success import success_from_bag
+    from visirl_bringup.evaluate import frame_strip, run_episodes, summarize, write_gif
+    from visirl_sim.config import SimConfig
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+
+    if args.ros and args.policy in ("bc", "replay"):
+        print(f"error: --ros: {args.policy} has no node; --ros runs expert, fm and irl:<cost>", file=sys.stderr)
+        return 1
+    if args.episodes < 1 or args.threads < 1:
+        print("error: --episodes and --threads must be >= 1", file=sys.stderr)
+        return 1
+    import torch
+
+    torch.set_num_threads(args.threads)
+
+    try:
+        check_policy_name(args.policy)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    if args.record and args.record.exists() and any(args.record.iterdir()):
+        print(f"error: {args.record}: exists and is not empty", file=sys.stderr)
+        return 1
+    try:
+        mpc_cfg = mpc_config(args, args.policy)
+        detector = None
+        if args.policy != "expert":
+            from visirl_perception.train import load_detector, sim_config_for
+
+            detector = load_detector(args.models / "keypoints.safetensors")
+        # The scenes are rendered as the detector was trained: its image size, views and cameras.
+        sim = SimConfig(image_size=64) if detector is None else sim_config_for(detector)
+        policy = make_policy(args.policy, args.models, args.demos, mpc_cfg, sim, detector)
+    except (ValueError, BagError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    seeds = range(args.seed, args.seed + args.episodes)
+    t0 = time.monotonic()
+    if args.ros:
+        from visirl_bringup.ros_eval import run_episodes_ros, write_index
+
+        if args.figures:
+            print("note: --figures is written by the in-process evaluation only; ignored with --ros", file=sys.stderr)
+            args.figures = None
+        if args.record:
+            args.record.mkdir(parents=True, exist_ok=True)
+        try:
+            results, seconds = run_episodes_ros(args.policy, args.models, getattr(policy, "demos_z", None), mpc_cfg,
+                                                sim, seeds, record=args.record, demos_q=getattr(policy, "demos_q", None),
+                                                demos_u=getattr(policy, "demos_u", None))
+        except (RuntimeError, ValueError, BagError, CheckpointError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        bags = None
+        if args.record:
+            write_index(args.record, args.policy, sim, args.seed, results, seconds)
+            bag_names = [f"eval_{i:03d}" for i in range(len(results))]
+    else:
+        bags = EpisodeBags(args.record, args.policy, sim, args.seed) if args.record else None
+        frames: list = [] if args.figures else None
+        results = run_episodes(policy, seeds, sim, recorder=bags, frames_of_first=frames)
+        if bags is not None:
+            bags.finish()
+            bag_names = [e["bag"] for e in bags.index["episodes"]]
+    summary = summarize(results)
+    summary.update(policy=args.policy, first_seed=args.seed, seconds=round(time.monotonic() - t0, 1),
+                   through="ROS graph" if args.ros else "in process")
+    if args.record:
+        rechecked = [success_from_bag(args.record / name, sim) for name in bag_names]
+        summary["rechecked_from_bags"] = int(sum(rechecked))
+        summary["recheck_agrees"] = rechecked == [r.success for r in results]
+        disagree = [f"{r.seed} (sim {'success' if r.success else 'failure'}, bag "
+                    f"{'success' if b else 'failure'})" for r, b in zip(results, rechecked) if b != r.success]
+    if args.figures:
+        args.figures.mkdir(parents=True, exist_ok=True)
+        tag = args.policy.replace(":", "_")
+        frame_strip(frames, args.figures / f"{tag}_frames.png", title=f"{args.policy}, seed {args.seed}")
+        write_gif(frames, args.figures / f"{tag}_rollout.gif")
+    lo, hi = summary["ci95"]
+    print(f"eval {args.policy}: {summary['successes']}/{summary['episodes']} successful "
+          f"({100 * summary['success_rate']:.0f} %, 95 % CI {100 * lo:.0f}-{100 * hi:.0f} %), cube to target "
+          f"{summary['final_distance_cm_median']} cm median, {summary['episode_steps_mean']} steps mean; stages: "
+          + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in summary["stages"].items())
+          + f" (gripper to cube {summary['min_gripper_to_cube_cm_median']} cm at closest, median); "
+          + f"{summary['seconds']} s ({summary['through']})"
+          + (f"; re-checked from bags: {summary['rechecked_from_bags']} successful" if args.record else ""))
+    if args.json:
+        args.json.write_text(json.dumps({"summary": summary, "episodes": [r.__dict__ for r in results]}, indent=1))
+    if args.record and disagree:
+        print(f"error: the simulator's success and its re-check from the bags disagree on {len(disagree)} "
+              f"episode(s), seeds {', '.join(disagree)}: see visirl_sim.success", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,174 @@
+"""Closed-loop evaluation of policies on held-out scenes, in process (no rclpy): `./visirl eval`.
+
+Policies see what a real robot has (visirl_planner.policy): camera images (through the keypoint detector),
+joint states, the step and the command in force; the privileged poses are used only to score, and by the
+scripted expert (the demonstrator) through its own interface (`PrivilegedPolicy`). Learned policies act at
+5 Hz and stream a 30 Hz ramp to each new command (as the expert's moving target does). The policies are
+built by name in visirl_bringup.policies.
+
+  expert        the scripted expert (phase machine over IK; sees the cube poses)
+  bc            behaviour cloning: keypoints + joints -> relative command
+  replay        conditioned demo replay: demo commands regressed on the start keypoints, open loop
+  irl:<cost>    visual MPC under a cost learned by bi-level IRL; the goal is the relative demonstration
+  fm            visual MPC under the feature-matching cost     whose start keypoints are nearest to the scene's
+
+Success is the simulator's predicate (visirl_sim.success: the cube resting on the target, released, for 1 s). Beside it each
+episode records how far it got through the task's stages, from the privileged poses: `reached` (the grasp frame
+came within REACH_M of the small cube), `lifted` (the cube rose LIFT_M off the ground) and `over_target` (the cube
+was above the big cube's footprint, higher than its top), so a 0 % success rate still says where policies fail.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from visirl_sim.config import SimConfig
+
+REACH_M = 0.03  # grasp frame to small-cube centre
+LIFT_M = 0.03  # small cube's rise above its resting height
+
+
+@dataclass
+class EpisodeResult:
+    seed: int
+    success: bool
+    steps: int  # control steps (30 Hz)
+    final_distance: float  # m, small cube centre to the target's top centre (xy + height)
+    reason: str
+    plan_ms: list[float] = field(default_factory=list)
+    min_gripper_to_cube: float = math.nan  # m, closest the grasp frame came to the small cube's centre
+    reached: bool = False
+    lifted: bool = False
+    over_target: bool = False
+    longest_placed_steps: int = 0  # longest run of control steps with the cube placed (visirl_sim.success)
+
+
+class StageTracker:
+    """How far an episode got: closest approach of the gripper, lift, cube carried over the target."""
+
+    def __init__(self, cfg: SimConfig):
+        self.rest_z = cfg.small_cube_size / 2
+        self.top_z = cfg.big_cube_size + cfg.small_cube_size / 2
+        self.xy, self.half = np.asarray(cfg.big_cube_xy), cfg.big_cube_size / 2
+        self.min_dist, self.max_rise, self.over = math.inf, 0.0, False
+
+    def update(self, gripper: np.ndarray, cube: np.ndarray) -> None:
+        """One step's grasp-frame and small-cube positions (m, world frame)."""
+        self.min_dist = min(self.min_dist, float(np.linalg.norm(gripper - cube)))
+        self.max_rise = max(self.max_rise, float(cube[2] - self.rest_z))
+        self.over |= bool(np.all(np.abs(cube[:2] - self.xy) <= self.half) and cube[2] >= self.top_z - 0.005)
+
+    def fields(self) -> dict:
+        return {"min_gripper_to_cube": round(self.min_dist, 4), "reached": self.min_dist <= REACH_M,
+                "lifted": self.max_rise >= LIFT_M, "over_target": self.over}
+
+
+def cube_to_target(cube: np.ndarray, cfg: SimConfig) -> float:
+    """m, from the small cube's centre (world frame) to where it rests when placed on the target."""
+    top = np.array([*cfg.big_cube_xy, cfg.big_cube_size + cfg.small_cube_size / 2])
+    return float(np.linalg.norm(np.asarray(cube)[:3] - top))
+
+
+def run_episodes(policy, seeds, sim: SimConfig, recorder=None, frames_of_first: list | None = None,
+                 progress: bool = True, env=None) -> list[EpisodeResult]:
+    """One closed-loop episode per seed; `recorder(env, obs, outcome, command, episode_index)` sees every
+    control step (for bags): first the initial observation (command None), then each step's observation with the
+    command that produced it (the answer to the step before); `frames_of_first` collects the first episode's
+    camera frames (figures, GIF). The policy sees the observations only (visirl_planner.policy); `env`: an
+    environment to use instead of a new PandaPickPlaceEnv(sim) (left open)."""
+    import contextlib
+
+    from tqdm import tqdm
+
+    from visirl_planner.policy import PrivilegedPolicy
+    from visirl_sim.panda_env import Outcome, PandaPickPlaceEnv
+
+    results = []
+    with (PandaPickPlaceEnv(sim) if env is None else contextlib.nullcontext(env)) as env:
+        for i, seed in enumerate(tqdm(list(seeds), desc=f"eval {policy.name}", unit="ep", disable=not progress)):
+            obs = env.reset(int(seed))
+            if isinstance(policy, PrivilegedPolicy):
+                policy.reset_privileged(obs, env.privileged(), env.seed)
+            else:
+                policy.reset(obs)
+            stages = StageTracker(env.config)
+
+            def track(p, stages=stages) -> None:
+                stages.update(p.gripper_pose[:3], p.small_cube_pose[:3])
+
+            track(env.privileged())
+            outcome = None
+            if recorder is not None:
+                recorder(env, obs, Outcome(False, False, ""), None, i)
+            while True:
+                cmd = policy.act(obs)
+                obs, outcome = env.step(cmd, render=True)
+                track(env.privileged())
+                if recorder is not None:
+                    recorder(env, obs, outcome, env.last_command, i)
+                if frames_of_first is not None and i == 0:
+                    frames_of_first.append(obs.rgb.copy())
+                if outcome.done:
+                    break
+            results.append(EpisodeResult(int(seed), bool(outcome.success), env.step_count,
+                                         cube_to_target(env.privileged().small_cube_pose, sim),
+                                         outcome.reason, list(getattr(policy, "plan_ms", [])),
+                                         longest_placed_steps=int(env.longest_placed_steps), **stages.fields()))
+    return results
+
+
+def summarize(results: list[EpisodeResult]) -> dict:
+    from visirl_tools.stats import wilson_interval
+
+    n, ok = len(results), sum(r.success for r in results)
+    lo, hi = wilson_interval(ok, n)
+    plan = [t for r in results for t in r.plan_ms]
+    reasons: dict[str, int] = {}
+    for r in results:
+        if not r.success:
+            reasons[r.reason] = reasons.get(r.reason, 0) + 1
+    from visirl_sim.success import OLD_HOLD_STEPS
+
+    old = sum(r.longest_placed_steps >= OLD_HOLD_STEPS for r in results)
+    return {"episodes": n, "successes": ok, "success_rate": ok / n if n else math.nan,
+            "successes_5_step_predicate": old,
+            "ci95": [round(lo, 3), round(hi, 3)],
+            "final_distance_cm_mean": round(100 * float(np.mean([r.final_distance for r in results])), 2),
+            "final_distance_cm_median": round(100 * float(np.median([r.final_distance for r in results])), 2),
+            "episode_steps_mean": round(float(np.mean([r.steps for r in results])), 1),
+            "plan_ms_median": round(float(np.median(plan)), 2) if plan else None,
+            "stages": {k: sum(bool(getattr(r, k)) for r in results) for k in ("reached", "lifted", "over_target")},
+            "min_gripper_to_cube_cm_median": round(100 * float(np.median([r.min_gripper_to_cube for r in results])),
+                                                   2),
+            "failures": reasons}
+
+
+def frame_strip(frames: list[np.ndarray], path, count: int = 8, title: str = "") -> None:
+    """The paper's Fig. 2(a)-(k): frames of one test episode at evenly spaced timesteps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    idx = np.linspace(0, len(frames) - 1, count).astype(int)
+    fig, axes = plt.subplots(1, count, figsize=(1.6 * count, 2.0), dpi=120)
+    for ax, i in zip(np.atleast_1d(axes), idx):
+        ax.imshow(frames[i])
+        ax.set_title(f"t={i / 30:.1f}s", fontsize=7)
+        ax.axis("off")
+    if title:
+        fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_gif(frames: list[np.ndarray], path, every: int = 3, scale: int = 3) -> None:
+    from PIL import Image
+
+    imgs = [Image.fromarray(f).resize((f.shape[1] * scale, f.shape[0] * scale), Image.NEAREST)
+            for f in frames[::every]]
+    imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(1000 * every / 30), loop=0)

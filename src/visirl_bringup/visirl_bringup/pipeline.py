@@ -1,0 +1,405 @@
+"""`./visirl pipeline`: the main job, every stage from demonstrations to the evaluation report (no rclpy
+here: the recording stages start their own nodes in a private domain).
+
+Stages (each writes into OUT and records `OUT/stages/<name>.json` with a hash of its config and of its
+inputs' hashes; a re-run skips a stage whose hash matches and whose outputs exist, and training stages resume
+from their checkpoints when interrupted):
+
+  demos, heldout_demos, explore  ->  keypoints  ->  dynamics  ->  irl_<cost> (x5), fm, bc, replay  ->  eval_<policy>
+  ->  report
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from visirl_learning.config import LEARNABLE_COSTS
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """The main job's settings (defaults sized for <= 45 min on a 2-core CPU)."""
+
+    seed: int = 0
+    """Seed of the first demonstration; exploration uses seed + 1000, held-out demos seed + 5000."""
+    demos: int = 20
+    """Expert demonstrations (the paper's 20)."""
+    heldout_demos: int = 10
+    """Demonstrations on other seeds, for held-out IRL losses."""
+    explore_episodes: int = 60
+    """Exploration episodes (noisy expert with held joint offsets) for keypoints and dynamics."""
+    explore_big_cube_jitter: float = 0.0
+    """SimConfig.big_cube_jitter of the exploration episodes (m): a target cube that moves between them gets
+    keypoints of its own (0: it never moves, and the detector leaves it to the background)."""
+    image_size: int = 96
+    """Camera image size (px): at 96 px one keypoint locates the small cube on the ground to ~1 cm (at 64 px
+    ~3 cm, too coarse to grasp it)."""
+    camera_views: int = 1
+    """Cameras, side by side in one image (SimConfig.camera_views): 2 lets the keypoints fix 3D positions
+    (the probe in `bench keypoints`), at twice the render and detector cost."""
+    sim: tuple[str, ...] = ()
+    """Further SimConfig fields (FIELD=VALUE) of every recording and evaluation, e.g. camera poses
+    (camera_eye=[2.445,2.325,2.0] camera_fov_deg=15 ...); the detector keeps the cameras it was trained on."""
+    num_keypoints: int = 10
+    """K of the detector, over all views (K / camera_views per view)."""
+    keypoint_model: tuple[str, ...] = ()
+    """Further KeypointConfig fields (FIELD=VALUE) of the detector, e.g. heatmap_stride=2 channels=16 (finer
+    heatmaps at fewer channels: src/visirl_bringup/config/pipeline_two_views.yaml); K, image size and views have their own fields."""
+    keypoint_iterations: int = 2500
+    """Keypoint autoencoder steps."""
+    keypoint_batch_size: int = 16
+    """Frame pairs per keypoint step (with two views each pair is two square frames: 8 costs what 16 do
+    with one)."""
+    foreground_weight: float = 0.0
+    """Keypoint loss weight of pixels that differ from the median frame (0: plain reconstruction)."""
+    dynamics_iterations: int = 3000
+    """Dynamics model steps."""
+    costs: tuple[str, ...] = LEARNABLE_COSTS
+    """IRL cost parameterisations to learn."""
+    task_frame_calibration: tuple[str, ...] = ("heldout_demos",)
+    """Data folders (of this pipeline: heldout_demos, explore) whose grasps calibrate task_frame's cube locator
+    beside the 20 demos; () for the demos alone. The exploration episodes' grasp points are several cm off their
+    cube (the held joint offsets), so they are not the default."""
+    task_frame_mpc: tuple[str, ...] = ("iterations=30", "lr=0.02", "max_finger_step=0.08")
+    """MpcConfig fields (FIELD=VALUE) of the task_frame policy's evaluation: it tracks a grasp-frame path and
+    needs a larger planner budget than the other costs' default; a finger step of 0.08 m lets it close in one
+    step as the demonstrator did, instead of half-closing the fingers ahead of the grasp."""
+    irl_iterations: int = 2000
+    """Outer IRL iterations per cost (the paper's 5000 is `train irl`'s default; 2000 fits the time budget)."""
+    fm_iterations: int = 20
+    """Feature-matching projection iterations."""
+    bc_iterations: int = 3000
+    """Behaviour-cloning steps."""
+    eval_episodes: int = 30
+    """Held-out scenes per policy (the README's table uses 100: `./visirl eval --episodes 100`)."""
+    eval_seed: int = 20000
+    """First evaluation scene."""
+    threads: int = 2
+    """torch CPU threads for training."""
+
+    def __post_init__(self) -> None:
+        if min(self.demos, self.explore_episodes, self.eval_episodes) < 1 or self.heldout_demos < 0:
+            raise ValueError("PipelineConfig: demos, explore_episodes, eval_episodes >= 1, heldout_demos >= 0")
+        unknown = [c for c in self.costs if c not in LEARNABLE_COSTS]
+        if unknown:
+            raise ValueError(f"PipelineConfig: unknown cost(s) {', '.join(unknown)} (known: {', '.join(LEARNABLE_COSTS)})")
+        self.mpc_for("irl:task_frame")  # FIELD=VALUE pairs that MpcConfig accepts
+        bad = [f for f in self.task_frame_calibration if f not in ("heldout_demos", "explore")]
+        if bad:
+            raise ValueError(f"PipelineConfig.task_frame_calibration: unknown folder(s) {', '.join(bad)} "
+                             "(heldout_demos, explore)")
+        if self.camera_views not in (1, 2) or self.num_keypoints % self.camera_views:
+            raise ValueError("PipelineConfig: camera_views must be 1 or 2 and divide num_keypoints")
+        self.sim_config()  # FIELD=VALUE pairs that SimConfig accepts
+        self.keypoint_config()  # and KeypointConfig
+        if not 0 <= self.explore_big_cube_jitter <= 0.1:
+            raise ValueError("PipelineConfig: explore_big_cube_jitter must be in [0, 0.1] m")
+        if min(self.keypoint_iterations, self.keypoint_batch_size, self.dynamics_iterations, self.irl_iterations,
+               self.fm_iterations, self.bc_iterations, self.threads) < 1:
+            raise ValueError("PipelineConfig: iteration counts and threads must be >= 1")
+
+    def sim_overrides(self) -> dict:
+        """The SimConfig fields this pipeline sets beyond the image size (camera_views, `sim`)."""
+        extra = _assignments(self.sim, "sim", {"image_size", "camera_views"})
+        return {**extra, **({"camera_views": self.camera_views} if self.camera_views != 1 else {})}
+
+    def sim_config(self):
+        """The SimConfig of every recording and evaluation of this pipeline."""
+        from visirl_sim.config import SimConfig
+
+        return SimConfig.from_mapping({**self.sim_overrides(), "image_size": self.image_size})
+
+    def keypoint_config(self):
+        """The detector's KeypointConfig: K, image size and views from their fields, `keypoint_model` for the rest."""
+        from visirl_perception.config import KeypointConfig
+        from visirl_tools.configs import from_mapping
+
+        extra = _assignments(self.keypoint_model, "keypoint_model", {"num_keypoints", "image_size", "views"})
+        return from_mapping(KeypointConfig, {**extra, "num_keypoints": self.num_keypoints,
+                                             "image_size": self.image_size, "views": self.camera_views})
+
+    def mpc_for(self, policy: str):
+        """The MpcConfig a policy is evaluated with."""
+        from visirl_planner.config import MpcConfig
+        from visirl_tools.configs import from_mapping, parse_assignments
+
+        if policy != "irl:task_frame":
+            return MpcConfig()
+        return from_mapping(MpcConfig, parse_assignments(self.task_frame_mpc, "PipelineConfig.task_frame_mpc"))
+
+
+def _assignments(items, field: str, own: set[str]) -> dict:
+    """A PipelineConfig FIELD=VALUE list as a dict; ValueError for fields that PipelineConfig sets itself."""
+    from visirl_tools.configs import parse_assignments
+
+    extra = parse_assignments(items, f"PipelineConfig.{field}")
+    bad = sorted(own & set(extra))
+    if bad:
+        raise ValueError(f"PipelineConfig.{field}: set {', '.join(bad)} by its own field")
+    return extra
+
+
+STAGE_CODE = {
+    "record": ("visirl_sim.record", "visirl_sim.sim_node", "visirl_sim.expert_node"),
+    "keypoints": ("visirl_perception.train",),
+    "dynamics": ("visirl_dynamics.train", "visirl_dynamics.data"),
+    "irl": ("visirl_learning.irl", "visirl_dynamics.data"),
+    "baselines": ("visirl_learning.baselines", "visirl_dynamics.data"),
+    "eval": ("visirl_bringup.evaluate", "visirl_bringup.policies"),
+}
+"""The modules each kind of stage runs: their source, and that of every workspace module they import, is part of
+the stage's key (visirl_tools.code_version), so a change to the code a stage runs re-runs it."""
+
+
+def _hash(data) -> str:
+    return hashlib.sha1(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+class Runner:
+    def __init__(self, out: Path, cfg: PipelineConfig, log=print):
+        self.out, self.cfg, self.log = out, cfg, log
+        (out / "stages").mkdir(parents=True, exist_ok=True)
+        self.hashes: dict[str, str] = {}
+        self.timings: dict[str, float] = {}
+        self._code: dict[str, str] = {}
+
+    def code(self, stage: str) -> str:
+        """The code version of a stage (STAGE_CODE by the stage's kind: its name's prefix)."""
+        from visirl_tools.code_version import code_version
+
+        kind = {"demos": "record", "heldout_demos": "record", "explore": "record", "fm": "baselines", "bc": "baselines",
+                "replay": "baselines"}.get(stage, stage.split("_")[0])
+        if kind not in STAGE_CODE:
+            raise KeyError(f"pipeline: stage {stage!r} has no entry in STAGE_CODE")
+        if kind not in self._code:
+            self._code[kind] = code_version(*STAGE_CODE[kind])
+        return self._code[kind]
+
+    def stage(self, name: str, config: dict, deps: list[str], outputs: list[Path], run,
+              checkpoints: tuple[Path, ...] = ()) -> bool:
+        """Run `run()` unless a finished record with the same hash exists; returns True when it ran.
+        `checkpoints`: what the stage resumes from; kept when the same stage was interrupted (its record says
+        started, same hash), deleted when the settings or inputs changed (a new training starts afresh)."""
+        h = _hash({"config": config, "deps": [self.hashes[d] for d in deps], "code": self.code(name)})
+        self.hashes[name] = h
+        record = self.out / "stages" / f"{name}.json"
+        prev = json.loads(record.read_text()) if record.is_file() else {}
+        if prev.get("hash") == h and prev.get("done", True) and all(p.exists() for p in outputs):
+            self.log(f"[{name}] cached ({prev.get('seconds', 0):.0f} s when it ran)")
+            self.timings[name] = 0.0
+            return False
+        if prev.get("hash") != h:
+            for c in checkpoints:
+                c.unlink(missing_ok=True)
+        record.write_text(json.dumps({"hash": h, "done": False}))
+        self.log(f"[{name}] running" + (" (resuming)" if prev.get("hash") == h and any(c.exists() for c in checkpoints)
+                                         else ""))
+        t0 = time.monotonic()
+        run()
+        dt = time.monotonic() - t0
+        self.timings[name] = dt
+        record.write_text(json.dumps({"hash": h, "done": True, "seconds": dt, "outputs": [str(p) for p in outputs]},
+                                     indent=1))
+        self.log(f"[{name}] done in {dt:.0f} s")
+        return True
+
+
+def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
+    import torch
+
+    from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
+    from visirl_dynamics.data import load_sequences
+    from visirl_dynamics.train import load_dynamics, train_dynamics
+    from visirl_perception.config import TrainKeypointsConfig
+    from visirl_perception.train import load_frames, train_keypoints
+    from visirl_learning.baselines import fit_replay, train_bc, train_fm
+    from visirl_learning.config import BcConfig, FmConfig, IrlConfig, ReplayConfig
+    from visirl_dynamics.data import make_demo_batch
+    from visirl_learning.irl import train_irl
+    from visirl_sim.record import COLLECT_EXPERT, record_episodes, recorded_cameras, typed_sim_fields
+
+    out = Path(out)
+    r = Runner(out, cfg, log)
+    data, models, ev = out / "data", out / "models", out / "eval"
+    models.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads)
+
+    def record(folder: Path, n: int, seed: int, kind: str, expert: dict | None = None, extra: dict | None = None):
+        def run():
+            shutil.rmtree(folder, ignore_errors=True)  # a half-recorded folder is redone
+            sim = typed_sim_fields({**cfg.sim_overrides(), **(extra or {})}, cfg.image_size)
+            record_episodes(folder, n, seed, cfg.image_size, kind, expert_params=expert, sim=sim or None)
+        return run
+
+    # Stage keys name the simulator settings only when there are any, so default runs keep their caches.
+    sim_key = {"sim": cfg.sim_overrides()} if cfg.sim_overrides() else {}
+
+    r.stage("demos", {"n": cfg.demos, "seed": cfg.seed, "size": cfg.image_size, **sim_key}, [], [data / "demos" / "episodes.yaml"],
+            record(data / "demos", cfg.demos, cfg.seed, "demo"))
+    r.stage("heldout_demos", {"n": cfg.heldout_demos, "seed": cfg.seed + 5000, "size": cfg.image_size, **sim_key}, [],
+            [data / "heldout_demos" / "episodes.yaml"],
+            record(data / "heldout_demos", max(cfg.heldout_demos, 1), cfg.seed + 5000, "demo"))
+    expert = dict(COLLECT_EXPERT, seed=cfg.seed + 1000)
+    jitter = {"big_cube_jitter": cfg.explore_big_cube_jitter} if cfg.explore_big_cube_jitter else {}
+    r.stage("explore", {"n": cfg.explore_episodes, "seed": cfg.seed + 1000, "size": cfg.image_size, "expert": expert,
+                        **sim_key, **jitter},
+            [], [data / "explore" / "episodes.yaml"],
+            record(data / "explore", cfg.explore_episodes, cfg.seed + 1000, "explore", expert, jitter))
+    train_dirs = [data / "explore", data / "demos"]
+    kp_path = models / "keypoints.safetensors"
+    kcfg = cfg.keypoint_config()
+    ktcfg = TrainKeypointsConfig(iterations=cfg.keypoint_iterations, batch_size=cfg.keypoint_batch_size,
+                                 foreground_weight=cfg.foreground_weight, threads=cfg.threads, seed=cfg.seed)
+    # Fields added after the first runs stay out of the key at their defaults, so those runs keep their caches.
+    later = {"views": 1, "heatmap_stride": 4}
+    kkey = {k: v for k, v in asdict(kcfg).items() if k not in later or v != later[k]}
+    r.stage("keypoints", {"model": kkey, "train": asdict(ktcfg)}, ["demos", "explore"], [kp_path.with_suffix(".json")],
+            lambda: train_keypoints(load_frames(train_dirs, ktcfg.frame_rate_hz), kp_path, kcfg, ktcfg,
+                                    cameras=recorded_cameras(train_dirs)),
+            checkpoints=(kp_path,))
+    dyn_path = models / "dynamics.safetensors"
+    dcfg = DynamicsConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size)
+    dtcfg = TrainDynamicsConfig(iterations=cfg.dynamics_iterations, threads=cfg.threads, seed=cfg.seed)
+    r.stage("dynamics", {"model": asdict(dcfg), "train": asdict(dtcfg)}, ["keypoints"], [dyn_path.with_suffix(".json")],
+            lambda: train_dynamics(load_sequences(train_dirs, kp_path, all_phases=True), dyn_path, dcfg, dtcfg),
+            checkpoints=(dyn_path,))
+    quiet = lambda _t: None  # noqa: E731
+    demos = lambda: make_demo_batch(load_sequences([data / "demos"], kp_path, progress=False), log=quiet)  # noqa: E731
+    held = lambda: (make_demo_batch(load_sequences([data / "heldout_demos"], kp_path, progress=False), log=quiet)  # noqa: E731
+                    if cfg.heldout_demos else None)
+    calibration = lambda: (make_demo_batch(load_sequences([data / f for f in cfg.task_frame_calibration], kp_path,  # noqa: E731
+                                                          progress=False), log=quiet)
+                           if cfg.task_frame_calibration else None)
+    for cost in cfg.costs:
+        icfg = IrlConfig(cost=cost, iterations=cfg.irl_iterations, threads=cfg.threads, seed=cfg.seed)
+        path = models / f"irl_{cost}.safetensors"
+        extra = {"calibration": list(cfg.task_frame_calibration)} if cost == "task_frame" else {}
+        r.stage(f"irl_{cost}", {**asdict(icfg), **extra}, ["dynamics", "heldout_demos"], [path.with_suffix(".json")],
+                lambda icfg=icfg, path=path: train_irl(
+                    load_dynamics(dyn_path), demos(), path, icfg, held_out=held(),
+                    calibration=calibration() if icfg.cost == "task_frame" else None), checkpoints=(path,))
+    fcfg = FmConfig(iterations=cfg.fm_iterations)
+    r.stage("fm", asdict(fcfg), ["dynamics"], [models / "fm.safetensors"],
+            lambda: train_fm(load_dynamics(dyn_path), demos(), models / "fm.safetensors", fcfg),
+            checkpoints=(models / "fm.safetensors",))
+    bcfg = BcConfig(iterations=cfg.bc_iterations, seed=cfg.seed)
+    r.stage("bc", asdict(bcfg), ["keypoints"], [models / "bc.safetensors"],
+            lambda: train_bc(load_sequences([data / "demos"], kp_path, all_phases=True), models / "bc.safetensors",
+                             bcfg, cfg.image_size), checkpoints=(models / "bc.safetensors",))
+    rcfg = ReplayConfig()
+    r.stage("replay", asdict(rcfg), ["keypoints"], [models / "replay.safetensors"],
+            lambda: fit_replay(load_sequences([data / "demos"], kp_path), models / "replay.safetensors", rcfg))
+    policies = ["expert", "bc", "replay", "fm"] + [f"irl:{c}" for c in cfg.costs]
+    deps = {"expert": [], "bc": ["bc"], "replay": ["replay"], "fm": ["fm"],
+            **{f"irl:{c}": [f"irl_{c}"] for c in cfg.costs}}
+    ev.mkdir(exist_ok=True)
+    for pol in policies:
+        tag = pol.replace(":", "_")
+        mpc = cfg.mpc_for(pol)
+        r.stage(f"eval_{tag}", {"episodes": cfg.eval_episodes, "seed": cfg.eval_seed, "mpc": asdict(mpc)},
+                deps[pol] + ["demos"], [ev / f"{tag}.json"],
+                lambda pol=pol, tag=tag, mpc=mpc: _evaluate(pol, tag, models, data / "demos", ev, cfg, mpc))
+    report = write_report(out, cfg, policies, r.timings)
+    return report
+
+
+def _evaluate(policy: str, tag: str, models: Path, demos: Path, ev: Path, cfg: PipelineConfig, mpc) -> None:
+    from visirl_bringup.policies import make_policy
+    from visirl_bringup.evaluate import frame_strip, run_episodes, summarize, write_gif
+    sim = cfg.sim_config()
+    pol = make_policy(policy, models, demos, mpc, sim)
+    frames: list = []
+    results = run_episodes(pol, range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes), sim, frames_of_first=frames)
+    summary = summarize(results)
+    summary["policy"] = policy
+    frame_strip(frames, ev / f"{tag}_frames.png", title=f"{policy}, seed {cfg.eval_seed}")
+    write_gif(frames, ev / f"{tag}_rollout.gif")
+    (ev / f"{tag}.json").write_text(json.dumps({"summary": summary, "episodes": [r.__dict__ for r in results]},
+                                               indent=1))
+
+
+def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: dict) -> dict:
+    from visirl_learning.irl import plot_curves
+
+    rep = out / "report"
+    rep.mkdir(exist_ok=True)
+    rows = []
+    for pol in policies:
+        tag = pol.replace(":", "_")
+        s = json.loads((out / "eval" / f"{tag}.json").read_text())["summary"]
+        rows.append((pol, s))
+        for suffix in ("_frames.png", "_rollout.gif"):
+            if (out / "eval" / f"{tag}{suffix}").exists():
+                shutil.copy(out / "eval" / f"{tag}{suffix}", rep / f"{tag}{suffix}")
+    curves = [out / "models" / f"irl_{c}.safetensors" for c in cfg.costs] + [out / "models" / "fm.safetensors"]
+    plot_curves([c for c in curves if c.exists()], rep / "irl_loss.png")
+    for src, name in ((out / "models" / "keypoints_keypoints.png", "keypoints.png"),
+                      (out / "models" / "dynamics_loss.png", "dynamics_loss.png")):
+        if src.exists():
+            shutil.copy(src, rep / name)
+    table = ["| policy | success | 95 % CI | reached / lifted / over target | gripper to cube, closest (median) "
+             "| cube to target (median) | episode steps (mean) |", "|---|---|---|---|---|---|---|"]
+    for pol, s in rows:
+        st = s.get("stages", {})
+        stages = " / ".join(str(st.get(k, "-")) for k in ("reached", "lifted", "over_target"))
+        closest = s.get("min_gripper_to_cube_cm_median")
+        table.append(f"| {pol} | {s['successes']}/{s['episodes']} ({100 * s['success_rate']:.0f} %) | "
+                     f"{100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} % | {stages} | "
+                     f"{'-' if closest is None else f'{closest} cm'} | {s['final_distance_cm_median']} cm | "
+                     f"{s['episode_steps_mean']} |")
+    total = sum(timings.values())
+    md = ["# visirl pipeline report", "",
+          f"Held-out scenes: seeds {cfg.eval_seed}-{cfg.eval_seed + cfg.eval_episodes - 1}; config: "
+          f"`{json.dumps({k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()})}`",
+          "", "Stages: episodes in which the grasp frame came within 3 cm of the small cube (reached), the cube rose "
+          "3 cm (lifted), and the cube was above the big cube's footprint, higher than its top (over target).",
+          "", *table, "", "![IRL loss](irl_loss.png)", "", "![keypoints](keypoints.png)", "",
+          *[f"![{p}]({p.replace(':', '_')}_frames.png)" for p, _ in rows], "",
+          f"Stage times this run (cached stages 0): {json.dumps({k: round(v) for k, v in timings.items()})}, "
+          f"total {total:.0f} s."]
+    (rep / "README.md").write_text("\n".join(md) + "\n")
+    return {"table": "\n".join(table), "report": str(rep / "README.md"), "seconds": total}
+
+
+def add_parser(verbs) -> None:
+    from visirl_tools.cli.flags import add_config_flags
+
+    p = verbs.add_parser("pipeline", help="the main job: demos -> keypoints -> dynamics -> IRL -> evaluation report",
+                         description=__doc__.split("\n\n")[0] + " Re-runs skip finished stages.")
+    p.add_argument("--out", type=Path, default=Path("runs/pipeline"), help="output folder (default %(default)s)")
+    p.add_argument("--config", type=Path, help="YAML file with PipelineConfig fields (flags override it)")
+    add_config_flags(p, PipelineConfig)
+    p.set_defaults(func=cmd_pipeline)
+
+
+def cmd_pipeline(args) -> int:
+    import yaml
+
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+    from visirl_tools.cli.flags import config_from_args
+    from visirl_tools.configs import from_mapping
+
+    try:
+        base = {}
+        if args.config:
+            base = yaml.safe_load(args.config.read_text()) or {}
+        flags = config_from_args(args, PipelineConfig)
+        given = {f.name: getattr(flags, f.name) for f in dataclasses.fields(PipelineConfig)
+                 if getattr(args, f"PipelineConfig.{f.name}", None) is not None}
+        cfg = from_mapping(PipelineConfig, {**base, **given})
+        t0 = time.monotonic()
+        report = run_pipeline(args.out, cfg, log=lambda t: print(t, file=sys.stderr))
+    except (ValueError, BagError, CheckpointError, FileExistsError, RuntimeError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(report["table"])
+    print(f"pipeline: {time.monotonic() - t0:.0f} s; report {report['report']}")
+    return 0

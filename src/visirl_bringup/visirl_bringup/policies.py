@@ -1,0 +1,85 @@
+"""Every policy by name, built from a models folder: what `./visirl eval`, the pipeline and the benches run.
+
+  expert        the scripted expert (phase machine over IK; told the cube poses: PrivilegedPolicy)
+  bc            behaviour cloning: keypoints + joints -> relative command
+  replay        conditioned demo replay: demo commands regressed on the start keypoints, open loop
+  fm            visual MPC under the feature-matching cost
+  irl:<cost>    visual MPC under a cost learned by bi-level IRL (LEARNABLE_COSTS)
+
+All but the expert see only the observation (visirl_planner.policy); tests run each against an environment
+that raises on any other access.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from visirl_learning.config import LEARNABLE_COSTS
+from visirl_planner.policy import PrivilegedPolicy
+
+
+def learned_policies() -> list[str]:
+    """The names of every learned policy: bc, replay, fm and irl:<cost> for each learnable cost."""
+    return ["bc", "replay", "fm", *(f"irl:{c}" for c in LEARNABLE_COSTS)]
+
+
+def policy_names() -> list[str]:
+    return ["expert", *learned_policies()]
+
+
+def check_policy_name(name: str) -> None:
+    """ValueError naming the known policies unless `name` is one."""
+    if name not in policy_names():
+        raise ValueError(f"unknown policy {name!r} (expert, bc, replay, fm, irl:<cost> with cost one of "
+                         f"{', '.join(sorted(LEARNABLE_COSTS))})")
+
+
+class ExpertPolicy(PrivilegedPolicy):
+    """The scripted demonstrator as a policy: told the object poses at the start of each episode."""
+
+    name = "expert"
+
+    def __init__(self, sim):
+        from visirl_sim.expert import ScriptedExpert
+
+        self.expert = ScriptedExpert(sim)
+
+    def reset_privileged(self, obs, scene, seed: int) -> None:
+        self.expert.reset(obs.joint_position, scene.small_cube_pose, scene.big_cube_pose, episode_seed=seed)
+
+    def act(self, obs):
+        return None if self.expert.done else self.expert.act(obs.joint_position)
+
+
+def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=None):
+    """The policy `name` from the models folder; `detector`: the keypoint detector if already loaded."""
+    check_policy_name(name)
+    if name == "expert":
+        return ExpertPolicy(sim)
+    if detector is None:
+        from visirl_perception.train import load_detector
+
+        detector = load_detector(models / "keypoints.safetensors")
+    if name == "bc":
+        from visirl_learning.baselines import load_bc
+        from visirl_learning.policies import BcPolicyRunner
+
+        return BcPolicyRunner(detector, load_bc(models / "bc.safetensors"))
+    if name == "replay":
+        from visirl_learning.baselines import load_replay
+        from visirl_learning.policies import ReplayPolicy
+
+        return ReplayPolicy(detector, load_replay(models / "replay.safetensors"))
+    if name == "fm" or name.startswith("irl:"):
+        from visirl_dynamics.data import load_sequences, make_demo_batch
+        from visirl_dynamics.train import load_dynamics
+        from visirl_planner.policy import MpcPolicy
+        from visirl_planner.registry import load_cost
+
+        path = models / ("fm.safetensors" if name == "fm" else f"irl_{name[4:]}.safetensors")
+        cost = load_cost(path)
+        dynamics = load_dynamics(models / "dynamics.safetensors")
+        batch = make_demo_batch(load_sequences([demos], models / "keypoints.safetensors", progress=False),
+                                log=lambda _t: None)
+        return MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg, batch.q, batch.u)
+    raise ValueError(f"unknown policy {name!r} (expert, bc, replay, fm, irl:<cost>)")

@@ -1,0 +1,159 @@
+"""`./visirl train irl`: learn a cost from demonstrations by bi-level IRL."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from visirl_learning.config import IrlConfig
+from visirl_tools.cli.flags import add_config_flags, config_from_args
+
+
+def add_train_parser(train_verbs) -> None:
+    p = train_verbs.add_parser("irl", help="learn a cost from demonstrations by gradient-based bi-level IRL",
+                               description="Bi-level IRL (Algorithm 1): N inner gradient steps on the actions "
+                                           "through the learned dynamics, Adam on the cost's parameters. "
+                                           "Resumes from --out if it exists.")
+    p.add_argument("--demos", nargs="+", required=True, type=Path, help="demonstration folders (./visirl demos)")
+    p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
+    p.add_argument("--dynamics", required=True, type=Path, help="dynamics checkpoint")
+    p.add_argument("--held-out", nargs="*", default=[], type=Path,
+                   help="demonstration folders for the held-out IRL loss (seeds never used for training)")
+    p.add_argument("--calibration", nargs="*", default=[], type=Path,
+                   help="further episode folders (e.g. exploration data) whose grasps calibrate the task_frame "
+                        "cost's cube locator, beside the demos")
+    p.add_argument("--out", required=True, type=Path, help="cost checkpoint to write (.safetensors)")
+    p.add_argument("--no-resume", action="store_true", help="start afresh even if --out exists")
+    add_config_flags(p, IrlConfig)
+    p.set_defaults(func=cmd_train_irl)
+
+
+def cmd_train_irl(args) -> int:
+    from visirl_dynamics.data import load_sequences
+    from visirl_dynamics.train import load_dynamics
+    from visirl_dynamics.data import make_demo_batch
+    from visirl_learning.irl import train_irl
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+
+    log = lambda text: print(f"note: {text}", file=sys.stderr)  # noqa: E731
+    try:
+        cfg = config_from_args(args, IrlConfig)
+        dynamics = load_dynamics(args.dynamics)
+        demos = make_demo_batch(load_sequences(args.demos, args.keypoints), log=log)
+        held = make_demo_batch(load_sequences(args.held_out, args.keypoints), log=log) if args.held_out else None
+        calib = (make_demo_batch(load_sequences(args.calibration, args.keypoints), log=lambda _t: None)
+                 if args.calibration else None)
+        if args.no_resume and args.out.exists():
+            args.out.unlink()
+        record = train_irl(dynamics, demos, args.out, cfg, held_out=held, calibration=calib,
+                           data_info={"demos": [str(d) for d in args.demos], "keypoints": str(args.keypoints),
+                                      "dynamics": str(args.dynamics),
+                                      "calibration": [str(d) for d in args.calibration]})
+    except (ValueError, BagError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    val = f", held-out {record['val_curve'][-1][1]:.4f}" if record["val_curve"] else ""
+    print(f"irl ({cfg.cost}): {cfg.iterations} outer iterations on {len(demos.names)} demos in "
+          f"{record.get('seconds', 0):.0f} s; IRL loss {record['initial_loss']:.4f} -> {record['final_loss']:.4f}"
+          f"{val} -> {args.out} (+ {args.out.stem}_loss.png)")
+    if "locator" in record:
+        loc = record["locator"]
+        print(f"cube locator: keypoint {loc['keypoint']}, {loc['episodes']} episodes, leave-one-out error "
+              f"{loc['loo_error_cm']} cm")
+    return 0
+
+
+def _demo_inputs(p, out_help: str, dynamics: bool = False) -> None:
+    """The inputs every baseline trainer takes: demo folders, the keypoint checkpoint (and dynamics), --out."""
+    p.add_argument("--demos", nargs="+", required=True, type=Path, help="demonstration folders")
+    p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
+    if dynamics:
+        p.add_argument("--dynamics", required=True, type=Path, help="dynamics checkpoint")
+    p.add_argument("--out", required=True, type=Path, help=out_help)
+
+
+def add_baseline_parsers(train_verbs) -> None:
+    from visirl_learning.config import BcConfig, FmConfig, ReplayConfig
+
+    p = train_verbs.add_parser("bc", help="behaviour cloning from the demonstrations (a reference)",
+                               description="Behaviour cloning: keypoints + joints -> relative command, on the 5 Hz "
+                                           "steps of the demonstrations.")
+    _demo_inputs(p, "policy checkpoint to write (.safetensors)")
+    add_config_flags(p, BcConfig)
+    p.set_defaults(func=cmd_train_bc)
+    p = train_verbs.add_parser("replay", help="conditioned demo replay: demo commands regressed on start keypoints",
+                               description="Fit the open-loop reference: each demonstration's 5 Hz commands, "
+                                           "regressed (ridge, chosen by leave-one-out) on its start keypoints.")
+    _demo_inputs(p, "checkpoint to write (.safetensors)")
+    add_config_flags(p, ReplayConfig)
+    p.set_defaults(func=cmd_train_replay)
+    p = train_verbs.add_parser("fm", help="feature-matching IRL (Abbeel & Ng) on the same keypoint features",
+                               description="Apprenticeship learning by the projection method; writes a 'weighted' "
+                                           "cost checkpoint the MPC uses like a learned one.")
+    _demo_inputs(p, "cost checkpoint to write (.safetensors)", dynamics=True)
+    add_config_flags(p, FmConfig)
+    p.set_defaults(func=cmd_train_fm)
+
+
+def cmd_train_bc(args) -> int:
+    from visirl_dynamics.data import load_sequences
+    from visirl_perception.train import load_detector
+    from visirl_learning.baselines import train_bc
+    from visirl_learning.config import BcConfig
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+
+    try:
+        cfg = config_from_args(args, BcConfig)
+        size = load_detector(args.keypoints).cfg.image_size
+        record = train_bc(load_sequences(args.demos, args.keypoints, all_phases=True), args.out, cfg, size)
+    except (ValueError, BagError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(f"bc: {cfg.iterations} steps on {record['samples']} samples in {record['seconds']:.0f} s, loss "
+          f"{record['curve'][0][1]:.3f} -> {record['curve'][-1][1]:.3f} -> {args.out}")
+    return 0
+
+
+def cmd_train_replay(args) -> int:
+    from visirl_dynamics.data import load_sequences
+    from visirl_learning.baselines import fit_replay
+    from visirl_learning.config import ReplayConfig
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+
+    try:
+        cfg = config_from_args(args, ReplayConfig)
+        record = fit_replay(load_sequences(args.demos, args.keypoints), args.out, cfg)
+    except (ValueError, BagError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    lam = str(record["ridge"])
+    print(f"replay: {record['demos']} demos x {record['steps']} steps, ridge {record['ridge']:g} (leave-one-out "
+          f"arm command error {record['loo_grasp_command_error_rad'][lam]:.3f} rad at the grasp, "
+          f"{record['loo_command_error_rad'][lam]:.3f} rad over the trajectory) -> {args.out}")
+    return 0
+
+
+def cmd_train_fm(args) -> int:
+    from visirl_dynamics.data import load_sequences
+    from visirl_dynamics.train import load_dynamics
+    from visirl_learning.baselines import train_fm
+    from visirl_learning.config import FmConfig
+    from visirl_dynamics.data import make_demo_batch
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+
+    try:
+        cfg = config_from_args(args, FmConfig)
+        dynamics = load_dynamics(args.dynamics)
+        demos = make_demo_batch(load_sequences(args.demos, args.keypoints),
+                                log=lambda t: print(f"note: {t}", file=sys.stderr))
+        record = train_fm(dynamics, demos, args.out, cfg)
+    except (ValueError, BagError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(f"fm: {cfg.iterations} iterations in {record['seconds']:.0f} s; IRL loss of its cost "
+          f"{record['curve'][0][1]:.4f} -> {record['curve'][-1][1]:.4f} -> {args.out}")
+    return 0

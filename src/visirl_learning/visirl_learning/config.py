@@ -1,0 +1,109 @@
+"""Configs of the learners: bi-level IRL and the baselines (no torch import: CLI flags and ROS parameters are
+built from them)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+#: Costs that bi-level IRL can learn (registered in visirl_planner.registry; a test checks the two agree).
+LEARNABLE_COSTS = ("weighted", "time_dependent", "rbf", "relational", "task_frame")
+
+
+@dataclass(frozen=True)
+class IrlConfig:
+    """Bi-level IRL settings."""
+
+    cost: str = "weighted"
+    """Cost parameterisation: weighted, time_dependent, rbf, relational or task_frame."""
+    iterations: int = 5000
+    """Outer iterations (the paper's default)."""
+    outer_lr: float = 1e-3
+    """eta, Adam's learning rate on psi."""
+    inner_steps: int = 1
+    """N, gradient steps on the actions per outer iteration (from u_init = 0)."""
+    inner_lr: float = 0.01
+    """alpha, the inner gradient step size (with inner_optimizer 'ngd': rad, RMS over the plan's actions)."""
+    inner_optimizer: str = "gd"
+    """The inner update: 'gd' (the paper's gradient steps) or 'ngd' (normalised gradient steps, scale-free in
+    the cost like the MPC's Adam: psi then learns the terms' ratios, not the step's size)."""
+    max_joint_step: float = 0.25
+    """Inner action bound (rad per 5 Hz step), as in the MPC."""
+    joint_loss_weight: float = 0.0
+    """Weight of the joint-state term in L_IRL: + w * sum_t ||q_demo,t - q_hat_t||^2 over the 7 arm joints
+    (rad), beside the keypoints (0 = the paper's keypoint-only loss). The state the dynamics predicts is
+    keypoints *and* joints; with keypoints alone the inner step can match the demos by moving less."""
+    rbf_centres: int = 5
+    """J, radial basis functions over time (rbf and relational costs)."""
+    batch_size: int = 0
+    """Demos per outer iteration (0 = all of them)."""
+    checkpoint_every: int = 250
+    """Outer iterations between checkpoints (and held-out losses)."""
+    threads: int = 2
+    """torch CPU threads."""
+    seed: int = 0
+    """Seed of the batch order."""
+
+    def __post_init__(self) -> None:
+        if self.cost not in LEARNABLE_COSTS:
+            learnable = sorted(LEARNABLE_COSTS)
+            raise ValueError(f"IrlConfig: unknown cost {self.cost!r} (known: {', '.join(learnable)})")
+        if self.iterations < 1 or self.inner_steps < 1 or self.checkpoint_every < 1 or self.rbf_centres < 1:
+            raise ValueError("IrlConfig: iterations, inner_steps, checkpoint_every, rbf_centres must be >= 1")
+        if not (self.outer_lr > 0 and self.inner_lr > 0 and self.max_joint_step > 0):
+            raise ValueError("IrlConfig: outer_lr, inner_lr and max_joint_step must be positive")
+        if self.inner_optimizer not in ("gd", "ngd"):
+            raise ValueError(f"IrlConfig: inner_optimizer must be 'gd' or 'ngd', got {self.inner_optimizer!r}")
+        if not self.joint_loss_weight >= 0:
+            raise ValueError("IrlConfig: joint_loss_weight must be >= 0")
+        if self.batch_size < 0 or self.threads < 1:
+            raise ValueError("IrlConfig: batch_size >= 0, threads >= 1")
+
+
+@dataclass(frozen=True)
+class BcConfig:
+    """Behaviour cloning."""
+
+    hidden: int = 128
+    """Width of the two hidden layers."""
+    iterations: int = 3000
+    """Adam steps."""
+    batch_size: int = 256
+    """Samples per step."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    seed: int = 0
+    """Seed of the weights and batches."""
+
+    def __post_init__(self) -> None:
+        if self.hidden < 4 or self.iterations < 1 or self.batch_size < 1 or not self.lr > 0:
+            raise ValueError("BcConfig: hidden >= 4, iterations >= 1, batch_size >= 1, lr > 0")
+
+
+@dataclass(frozen=True)
+class FmConfig:
+    """Feature-matching IRL (projection method)."""
+
+    iterations: int = 20
+    """Projection iterations (each plans every demo once)."""
+    plan_iterations: int = 30
+    """Adam steps of the planner that stands in for the policy of each iteration."""
+    plan_lr: float = 0.02
+    """That planner's step size."""
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1 or self.plan_iterations < 1 or not self.plan_lr > 0:
+            raise ValueError("FmConfig: iterations >= 1, plan_iterations >= 1, plan_lr > 0")
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Conditioned demo replay: the demonstrations' 5 Hz command trajectories regressed (ridge, linear) on the
+    start keypoints of their scene, replayed open loop. A reference with no dynamics, cost or feedback."""
+
+    ridges: tuple[float, ...] = (1.0, 3.0, 10.0, 30.0)
+    """Ridge strengths tried; kept: the one with the lowest leave-one-out error of the arm command at the demos'
+    grasp step (the grasp pose decides the task)."""
+
+    def __post_init__(self) -> None:
+        if not self.ridges or min(self.ridges) <= 0:
+            raise ValueError("ReplayConfig: ridges must be a non-empty list of positive values")

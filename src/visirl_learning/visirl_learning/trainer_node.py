@@ -1,0 +1,100 @@
+"""trainer_node: offline bi-level IRL as a node (a later issue adds AIRL to it).
+
+Reads demonstration bag folders, trains the cost named by `cost` through the learned dynamics, publishes
+/visirl/training_progress (visirl_msgs/TrainingProgress) while it trains, and writes atomic checkpoints to
+`output`. Stopping it (Ctrl-C, SIGTERM) checkpoints at the current iteration; starting it again with the same
+parameters resumes there. Every IrlConfig field is a parameter; plus demos, held_out, calibration (string arrays),
+keypoints, dynamics, output, and exit_when_done (shut the node down when training has finished).
+"""
+
+from __future__ import annotations
+
+import threading
+import traceback
+from pathlib import Path
+
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from visirl_msgs.msg import Metric, TrainingProgress
+from visirl_learning.config import IrlConfig
+from visirl_tools.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
+from visirl_tools.rosnode import main_for
+
+
+class TrainerNode(Node):
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("trainer_node", **node_kwargs)
+        self.config = declare_config(self, IrlConfig)
+        self.demos = [str(d) for d in declare(self, "demos", [""], "demonstration folders (./visirl demos)") if d]
+        self.held_out = [str(d) for d in declare(self, "held_out", [""], "held-out demonstration folders") if d]
+        self.calibration = [str(d) for d in declare(self, "calibration", [""], "episode folders calibrating the "
+                                                    "task_frame cube locator (e.g. exploration data)") if d]
+        self.keypoints = str(declare(self, "keypoints", "", "keypoint checkpoint"))
+        self.dynamics_path = str(declare(self, "dynamics", "", "dynamics checkpoint"))
+        self.output = str(declare(self, "output", "", "cost checkpoint to write (.safetensors)"))
+        self.exit_when_done = bool(declare(self, "exit_when_done", True, "shut the node down after training"))
+        warn_unknown_overrides(self)
+        freeze_parameters(self)
+        missing = [n for n, v in (("demos", self.demos), ("keypoints", self.keypoints),
+                                  ("dynamics", self.dynamics_path), ("output", self.output)) if not v]
+        if missing:
+            raise ValueError(f"trainer_node: set the parameter(s) {', '.join(missing)}")
+        from visirl_dynamics.data import load_sequences
+        from visirl_dynamics.train import load_dynamics
+        from visirl_dynamics.data import make_demo_batch
+
+        note = lambda text: self.get_logger().info(text)  # noqa: E731
+        self.dynamics = load_dynamics(self.dynamics_path)
+        self.batch = make_demo_batch(load_sequences(self.demos, self.keypoints, progress=False), log=note)
+        self.held = (make_demo_batch(load_sequences(self.held_out, self.keypoints, progress=False), log=note)
+                     if self.held_out else None)
+        self.calib = (make_demo_batch(load_sequences(self.calibration, self.keypoints, progress=False),
+                                      log=lambda _t: None) if self.calibration else None)
+        self.pub = self.create_publisher(TrainingProgress, "/visirl/training_progress",
+                                         QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.stop = threading.Event()
+        self.done = threading.Event()
+        self.result: dict | None = None
+        self.error: str | None = None
+        self.worker = threading.Thread(target=self._train, name="irl", daemon=True)
+        self.get_logger().info(f"trainer_node: irl:{self.config.cost}, {self.config.iterations} iterations on "
+                               f"{len(self.batch.names)} demos -> {self.output}")
+        self.worker.start()
+
+    def _train(self) -> None:
+        from visirl_learning.irl import train_irl
+
+        try:
+            self.result = train_irl(self.dynamics, self.batch, Path(self.output), self.config, held_out=self.held,
+                                    calibration=self.calib, progress=False, on_progress=self.publish, should_stop=self.stop.is_set)
+            if self.stop.is_set() and self.result.get("final_loss") is None:
+                self.get_logger().info("trainer_node: stopped; checkpoint written, a restart resumes")
+            else:
+                self.get_logger().info(f"trainer_node: done, IRL loss {self.result['initial_loss']:.4f} -> "
+                                       f"{self.result['final_loss']:.4f}")
+        except Exception as exc:  # a bad file or data: one error line, the node ends
+            self.error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            self.get_logger().error(f"trainer_node: training failed: {self.error}")
+            self.get_logger().debug(traceback.format_exc())
+        finally:
+            self.done.set()
+            if self.exit_when_done and not self.stop.is_set():
+                rclpy.try_shutdown(context=self.context)
+
+    def publish(self, step: int, total: int, loss: float, metrics: dict) -> None:
+        if not self.context.ok():
+            return
+        msg = TrainingProgress(stage=f"irl:{self.config.cost}", iteration=int(step), total=int(total),
+                               loss=float(loss), metrics=[Metric(name=k, value=float(v)) for k, v in metrics.items()])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub.publish(msg)
+
+    def destroy_node(self) -> bool:
+        self.stop.set()  # the worker checkpoints at its current iteration and returns
+        self.worker.join(timeout=60)
+        return super().destroy_node()
+
+
+main = main_for(TrainerNode)

@@ -1,0 +1,145 @@
+"""The policy interface (no rclpy): what every controller sees and answers, in process and through the graph.
+
+`Policy.reset(obs)` starts an episode and `Policy.act(obs) -> command` answers each 30 Hz control step, where
+`obs` (visirl_sim.panda_env.Observation) holds only what a real robot has: the camera image(s) `rgb`, the joint
+state (`joint_position`, `joint_velocity`, `joint_effort`), the control step `step`, and `last_command`, the
+joint command in force. No learned policy is handed the simulator: a test runs every registered one against an
+environment that raises on any access while the policy runs.
+
+The scripted expert (the demonstrator) needs the object poses. It gets them through its own, separately named
+interface, `PrivilegedPolicy.reset_privileged(obs, scene, seed)`, which evaluation calls only for subclasses of
+`PrivilegedPolicy`, and only at the start of an episode.
+
+`KeypointPolicy` is the common shape of the learned policies: every 0.2 s (5 Hz) it runs the keypoint detector on
+the image and decides a command from keypoints and joints (`decide`); the 30 Hz steps in between ramp to it
+(`CommandRamp`). `MpcPolicy` is receding-horizon MPC under a (learned) cost.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+CONTROL_PER_STEP = 6
+"""Control steps (30 Hz) per decision (5 Hz)."""
+
+
+class Policy:
+    """See the module docstring."""
+
+    name = "policy"
+
+    def reset(self, obs) -> None:
+        """A new episode starts; `obs` is its first observation."""
+
+    def act(self, obs) -> np.ndarray | None:
+        """The command (8,) for this control step (None: keep the last one)."""
+        raise NotImplementedError
+
+
+class PrivilegedPolicy(Policy):
+    """A policy that is also told the scene's ground truth when an episode starts: the scripted expert only."""
+
+    def reset_privileged(self, obs, scene, seed: int) -> None:
+        """Instead of `reset`: `scene` is the simulator's Privileged state (object poses), `seed` the episode's."""
+        raise NotImplementedError
+
+
+class CommandRamp:
+    """A 5 Hz decision streamed at the 30 Hz control rate: every `per_step` control steps a new command is
+    decided, and the steps in between move linearly from the previous command to it (like the expert's moving
+    target), so the arm is not jerked to each new command. Shared by the in-process policies, mpc_node and the
+    reach benchmark."""
+
+    def __init__(self, per_step: int = CONTROL_PER_STEP):
+        if per_step < 1:
+            raise ValueError("CommandRamp: per_step must be >= 1")
+        self.per_step = per_step
+        self.reset(None)
+
+    def reset(self, command: np.ndarray | None) -> None:
+        """Start an episode from the command in force (None: the first decision is applied at once)."""
+        self.prev = None if command is None else np.asarray(command, dtype=np.float64).copy()
+        self.ramp: list[np.ndarray] = []
+
+    def due(self, step: int) -> bool:
+        """Whether control step `step` of the episode takes a new decision."""
+        return step % self.per_step == 0 or not self.ramp
+
+    def decide(self, command: np.ndarray, ramp: bool = True) -> None:
+        """The new decision; ramp=False holds it from the first step (no interpolation)."""
+        command = np.asarray(command, dtype=np.float64)
+        prev = command if self.prev is None or not ramp else self.prev
+        self.ramp = [prev + (k + 1) / self.per_step * (command - prev) for k in range(self.per_step)]
+        self.prev = command
+
+    def command(self, step: int) -> np.ndarray:
+        """The command for control step `step` (after `decide` at the last due step)."""
+        return self.ramp[step % self.per_step]
+
+
+class KeypointPolicy(Policy):
+    """A policy that decides every 0.2 s from keypoints and joints, ramping the 30 Hz commands in between."""
+
+    def __init__(self, detector):
+        self.detector = detector
+        self.plan_ms: list[float] = []
+
+    def keypoints(self, rgb) -> np.ndarray:
+        """(K, 3) keypoints (x px, y px, intensity) of one camera image."""
+        from visirl_perception.keypoint_net import images_to_tensor
+
+        with torch.no_grad():
+            return self.detector(images_to_tensor(rgb))[0].numpy()
+
+    def reset(self, obs) -> None:
+        self.step = 0
+        self.q_prev = obs.joint_position.copy()
+        self.ramp = CommandRamp(CONTROL_PER_STEP)
+        self.ramp.reset(obs.last_command)
+        self.plan_ms = []
+
+    def decide(self, z, q, q_prev) -> np.ndarray:
+        """The absolute command (8,) from keypoints z (K, 3), joints q (9,) and those of one decision ago."""
+        raise NotImplementedError
+
+    def act(self, obs):
+        if self.ramp.due(self.step):
+            t0 = time.perf_counter()
+            cmd = self.decide(self.keypoints(obs.rgb), obs.joint_position, self.q_prev)
+            self.plan_ms.append(1000 * (time.perf_counter() - t0))
+            self.q_prev = obs.joint_position.copy()
+            self.ramp.decide(cmd)
+        self.step += 1
+        return self.ramp.command(self.step - 1)
+
+
+class MpcPolicy(KeypointPolicy):
+    """Receding-horizon MPC under a (learned) cost; the goal is the cost's `episode_goal` from the first image
+    (for the paper's costs the relative demo nearest in keypoints)."""
+
+    def __init__(self, name: str, detector, dynamics, cost, demos_z: torch.Tensor, mpc_cfg,
+                 demos_q: torch.Tensor | None = None, demos_u: torch.Tensor | None = None):
+        from visirl_planner.mpc import MpcController
+
+        super().__init__(detector)
+        self.name = name
+        self.demos_z = demos_z  # (D, T, K, 3)
+        self.demos_q = demos_q  # (D, T, 9)
+        self.demos_u = demos_u  # (D, T, 8) the demonstrator's commands
+        self.cost = cost
+        self.ctrl = MpcController(dynamics, cost, mpc_cfg)
+
+    def reset(self, obs) -> None:
+        super().reset(obs)
+        self.ctrl.reset(self.goal_from(self.keypoints(obs.rgb)), regoal=self.goal_from)
+
+    def goal_from(self, z: np.ndarray):
+        """The cost's episode goal from keypoints z (K, 3) seen now (at the start, or back there for a retry)."""
+        return self.cost.episode_goal(self.demos_z, self.demos_q, torch.as_tensor(z, dtype=torch.float32),
+                                      self.demos_u)
+
+    def decide(self, z, q, q_prev):
+        return self.ctrl.act(z, q, q_prev=q_prev)

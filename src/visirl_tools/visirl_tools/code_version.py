@@ -1,0 +1,66 @@
+"""A version of the code a job runs: one hash of the source of the given modules and of every workspace module
+they import, directly or not (imports inside functions included). Pipeline stage keys include it, so a fix to
+the planner re-runs the evaluations instead of reusing cached ones. No module is imported to find them: files
+are located with importlib's finder and read with ast."""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import importlib.util
+from pathlib import Path
+
+PREFIX = "visirl_"
+"""Only modules of the workspace (visirl_*) count; third-party code is pinned by requirements.txt."""
+
+
+def _file_of(name: str) -> Path | None:
+    try:
+        spec = importlib.util.find_spec(name)
+    except (ImportError, ValueError, AttributeError):
+        return None
+    if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+        return None
+    return Path(spec.origin)
+
+
+def _imported(path: Path, name: str) -> set[str]:
+    tree = ast.parse(path.read_text(), str(path))
+    found: set[str] = set()
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                prefix = ".".join(base + ([node.module] if node.module else []))
+            else:
+                prefix = node.module or ""
+            found.add(prefix)
+            found.update(f"{prefix}.{a.name}" for a in node.names)
+    return {f for f in found if f.startswith(PREFIX)}
+
+
+def module_closure(*modules: str) -> dict[str, Path]:
+    """Every workspace module that `modules` import, transitively, with its source file (themselves included)."""
+    seen: dict[str, Path] = {}
+    todo = list(modules)
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        path = _file_of(name)
+        if path is None:
+            continue  # a name imported from a module, not a module
+        seen[name] = path
+        todo.extend(_imported(path, name) - set(seen))
+    return seen
+
+
+def code_version(*modules: str) -> str:
+    """16 hex digits over the names and sources of module_closure(*modules)."""
+    h = hashlib.sha1()
+    for name, path in sorted(module_closure(*modules).items()):
+        h.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
