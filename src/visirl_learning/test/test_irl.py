@@ -84,7 +84,9 @@ def test_costs_are_differentiable_in_psi_and_translation_invariant(name):
     shift = torch.tensor([7.0, -4.0, 0.0])  # the whole scene moves in the image: relative demos see no change
     moved = cost(Trajectory(traj.z + shift, traj.q, traj.du), Goal(goal.z + shift, grip=goal.grip))
     torch.testing.assert_close(moved, c, rtol=1e-4, atol=1e-5)
-    plan_only = cost(Trajectory(traj.z + shift, traj.q, traj.du), goal)  # the plan moves, the goal does not
+    one = traj.z.clone()
+    one[..., 0, :2] += 5.0  # one planned keypoint moves, nothing else
+    plan_only = cost(Trajectory(one, traj.q, traj.du), goal)
     other_joints = cost(Trajectory(traj.z, traj.q + 0.3, traj.du), goal)
     if cost.uses_keypoints:
         # so the invariance is not vacuous: the cost does read the keypoints, relative to the goal

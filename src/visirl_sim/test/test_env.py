@@ -109,11 +109,12 @@ def test_success_monitor_and_the_bag_recheck_agree_on_recorded_poses():
     gripper = cube + [0, 0, 0.2]  # far away: released
     opening = np.full(t, 0.08)
     ok = placed_steps(cube, big, gripper, opening, cfg)
-    assert ok[: n - 5].all() and not ok[n - 4: n].any() and ok[n:].all()
+    assert ok[: n - 5].all() and not ok[n - 5: n - 1].any() and ok[n - 1:].all()  # speed: motion out of a step
     monitor = SuccessMonitor(cfg)
-    velocity = np.concatenate([[0.0], np.diff(cube[:, 0]) * cfg.control_hz])
+    velocity = np.concatenate([np.diff(cube[:, 0]), [0.0]]) * cfg.control_hz
     done = [monitor.update(c, cfg.big_cube_xy, [v, 0, 0], [0, 0, 0], 0) for c, v in zip(cube, velocity)]
-    assert done.index(True) == 2 * n - 1  # the first streak broke at the slide; the second lasted n steps
+    assert done.index(True) == 2 * n - 2  # the first streak broke at the slide; the second lasted n steps
+    assert monitor.longest >= n and list(ok).index(True, n - 5) + n - 1 == done.index(True)  # both sides agree
     # held (the fingers shut on it, the hand at it): never placed from the bag, never from the contacts
     assert not placed_steps(cube, big, cube, np.full(t, 0.05), cfg).any()
     assert not SuccessMonitor(cfg).update(cube[0], cfg.big_cube_xy, [0, 0, 0], [0, 0, 0], robot_contacts=2)

@@ -10,7 +10,7 @@ The two sources differ in what they can see, and only there:
 | quantity | in the simulator (`SuccessMonitor.update`) | from a bag (`success_from_episode`) |
 |---|---|---|
 | released | no contact point between robot and cube | fingers open wider than the cube + 5 mm, or the grasp frame > 6 cm from the cube (contacts are not recorded) |
-| at rest | the cube's instantaneous linear speed < 2 cm/s and angular speed < 0.5 rad/s | the finite-difference speed between consecutive control steps < 2 cm/s (no angular rate in bags) |
+| at rest | the cube's instantaneous linear speed < 2 cm/s and angular speed < 0.5 rad/s | the forward-difference speed to the next control step < 2 cm/s (the last step: from the one before; no velocities in bags, and a backward difference lags the simulator's velocity by a step) |
 
 Everything else (on top, inside, the streak length, the target's position: where the big cube is this
 episode) is the same function of the same poses. `./visirl eval --record` checks that both agree on every
@@ -93,7 +93,10 @@ def placed_steps(small_cube, big_cube, gripper, finger_opening, cfg: SimConfig) 
     """The bag's side, per control step: (T,) bool from the recorded privileged poses of one episode (30 Hz):
     small_cube, big_cube, gripper (T, >= 3) m and finger_opening (T,) m."""
     pos = np.asarray(small_cube, dtype=np.float64)[:, :3]
-    speed = np.concatenate([[0.0], np.linalg.norm(np.diff(pos, axis=0), axis=1) * cfg.control_hz])
+    step = np.linalg.norm(np.diff(pos, axis=0), axis=1) * cfg.control_hz
+    # the motion out of each step (the last: into it): the simulator's velocity after a step is that of its last
+    # physics substep, and a cube coming to rest moved during the step before more than it still moves
+    speed = np.concatenate([step, step[-1:]]) if len(step) else np.zeros(len(pos))
     released = ((np.asarray(finger_opening) > cfg.small_cube_size + RELEASE_CLEARANCE)
                 | (np.linalg.norm(np.asarray(gripper)[:, :3] - pos, axis=1) > RELEASE_DISTANCE))
     return placed(pos, np.asarray(big_cube)[:, :2], speed, released, cfg)
