@@ -136,7 +136,8 @@ def cmd_eval(args) -> int:
         write_gif(frames, args.figures / f"{tag}_rollout.gif")
     lo, hi = summary["ci95"]
     print(f"eval {args.policy}: {summary['successes']}/{summary['episodes']} successful "
-          f"({100 * summary['success_rate']:.0f} %, 95 % CI {100 * lo:.0f}-{100 * hi:.0f} %), cube to target "
+          f"({100 * summary['success_rate']:.0f} %, 95 % CI {100 * lo:.0f}-{100 * hi:.0f} %; "
+          f"{summary['successes_5_step_predicate']} by the old 5-step predicate), cube to target "
           f"{summary['final_distance_cm_median']} cm median, {summary['episode_steps_mean']} steps mean; stages: "
           + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in summary["stages"].items())
           + f" (gripper to cube {summary['min_gripper_to_cube_cm_median']} cm at closest, median); "
