@@ -2,18 +2,20 @@
 imports go round in a circle, between packages or between modules.
 
 Every import counts, also the ones inside functions (a lazy import is still a dependency: it fails at run time
-instead of at import time). The checker reads the sources (ast), so it needs no build. Each check is also run on
+instead of at import time). The checker reads the sources (ast, visirl_tools.code_version.imports_of), so it
+imports none of the packages it checks. Each check is also run on
 a small planted workspace, to show that it fails for the bug it names.
 """
 
 from __future__ import annotations
 
-import ast
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+
+from visirl_tools.code_version import imports_of  # the one import scanner (also: stage keys)
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
@@ -46,30 +48,6 @@ def read_workspace(src: Path) -> dict[str, Package]:
         pkg.tests = sorted((xml.parent / "test").rglob("*.py")) if (xml.parent / "test").is_dir() else []
         packages[name] = pkg
     return packages
-
-
-def imports_of(path: Path, module: str | None = None) -> set[str]:
-    """Dotted names that `path` imports anywhere in it (top level or inside functions); relative imports are
-    resolved against `module` (the file's own dotted name). `from a.b import c` gives a.b and a.b.c (c may be
-    a module or a name: the caller keeps what exists)."""
-    tree = ast.parse(path.read_text(), str(path))
-    found: set[str] = set()
-    is_package = path.name == "__init__.py"
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            found.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                if module is None:
-                    continue
-                base = module.split(".")
-                base = base[: len(base) - node.level + (1 if is_package else 0)]
-                prefix = ".".join(base + ([node.module] if node.module else []))
-            else:
-                prefix = node.module or ""
-            found.add(prefix)
-            found.update(f"{prefix}.{a.name}" for a in node.names)
-    return found
 
 
 def package_imports(packages: dict[str, Package]) -> dict[str, tuple[set[str], set[str]]]:

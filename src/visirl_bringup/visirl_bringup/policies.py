@@ -70,16 +70,15 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=Non
         from visirl_learning.policies import ReplayPolicy
 
         return ReplayPolicy(detector, load_replay(models / "replay.safetensors"))
-    if name == "fm" or name.startswith("irl:"):
-        from visirl_dynamics.data import load_sequences, make_demo_batch
-        from visirl_dynamics.train import load_dynamics
-        from visirl_planner.policy import MpcPolicy
-        from visirl_planner.registry import load_cost
+    # fm or irl:<cost>: check_policy_name admitted nothing else
+    from visirl_dynamics.data import load_sequences, make_demo_batch
+    from visirl_dynamics.train import load_dynamics
+    from visirl_planner.policy import MpcPolicy
+    from visirl_planner.registry import load_cost
 
-        path = models / ("fm.safetensors" if name == "fm" else f"irl_{name[4:]}.safetensors")
-        cost = load_cost(path)
-        dynamics = load_dynamics(models / "dynamics.safetensors")
-        batch = make_demo_batch(load_sequences([demos], models / "keypoints.safetensors", progress=False),
-                                log=lambda _t: None)
-        return MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg, batch.q, batch.u)
-    raise ValueError(f"unknown policy {name!r} (expert, bc, replay, fm, irl:<cost>)")
+    path = models / ("fm.safetensors" if name == "fm" else f"irl_{name[4:]}.safetensors")
+    cost = load_cost(path)
+    dynamics = load_dynamics(models / "dynamics.safetensors")
+    batch = make_demo_batch(load_sequences([demos], models / "keypoints.safetensors", progress=False),
+                            log=lambda _t: None)
+    return MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg, batch.q, batch.u)

@@ -17,7 +17,7 @@ import numpy as np
 import pybullet as pb
 import pybullet_data
 from visirl_sim.config import SimConfig
-from visirl_sim.success import SuccessMonitor
+from visirl_sim.success import SuccessMonitor, placed
 from visirl_sim.robot import (ARM_EFFORT, ARM_INDICES, COMMAND_VEL_LIMIT, FINGER_INDICES, GRASP_LINK,
                               clamp_command, connect, load_panda, normalize_command)
 
@@ -242,15 +242,20 @@ class PandaPickPlaceEnv:
 
     # --- task ----------------------------------------------------------------------------
 
-    def is_success(self) -> bool:
-        """This step's state is placed (visirl_sim.success.placed): the small cube resting on top of the big
-        cube, inside its footprint, released (no robot contact), at rest. Success needs it to last."""
+    def _cube_state(self) -> tuple:
+        """(position, linear velocity, angular velocity, robot contact count) of the small cube: what
+        visirl_sim.success reads in the simulator."""
         c = self.client
         pos, _ = c.getBasePositionAndOrientation(self.small_cube)
         lin, ang = c.getBaseVelocity(self.small_cube)
-        monitor = SuccessMonitor(self.config)
-        monitor.needed = 1
-        return monitor.update(pos, self.big_cube_xy, lin, ang, len(c.getContactPoints(self.robot, self.small_cube)))
+        return pos, lin, ang, len(c.getContactPoints(self.robot, self.small_cube))
+
+    def is_success(self) -> bool:
+        """This step's state is placed (visirl_sim.success.placed): the small cube resting on top of the big
+        cube, inside its footprint, released (no robot contact), at rest. Success needs it to last."""
+        pos, lin, ang, contacts = self._cube_state()
+        return bool(placed(pos, self.big_cube_xy, np.linalg.norm(lin), contacts == 0, self.config,
+                           np.linalg.norm(ang)))
 
     @property
     def longest_placed_steps(self) -> int:
@@ -260,11 +265,8 @@ class PandaPickPlaceEnv:
     def outcome(self) -> Outcome:
         """Success once the placed state has held for SimConfig.success_hold_s (visirl_sim.success); failure
         at max_steps."""
-        c = self.client
-        pos, _ = c.getBasePositionAndOrientation(self.small_cube)
-        lin, ang = c.getBaseVelocity(self.small_cube)
-        if self._success.update(pos, self.big_cube_xy, lin, ang,
-                                len(c.getContactPoints(self.robot, self.small_cube))):
+        pos, lin, ang, contacts = self._cube_state()
+        if self._success.update(pos, self.big_cube_xy, lin, ang, contacts):
             return Outcome(True, True, "")
         if self.step_count >= self.config.max_steps:
             return Outcome(False, True, self.failure_reason())

@@ -24,22 +24,27 @@ def _file_of(name: str) -> Path | None:
     return Path(spec.origin)
 
 
-def _imported(path: Path, name: str) -> set[str]:
+def imports_of(path: Path, module: str | None = None) -> set[str]:
+    """Dotted names that the file `path` imports anywhere in it (top level or inside functions); relative
+    imports are resolved against `module`, the file's own dotted name (skipped without it). `from a.b import c`
+    gives a.b and a.b.c (c may be a module or a name: the caller keeps what exists)."""
     tree = ast.parse(path.read_text(), str(path))
     found: set[str] = set()
-    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             found.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
             if node.level:
-                base = package.split(".")[: len(package.split(".")) - node.level + 1]
-                prefix = ".".join(base + ([node.module] if node.module else []))
+                if module is None:
+                    continue
+                package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+                parts = package.split(".")
+                prefix = ".".join(parts[: len(parts) - node.level + 1] + ([node.module] if node.module else []))
             else:
                 prefix = node.module or ""
             found.add(prefix)
             found.update(f"{prefix}.{a.name}" for a in node.names)
-    return {f for f in found if f.startswith(PREFIX)}
+    return found
 
 
 def module_closure(*modules: str) -> dict[str, Path]:
@@ -54,7 +59,7 @@ def module_closure(*modules: str) -> dict[str, Path]:
         if path is None:
             continue  # a name imported from a module, not a module
         seen[name] = path
-        todo.extend(_imported(path, name) - set(seen))
+        todo.extend({i for i in imports_of(path, name) if i.startswith(PREFIX)} - set(seen))
     return seen
 
 
