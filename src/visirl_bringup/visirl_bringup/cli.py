@@ -39,17 +39,19 @@ def build_parser() -> argparse.ArgumentParser:
     add_mpc_bench(bench_verbs)
     add_irl_bench_parser(bench_verbs)
     add_irl_curve_bench_parser(bench_verbs)
-    train = verbs.add_parser("train", help="train a stage (keypoints, dynamics, irl, and the fm / bc baselines)",
+    train = verbs.add_parser("train", help="train a stage (keypoints, dynamics, irl, airl, and the fm / bc / replay "
+                                           "baselines)",
                              description="Train a stage of the pipeline from recorded bags.")
-    train_verbs = train.add_subparsers(dest="train_verb", required=True, metavar="<keypoints|dynamics|irl|fm|bc>")
+    train_verbs = train.add_subparsers(dest="train_verb", required=True, metavar="<keypoints|dynamics|irl|airl|fm|bc|replay>")
     from visirl_dynamics.cli import add_train_parser as add_dynamics_train
     from visirl_perception.cli import add_train_parser
-    from visirl_learning.cli import add_baseline_parsers
+    from visirl_learning.cli import add_airl_parser, add_baseline_parsers
     from visirl_learning.cli import add_train_parser as add_irl_train
 
     add_train_parser(train_verbs)
     add_dynamics_train(train_verbs)
     add_irl_train(train_verbs)
+    add_airl_parser(train_verbs)
     add_baseline_parsers(train_verbs)
     return parser
 

@@ -157,3 +157,65 @@ def cmd_train_fm(args) -> int:
     print(f"fm: {cfg.iterations} iterations in {record['seconds']:.0f} s; IRL loss of its cost "
           f"{record['curve'][0][1]:.4f} -> {record['curve'][-1][1]:.4f} -> {args.out}")
     return 0
+
+
+def add_airl_parser(train_verbs) -> None:
+    from visirl_learning.airl import AirlConfig
+
+    p = train_verbs.add_parser(
+        "airl", help="AIRL with TD-MPC: a reward learned adversarially, a TD-MPC agent trained in the simulator",
+        description="Train a TD-MPC agent (world model + MPPI) in the simulator on the reward of a transition "
+                    "discriminator (expert vs agent), from the demonstrations (they seed and are oversampled in "
+                    "the replay buffer; the prior is behaviour-cloned on them). Inputs: detector keypoints and "
+                    "joints. --reward privileged is the reference run with a dense reward from the simulator's "
+                    "poses. Resumes from --out if it holds a checkpoint; --minutes is the total over all runs.")
+    p.add_argument("--demos", nargs="+", required=True, type=Path, help="demonstration folders (./visirl demos)")
+    p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
+    p.add_argument("--out", required=True, type=Path,
+                   help="run folder: airl.safetensors (the agent), airl_buffer.safetensors, airl.json, "
+                        "airl_curves.png")
+    p.add_argument("--no-resume", action="store_true", help="start afresh even if --out holds a checkpoint")
+    p.add_argument("--agent", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="TdmpcConfig fields (latent_dim=64 num_samples=128 ...; see visirl_learning.tdmpc)")
+    p.add_argument("--discriminator", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="DiscriminatorConfig fields (form=gail grad_penalty=10 ...)")
+    p.add_argument("--actions", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="ActionConfig fields (step_m=0.08 ...; see visirl_learning.actions)")
+    p.add_argument("--sim", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="SimConfig fields beyond the detector's image size and views (as the pipeline's sim list)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_config_flags(p, AirlConfig)
+    p.set_defaults(func=cmd_train_airl)
+
+
+def cmd_train_airl(args) -> int:
+    import dataclasses
+
+    from visirl_learning.actions import ActionConfig
+    from visirl_learning.agent_env import panda_setup
+    from visirl_learning.airl import AirlConfig, train_airl
+    from visirl_learning.discriminator import DiscriminatorConfig
+    from visirl_learning.tdmpc import TdmpcConfig
+    from visirl_tools.bag import BagError
+    from visirl_tools.checkpoint import CheckpointError
+    from visirl_tools.configs import from_mapping, parse_assignments
+
+    try:
+        cfg = config_from_args(args, AirlConfig)
+        agent_cfg = from_mapping(TdmpcConfig, parse_assignments(args.agent, "--agent"))
+        disc_cfg = from_mapping(DiscriminatorConfig, {"discount": agent_cfg.discount,
+                                                      **parse_assignments(args.discriminator, "--discriminator")})
+        action_cfg = from_mapping(ActionConfig, parse_assignments(args.actions, "--actions"))
+        make_env, demos, actions, meta = panda_setup(args.demos, args.keypoints, action_cfg, cfg.episode_steps,
+                                                     parse_assignments(args.sim, "--sim"), progress=not args.quiet)
+        record = train_airl(make_env, demos, args.out, cfg, agent_cfg, disc_cfg, dataclasses.asdict(action_cfg),
+                            meta, resume=not args.no_resume, progress=not args.quiet)
+    except (ValueError, BagError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    last = record["evals"][-1] if record["evals"] else None
+    score = (f"; success {last['successes']}/{last['episodes']} on the evaluation seeds, plan p95 "
+             f"{last['plan_ms_p95']:.0f} ms" if last else "")
+    print(f"airl ({cfg.reward}): {record['step']} decisions, {record['episodes']} episodes in "
+          f"{record['seconds'] / 60:.1f} min{score} -> {args.out}/airl.safetensors (+ airl_curves.png, airl.json)")
+    return 0

@@ -109,3 +109,49 @@ def write_json_atomic(path: str | Path, data: Any) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(data, indent=1))
     os.replace(tmp, path)
+
+
+def save_bundle(path: str | Path, kind: str, modules: dict[str, torch.nn.Module],
+                optimizers: dict[str, torch.optim.Optimizer], config: dict, step: int, extra: dict | None = None,
+                extra_tensors: dict[str, torch.Tensor] | None = None) -> None:
+    """Like save_checkpoint for several models and optimisers at once (tensors under '<name>/...'), atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors: dict[str, torch.Tensor] = {}
+    for name, module in modules.items():
+        tensors.update({f"{name}/{k}": v.detach().cpu().contiguous() for k, v in module.state_dict().items()})
+    meta: dict[str, Any] = {"kind": kind, "config": config, "step": int(step), "extra": extra or {},
+                            "optimizers": {}}
+    for name, opt in optimizers.items():
+        opt_tensors, meta["optimizers"][name] = _flatten_optimizer(opt.state_dict())
+        tensors.update({f"{name}/{k}": v for k, v in opt_tensors.items()})
+    tensors["rng/torch"] = torch.get_rng_state()
+    for k, v in (extra_tensors or {}).items():
+        tensors[f"extra/{k}"] = v.detach().cpu().contiguous()
+    meta["rng"] = rng_state()
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    save_file(tensors, str(tmp), metadata={"visirl": json.dumps(meta)})
+    os.replace(tmp, path)
+
+
+load_bundle = load_checkpoint
+"""(tensors, metadata) of a bundle written by save_bundle; CheckpointError naming the file if unusable."""
+
+
+def restore_bundle(tensors: dict[str, torch.Tensor], meta: dict, modules: dict[str, torch.nn.Module],
+                   optimizers: dict[str, torch.optim.Optimizer] | None = None, restore_rng: bool = True) -> int:
+    """Load the modules (and optimisers, RNG) of a bundle; returns its step."""
+    for name, module in modules.items():
+        prefix = f"{name}/"
+        module.load_state_dict({k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)
+                                and not k.startswith(f"{prefix}optim/")})
+    for name, opt in (optimizers or {}).items():
+        prefix = f"{name}/"
+        sub = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix + "optim/")}
+        opt.load_state_dict(_unflatten_optimizer(sub, meta["optimizers"][name]))
+    if restore_rng:
+        torch.set_rng_state(tensors["rng/torch"])
+        r = meta["rng"]
+        random.setstate((3, tuple(r["python"][:-1]), r["python"][-1]))
+        np.random.set_state(("MT19937", np.array(r["numpy"], dtype=np.uint32), r["numpy_pos"], 0, 0.0))
+    return int(meta["step"])
