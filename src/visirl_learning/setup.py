@@ -21,6 +21,7 @@ setup(
     entry_points={
         "console_scripts": [
             "trainer_node = visirl_learning.trainer_node:main",
+            "agent_node = visirl_learning.agent_node:main",
         ],
     },
 )

@@ -11,7 +11,10 @@ import yaml
 from visirl_bringup.pipeline import PipelineConfig, Runner, run_pipeline
 
 TINY = dict(demos=2, heldout_demos=1, explore_episodes=2, image_size=64, num_keypoints=4, keypoint_iterations=10,
-            dynamics_iterations=10, irl_iterations=3, fm_iterations=2, bc_iterations=10, eval_episodes=1, threads=1)
+            dynamics_iterations=10, irl_iterations=3, fm_iterations=2, bc_iterations=10, eval_episodes=1, threads=1,
+            airl_minutes=2.0, airl=("steps=24", "episode_steps=12", "seed_steps=12", "pretrain_iterations=10",
+                                    "model_pretrain_iterations=2", "batch_size=16", "eval_episodes=1",
+                                    "eval_steps=6"))
 
 
 @pytest.fixture(scope="module")
@@ -28,16 +31,18 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run, ros_subprocess_env
     logs = list(logs)
     table = report["table"]
     for policy in ("expert", "bc", "replay", "fm", "irl:weighted", "irl:time_dependent", "irl:rbf", "irl:relational",
-                   "irl:task_frame"):
+                   "irl:task_frame", "airl"):
         assert f"| {policy} |" in table
     assert "| expert | 1/1" in table  # the expert succeeds on the held-out scene
     assert (tmp_path / "report" / "README.md").read_text().count("|") > 20
     assert (tmp_path / "report" / "irl_loss.png").stat().st_size > 1000
     assert (tmp_path / "report" / "expert_rollout.gif").stat().st_size > 1000
     ran = [t for t in logs if t.endswith("running")]
-    assert len(ran) == 22  # 3 data + keypoints + dynamics + 5 irl + fm + bc + replay + 9 evaluations
+    assert len(ran) == 24  # 3 data + keypoints + dynamics + 5 irl + fm + bc + replay + airl + 10 evaluations
+    assert (tmp_path / "report" / "airl_curves.png").stat().st_size > 1000
     _eval_ros_agrees(tmp_path, ros_subprocess_env)
     _bench_irl_curve_runs(tmp_path, ros_subprocess_env)
+    _airl_through_ros_and_bench(tmp_path, ros_subprocess_env)
     # Nothing changed: everything is cached. One eval setting changed: only the evaluations run again.
     logs.clear()
     run_pipeline(tmp_path, PipelineConfig(**TINY), log=logs.append)
@@ -46,7 +51,7 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run, ros_subprocess_env
     run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_seed": 20001}), log=logs.append)
     assert sorted(t.split("]")[0][1:] for t in logs if t.endswith("running")) == sorted(
         ["eval_expert", "eval_bc", "eval_replay", "eval_fm", "eval_irl_weighted", "eval_irl_time_dependent", "eval_irl_rbf",
-         "eval_irl_relational", "eval_irl_task_frame"])
+         "eval_irl_relational", "eval_irl_task_frame", "eval_airl"])
     summary = json.loads((tmp_path / "eval" / "expert.json").read_text())["summary"]
     assert summary["episodes"] == 1
 
@@ -75,6 +80,28 @@ def test_keypoint_model_fields_are_validated():
     for bad in (("heatmap_stride=3",), ("num_keypoints=8",), ("no_such_field=1",), ("channels",)):
         with pytest.raises(ValueError):
             PipelineConfig(keypoint_model=bad)
+
+
+def _airl_through_ros_and_bench(out: Path, env: dict) -> None:
+    """The airl agent in agent_node through the graph gives the in-process episode; bench airl reads the run."""
+    import subprocess
+
+    from visirl_tools.testing import cli_command
+
+    res = subprocess.run(cli_command("eval", "--policy", "airl", "--ros", "--episodes", "1", "--models",
+                                     str(out / "models"), "--demos", str(out / "data" / "demos"), "--json",
+                                     str(out / "airl_ros.json")), env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    ros = json.loads((out / "airl_ros.json").read_text())["episodes"][0]
+    local = json.loads((out / "eval" / "airl.json").read_text())["episodes"][0]
+    assert (ros["seed"], ros["success"], ros["reason"]) == (local["seed"], local["success"], local["reason"])
+    res = subprocess.run(cli_command("bench", "airl", "--run", str(out / "models" / "airl.json"), "--decisions", "20",
+                                     "--json", str(out / "bench_airl.json")), env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    (row,) = json.loads((out / "bench_airl.json").read_text())
+    assert row["decisions"] == 24 and row["plan"]["p95_ms"] > 0 and row["update"]["median_ms"] > 0
+    assert set(row["milestones"]) == {"50%", "80%", "90%", "best"}
 
 
 def _bench_irl_curve_runs(out: Path, env: dict) -> None:
@@ -286,7 +313,7 @@ def test_every_learned_policy_runs_on_the_observation_alone(tiny_run):
     sim = PipelineConfig(**TINY).sim_config().replace(max_steps=14)
     names = learned_policies()
     assert {"bc", "replay", "fm", "irl:weighted", "irl:time_dependent", "irl:rbf", "irl:relational",
-            "irl:task_frame"} <= set(names)
+            "irl:task_frame", "airl"} <= set(names)
     for name in names:
         policy = make_policy(name, out / "models", out / "data" / "demos", MpcConfig(iterations=2), sim)
         assert not isinstance(policy, PrivilegedPolicy), name

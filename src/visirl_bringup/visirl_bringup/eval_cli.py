@@ -14,9 +14,10 @@ def add_parser(verbs) -> None:
     from visirl_tools.cli.flags import add_config_flags
 
     p = verbs.add_parser("eval", help="closed-loop success of a policy on held-out scenes",
-                         description=__doc__.split("\n\n")[0] + " Policies: expert, bc, replay, fm, irl:<cost>.")
+                         description=__doc__.split("\n\n")[0] + " Policies: expert, bc, replay, fm, irl:<cost>, airl, airl:<checkpoint>.")
     p.add_argument("--policy", required=True,
-                   help=f"expert | bc | replay | fm | irl:<cost> ({', '.join(LEARNABLE_COSTS)})")
+                   help=f"expert | bc | replay | fm | irl:<cost> ({', '.join(LEARNABLE_COSTS)}) | airl | airl:<name> "
+                        "(models/airl_<name>.safetensors, e.g. airl:privileged)")
     p.add_argument("--models", type=Path, default=Path("runs/pipeline/models"),
                    help="folder with keypoints.safetensors, dynamics.safetensors, bc.safetensors, replay.safetensors, "
                         "fm.safetensors, "
@@ -33,8 +34,8 @@ def add_parser(verbs) -> None:
                    help="torch CPU threads of the in-process policy (default %(default)s, as mpc_node; on a 2-core "
                         "machine two evaluations side by side beat one with 2 threads)")
     p.add_argument("--ros", action="store_true",
-                   help="run through the ROS graph: sim_node (lockstep), keypoint_node and mpc_node (or expert_node) "
-                        "as processes, in a ROS domain of their own (policies expert, fm, irl:<cost>)")
+                   help="run through the ROS graph: sim_node (lockstep), keypoint_node and mpc_node, agent_node or expert_node "
+                        "as processes, in a ROS domain of their own (policies expert, fm, irl:<cost>; airl with agent_node)")
     add_config_flags(p, MpcConfig, exclude=("seed",))
     p.set_defaults(func=cmd_eval)
 
@@ -62,7 +63,7 @@ def cmd_eval(args) -> int:
     from visirl_tools.checkpoint import CheckpointError
 
     if args.ros and args.policy in ("bc", "replay"):
-        print(f"error: --ros: {args.policy} has no node; --ros runs expert, fm and irl:<cost>", file=sys.stderr)
+        print(f"error: --ros: {args.policy} has no node; --ros runs expert, fm, irl:<cost> and airl", file=sys.stderr)
         return 1
     if args.episodes < 1 or args.threads < 1:
         print("error: --episodes and --threads must be >= 1", file=sys.stderr)

@@ -77,6 +77,11 @@ class PipelineConfig:
     """Feature-matching projection iterations."""
     bc_iterations: int = 3000
     """Behaviour-cloning steps."""
+    airl_minutes: float = 5.0
+    """Wall-clock budget (min) of the AIRL / TD-MPC stage (`train airl --minutes`); 5 keeps the whole pipeline
+    within 60 min on a 2-core machine, longer runs learn more (0: no airl stage)."""
+    airl: tuple[str, ...] = ()
+    """Further AirlConfig fields (FIELD=VALUE) of the airl stage, e.g. eval_episodes=5 seed_steps=500."""
     eval_episodes: int = 30
     """Held-out scenes per policy (the README's table uses 100: `./visirl eval --episodes 100`)."""
     eval_seed: int = 20000
@@ -101,9 +106,21 @@ class PipelineConfig:
         self.keypoint_config()  # and KeypointConfig
         if not 0 <= self.explore_big_cube_jitter <= 0.1:
             raise ValueError("PipelineConfig: explore_big_cube_jitter must be in [0, 0.1] m")
+        if self.airl_minutes < 0:
+            raise ValueError("PipelineConfig.airl_minutes must be >= 0 (0: no airl stage)")
+        self.airl_config()  # FIELD=VALUE pairs that AirlConfig accepts
         if min(self.keypoint_iterations, self.keypoint_batch_size, self.dynamics_iterations, self.irl_iterations,
                self.fm_iterations, self.bc_iterations, self.threads) < 1:
             raise ValueError("PipelineConfig: iteration counts and threads must be >= 1")
+
+    def airl_config(self):
+        """The AirlConfig of the airl stage: `airl` over the defaults, the budget and seed from this config."""
+        from visirl_learning.airl import AirlConfig
+        from visirl_tools.configs import from_mapping
+
+        extra = _assignments(self.airl, "airl", {"minutes", "seed", "threads"})
+        return from_mapping(AirlConfig, {**extra, "minutes": self.airl_minutes or 1.0, "seed": self.seed,
+                                         "threads": 1})
 
     def sim_overrides(self) -> dict:
         """The SimConfig fields this pipeline sets beyond the image size (camera_views, `sim`)."""
@@ -152,6 +169,7 @@ STAGE_CODE = {
     "dynamics": ("visirl_dynamics.train", "visirl_dynamics.data"),
     "irl": ("visirl_learning.irl", "visirl_dynamics.data"),
     "baselines": ("visirl_learning.baselines", "visirl_dynamics.data"),
+    "airl": ("visirl_learning.airl", "visirl_learning.agent_env"),
     "eval": ("visirl_bringup.evaluate", "visirl_bringup.policies"),
 }
 """The modules each kind of stage runs: their source, and that of every workspace module they import, is part of
@@ -296,8 +314,14 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     rcfg = ReplayConfig()
     r.stage("replay", asdict(rcfg), ["keypoints"], [models / "replay.safetensors"],
             lambda: fit_replay(load_sequences([data / "demos"], kp_path), models / "replay.safetensors", rcfg))
-    policies = ["expert", "bc", "replay", "fm"] + [f"irl:{c}" for c in cfg.costs]
-    deps = {"expert": [], "bc": ["bc"], "replay": ["replay"], "fm": ["fm"],
+    if cfg.airl_minutes > 0:
+        acfg = cfg.airl_config()
+        r.stage("airl", {**asdict(acfg), "sim": cfg.sim_overrides()}, ["keypoints", "demos"],
+                [models / "airl.json"], lambda: _train_airl(cfg, acfg, data / "demos", kp_path, models),
+                checkpoints=(models / "airl.safetensors", models / "airl_buffer.safetensors"))
+    policies = ["expert", "bc", "replay", "fm"] + [f"irl:{c}" for c in cfg.costs] + (
+        ["airl"] if cfg.airl_minutes > 0 else [])
+    deps = {"expert": [], "bc": ["bc"], "replay": ["replay"], "fm": ["fm"], "airl": ["airl"],
             **{f"irl:{c}": [f"irl_{c}"] for c in cfg.costs}}
     ev.mkdir(exist_ok=True)
     for pol in policies:
@@ -308,6 +332,21 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
                 lambda pol=pol, tag=tag, mpc=mpc: _evaluate(pol, tag, models, data / "demos", ev, cfg, mpc))
     report = write_report(out, cfg, policies, r.timings)
     return report
+
+
+def _train_airl(cfg: PipelineConfig, acfg, demos: Path, kp_path: Path, models: Path) -> None:
+    """The airl stage: `./visirl train airl` with the pipeline's budget, default agent, discriminator, actions."""
+    from visirl_learning.actions import ActionConfig
+    from visirl_learning.agent_env import panda_setup
+    from visirl_learning.airl import train_airl
+    from visirl_learning.discriminator import DiscriminatorConfig
+    from visirl_learning.tdmpc import TdmpcConfig
+
+    agent_cfg = TdmpcConfig()
+    make_env, demo_eps, actions, meta = panda_setup([demos], kp_path, ActionConfig(), acfg.episode_steps,
+                                                    cfg.sim_overrides(), progress=False)
+    train_airl(make_env, demo_eps, models, acfg, agent_cfg, DiscriminatorConfig(discount=agent_cfg.discount),
+               asdict(actions.cfg), meta, resume=True, progress=False)
 
 
 def _evaluate(policy: str, tag: str, models: Path, demos: Path, ev: Path, cfg: PipelineConfig, mpc) -> None:
@@ -341,7 +380,8 @@ def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: d
     curves = [out / "models" / f"irl_{c}.safetensors" for c in cfg.costs] + [out / "models" / "fm.safetensors"]
     plot_curves([c for c in curves if c.exists()], rep / "irl_loss.png")
     for src, name in ((out / "models" / "keypoints_keypoints.png", "keypoints.png"),
-                      (out / "models" / "dynamics_loss.png", "dynamics_loss.png")):
+                      (out / "models" / "dynamics_loss.png", "dynamics_loss.png"),
+                      (out / "models" / "airl_curves.png", "airl_curves.png")):
         if src.exists():
             shutil.copy(src, rep / name)
     table = ["| policy | success | 95 % CI | reached / lifted / over target | gripper to cube, closest (median) "
@@ -361,6 +401,7 @@ def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: d
           "", "Stages: episodes in which the grasp frame came within 3 cm of the small cube (reached), the cube rose "
           "3 cm (lifted), and the cube was above the big cube's footprint, higher than its top (over target).",
           "", *table, "", "![IRL loss](irl_loss.png)", "", "![keypoints](keypoints.png)", "",
+          *(["![AIRL / TD-MPC](airl_curves.png)", ""] if (rep / "airl_curves.png").exists() else []),
           *[f"![{p}]({p.replace(':', '_')}_frames.png)" for p, _ in rows], "",
           f"Stage times this run (cached stages 0): {json.dumps({k: round(v) for k, v in timings.items()})}, "
           f"total {total:.0f} s."]

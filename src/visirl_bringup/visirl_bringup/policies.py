@@ -5,6 +5,9 @@
   replay        conditioned demo replay: demo commands regressed on the start keypoints, open loop
   fm            visual MPC under the feature-matching cost
   irl:<cost>    visual MPC under a cost learned by bi-level IRL (LEARNABLE_COSTS)
+  airl          the TD-MPC agent trained on the AIRL reward (models/airl.safetensors)
+  airl:<name>   another agent checkpoint in the models folder, models/<name>.safetensors (e.g. airl:privileged,
+                the privileged-reward reference)
 
 All but the expert see only the observation (visirl_planner.policy); tests run each against an environment
 that raises on any other access.
@@ -20,7 +23,7 @@ from visirl_planner.policy import PrivilegedPolicy
 
 def learned_policies() -> list[str]:
     """The names of every learned policy: bc, replay, fm and irl:<cost> for each learnable cost."""
-    return ["bc", "replay", "fm", *(f"irl:{c}" for c in LEARNABLE_COSTS)]
+    return ["bc", "replay", "fm", *(f"irl:{c}" for c in LEARNABLE_COSTS), "airl"]
 
 
 def policy_names() -> list[str]:
@@ -29,9 +32,27 @@ def policy_names() -> list[str]:
 
 def check_policy_name(name: str) -> None:
     """ValueError naming the known policies unless `name` is one."""
-    if name not in policy_names():
-        raise ValueError(f"unknown policy {name!r} (expert, bc, replay, fm, irl:<cost> with cost one of "
-                         f"{', '.join(sorted(LEARNABLE_COSTS))})")
+    if name not in policy_names() and not (name.startswith("airl:") and _agent_name(name)):
+        raise ValueError(f"unknown policy {name!r} (expert, bc, replay, fm, airl, airl:<checkpoint>, irl:<cost> "
+                         f"with cost one of {', '.join(sorted(LEARNABLE_COSTS))})")
+
+
+def _agent_name(name: str) -> str:
+    """The checkpoint stem of an airl policy name: airl -> airl, airl:privileged -> airl_privileged."""
+    stem = name.partition(":")[2]
+    if not stem:
+        return "airl"
+    return f"airl_{stem}" if stem.replace("_", "").replace("-", "").isalnum() else ""
+
+
+def is_agent(name: str) -> bool:
+    """Whether `name` is an AIRL / TD-MPC agent policy (airl or airl:<checkpoint>)."""
+    return name == "airl" or name.startswith("airl:")
+
+
+def agent_checkpoint(name: str, models: Path) -> Path:
+    """The checkpoint of an agent policy: airl -> models/airl.safetensors, airl:X -> models/airl_X.safetensors."""
+    return models / f"{_agent_name(name)}.safetensors"
 
 
 class ExpertPolicy(PrivilegedPolicy):
@@ -65,6 +86,10 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=Non
         from visirl_learning.policies import BcPolicyRunner
 
         return BcPolicyRunner(detector, load_bc(models / "bc.safetensors"))
+    if is_agent(name):
+        from visirl_learning.agent_env import agent_policy
+
+        return agent_policy(agent_checkpoint(name, models), detector, name=name)
     if name == "replay":
         from visirl_learning.baselines import load_replay
         from visirl_learning.policies import ReplayPolicy

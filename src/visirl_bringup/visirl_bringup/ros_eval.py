@@ -41,6 +41,7 @@ def run_episodes_ros(policy: str, models: Path, demos_z, mpc_cfg, sim, seeds, re
     from std_msgs.msg import Float64MultiArray
     from tqdm import tqdm
 
+    from visirl_bringup.policies import agent_checkpoint, is_agent
     from visirl_msgs.msg import EpisodeStatus, PrivilegedState
     from visirl_msgs.srv import ResetEpisode
     from visirl_sim.record import TOPICS, Recorder
@@ -64,6 +65,12 @@ def run_episodes_ros(policy: str, models: Path, demos_z, mpc_cfg, sim, seeds, re
         if expert:
             commands.append([executable("visirl_sim", "expert_node")])
             ready_topics = {"/joint_states": 2, "/visirl/episode": 2, "/visirl/privileged": 2}
+        elif is_agent(policy):
+            commands.append([executable("visirl_perception", "keypoint_node"),
+                             *ros_args({"checkpoint": str(models / "keypoints.safetensors"), "threads": 1})])
+            commands.append([executable("visirl_learning", "agent_node"),
+                             *ros_args({"checkpoint": str(agent_checkpoint(policy, models)), "threads": 1})])
+            ready_topics = {"/joint_states": 2, "/visirl/episode": 2, "/camera/image_raw": 2, "/keypoints": 1}
         else:
             from visirl_planner.goals import save_goal
 

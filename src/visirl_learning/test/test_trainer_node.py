@@ -74,3 +74,30 @@ def test_missing_inputs_are_clear_errors(make_node, files, tmp_path):
         make_node(cls=TrainerNode, parameter_overrides=[
             Parameter("demos", value=[str(files / "demos")]), Parameter("keypoints", value=str(files / "kp.safetensors")),
             Parameter("dynamics", value=str(tmp_path / "nope.safetensors")), Parameter("output", value=str(tmp_path / "x"))])
+
+
+def test_airl_mode_trains_the_agent_and_publishes_progress(make_node, spin_until, files, tmp_path):
+    from visirl_learning.airl import load_airl
+
+    probe = make_node("probe")
+    got = []
+    probe.create_subscription(TrainingProgress, "/visirl/training_progress", got.append, 100)
+    params = [Parameter("mode", value="airl"), Parameter("demos", value=[str(files / "demos")]),
+              Parameter("keypoints", value=str(files / "kp.safetensors")), Parameter("output", value=str(tmp_path)),
+              Parameter("minutes", value=0.0), Parameter("steps", value=40), Parameter("episode_steps", value=8),
+              Parameter("seed_steps", value=16), Parameter("pretrain_iterations", value=5),
+              Parameter("model_pretrain_iterations", value=2), Parameter("batch_size", value=16),
+              Parameter("eval_episodes", value=0), Parameter("exit_when_done", value=False),
+              Parameter("agent", value=["latent_dim=16", "enc_dim=16", "mlp_dim=16", "num_samples=16",
+                                        "num_pi_trajs=4", "num_elites=4", "iterations=1"])]
+    node = make_node(cls=TrainerNode, parameter_overrides=params)
+    assert spin_until(lambda: node.done.is_set() and len(got) >= 1, timeout=120)
+    assert node.error is None, node.error
+    assert got[-1].stage == "airl:airl" and got[-1].iteration > 0
+    _, _, _, meta = load_airl(tmp_path / "airl.safetensors")
+    assert meta["step"] == 40 and meta["extra"]["num_keypoints"] == K
+
+
+def test_an_unknown_mode_is_refused(make_node):
+    with pytest.raises(ValueError, match="mode"):
+        make_node(cls=TrainerNode, parameter_overrides=[Parameter("mode", value="gail")])

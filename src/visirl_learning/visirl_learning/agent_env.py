@@ -192,3 +192,21 @@ def panda_setup(demo_folders, keypoints_ckpt, action_cfg=None, episode_steps: in
             "sim": {f.name: getattr(sim, f.name) for f in dataclasses.fields(sim)
                     if getattr(sim, f.name) != getattr(SimConfig(), f.name)}}
     return (lambda: PandaAgentEnv(sim, detector, actions)), demos, actions, meta
+
+
+def agent_policy(checkpoint, detector, name: str = "airl") -> AirlPolicy:
+    """The AirlPolicy of an agent checkpoint (./visirl train airl), checked against the detector: ValueError
+    (one line, naming the file) when they disagree on the keypoint count or the image."""
+    from visirl_learning.actions import ActionSpace
+    from visirl_learning.airl import load_airl
+
+    agent, _disc, action_cfg, meta = load_airl(checkpoint)
+    extra = meta.get("extra", {})
+    k, size, views = detector.cfg.num_keypoints, detector.cfg.image_size, detector.cfg.views
+    if meta["config"]["obs_dim"] != feature_dim(k):
+        raise ValueError(f"{checkpoint}: an agent of {meta['config']['obs_dim']} observation features, the "
+                         f"detector's K={k} keypoints give {feature_dim(k)}")
+    if (extra.get("image_size", size), extra.get("views", views)) != (size, views):
+        raise ValueError(f"{checkpoint}: trained on {extra.get('image_size')} px x {extra.get('views')} views, the "
+                         f"detector sees {size} px x {views}")
+    return AirlPolicy(detector, agent, ActionSpace(action_cfg), size, views, name=name)

@@ -15,9 +15,9 @@ Every `eval_every` decisions the agent (no exploration) runs `eval_episodes` sce
 and the simulator's success is logged: the curves (PNG) show discriminator loss and accuracy, the mean learned
 reward on expert and agent transitions, and success, against environment steps and wall clock.
 
-Checkpoints (`<out>/airl.safetensors`, atomic, every `checkpoint_every` decisions and at the end) hold the world
+Checkpoints (`<out>/<name>.safetensors`, default airl, atomic, every `checkpoint_every` decisions and at the end) hold the world
 model, prior, discriminator, their optimisers, configs, step, wall clock, history and RNG states; the replay buffer
-is beside it (`<out>/airl_buffer.safetensors`). Training resumes from them; the time budget `minutes` counts the
+is beside it (`<out>/<name>_buffer.safetensors`). Training resumes from them; the time budget `minutes` counts the
 total over all runs. A batch or loss that is not finite is skipped and logged (never applied, never stored).
 """
 
@@ -239,13 +239,18 @@ def evaluate_agent(make_env: Callable, agent: TdmpcAgent, seeds, steps: int) -> 
 def train_airl(make_env: Callable, demos: dict[str, np.ndarray], out: str | Path, cfg: AirlConfig,
                agent_cfg: TdmpcConfig, disc_cfg: DiscriminatorConfig, action_cfg: dict | None = None,
                meta: dict | None = None, resume: bool = True, progress: bool = True,
-               reward_fn: Callable | None = None, log: Callable[[str], None] | None = None) -> dict:
-    """Train (or resume) an AIRL / TD-MPC agent; returns the final record (also `<out>/airl.json`).
+               reward_fn: Callable | None = None, log: Callable[[str], None] | None = None,
+               name: str = "airl", on_progress: Callable | None = None,
+               should_stop: Callable[[], bool] | None = None) -> dict:
+    """Train (or resume) an AIRL / TD-MPC agent; returns the final record. Writes `<out>/<name>.safetensors`
+    (the agent), `<name>_buffer.safetensors`, `<name>.json` (the record) and `<name>_curves.png`.
 
     make_env() -> an environment (obs_dim, act_dim, reset(seed), step(a), close()); demos: demo_episodes(...)
     arrays; action_cfg: the ActionConfig as a dict (stored for the policy); meta: what the policy needs to
     rebuild its inputs (detector, image size), stored too; reward_fn(obs (B, H+1, D), dense (B, H)) -> (B, H)
-    replaces the reward (tests; a NaN there is a skipped update)."""
+    replaces the reward (tests; a NaN there is a skipped update); on_progress(step, total, loss, metrics) after
+    every logged row (trainer_node publishes it); should_stop() is checked after every episode: when true, the
+    run checkpoints and returns (a restart resumes)."""
     from tqdm import tqdm
 
     from visirl_tools.checkpoint import CheckpointError, write_json_atomic
@@ -255,7 +260,7 @@ def train_airl(make_env: Callable, demos: dict[str, np.ndarray], out: str | Path
     once = LogOnce(log)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    ckpt, buf_path = out / "airl.safetensors", out / "airl_buffer.safetensors"
+    ckpt, buf_path = out / f"{name}.safetensors", out / f"{name}_buffer.safetensors"
     torch.set_num_threads(cfg.threads)
     env = make_env()
     obs_dim, act_dim = env.obs_dim, env.act_dim
@@ -373,7 +378,7 @@ def train_airl(make_env: Callable, demos: dict[str, np.ndarray], out: str | Path
     last_ckpt, last_eval = run.step, run.step
     acc: dict[str, list] = {}
     try:
-        while not out_of_budget():
+        while not out_of_budget() and not (should_stop and should_stop()):
             seed = cfg.train_seed + run.episodes
             o = env.reset(seed)
             agent.reset()
@@ -420,6 +425,9 @@ def train_airl(make_env: Callable, demos: dict[str, np.ndarray], out: str | Path
                     row["reward_agent"] = float(disc.reward(torch.from_numpy(ao[:, 0]), torch.from_numpy(ao[:, 1])).mean())
                 run.history.append(row)
                 acc = {}
+                if on_progress is not None:
+                    on_progress(run.step, cfg.steps, row.get("disc_loss", float("nan")),
+                                {k: v for k, v in row.items() if isinstance(v, float)})
                 bar.set_postfix(succ=f"{row['train_success']:.2f}", acc=f"{row.get('disc_accuracy', 0):.2f}",
                                 r_e=f"{row['reward_expert']:.1f}", r_a=f"{row['reward_agent']:.1f}")
             if cfg.eval_episodes and run.step - last_eval >= cfg.eval_every:
@@ -431,14 +439,15 @@ def train_airl(make_env: Callable, demos: dict[str, np.ndarray], out: str | Path
     finally:
         bar.close()
         env.close()
-    if cfg.eval_episodes and (not run.evals or run.evals[-1]["step"] != run.step):
+    stopped = bool(should_stop and should_stop())
+    if cfg.eval_episodes and not stopped and (not run.evals or run.evals[-1]["step"] != run.step):
         eval_now()
     checkpoint()
     record = {"config": configs, "meta": meta or {}, "step": run.step, "episodes": run.episodes,
               "seconds": round(run.seconds, 1), "evals": run.evals, "history": run.history,
-              "skipped": dict(once.counts)}
-    write_json_atomic(out / "airl.json", record)
-    plot_curves(record, out / "airl_curves.png")
+              "skipped": dict(once.counts), "stopped": stopped}
+    write_json_atomic(out / f"{name}.json", record)
+    plot_curves(record, out / f"{name}_curves.png")
     return record
 
 

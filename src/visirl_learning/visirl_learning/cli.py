@@ -172,8 +172,11 @@ def add_airl_parser(train_verbs) -> None:
     p.add_argument("--demos", nargs="+", required=True, type=Path, help="demonstration folders (./visirl demos)")
     p.add_argument("--keypoints", required=True, type=Path, help="keypoint checkpoint")
     p.add_argument("--out", required=True, type=Path,
-                   help="run folder: airl.safetensors (the agent), airl_buffer.safetensors, airl.json, "
-                        "airl_curves.png")
+                   help="folder (e.g. the pipeline's models folder): NAME.safetensors (the agent), "
+                        "NAME_buffer.safetensors, NAME.json, NAME_curves.png")
+    p.add_argument("--name", default="airl",
+                   help="file stem (default %(default)s; airl_privileged for the reference run: `./visirl eval "
+                        "--policy airl:privileged` finds it)")
     p.add_argument("--no-resume", action="store_true", help="start afresh even if --out holds a checkpoint")
     p.add_argument("--agent", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="TdmpcConfig fields (latent_dim=64 num_samples=128 ...; see visirl_learning.tdmpc)")
@@ -209,7 +212,7 @@ def cmd_train_airl(args) -> int:
         make_env, demos, actions, meta = panda_setup(args.demos, args.keypoints, action_cfg, cfg.episode_steps,
                                                      parse_assignments(args.sim, "--sim"), progress=not args.quiet)
         record = train_airl(make_env, demos, args.out, cfg, agent_cfg, disc_cfg, dataclasses.asdict(action_cfg),
-                            meta, resume=not args.no_resume, progress=not args.quiet)
+                            meta, resume=not args.no_resume, progress=not args.quiet, name=args.name)
     except (ValueError, BagError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -217,5 +220,6 @@ def cmd_train_airl(args) -> int:
     score = (f"; success {last['successes']}/{last['episodes']} on the evaluation seeds, plan p95 "
              f"{last['plan_ms_p95']:.0f} ms" if last else "")
     print(f"airl ({cfg.reward}): {record['step']} decisions, {record['episodes']} episodes in "
-          f"{record['seconds'] / 60:.1f} min{score} -> {args.out}/airl.safetensors (+ airl_curves.png, airl.json)")
+          f"{record['seconds'] / 60:.1f} min{score} -> {args.out}/{args.name}.safetensors (+ {args.name}_curves.png, "
+          f"{args.name}.json)")
     return 0

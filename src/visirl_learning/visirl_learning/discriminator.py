@@ -108,5 +108,5 @@ class Discriminator(nn.Module):
         self.optim.step()
         with torch.no_grad():
             acc = 0.5 * ((fe > 0).float().mean() + (fa < 0).float().mean())
-        return {"disc_loss": float(bce), "disc_accuracy": float(acc), "grad_penalty": float(penalty),
-                "logit_expert": float(fe.mean()), "logit_agent": float(fa.mean())}
+        return {"disc_loss": float(bce.detach()), "disc_accuracy": float(acc), "grad_penalty": float(penalty.detach()),
+                "logit_expert": float(fe.detach().mean()), "logit_agent": float(fa.detach().mean())}

@@ -164,11 +164,13 @@ class WorldModel(nn.Module):
         za = torch.cat([z, a], dim=-1)
         return torch.stack([q(za).squeeze(-1) for q in (self.target_qs if target else self.qs)])
 
-    def policy(self, z, sample: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(action in [-1, 1], its log-probability, the squashed mean) of the tanh-Gaussian prior."""
+    def policy(self, z, sample: bool = True, generator: torch.Generator | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(action in [-1, 1], its log-probability, the squashed mean) of the tanh-Gaussian prior; the noise
+        from `generator` (the planner's own) or the global RNG."""
         mean, log_std = self.pi(z).chunk(2, dim=-1)
         log_std = self.cfg.log_std_min + 0.5 * (self.cfg.log_std_max - self.cfg.log_std_min) * (torch.tanh(log_std) + 1)
-        eps = torch.randn_like(mean) if sample else torch.zeros_like(mean)
+        eps = torch.randn(mean.shape, generator=generator) if sample else torch.zeros_like(mean)
         pre = mean + eps * log_std.exp()
         log_prob = (-0.5 * eps.pow(2) - log_std - 0.5 * np.log(2 * np.pi)).sum(-1)
         action = torch.tanh(pre)
@@ -216,7 +218,7 @@ class TdmpcAgent:
             total = total + disc * m.r(z, actions[t])
             z = m.next(z, actions[t])
             disc *= gamma
-        a, _, _ = m.policy(z)
+        a, _, _ = m.policy(z, generator=self.generator)
         return total + disc * m.q_all(z, a).mean(0)
 
     @torch.no_grad()
@@ -230,7 +232,7 @@ class TdmpcAgent:
         if Np:
             zp = z.expand(Np, -1)
             for t in range(H):
-                actions[t, :Np], _, _ = m.policy(zp)
+                actions[t, :Np], _, _ = m.policy(zp, generator=self.generator)
                 zp = m.next(zp, actions[t, :Np])
         z = z.expand(N, -1)
         mean = torch.zeros(H, A)
@@ -260,7 +262,7 @@ class TdmpcAgent:
     def prior_action(self, obs: np.ndarray, sample: bool = True) -> np.ndarray:
         """The prior's action (A,) (its mean when sample is False): cheap exploration and a reference."""
         z = self.model.encoder(torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1))
-        a, _, mu = self.model.policy(z)
+        a, _, mu = self.model.policy(z, generator=self.generator)
         return (a if sample else mu)[0].numpy().astype(np.float64)
 
     # --- learning ---------------------------------------------------------------------------
@@ -302,8 +304,8 @@ class TdmpcAgent:
         pi_info = self._update_pi(zt.detach(), demo, demo_action)
         m.soft_update()
         m.eval()
-        return {"consistency": float(consistency), "reward_loss": float(reward_loss),
-                "value_loss": float(value_loss), "grad_norm": float(grad_norm), **pi_info}
+        return {"consistency": float(consistency.detach()), "reward_loss": float(reward_loss.detach()),
+                "value_loss": float(value_loss.detach()), "grad_norm": float(grad_norm), **pi_info}
 
     def _update_pi(self, zt: torch.Tensor, demo: torch.Tensor | None, demo_action: torch.Tensor | None) -> dict:
         cfg, m = self.cfg, self.model
@@ -323,7 +325,7 @@ class TdmpcAgent:
         torch.nn.utils.clip_grad_norm_(m.pi.parameters(), cfg.grad_clip)
         self.pi_optim.step()
         m.qs.requires_grad_(True)
-        return {"pi_loss": float(pi_loss), "bc_loss": float(bc), "q_mean": float(q.detach().mean())}
+        return {"pi_loss": float(pi_loss.detach()), "bc_loss": float(bc.detach()), "q_mean": float(q.detach().mean())}
 
     def pretrain_prior(self, obs: torch.Tensor, actions: torch.Tensor, iterations: int, batch_size: int,
                        rng: np.random.Generator) -> list[float]:

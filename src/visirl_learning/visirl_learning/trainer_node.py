@@ -1,10 +1,16 @@
-"""trainer_node: offline bi-level IRL as a node (a later issue adds AIRL to it).
+"""trainer_node: offline training as a node: bi-level IRL (`mode: irl`) or AIRL with TD-MPC (`mode: airl`).
 
-Reads demonstration bag folders, trains the cost named by `cost` through the learned dynamics, publishes
-/visirl/training_progress (visirl_msgs/TrainingProgress) while it trains, and writes atomic checkpoints to
-`output`. Stopping it (Ctrl-C, SIGTERM) checkpoints at the current iteration; starting it again with the same
-parameters resumes there. Every IrlConfig field is a parameter; plus demos, held_out, calibration (string arrays),
-keypoints, dynamics, output, and exit_when_done (shut the node down when training has finished).
+mode irl: reads demonstration bag folders, trains the cost named by `cost` through the learned dynamics, and
+writes atomic checkpoints to `output` (.safetensors). Every IrlConfig field is a parameter; plus demos,
+held_out, calibration (string arrays), keypoints, dynamics.
+mode airl: trains the TD-MPC agent in the simulator (in process) on the AIRL reward, as `./visirl train airl`:
+every AirlConfig field is a parameter; plus demos, keypoints, output (a folder), name (file stem), and agent,
+discriminator, actions, sim (FIELD=VALUE string arrays of TdmpcConfig, DiscriminatorConfig, ActionConfig,
+SimConfig).
+Both publish /visirl/training_progress (visirl_msgs/TrainingProgress) while they train. Stopping the node
+(Ctrl-C, SIGTERM) checkpoints where it is; starting it again with the same parameters resumes there.
+exit_when_done: shut the node down when training has finished. The mode is read first; only its parameters are
+declared.
 """
 
 from __future__ import annotations
@@ -26,6 +32,18 @@ from visirl_tools.rosnode import main_for
 class TrainerNode(Node):
     def __init__(self, **node_kwargs) -> None:
         super().__init__("trainer_node", **node_kwargs)
+        self.mode = str(declare(self, "mode", "irl", "'irl' (bi-level IRL of a cost) or 'airl' (AIRL with TD-MPC)"))
+        if self.mode not in ("irl", "airl"):
+            raise ValueError(f"trainer_node: mode must be 'irl' or 'airl', got {self.mode!r}")
+        self.stop = threading.Event()
+        self.done = threading.Event()
+        self.result: dict | None = None
+        self.error: str | None = None
+        self.pub = self.create_publisher(TrainingProgress, "/visirl/training_progress",
+                                         QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        if self.mode == "airl":
+            self._setup_airl()
+            return
         self.config = declare_config(self, IrlConfig)
         self.demos = [str(d) for d in declare(self, "demos", [""], "demonstration folders (./visirl demos)") if d]
         self.held_out = [str(d) for d in declare(self, "held_out", [""], "held-out demonstration folders") if d]
@@ -52,16 +70,72 @@ class TrainerNode(Node):
                      if self.held_out else None)
         self.calib = (make_demo_batch(load_sequences(self.calibration, self.keypoints, progress=False),
                                       log=lambda _t: None) if self.calibration else None)
-        self.pub = self.create_publisher(TrainingProgress, "/visirl/training_progress",
-                                         QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
-        self.stop = threading.Event()
-        self.done = threading.Event()
-        self.result: dict | None = None
-        self.error: str | None = None
         self.worker = threading.Thread(target=self._train, name="irl", daemon=True)
         self.get_logger().info(f"trainer_node: irl:{self.config.cost}, {self.config.iterations} iterations on "
                                f"{len(self.batch.names)} demos -> {self.output}")
         self.worker.start()
+
+    def _setup_airl(self) -> None:
+        import dataclasses
+
+        from visirl_learning.actions import ActionConfig
+        from visirl_learning.agent_env import panda_setup
+        from visirl_learning.airl import AirlConfig
+        from visirl_learning.discriminator import DiscriminatorConfig
+        from visirl_learning.tdmpc import TdmpcConfig
+        from visirl_tools.configs import from_mapping, parse_assignments
+
+        self.config = declare_config(self, AirlConfig)
+        self.demos = [str(d) for d in declare(self, "demos", [""], "demonstration folders (./visirl demos)") if d]
+        self.keypoints = str(declare(self, "keypoints", "", "keypoint checkpoint"))
+        self.output = str(declare(self, "output", "", "output folder (NAME.safetensors, NAME.json, NAME_curves.png)"))
+        self.name = str(declare(self, "name", "airl", "file stem of the agent checkpoint"))
+        lists = {k: [str(v) for v in declare(self, k, [""], f"{cls} fields, FIELD=VALUE") if v]
+                 for k, cls in (("agent", "TdmpcConfig"), ("discriminator", "DiscriminatorConfig"),
+                                ("actions", "ActionConfig"), ("sim", "SimConfig"))}
+        self.exit_when_done = bool(declare(self, "exit_when_done", True, "shut the node down after training"))
+        warn_unknown_overrides(self)
+        freeze_parameters(self)
+        missing = [n for n, v in (("demos", self.demos), ("keypoints", self.keypoints), ("output", self.output))
+                   if not v]
+        if missing:
+            raise ValueError(f"trainer_node: set the parameter(s) {', '.join(missing)}")
+        self.agent_cfg = from_mapping(TdmpcConfig, parse_assignments(lists["agent"], "agent"))
+        self.disc_cfg = from_mapping(DiscriminatorConfig, {"discount": self.agent_cfg.discount,
+                                                           **parse_assignments(lists["discriminator"], "discriminator")})
+        action_cfg = from_mapping(ActionConfig, parse_assignments(lists["actions"], "actions"))
+        self.make_env, self.demo_eps, actions, self.meta = panda_setup(
+            self.demos, self.keypoints, action_cfg, self.config.episode_steps, parse_assignments(lists["sim"], "sim"),
+            progress=False)
+        self.action_dict = dataclasses.asdict(actions.cfg)
+        self.worker = threading.Thread(target=self._train_airl, name="airl", daemon=True)
+        budget = f"{self.config.minutes:g} min" if self.config.minutes else f"{self.config.steps} decisions"
+        self.get_logger().info(f"trainer_node: airl (reward {self.config.reward}), {budget}, "
+                               f"{len(self.demo_eps['obs'])} demonstration episodes -> {self.output}/{self.name}.safetensors")
+        self.worker.start()
+
+    def _train_airl(self) -> None:
+        from visirl_learning.airl import train_airl
+
+        try:
+            self.result = train_airl(self.make_env, self.demo_eps, Path(self.output), self.config, self.agent_cfg,
+                                     self.disc_cfg, self.action_dict, self.meta, progress=False, name=self.name,
+                                     log=lambda t: self.get_logger().info(t), on_progress=self.publish,
+                                     should_stop=self.stop.is_set)
+            if self.result.get("stopped"):
+                self.get_logger().info("trainer_node: stopped; checkpoint written, a restart resumes")
+            else:
+                last = self.result["evals"][-1] if self.result["evals"] else {}
+                self.get_logger().info(f"trainer_node: done, {self.result['step']} decisions, success "
+                                       f"{last.get('successes', '-')}/{last.get('episodes', '-')} on the evaluation seeds")
+        except Exception as exc:  # a bad file or data: one error line, the node ends
+            self.error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            self.get_logger().error(f"trainer_node: training failed: {self.error}")
+            self.get_logger().debug(traceback.format_exc())
+        finally:
+            self.done.set()
+            if self.exit_when_done and not self.stop.is_set():
+                rclpy.try_shutdown(context=self.context)
 
     def _train(self) -> None:
         from visirl_learning.irl import train_irl
@@ -86,7 +160,8 @@ class TrainerNode(Node):
     def publish(self, step: int, total: int, loss: float, metrics: dict) -> None:
         if not self.context.ok():
             return
-        msg = TrainingProgress(stage=f"irl:{self.config.cost}", iteration=int(step), total=int(total),
+        stage = f"irl:{self.config.cost}" if self.mode == "irl" else f"airl:{self.config.reward}"
+        msg = TrainingProgress(stage=stage, iteration=int(step), total=int(total),
                                loss=float(loss), metrics=[Metric(name=k, value=float(v)) for k, v in metrics.items()])
         msg.header.stamp = self.get_clock().now().to_msg()
         self.pub.publish(msg)

@@ -1,0 +1,122 @@
+"""`./visirl bench airl`: what an AIRL / TD-MPC run reached and what the agent costs.
+
+From a run's record (`<out>/<name>.json`, written by `./visirl train airl` and the pipeline's airl stage): the
+environment decisions and the wall clock at which success on the evaluation seeds first reached 50 / 80 / 90 %
+(or the best it reached). From its checkpoint and replay buffer: the planner's latency per decision (p50 / p95 of
+`plan()` over real observations of the agent's own episodes, warm-started as in an episode, on one torch thread)
+and the time of one world-model + prior update at the run's batch size.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+LEVELS = (0.5, 0.8, 0.9)
+
+
+def milestones(record: dict) -> dict:
+    """{level: {'step', 'minutes'} or None} at which evaluation success first reached each level, plus 'best'."""
+    evals = record.get("evals", [])
+    out: dict = {}
+    for level in LEVELS:
+        hit = next((e for e in evals if e["success"] >= level - 1e-9), None)
+        out[f"{int(level * 100)}%"] = None if hit is None else {"step": hit["step"],
+                                                                 "minutes": round(hit["seconds"] / 60, 1)}
+    best = max(evals, key=lambda e: (e["success"], -e["step"]), default=None)
+    out["best"] = None if best is None else {"success": best["success"], "step": best["step"],
+                                             "minutes": round(best["seconds"] / 60, 1), "episodes": best["episodes"]}
+    return out
+
+
+def plan_latency(agent, buffer_obs: np.ndarray, decisions: int = 300) -> dict:
+    """p50 / p95 (ms) of agent.plan over consecutive observations of stored episodes (warm start as in use)."""
+    times = []
+    e = 0
+    while len(times) < decisions:
+        agent.reset()
+        for obs in buffer_obs[e % len(buffer_obs)][:-1]:
+            t0 = time.perf_counter()
+            agent.plan(obs, explore=False)
+            times.append(1000 * (time.perf_counter() - t0))
+        e += 1
+    return {"p50_ms": round(float(np.percentile(times, 50)), 1), "p95_ms": round(float(np.percentile(times, 95)), 1),
+            "decisions": len(times)}
+
+
+def update_time(agent, buffer: dict, batch_size: int, updates: int = 40) -> dict:
+    """Median time (ms) of one world-model + prior update on batches of the stored episodes."""
+    import torch
+
+    from visirl_learning.airl import Buffer
+
+    obs = buffer["obs"].numpy()
+    b = Buffer(len(obs), obs.shape[1] - 1, obs.shape[2], buffer["action"].shape[2])
+    b.load(buffer)
+    rng = np.random.default_rng(0)
+    times = []
+    for _ in range(updates):
+        o, a, d = (torch.from_numpy(x) for x in b.sample(rng, batch_size, agent.cfg.horizon))
+        t0 = time.perf_counter()
+        agent.update(o, a, d)
+        times.append(1000 * (time.perf_counter() - t0))
+    return {"median_ms": round(float(np.median(times[5:])), 1), "updates": updates, "batch_size": batch_size}
+
+
+def add_airl_bench_parser(bench_verbs) -> None:
+    p = bench_verbs.add_parser("airl", help="AIRL / TD-MPC: steps and wall clock to 50/80/90 %% success, plan "
+                                           "latency, update time", description=__doc__.split("\n\n")[0])
+    p.add_argument("--run", nargs="+", required=True, type=Path,
+                   help="run records (<out>/<name>.json of ./visirl train airl); the checkpoint and buffer beside each")
+    p.add_argument("--decisions", type=int, default=300, help="planner calls timed per run (default %(default)s)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default %(default)s)")
+    p.add_argument("--json", type=Path, help="write the figures to this JSON file")
+    p.set_defaults(func=cmd_bench_airl)
+
+
+def cmd_bench_airl(args) -> int:
+    import torch
+
+    from visirl_learning.airl import load_airl
+    from visirl_tools.checkpoint import CheckpointError, load_bundle
+
+    torch.set_num_threads(args.threads)
+    rows = []
+    for path in args.run:
+        try:
+            record = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            print(f"error: {path}: not a readable run record ({exc})", file=sys.stderr)
+            return 1
+        stem = path.with_suffix("")
+        try:
+            agent, _disc, _actions, meta = load_airl(stem.with_suffix(".safetensors"))
+            tensors, _ = load_bundle(stem.parent / f"{stem.name}_buffer.safetensors", "airl_buffer")
+        except CheckpointError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        buf = {k[len("extra/"):]: v for k, v in tensors.items() if k.startswith("extra/")}
+        if not len(buf.get("obs", [])):
+            print(f"error: {stem}_buffer.safetensors: an empty replay buffer", file=sys.stderr)
+            return 1
+        row = {"run": str(path), "reward": record["config"]["airl"]["reward"], "decisions": record["step"],
+               "episodes": record["episodes"], "minutes": round(record["seconds"] / 60, 1),
+               "milestones": milestones(record), "plan": plan_latency(agent, buf["obs"].numpy(), args.decisions),
+               "update": update_time(agent, buf, record["config"]["airl"]["batch_size"]), "threads": args.threads}
+        rows.append(row)
+        m = row["milestones"]
+        reached = ", ".join(f"{k} at {v['step']} decisions / {v['minutes']} min" if v else f"{k} not reached"
+                            for k, v in m.items() if k != "best")
+        best = m["best"]
+        print(f"{path}: reward {row['reward']}, {row['decisions']} decisions ({row['episodes']} episodes) in "
+              f"{row['minutes']} min; {reached}; best "
+              + (f"{100 * best['success']:.0f} % at {best['step']} decisions / {best['minutes']} min" if best else "-")
+              + f"; plan p50 {row['plan']['p50_ms']} ms, p95 {row['plan']['p95_ms']} ms; update "
+              f"{row['update']['median_ms']} ms (batch {row['update']['batch_size']}, {args.threads} thread(s))")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0

@@ -1,0 +1,235 @@
+"""AIRL with TD-MPC on small, fast cases: the TD target, the reward's definition, MPPI on known dynamics, a tiny
+adversarial run on a 2-D point task, checkpoints and resume, bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from visirl_learning.agent_env import StepInfo
+from visirl_learning.airl import AirlConfig, evaluate_agent, load_airl, train_airl
+from visirl_learning.discriminator import Discriminator, DiscriminatorConfig
+from visirl_learning.tdmpc import TdmpcAgent, TdmpcConfig, td_target
+from visirl_tools.checkpoint import CheckpointError
+
+GOAL = np.array([0.5, 0.5])
+
+
+class PointEnv:
+    """A 2-D point that must reach GOAL: obs = position, action = a step of 0.1 x a; dense = -distance."""
+
+    obs_dim = 2
+    act_dim = 2
+
+    def reset(self, seed: int) -> np.ndarray:
+        self.x = np.random.default_rng(seed).uniform(-0.5, 0.5, 2)
+        return self.x.astype(np.float32)
+
+    def step(self, a):
+        self.x = np.clip(self.x + 0.1 * np.clip(a, -1, 1), -1, 1)
+        d = float(np.linalg.norm(self.x - GOAL))
+        return self.x.astype(np.float32), StepInfo(d < 0.1, False, -d)
+
+    def close(self) -> None:
+        pass
+
+
+def point_demos(n: int, steps: int) -> dict[str, np.ndarray]:
+    env, obs, act, dense = PointEnv(), [], [], []
+    for i in range(n):
+        o = [env.reset(1000 + i)]
+        a, d = [], []
+        for _ in range(steps):
+            u = np.clip((GOAL - env.x) / 0.1, -1, 1)
+            x, info = env.step(u)
+            o.append(x)
+            a.append(u)
+            d.append(info.dense)
+        obs.append(o)
+        act.append(a)
+        dense.append(d)
+    return {"obs": np.asarray(obs, np.float32), "action": np.asarray(act, np.float32),
+            "dense": np.asarray(dense, np.float32)}
+
+
+TINY_AGENT = TdmpcConfig(latent_dim=16, enc_dim=32, mlp_dim=64, num_samples=64, num_pi_trajs=8, num_elites=16,
+                         iterations=3, bc_coef=0.0)
+
+
+def tiny_cfg(**kw) -> AirlConfig:
+    base = dict(minutes=0, steps=300, episode_steps=15, seed_steps=60, pretrain_iterations=0,
+                model_pretrain_iterations=0, batch_size=64, eval_every=10**6, eval_episodes=8, eval_steps=15,
+                checkpoint_every=10**6, disc_every=1)
+    return AirlConfig(**{**base, **kw})
+
+
+def test_td_target_on_a_hand_made_batch():
+    r = torch.tensor([[1.0, 2.0], [0.0, -1.0]])
+    v = torch.tensor([[10.0, 20.0], [5.0, 0.0]])
+    assert torch.allclose(td_target(r, v, 0.9), torch.tensor([[10.0, 20.0], [4.5, -1.0]]))
+    # inside an update: online Q heads start at 0 and the target heads are set to a constant c, so the value
+    # loss is sum_t rho^t (r_t + gamma c)^2 exactly
+    cfg = TdmpcConfig(latent_dim=8, enc_dim=16, mlp_dim=16, horizon=2, discount=0.9, rho=0.5)
+    agent = TdmpcAgent(3, 2, cfg)
+    for q in agent.model.target_qs:
+        nn.init.zeros_(q[-1].weight)
+        nn.init.constant_(q[-1].bias, 4.0)
+    obs, act = torch.randn(5, 3, 3), torch.rand(5, 2, 2) * 2 - 1
+    reward = torch.tensor([1.0, 3.0]).expand(5, 2)
+    out = agent.update(obs, act, reward)
+    expected = (1.0 + 0.9 * 4.0) ** 2 + 0.5 * (3.0 + 0.9 * 4.0) ** 2
+    assert out["value_loss"] == pytest.approx(expected, rel=1e-5)
+
+
+@pytest.mark.parametrize("form", ["shaped", "gail"])
+def test_reward_is_log_d_minus_log_one_minus_d(form):
+    torch.manual_seed(0)
+    disc = Discriminator(4, DiscriminatorConfig(form=form, reward_clip=50.0, discount=0.9))
+    s, s2 = torch.randn(64, 4), torch.randn(64, 4)
+    d = torch.sigmoid(disc.logit(s, s2)).double()
+    assert torch.allclose(disc.reward(s, s2).double(), torch.log(d) - torch.log(1 - d), atol=1e-5)
+    if form == "shaped":  # f = g(s) + gamma h(s') - h(s)
+        f = disc.g(s) + 0.9 * disc.h(s2) - disc.h(s)
+        assert torch.allclose(disc.logit(s, s2), f.squeeze(-1), atol=1e-6)
+    clipped = Discriminator(4, DiscriminatorConfig(form=form, reward_clip=0.01))
+    assert clipped.reward(s, s2).abs().max() <= 0.01 + 1e-7
+
+
+def test_mppi_improves_a_known_cost_on_toy_dynamics():
+    """Hand-set world model: z' = z + 0.1 a, r = -|z' - goal|^2, no value: MPPI must beat random actions and
+    improve with iterations."""
+    goal = torch.tensor([0.05, -0.03])  # one step of a = (0.5, -0.3) reaches it
+
+    def planner(iterations: int) -> TdmpcAgent:
+        cfg = TdmpcConfig(latent_dim=8, enc_dim=8, mlp_dim=8, num_samples=256, num_pi_trajs=0, num_elites=32,
+                          iterations=iterations, horizon=3, temperature=20.0)
+        agent = TdmpcAgent(2, 2, cfg, seed=0)
+        m = agent.model
+        m.encoder = nn.Identity()
+        m.next = lambda z, a: z + 0.1 * a
+        m.r = lambda z, a: -((z + 0.1 * a - goal) ** 2).sum(-1)
+        m.q_all = lambda z, a, target=False: torch.zeros(1, *z.shape[:-1])
+        m.policy = lambda z, sample=True, generator=None: (torch.zeros(*z.shape[:-1], 2),) * 3
+        return agent
+
+    z0 = np.array([0.0, 0.0])
+
+    def cost(a):
+        return float(((torch.as_tensor(z0) + 0.1 * torch.as_tensor(a) - goal.double()) ** 2).sum())
+
+    rand = np.mean([cost(a) for a in np.random.default_rng(0).uniform(-1, 1, (500, 2))])
+    one = np.mean([cost(planner(1).plan(z0)) for _ in range(5)])
+    six = np.mean([cost(planner(6).plan(z0)) for _ in range(5)])
+    best = cost(np.clip((goal.numpy() - z0) / 0.1, -1, 1))
+    assert six < one < rand
+    assert six - best < 0.05 * (rand - best)
+
+
+def test_tiny_airl_separates_expert_from_random_and_return_rises(tmp_path):
+    demos = point_demos(20, 15)
+    rec = train_airl(PointEnv, demos, tmp_path, tiny_cfg(steps=900, eval_every=450), TINY_AGENT,
+                     DiscriminatorConfig(hidden=32, batch_size=64, grad_penalty=0.1, lr=1e-3), meta={},
+                     progress=False, log=lambda _t: None)
+    agent, disc, _, _ = load_airl(tmp_path / "airl.safetensors")
+    rng = np.random.default_rng(1)
+    s = torch.from_numpy(rng.uniform(-1, 1, (500, 2)).astype(np.float32))
+    s2 = (s + 0.1 * torch.from_numpy(rng.uniform(-1, 1, (500, 2)).astype(np.float32))).clamp(-1, 1)
+    e = torch.from_numpy(demos["obs"])
+    expert_r = disc.reward(e[:, :-1].reshape(-1, 2), e[:, 1:].reshape(-1, 2)).mean()
+    random_r = disc.reward(s, s2).mean()
+    assert expert_r > random_r + 0.2
+    returns = [ev["dense_return"] for ev in rec["evals"]]  # -(sum of distances to the goal) over 15 steps
+    assert len(returns) == 3 and returns[-1] > returns[0] + 4.0, returns
+
+
+def test_checkpoint_round_trip_resume_and_determinism(tmp_path):
+    demos = point_demos(6, 15)
+    disc_cfg = DiscriminatorConfig(hidden=16, batch_size=32)
+    a = train_airl(PointEnv, demos, tmp_path / "a", tiny_cfg(steps=150), TINY_AGENT, disc_cfg, meta={"x": 1},
+                   progress=False, log=lambda _t: None)
+    b = train_airl(PointEnv, demos, tmp_path / "b", tiny_cfg(steps=150), TINY_AGENT, disc_cfg, meta={"x": 1},
+                   progress=False, log=lambda _t: None)
+    def same(rec):  # same seed, same result (timings aside)
+        return [(e["step"], e["successes"], e["dense_return"]) for e in rec["evals"]]
+
+    assert same(a) == same(b)
+    agent, disc, actions, meta = load_airl(tmp_path / "a" / "airl.safetensors")
+    again, _, _, _ = load_airl(tmp_path / "a" / "airl.safetensors")
+    obs = np.array([0.1, -0.2], dtype=np.float32)
+    assert np.array_equal(agent.plan(obs), again.plan(obs))  # the planner's RNG state is in the checkpoint
+    assert meta["extra"]["x"] == 1 and meta["step"] == 150
+    logs: list[str] = []
+    c = train_airl(PointEnv, demos, tmp_path / "a", tiny_cfg(steps=240), TINY_AGENT, disc_cfg, meta={"x": 1},
+                   progress=False, log=logs.append)
+    assert any("resumed" in t for t in logs)
+    assert c["step"] == 240 and c["episodes"] == 16
+    assert len(c["history"]) > len(a["history"])
+
+
+def test_bad_input_is_an_error_or_a_skipped_update(tmp_path):
+    demos = point_demos(4, 15)
+    # demos of another size (another keypoint count): one-line ValueError
+    wrong = {**demos, "obs": np.zeros((4, 16, 5), np.float32)}
+    with pytest.raises(ValueError, match="observation features"):
+        train_airl(PointEnv, wrong, tmp_path / "w", tiny_cfg(), TINY_AGENT, DiscriminatorConfig(), progress=False)
+    # a corrupt checkpoint: CheckpointError naming the file
+    bad = tmp_path / "airl.safetensors"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="airl.safetensors"):
+        load_airl(bad)
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_airl(tmp_path / "missing.safetensors")
+    # a reward that returns NaN: the updates are skipped and counted, nothing is poisoned
+    logs: list[str] = []
+    rec = train_airl(PointEnv, demos, tmp_path / "nan", tiny_cfg(steps=90, eval_episodes=0), TINY_AGENT,
+                     DiscriminatorConfig(), progress=False, log=logs.append,
+                     reward_fn=lambda obs, dense: torch.full(dense.shape, float("nan")))
+    assert rec["skipped"]["update"] > 0
+    assert sum("skipped a world-model update" in t for t in logs) == 1  # logged once
+    agent, _, _, _ = load_airl(tmp_path / "nan" / "airl.safetensors")
+    assert all(torch.isfinite(p).all() for p in agent.model.parameters())
+    # resuming a checkpoint of another observation size: one line naming the file
+    other = point_demos(4, 15)
+
+    class Wide(PointEnv):
+        obs_dim = 3
+
+        def reset(self, seed):
+            return np.append(super().reset(seed), 0.0).astype(np.float32)
+
+        def step(self, a):
+            o, info = super().step(a)
+            return np.append(o, 0.0).astype(np.float32), info
+
+    wide = {**other, "obs": np.concatenate([other["obs"], np.zeros((4, 16, 1), np.float32)], axis=2)}
+    with pytest.raises(CheckpointError, match="observation features"):
+        train_airl(Wide, wide, tmp_path / "nan", tiny_cfg(steps=120), TINY_AGENT, DiscriminatorConfig(),
+                   progress=False, log=lambda _t: None)
+
+
+def test_configs_are_validated():
+    with pytest.raises(ValueError):
+        AirlConfig(reward="sparse")
+    with pytest.raises(ValueError):
+        AirlConfig(minutes=0, steps=0)
+    with pytest.raises(ValueError):
+        TdmpcConfig(latent_dim=10, simnorm_dim=8)
+    with pytest.raises(ValueError):
+        DiscriminatorConfig(form="wgan")
+    assert dataclasses.asdict(AirlConfig())["reward"] == "airl"
+
+
+def test_evaluate_agent_counts_successes():
+    class Straight:
+        def reset(self):
+            pass
+
+        def plan(self, obs, explore=False):
+            return np.clip((GOAL - obs) / 0.1, -1, 1)
+
+    res = evaluate_agent(PointEnv, Straight(), range(5), 15)
+    assert res["successes"] == 5 and res["success"] == 1.0
