@@ -169,8 +169,8 @@ def test_usage_lists_every_verb():
     res = visirl("--help", timeout=10)
     assert res.returncode == 0, res.stderr
     for words in ["setup", "build", "env", "test", "pipeline", "run <pkg> <exe>", "topic list|info|echo|hz|pub",
-                  "bag record|info|play", "demos | collect", "train keypoints|dynamics|irl|fm|bc|replay",
-                  "eval --policy", "bench sim|keypoints|dynamics|mpc|irl|irl-curve", "goal"]:
+                  "bag record|info|play", "demos | collect", "train keypoints|dynamics|irl|airl|fm|bc|replay",
+                  "eval --policy", "bench sim|keypoints|dynamics|mpc|irl|irl-curve|airl", "goal"]:
         assert words in res.stdout, words
 
 

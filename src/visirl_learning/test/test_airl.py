@@ -233,3 +233,16 @@ def test_evaluate_agent_counts_successes():
 
     res = evaluate_agent(PointEnv, Straight(), range(5), 15)
     assert res["successes"] == 5 and res["success"] == 1.0
+
+
+def test_agent_rewards_are_standardised_and_clipped():
+    torch.manual_seed(0)
+    disc = Discriminator(3, DiscriminatorConfig(reward_clip=3.0))
+    s, s2 = torch.randn(512, 3) * 5, torch.randn(512, 3) * 5
+    with torch.no_grad():
+        disc.g[-1].weight.mul_(40)  # logits on a large scale
+    for _ in range(1000):
+        r = disc.agent_reward(s, s2)
+    raw = disc.logit(s, s2)  # = log D - log(1 - D) before the clip
+    assert r.std() == pytest.approx(1.0, abs=0.25) and abs(float(r.mean())) < 0.25
+    assert r.abs().max() <= 3.0 and raw.std() > 3 * r.std()

@@ -207,11 +207,12 @@ def _batch_rewards(reward: str, disc: Discriminator, obs: torch.Tensor, dense: t
         return reward_fn(obs, dense)
     if reward == "privileged":
         return dense
-    return disc.reward(obs[:, :-1], obs[:, 1:])
+    return disc.agent_reward(obs[:, :-1], obs[:, 1:])
 
 
-def evaluate_agent(make_env: Callable, agent: TdmpcAgent, seeds, steps: int) -> dict:
-    """Success of the agent (no exploration) on the scenes `seeds`: {'success': rate, 'successes': n, ...}."""
+def evaluate_agent(make_env: Callable, agent: TdmpcAgent, seeds, steps: int, prior: bool = False) -> dict:
+    """Success of the agent (no exploration) on the scenes `seeds`: {'success': rate, 'successes': n, ...};
+    prior: act with the prior's mean instead of planning (a diagnostic: what planning adds)."""
     env = make_env()
     wins, dense, plan_ms = 0, [], []
     try:
@@ -221,7 +222,7 @@ def evaluate_agent(make_env: Callable, agent: TdmpcAgent, seeds, steps: int) -> 
             total = 0.0
             for _ in range(steps):
                 t0 = time.perf_counter()
-                a = agent.plan(obs, explore=False)
+                a = agent.prior_action(obs, sample=False) if prior else agent.plan(obs, explore=False)
                 plan_ms.append(1000 * (time.perf_counter() - t0))
                 obs, info = env.step(a)
                 total += info.dense
@@ -357,11 +358,12 @@ def train_airl(make_env: Callable, demos: dict[str, np.ndarray], out: str | Path
         seeds = range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes)
         t0 = time.perf_counter()
         res = evaluate_agent(make_env, agent, seeds, cfg.eval_steps)
+        pri = evaluate_agent(make_env, agent, seeds, cfg.eval_steps, prior=True)
         run.evals.append({"step": run.step, "episodes": run.episodes, "seconds": round(elapsed(), 1), **res,
-                          "eval_seconds": round(time.perf_counter() - t0, 1)})
+                          "prior_success": pri["success"], "eval_seconds": round(time.perf_counter() - t0, 1)})
         log(f"decision {run.step} ({run.episodes} episodes, {elapsed() / 60:.1f} min): success "
             f"{res['successes']}/{res['episodes']} on seeds {cfg.eval_seed}-{cfg.eval_seed + cfg.eval_episodes - 1}, "
-            f"plan p95 {res['plan_ms_p95']:.0f} ms")
+            f"(the prior alone {pri['successes']}/{pri['episodes']}), plan p95 {res['plan_ms_p95']:.0f} ms")
 
     if not resumed:
         d_obs = torch.from_numpy(demos["obs"][:, :-1].reshape(-1, obs_dim))
@@ -474,6 +476,8 @@ def plot_curves(record: dict, path: Path) -> None:
     ax[0, 1].set(title="mean learned reward log D - log(1 - D)", xlabel="environment decisions")
     ax[0, 1].legend()
     ax[1, 0].plot([e["step"] for e in evals], [100 * e["success"] for e in evals], "o-", label="evaluation seeds")
+    ax[1, 0].plot([e["step"] for e in evals], [100 * e.get("prior_success", np.nan) for e in evals], "s--",
+                  alpha=0.7, label="the prior alone (no planning)")
     ax[1, 0].plot(steps, [100 * h["train_success"] for h in hist], alpha=0.5, label="training episodes (explore)")
     ax[1, 0].set(title="true success (%)", xlabel="environment decisions", ylim=(-2, 102))
     ax[1, 0].legend()

@@ -9,7 +9,8 @@ What stands in for log pi: AIRL's discriminator is D = exp f / (exp f + pi(a|s))
 log D - log(1 - D) = f - log pi(a|s). An MPPI planner has no tractable pi(a|s) of the action it executes, and the
 transition s -> s' already carries the action's effect, so pi is taken as a constant (uniform over the action
 box), which the logit's bias absorbs: D = sigmoid(f) and the reward r = log D - log(1 - D) is f itself
-(`reward` computes it from D, the tests check the two agree). Rewards are clipped to +-`reward_clip`.
+(`reward` computes it from D, the tests check the two agree). The agent learns from `agent_reward`: r
+standardised by running statistics (`normalize`), clipped to +-`reward_clip`.
 """
 
 from __future__ import annotations
@@ -33,14 +34,19 @@ class DiscriminatorConfig:
     """Hidden width of g and h (or of the GAIL MLP)."""
     lr: float = 3e-4
     """Adam learning rate."""
-    grad_penalty: float = 10.0
-    """Weight of the R1 penalty |grad_x f|^2 on demonstration inputs (0: none)."""
+    grad_penalty: float = 1.0
+    """Weight of the R1 penalty |grad_x f|^2 on demonstration inputs (0: none; 10 kept the discriminator at
+    ~60 % accuracy in a development run, see docs/experiments)."""
     discount: float = 0.95
     """gamma of the shaped form (the agent's discount)."""
     reward_clip: float = 5.0
     """Rewards are clipped to [-reward_clip, reward_clip]."""
     batch_size: int = 128
     """Transitions of each class per update."""
+    normalize: bool = True
+    """Standardise the rewards the agent learns from by a running mean and standard deviation (momentum
+    0.01) before the clip: the logits' scale drifts as the discriminator trains, and the planner's temperature
+    and the agent's losses expect a steady one."""
 
     def __post_init__(self):
         if self.form not in FORMS:
@@ -69,6 +75,8 @@ class Discriminator(nn.Module):
         else:
             self.f = _net(2 * state_dim, self.cfg.hidden)
         self.optim = torch.optim.Adam(self.parameters(), lr=self.cfg.lr)
+        self.register_buffer("r_mean", torch.zeros(()))
+        self.register_buffer("r_var", torch.ones(()))
 
     def logit(self, s: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
         """f(s, s') (...,): the logit of D = P(expert | s -> s')."""
@@ -81,6 +89,18 @@ class Discriminator(nn.Module):
         """r = log D - log(1 - D) with D = sigmoid(f), clipped (equal to f where not clipped)."""
         f = self.logit(s, s2)
         r = F.logsigmoid(f) - F.logsigmoid(-f)
+        return r.clamp(-self.cfg.reward_clip, self.cfg.reward_clip)
+
+    @torch.no_grad()
+    def agent_reward(self, s: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
+        """The reward the agent learns from: log D - log(1 - D), standardised by its running statistics (which
+        this batch updates) when `normalize`, then clipped."""
+        f = self.logit(s, s2)
+        r = F.logsigmoid(f) - F.logsigmoid(-f)
+        if self.cfg.normalize and torch.isfinite(r).all():
+            self.r_mean.lerp_(r.mean(), 0.01)
+            self.r_var.lerp_(((r - self.r_mean) ** 2).mean(), 0.01)
+            r = (r - self.r_mean) / self.r_var.clamp_min(1e-6).sqrt()
         return r.clamp(-self.cfg.reward_clip, self.cfg.reward_clip)
 
     def update(self, expert_s, expert_s2, agent_s, agent_s2) -> dict[str, float]:
