@@ -20,7 +20,7 @@ task_frame_mpc: [iterations=30, lr=0.02, max_finger_step=0.08]   # MpcConfig fie
 irl_iterations: 2000       # train irl's default is the paper's 5000
 fm_iterations: 20
 bc_iterations: 3000
-airl_minutes: 5.0          # AIRL / TD-MPC training budget; 5 keeps the pipeline within 60 min here (0: no airl stage)
+airl_minutes: 4.0          # AIRL / TD-MPC training budget; 4 keeps the pipeline within 60 min here (0: no airl stage)
 airl: []                   # further AirlConfig fields, FIELD=VALUE (eval_episodes=5 ...; ./visirl train airl --help)
 eval_episodes: 30          # the README table uses 100 (./visirl eval --episodes 100)
 eval_seed: 20000

@@ -33,6 +33,9 @@ def add_parser(verbs) -> None:
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads of the in-process policy (default %(default)s, as mpc_node; on a 2-core "
                         "machine two evaluations side by side beat one with 2 threads)")
+    p.add_argument("--prior-only", action="store_true",
+                   help="airl policies: act with the agent's prior (its mean action) instead of planning: what the "
+                        "planner adds (in process only)")
     p.add_argument("--ros", action="store_true",
                    help="run through the ROS graph: sim_node (lockstep), keypoint_node and mpc_node, agent_node or expert_node "
                         "as processes, in a ROS domain of their own (policies expert, fm, irl:<cost>; airl with agent_node)")
@@ -89,7 +92,9 @@ def cmd_eval(args) -> int:
             detector = load_detector(args.models / "keypoints.safetensors")
         # The scenes are rendered as the detector was trained: its image size, views and cameras.
         sim = SimConfig(image_size=64) if detector is None else sim_config_for(detector)
-        policy = make_policy(args.policy, args.models, args.demos, mpc_cfg, sim, detector)
+        if args.prior_only and (args.ros or not args.policy.startswith("airl")):
+            raise ValueError("--prior-only: airl policies in process only")
+        policy = make_policy(args.policy, args.models, args.demos, mpc_cfg, sim, detector, prior_only=args.prior_only)
     except (ValueError, BagError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -122,7 +127,7 @@ def cmd_eval(args) -> int:
             bags.finish()
             bag_names = [e["bag"] for e in bags.index["episodes"]]
     summary = summarize(results)
-    summary.update(policy=args.policy, first_seed=args.seed, seconds=round(time.monotonic() - t0, 1),
+    summary.update(policy=args.policy + (" (prior only)" if args.prior_only else ""), first_seed=args.seed, seconds=round(time.monotonic() - t0, 1),
                    through="ROS graph" if args.ros else "in process")
     if args.record:
         rechecked = [success_from_bag(args.record / name, sim) for name in bag_names]

@@ -77,8 +77,8 @@ class PipelineConfig:
     """Feature-matching projection iterations."""
     bc_iterations: int = 3000
     """Behaviour-cloning steps."""
-    airl_minutes: float = 5.0
-    """Wall-clock budget (min) of the AIRL / TD-MPC stage (`train airl --minutes`); 5 keeps the whole pipeline
+    airl_minutes: float = 4.0
+    """Wall-clock budget (min) of the AIRL / TD-MPC stage (`train airl --minutes`); 4 keeps the whole pipeline
     within 60 min on a 2-core machine, longer runs learn more (0: no airl stage)."""
     airl: tuple[str, ...] = ()
     """Further AirlConfig fields (FIELD=VALUE) of the airl stage, e.g. eval_episodes=5 seed_steps=500."""

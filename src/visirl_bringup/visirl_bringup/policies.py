@@ -72,8 +72,9 @@ class ExpertPolicy(PrivilegedPolicy):
         return None if self.expert.done else self.expert.act(obs.joint_position)
 
 
-def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=None):
-    """The policy `name` from the models folder; `detector`: the keypoint detector if already loaded."""
+def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=None, prior_only: bool = False):
+    """The policy `name` from the models folder; `detector`: the keypoint detector if already loaded;
+    prior_only: an airl agent acts with its prior's mean, no planning (a diagnostic)."""
     check_policy_name(name)
     if name == "expert":
         return ExpertPolicy(sim)
@@ -89,7 +90,7 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=Non
     if is_agent(name):
         from visirl_learning.agent_env import agent_policy
 
-        return agent_policy(agent_checkpoint(name, models), detector, name=name)
+        return agent_policy(agent_checkpoint(name, models), detector, name=name, prior_only=prior_only)
     if name == "replay":
         from visirl_learning.baselines import load_replay
         from visirl_learning.policies import ReplayPolicy

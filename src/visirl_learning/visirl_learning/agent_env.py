@@ -153,11 +153,13 @@ class AirlPolicy(KeypointPolicy):
 
     name = "airl"
 
-    def __init__(self, detector, agent, actions: ActionSpace, image_size: int, views: int, name: str = "airl"):
+    def __init__(self, detector, agent, actions: ActionSpace, image_size: int, views: int, name: str = "airl",
+                 prior_only: bool = False):
         super().__init__(detector)
         self.agent, self.actions = agent, actions
         self.image_size, self.views = image_size, views
         self.name = name
+        self.prior_only = prior_only
 
     def reset(self, obs) -> None:
         super().reset(obs)
@@ -165,7 +167,8 @@ class AirlPolicy(KeypointPolicy):
 
     def decide(self, z, q, q_prev) -> np.ndarray:
         f = features(z, q, q_prev, self.image_size, self.views, self.actions)
-        return self.actions.command(self.agent.plan(f, explore=False), q)
+        a = self.agent.prior_action(f, sample=False) if self.prior_only else self.agent.plan(f, explore=False)
+        return self.actions.command(a, q)
 
 
 def panda_setup(demo_folders, keypoints_ckpt, action_cfg=None, episode_steps: int = 50, sim_overrides=None,
@@ -194,9 +197,10 @@ def panda_setup(demo_folders, keypoints_ckpt, action_cfg=None, episode_steps: in
     return (lambda: PandaAgentEnv(sim, detector, actions)), demos, actions, meta
 
 
-def agent_policy(checkpoint, detector, name: str = "airl") -> AirlPolicy:
+def agent_policy(checkpoint, detector, name: str = "airl", prior_only: bool = False) -> AirlPolicy:
     """The AirlPolicy of an agent checkpoint (./visirl train airl), checked against the detector: ValueError
-    (one line, naming the file) when they disagree on the keypoint count or the image."""
+    (one line, naming the file) when they disagree on the keypoint count or the image. prior_only: act with
+    the prior's mean, no planning (a diagnostic)."""
     from visirl_learning.actions import ActionSpace
     from visirl_learning.airl import load_airl
 
@@ -209,4 +213,4 @@ def agent_policy(checkpoint, detector, name: str = "airl") -> AirlPolicy:
     if (extra.get("image_size", size), extra.get("views", views)) != (size, views):
         raise ValueError(f"{checkpoint}: trained on {extra.get('image_size')} px x {extra.get('views')} views, the "
                          f"detector sees {size} px x {views}")
-    return AirlPolicy(detector, agent, ActionSpace(action_cfg), size, views, name=name)
+    return AirlPolicy(detector, agent, ActionSpace(action_cfg), size, views, name=name, prior_only=prior_only)
