@@ -51,6 +51,24 @@ def rng_state() -> dict[str, Any]:
             "numpy": np.random.get_state()[1].tolist(), "numpy_pos": int(np.random.get_state()[2])}
 
 
+def _write(path: Path, tensors: dict[str, torch.Tensor], meta: dict, extra_tensors: dict | None) -> None:
+    """Add the RNG state and the extra tensors, then write atomically (temp file + rename)."""
+    tensors["rng/torch"] = torch.get_rng_state()
+    for k, v in (extra_tensors or {}).items():
+        tensors[f"extra/{k}"] = v.detach().cpu().contiguous()
+    meta["rng"] = rng_state()
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    save_file(tensors, str(tmp), metadata={"visirl": json.dumps(meta)})
+    os.replace(tmp, path)
+
+
+def _restore_rng(tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    torch.set_rng_state(tensors["rng/torch"])
+    r = meta["rng"]
+    random.setstate((3, tuple(r["python"][:-1]), r["python"][-1]))
+    np.random.set_state(("MT19937", np.array(r["numpy"], dtype=np.uint32), r["numpy_pos"], 0, 0.0))
+
+
 def save_checkpoint(path: str | Path, kind: str, model: torch.nn.Module, config: dict, step: int,
                     optimizer: torch.optim.Optimizer | None = None, extra: dict | None = None,
                     extra_tensors: dict[str, torch.Tensor] | None = None) -> None:
@@ -62,13 +80,7 @@ def save_checkpoint(path: str | Path, kind: str, model: torch.nn.Module, config:
     if optimizer is not None:
         opt_tensors, meta["optimizer"] = _flatten_optimizer(optimizer.state_dict())
         tensors.update(opt_tensors)
-    tensors["rng/torch"] = torch.get_rng_state()
-    for k, v in (extra_tensors or {}).items():
-        tensors[f"extra/{k}"] = v.detach().cpu().contiguous()
-    meta["rng"] = rng_state()
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    save_file(tensors, str(tmp), metadata={"visirl": json.dumps(meta)})
-    os.replace(tmp, path)
+    _write(path, tensors, meta, extra_tensors)
 
 
 def load_checkpoint(path: str | Path, kind: str | None = None) -> tuple[dict[str, torch.Tensor], dict]:
@@ -96,10 +108,7 @@ def restore(tensors: dict[str, torch.Tensor], meta: dict, model: torch.nn.Module
     if optimizer is not None and "optimizer" in meta:
         optimizer.load_state_dict(_unflatten_optimizer(tensors, meta["optimizer"]))
     if restore_rng:
-        torch.set_rng_state(tensors["rng/torch"])
-        r = meta["rng"]
-        random.setstate((3, tuple(r["python"][:-1]), r["python"][-1]))
-        np.random.set_state(("MT19937", np.array(r["numpy"], dtype=np.uint32), r["numpy_pos"], 0, 0.0))
+        _restore_rng(tensors, meta)
     return int(meta["step"])
 
 
@@ -125,13 +134,7 @@ def save_bundle(path: str | Path, kind: str, modules: dict[str, torch.nn.Module]
     for name, opt in optimizers.items():
         opt_tensors, meta["optimizers"][name] = _flatten_optimizer(opt.state_dict())
         tensors.update({f"{name}/{k}": v for k, v in opt_tensors.items()})
-    tensors["rng/torch"] = torch.get_rng_state()
-    for k, v in (extra_tensors or {}).items():
-        tensors[f"extra/{k}"] = v.detach().cpu().contiguous()
-    meta["rng"] = rng_state()
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    save_file(tensors, str(tmp), metadata={"visirl": json.dumps(meta)})
-    os.replace(tmp, path)
+    _write(path, tensors, meta, extra_tensors)
 
 
 load_bundle = load_checkpoint
@@ -150,8 +153,5 @@ def restore_bundle(tensors: dict[str, torch.Tensor], meta: dict, modules: dict[s
         sub = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix + "optim/")}
         opt.load_state_dict(_unflatten_optimizer(sub, meta["optimizers"][name]))
     if restore_rng:
-        torch.set_rng_state(tensors["rng/torch"])
-        r = meta["rng"]
-        random.setstate((3, tuple(r["python"][:-1]), r["python"][-1]))
-        np.random.set_state(("MT19937", np.array(r["numpy"], dtype=np.uint32), r["numpy_pos"], 0, 0.0))
+        _restore_rng(tensors, meta)
     return int(meta["step"])
