@@ -27,6 +27,10 @@ def add_parser(verbs) -> None:
     p.add_argument("--episodes", type=int, default=100, help="number of scenes (default %(default)s)")
     p.add_argument("--seed", type=int, default=20000, help="first scene seed; held out: demos use 0.., exploration "
                                                            "1000.. (default %(default)s)")
+    p.add_argument("--scenes", default="default", choices=["default", "moved_target", "pushed_cube"],
+                   help="scene family (visirl_sim.config.SCENES): default; moved_target (the target cube within "
+                        "+-8 cm of (0.5, 0) per episode); pushed_cube (the cube shifted 4-6 cm once the gripper comes "
+                        "within 10 cm). Default %(default)s")
     p.add_argument("--json", type=Path, help="write the figures to this JSON file")
     p.add_argument("--record", type=Path, help="write every rollout as a bag into this (new) folder")
     p.add_argument("--figures", type=Path, help="write a frame strip PNG and a rollout GIF of the first episode here")
@@ -92,6 +96,7 @@ def cmd_eval(args) -> int:
             detector = load_detector(args.models / "keypoints.safetensors")
         # The scenes are rendered as the detector was trained: its image size, views and cameras.
         sim = SimConfig(image_size=64) if detector is None else sim_config_for(detector)
+        sim = sim.with_scenes(args.scenes)
         if args.prior_only and (args.ros or not args.policy.startswith("airl")):
             raise ValueError("--prior-only: airl policies in process only")
         policy = make_policy(args.policy, args.models, args.demos, mpc_cfg, sim, detector, prior_only=args.prior_only)
@@ -127,7 +132,8 @@ def cmd_eval(args) -> int:
             bags.finish()
             bag_names = [e["bag"] for e in bags.index["episodes"]]
     summary = summarize(results)
-    summary.update(policy=args.policy + (" (prior only)" if args.prior_only else ""), first_seed=args.seed, seconds=round(time.monotonic() - t0, 1),
+    summary.update(policy=args.policy + (" (prior only)" if args.prior_only else ""), first_seed=args.seed,
+                   scenes=args.scenes, seconds=round(time.monotonic() - t0, 1),
                    through="ROS graph" if args.ros else "in process")
     if args.record:
         rechecked = [success_from_bag(args.record / name, sim) for name in bag_names]
@@ -141,7 +147,7 @@ def cmd_eval(args) -> int:
         frame_strip(frames, args.figures / f"{tag}_frames.png", title=f"{args.policy}, seed {args.seed}")
         write_gif(frames, args.figures / f"{tag}_rollout.gif")
     lo, hi = summary["ci95"]
-    print(f"eval {args.policy}: {summary['successes']}/{summary['episodes']} successful "
+    print(f"eval {args.policy}{'' if args.scenes == 'default' else f' ({args.scenes} scenes)'}: {summary['successes']}/{summary['episodes']} successful "
           f"({100 * summary['success_rate']:.0f} %, 95 % CI {100 * lo:.0f}-{100 * hi:.0f} %; "
           f"{summary['successes_5_step_predicate']} by the old 5-step predicate), cube to target "
           f"{summary['final_distance_cm_median']} cm median, {summary['episode_steps_mean']} steps mean; stages: "

@@ -44,15 +44,19 @@ class EpisodeResult:
     lifted: bool = False
     over_target: bool = False
     longest_placed_steps: int = 0  # longest run of control steps with the cube placed (visirl_sim.success)
+    target_xy: list[float] = field(default_factory=list)  # m, where the target cube stood (moved-target scenes)
+    push: list[float] = field(default_factory=list)  # (control step, dx m, dy m) of the push (pushed-cube scenes)
+    tracking: dict = field(default_factory=dict)  # what the policy's tracker did (MpcConfig.track), per object
 
 
 class StageTracker:
     """How far an episode got: closest approach of the gripper, lift, cube carried over the target."""
 
-    def __init__(self, cfg: SimConfig):
+    def __init__(self, cfg: SimConfig, target_xy=None):
         self.rest_z = cfg.small_cube_size / 2
         self.top_z = cfg.big_cube_size + cfg.small_cube_size / 2
-        self.xy, self.half = np.asarray(cfg.big_cube_xy), cfg.big_cube_size / 2
+        self.xy = np.asarray(cfg.big_cube_xy if target_xy is None else target_xy, dtype=float)
+        self.half = cfg.big_cube_size / 2
         self.min_dist, self.max_rise, self.over = math.inf, 0.0, False
 
     def update(self, gripper: np.ndarray, cube: np.ndarray) -> None:
@@ -66,9 +70,11 @@ class StageTracker:
                 "lifted": self.max_rise >= LIFT_M, "over_target": self.over}
 
 
-def cube_to_target(cube: np.ndarray, cfg: SimConfig) -> float:
-    """m, from the small cube's centre (world frame) to where it rests when placed on the target."""
-    top = np.array([*cfg.big_cube_xy, cfg.big_cube_size + cfg.small_cube_size / 2])
+def cube_to_target(cube: np.ndarray, cfg: SimConfig, target_xy=None) -> float:
+    """m, from the small cube's centre (world frame) to where it rests when placed on the target (at target_xy,
+    default the config's big_cube_xy)."""
+    xy = cfg.big_cube_xy if target_xy is None else target_xy
+    top = np.array([*xy, cfg.big_cube_size + cfg.small_cube_size / 2])
     return float(np.linalg.norm(np.asarray(cube)[:3] - top))
 
 
@@ -94,7 +100,7 @@ def run_episodes(policy, seeds, sim: SimConfig, recorder=None, frames_of_first: 
                 policy.reset_privileged(obs, env.privileged(), env.seed)
             else:
                 policy.reset(obs)
-            stages = StageTracker(env.config)
+            stages = StageTracker(env.config, env.big_cube_xy)
 
             def track(p, stages=stages) -> None:
                 stages.update(p.gripper_pose[:3], p.small_cube_pose[:3])
@@ -113,10 +119,14 @@ def run_episodes(policy, seeds, sim: SimConfig, recorder=None, frames_of_first: 
                     frames_of_first.append(obs.rgb.copy())
                 if outcome.done:
                     break
+            scene = env.privileged()
             results.append(EpisodeResult(int(seed), bool(outcome.success), env.step_count,
-                                         cube_to_target(env.privileged().small_cube_pose, sim),
+                                         cube_to_target(scene.small_cube_pose, sim, env.big_cube_xy),
                                          outcome.reason, list(getattr(policy, "plan_ms", [])),
-                                         longest_placed_steps=int(env.longest_placed_steps), **stages.fields()))
+                                         longest_placed_steps=int(env.longest_placed_steps),
+                                         target_xy=[round(float(v), 4) for v in env.big_cube_xy],
+                                         push=[round(float(v), 4) for v in scene.push],
+                                         tracking=getattr(policy, "episode_stats", dict)(), **stages.fields()))
     return results
 
 

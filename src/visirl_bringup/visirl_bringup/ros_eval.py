@@ -143,14 +143,16 @@ def run_episodes_ros(policy: str, models: Path, demos_z, mpc_cfg, sim, seeds, re
                         rec.close()
                     got = mine()
                     end = next((k for k, (st, _pv) in enumerate(got) if st.done), len(got) - 1)
-                    tracker = StageTracker(sim)
+                    target = _positions(got[0][1])["big_cube"][:2]  # where this episode's target stands
+                    tracker = StageTracker(sim, target)
                     for _st, pv in got[: end + 1]:
                         pos = _positions(pv)
                         tracker.update(pos["gripper"], pos["small_cube"])
                     st, pv = got[end]
                     results.append(EpisodeResult(seed, bool(st.success), int(st.step),
-                                                 cube_to_target(_positions(pv)["small_cube"], sim),
-                                                 st.reason, [], **tracker.fields()))
+                                                 cube_to_target(_positions(pv)["small_cube"], sim, target),
+                                                 st.reason, [], target_xy=[round(float(v), 4) for v in target],
+                                                 **tracker.fields()))
                     seconds.append(round(time.monotonic() - t0, 3))
                     bar.set_postfix(success=sum(r.success for r in results), s=seconds[-1])
             finally:

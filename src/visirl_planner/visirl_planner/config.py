@@ -59,6 +59,18 @@ class MpcConfig:
     (0 = off): a trust region against exploiting the model where it has no data."""
     within_data_sigma: float = 2.0
     """Width of that region in standard deviations."""
+    track: bool = False
+    """See at every decision: re-locate the cube (until the grasp) and the target in each frame's keypoints and
+    re-aim the goal (visirl_planner.tracking; costs with `aim`, i.e. task_frame). False: the goal is made from
+    the first frame (and again on a retry)."""
+    track_clear_radius: float = 0.12
+    """m: an object is taken to be hidden while the grasp frame is closer than this to it (its estimate held)."""
+    track_gate: float = 0.02
+    """m: a measurement within this of the estimate refines it; farther, it must be confirmed (see tracking)."""
+    track_agree: float = 0.015
+    """m: two consecutive far measurements this close to each other confirm that the object moved."""
+    track_smoothing: float = 0.5
+    """Weight of a new measurement in the estimate (exponential smoothing, (0, 1])."""
     population: int = 64
     """CEM: action sequences sampled per generation."""
     elites: int = 8
@@ -85,5 +97,9 @@ class MpcConfig:
             raise ValueError("MpcConfig: max_retries >= 0, retry_home_tolerance > 0, retry_return_steps >= 1")
         if self.within_data_weight < 0 or not self.within_data_sigma > 0:
             raise ValueError("MpcConfig: within_data_weight >= 0, within_data_sigma > 0")
+        if not (self.track_clear_radius >= 0 and self.track_gate > 0 and self.track_agree > 0
+                and 0 < self.track_smoothing <= 1):
+            raise ValueError("MpcConfig: track_clear_radius >= 0, track_gate > 0, track_agree > 0, "
+                             "0 < track_smoothing <= 1")
         if not 2 <= self.population or not 1 <= self.elites < self.population or not self.init_std > 0:
             raise ValueError("MpcConfig: population >= 2, 1 <= elites < population, init_std > 0")

@@ -42,6 +42,10 @@ class Goal:
     gates: tuple[int, ...] = ()
     """Rows a controller should not plan past before the robot has arrived there (see `Cost.hold`): e.g. the
     grasp, where the fingers close, and the release. Empty: a purely time-indexed goal."""
+    aim: dict | None = None
+    """What a goal that can be re-aimed was built from (task_frame: the demonstration and where the cube and
+    the target were seen), for `Cost.aim` when a controller sees them move (MpcConfig.track). Not carried
+    into `head` / `from_step` views."""
 
     def __post_init__(self) -> None:
         self.z = torch.as_tensor(self.z)

@@ -228,6 +228,7 @@ class MpcController:
         from visirl_planner.costs import WithinData
 
         self.cfg = config
+        self.base_cost = cost  # the cost itself (below it may be wrapped): its `aim` and locators for tracking
         self.planner = make_planner(joint_rollout(dynamics, cost, config.joint_rollout, keypoints=False), config)
         if config.within_data_weight > 0 and hasattr(dynamics, "in_mean"):
             cost = WithinData(cost, dynamics, config.within_data_weight, config.within_data_sigma)
@@ -249,6 +250,42 @@ class MpcController:
         self.holding: int | None = None  # the gate row waited at in the last replan
         self.q_prev: np.ndarray | None = None
         self.last: PlanResult | None = None
+        self.tracker = None  # visirl_planner.tracking.SceneTracker of this episode (MpcConfig.track)
+        self._tracked: Goal | None = None  # the goal the tracker's estimates belong to
+
+    @property
+    def tracks(self) -> bool:
+        """Whether this controller re-aims its goal at every decision (MpcConfig.track, a cost with `aim`)."""
+        return self.cfg.track and hasattr(self.base_cost, "aim")
+
+    def _track(self, z: np.ndarray, q: np.ndarray) -> None:
+        """MpcConfig.track: re-locate the cube (until the fingers close on it) and the target in z, and re-aim
+        the goal when an estimate changed (see visirl_planner.tracking)."""
+        aim = self.goal.aim
+        if aim is None or "cube" not in aim:
+            return
+        cost = self.base_cost
+        if self.tracker is None:
+            from visirl_planner.tracking import SceneTracker
+
+            c = self.cfg
+            self.tracker = SceneTracker(lambda z: cost.locate(torch.as_tensor(z)).numpy(),
+                                        lambda z: (None if (t := cost.locate_target(torch.as_tensor(z))) is None
+                                                   else t.numpy()),
+                                        c.track_clear_radius, c.track_gate, c.track_agree, c.track_smoothing)
+        if self.goal is not self._tracked:  # a new goal (the episode's first, or a retry's): start from it
+            self.tracker.reset(aim["cube"].numpy(), None if aim.get("target") is None else aim["target"].numpy())
+        with torch.no_grad():
+            hand, _ = cost.fk(torch.as_tensor(q, dtype=torch.float32))
+        grasping = not self.goal.gates or self.goal_step <= self.goal.gates[0]
+        if self.tracker.update(z, hand.numpy(), cube=grasping):
+            t = self.tracker.target.estimate
+            self.goal = cost.aim(self.goal, self.tracker.cube.estimate, t)
+        self._tracked = self.goal
+
+    def track_stats(self) -> dict:
+        """The tracker's counts this episode (visirl_planner.tracking.TrackStats per object); {} untracked."""
+        return {} if self.tracker is None else self.tracker.stats()
 
     @property
     def goal_step(self) -> int:
@@ -308,6 +345,8 @@ class MpcController:
                 warm[:, 0] = target - torch.as_tensor(q[:8], dtype=warm.dtype)
         goal = self._retry(np.asarray(z), q)
         if goal is None:
+            if self.tracks:
+                self._track(np.asarray(z), q)
             goal = self.goal_now(q)
         self.last = self.planner.plan(PlanState.single(z, q, q_prev), self.cost, goal, warm)
         self.q_prev = q  # the joints this plan started from

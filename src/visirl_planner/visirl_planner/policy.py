@@ -143,3 +143,7 @@ class MpcPolicy(KeypointPolicy):
 
     def decide(self, z, q, q_prev):
         return self.ctrl.act(z, q, q_prev=q_prev)
+
+    def episode_stats(self) -> dict:
+        """What the episode's tracker did (MpcConfig.track; visirl_planner.tracking), {} without it."""
+        return self.ctrl.track_stats()

@@ -10,8 +10,13 @@ path taken from the demonstration nearest in cube position and moved onto the cu
   was when the fingers began to close (forward kinematics of the demo's joints) is where that demo's cube
   was; a quadratic map from one keypoint's first-frame image position to that point (the keypoint chosen by
   leave-one-out error over the demos) then says where the cube is in a new episode's first image;
-- the demo's path in the **cube frame** until the grasp, blending linearly into the **world (target) frame**
-  by the release (the big cube does not move);
+- a **target locator**, the same from where the fingers opened again (the release: over the target), fitted
+  when the calibration episodes saw the target cube in different places (`target_fitted`; exploration data
+  recorded with SimConfig.big_cube_jitter); otherwise the target is taken to stand where the demos' did;
+- the demo's path in the **cube frame** until the grasp, blending linearly into the **target frame** by the
+  release (the demo's path moved by where the target is seen minus where the demo's target was seen);
+- with MpcConfig.track the controller re-locates both at every decision (visirl_planner.tracking) and
+  re-aims the goal (`aim`);
 - RBF-in-time weights (psi, learned by bi-level IRL) on three terms: grasp-point distance, finger opening,
   and the gripper's z axis pointing down.
 
@@ -37,6 +42,9 @@ OPEN = 0.08
 """m: the fingers' opening when open."""
 RELEASE_HEIGHT = 0.02
 """m: at the release gate the grasp frame may be this much above the demo's release height."""
+TARGET_SPREAD = 0.02
+"""m: the target locator is fitted only when the calibration's release points spread by more than this (std
+norm): the target cube was seen in different places."""
 _DOWN = (0.0, 0.0, -1.0)
 
 
@@ -66,10 +74,11 @@ def _quad(uv: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.ones_like(u), u, v, u * u, u * v, v * v], dim=-1)
 
 
-def fit_locator(z0: torch.Tensor, target_xy: torch.Tensor, image_size: int, ridge: float = 1e-4):
+def fit_locator(z0: torch.Tensor, target_xy: torch.Tensor, image_size: int, ridge: float = 1e-4,
+                exclude: tuple[int, ...] = ()):
     """Choose the keypoint whose first-frame position best predicts `target_xy` (D, 2) m through a quadratic
-    map (leave-one-out over the D demos) and fit the map on all of them. Returns (k, weights (6, 2), LOO mean
-    error in m per keypoint (K,))."""
+    map (leave-one-out over the D demos; keypoints in `exclude` are not chosen) and fit the map on all of them.
+    Returns (k, weights (6, 2), LOO mean error in m per keypoint (K,))."""
     z0 = torch.as_tensor(z0, dtype=torch.float64)
     y = torch.as_tensor(target_xy, dtype=torch.float64)
     d, k = z0.shape[:2]
@@ -85,7 +94,8 @@ def fit_locator(z0: torch.Tensor, target_xy: torch.Tensor, image_size: int, ridg
             w = torch.linalg.solve(x[keep].T @ x[keep] + eye, x[keep].T @ y[keep])
             errs.append(torch.linalg.norm(x[i] @ w - y[i]))
         loo[j] = torch.stack(errs).mean()
-    best = int(loo.argmin())
+    best = int(torch.where(torch.isin(torch.arange(k), torch.tensor(exclude, dtype=torch.long)),
+                           torch.full_like(loo, float("inf")), loo).argmin())
     x = _quad(z0[:, best, :2] / image_size)
     w = torch.linalg.solve(x.T @ x + eye, x.T @ y)
     return best, w.float(), loo.float()
@@ -123,7 +133,20 @@ class TaskFrameCost(Cost):
         self.register_buffer("locator_k", torch.zeros((), dtype=torch.long))
         self.register_buffer("locator_w", torch.zeros(6, 2))
         self.register_buffer("locator_loo", torch.zeros(num_keypoints))
+        self.register_buffer("target_k", torch.zeros((), dtype=torch.long))
+        self.register_buffer("target_w", torch.zeros(6, 2))
+        self.register_buffer("target_loo", torch.zeros(num_keypoints))
+        self.register_buffer("target_fitted", torch.zeros(()))
+        """1 when the target locator was fitted (the calibration saw the target move), else 0."""
         self.register_buffer("down", torch.tensor(_DOWN), persistent=False)
+
+    def load_state_dict(self, state_dict, strict: bool = True):
+        """As nn.Module's; a checkpoint from before the target locator (no target_* entries) loads with the
+        target locator unfitted."""
+        state = dict(state_dict)
+        for name in ("target_k", "target_w", "target_loo", "target_fitted"):
+            state.setdefault(name, getattr(self, name).clone())
+        return super().load_state_dict(state, strict)
 
     # --- the cube locator and the goals ---------------------------------------------------------------------
 
@@ -145,6 +168,42 @@ class TaskFrameCost(Cost):
         self.locator_k.fill_(k)
         self.locator_w.copy_(w)
         self.locator_loo.copy_(loo)
+        self._prepare_target(demos_z, demos_q, calibration)
+
+    @torch.no_grad()
+    def _prepare_target(self, demos_z, demos_q, calibration) -> None:
+        """The target locator from the release points (forward kinematics where the fingers opened over the
+        target) of the demos and calibration episodes that released; used only when those points spread by
+        more than TARGET_SPREAD (the target moved between episodes: a map fitted to one place says nothing
+        about others) and the best keypoint's leave-one-out error is at most half that spread (it follows the
+        target)."""
+        zs, qs, ns = [demos_z], [demos_q], [demos_q.shape[1]] * len(demos_q)
+        if calibration is not None and len(calibration.names):
+            zs.append(calibration.z)
+            qs.append(calibration.q)
+            ns += list(calibration.lengths)
+        z, q = torch.cat([x[:, 0] for x in zs]), [row for x in qs for row in x]
+        keep, points = [], []
+        for i, (qi, n) in enumerate(zip(q, ns)):
+            tg, tr = landmarks(qi.numpy(), n)
+            if tg < tr < n - 1:
+                keep.append(i)
+                points.append(self.fk(qi[tr])[0][:2])
+        self.target_fitted.zero_()
+        self.release_episodes = len(keep)
+        if len(keep) < 6:
+            return
+        points = torch.stack(points)
+        self.target_spread = float(points.std(0).norm())
+        if self.target_spread < TARGET_SPREAD:
+            return
+        # not the cube's keypoint: where the demos released can correlate with where they grasped
+        k, w, loo = fit_locator(z[keep], points, self.image_size, exclude=(int(self.locator_k),))
+        self.target_k.fill_(k)
+        self.target_w.copy_(w)
+        self.target_loo.copy_(loo)
+        # a keypoint that follows the target explains most of the spread; none does: not seen
+        self.target_fitted.fill_(float(loo[k] <= 0.5 * self.target_spread))
 
     @torch.no_grad()
     def grasp_points(self, demos_q: torch.Tensor) -> torch.Tensor:
@@ -153,15 +212,29 @@ class TaskFrameCost(Cost):
 
     @torch.no_grad()
     def locate(self, z0: torch.Tensor) -> torch.Tensor:
-        """(…, 2) m: the cube's xy from first-frame keypoints (…, K, 3)."""
+        """(…, 2) m: the cube's xy from keypoints (…, K, 3) (on the ground: before it is grasped)."""
         uv = torch.as_tensor(z0, dtype=torch.float32)[..., int(self.locator_k), :2] / self.image_size
         return _quad(uv) @ self.locator_w
 
+    @property
+    def sees_target(self) -> bool:
+        """Whether the target locator was fitted (see `_prepare_target`)."""
+        return bool(self.target_fitted > 0)
+
     @torch.no_grad()
-    def grip_targets(self, demo_q: torch.Tensor, shift_xy: torch.Tensor, demo_u: torch.Tensor | None = None
-                     ) -> torch.Tensor:
+    def locate_target(self, z: torch.Tensor) -> torch.Tensor | None:
+        """(…, 2) m: where the grasp frame released over the target, from keypoints (…, K, 3); None when the
+        target locator was not fitted."""
+        if not self.sees_target:
+            return None
+        uv = torch.as_tensor(z, dtype=torch.float32)[..., int(self.target_k), :2] / self.image_size
+        return _quad(uv) @ self.target_w
+
+    @torch.no_grad()
+    def grip_targets(self, demo_q: torch.Tensor, shift_xy: torch.Tensor, demo_u: torch.Tensor | None = None,
+                     target_shift: torch.Tensor | None = None) -> torch.Tensor:
         """(T, 4) grasp-frame targets of one demo (T, 9), moved by shift_xy (2,) until the grasp and blending
-        back to the demo's own path (world frame) by the release. The opening target of step t >= 1 is the
+        into the demo's own path moved by target_shift (2,; default none: the world frame) by the release. The opening target of step t >= 1 is the
         demonstrator's finger *command* of step t - 1 (demo_u (T, 8)) where given: plans roll the joints out
         as commanded, and a demo holding the cube measured 5 cm between its fingers while commanding them shut
         (the squeeze that holds it); without demo_u, the measured opening."""
@@ -171,7 +244,8 @@ class TaskFrameCost(Cost):
         beta = torch.clamp((tr - t) / max(tr - tg, 1), 0, 1)
         beta[: tg + 1] = 1.0
         p = p.clone()
-        p[:, :2] += beta[:, None] * shift_xy[None]
+        after = torch.zeros(2) if target_shift is None else torch.as_tensor(target_shift, dtype=p.dtype)
+        p[:, :2] += beta[:, None] * shift_xy[None] + (1 - beta)[:, None] * after[None]
         opening = finger_opening(demo_q).clone()
         if demo_u is not None:
             opening[1:] = 2 * torch.as_tensor(demo_u, dtype=opening.dtype)[:-1, 7]
@@ -194,15 +268,31 @@ class TaskFrameCost(Cost):
 
     @torch.no_grad()
     def episode_goal(self, demos_z, demos_q, z0, demos_u=None) -> Goal:
-        """The demo whose grasp point is nearest the cube located in z0, its path moved onto that cube, with
-        gates at its grasp and release."""
+        """The demo whose grasp point is nearest the cube located in z0, its path moved onto that cube (and,
+        after the grasp, onto the target located in z0 when the target locator is fitted), with gates at its
+        grasp and release."""
+        z0 = torch.as_tensor(z0, dtype=torch.float32)
         cube = self.locate(z0)
         grasp = self.grasp_points(demos_q)[:, :2]
         d = int(((grasp - cube) ** 2).sum(-1).argmin())
-        u = None if demos_u is None else demos_u[d]
-        grip = self.grip_targets(demos_q[d], cube - grasp[d], u)
-        rel = Goal.relative(demos_z[d], torch.as_tensor(z0, dtype=torch.float32)).z
-        return Goal(rel[1:], None, 0, len(demos_q[d]) - 1, grip[1:], self.gate_rows(demos_q[d]))
+        target = self.locate_target(z0)
+        aim = {"demo_q": demos_q[d], "demo_u": None if demos_u is None else demos_u[d], "grasp": grasp[d],
+               "demo_target": self.locate_target(demos_z[d, 0]), "demo_z": demos_z[d], "z0": z0}
+        return self.aim(Goal(torch.zeros(1, self.k, 3), aim=aim), cube, target)
+
+    @torch.no_grad()
+    def aim(self, goal: Goal, cube_xy, target_xy=None) -> Goal:
+        """The goal `goal` (built by episode_goal) re-aimed at a cube seen at cube_xy (2,) m and a target seen
+        at target_xy (2,) m (None: where the demo's was)."""
+        a = goal.aim
+        cube = torch.as_tensor(cube_xy, dtype=torch.float32)
+        shift_t = None
+        if target_xy is not None and a["demo_target"] is not None:
+            shift_t = torch.as_tensor(target_xy, dtype=torch.float32) - a["demo_target"]
+        grip = self.grip_targets(a["demo_q"], cube - a["grasp"], a["demo_u"], shift_t)
+        rel = Goal.relative(a["demo_z"], a["z0"]).z
+        aim = {**a, "cube": cube, "target": None if target_xy is None else torch.as_tensor(target_xy).float()}
+        return Goal(rel[1:], None, 0, len(a["demo_q"]) - 1, grip[1:], self.gate_rows(a["demo_q"]), aim)
 
     def hold(self, goal: Goal, step: int, q, tolerance: float) -> int | None:
         """The gate row `step` would plan past while the grasp frame (forward kinematics of q) has not arrived:

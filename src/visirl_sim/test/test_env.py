@@ -239,3 +239,42 @@ def test_config_validation():
     with pytest.raises(ValueError, match="unknown field"):
         SimConfig.from_mapping({"image_sise": 64})
     assert SimConfig.from_mapping({"image_size": 96, "big_cube_xy": [0.5, 0.1]}).big_cube_xy == (0.5, 0.1)
+
+
+def test_scene_families_moved_target_and_pushed_cube():
+    moved = SimConfig().with_scenes("moved_target")
+    assert moved.big_cube_jitter == 0.08 and not moved.pushes
+    with pytest.raises(ValueError, match="unknown scenes"):
+        SimConfig().with_scenes("windy")
+    with pytest.raises(ValueError, match="push_distance"):
+        SimConfig(push_distance=(0.06, 0.04))
+    cfg = SimConfig(image_size=32).with_scenes("pushed_cube")
+    with PandaPickPlaceEnv(cfg) as a, PandaPickPlaceEnv(cfg) as b, PandaPickPlaceEnv(SimConfig(image_size=32)) as plain:
+        for seed in (0, 7):
+            plain.reset(seed)
+            pushes = []
+            for env in (a, b):
+                obs = env.reset(seed)
+                pv = env.privileged()
+                # the scene itself is the default one: the push has its own random numbers
+                np.testing.assert_array_equal(pv.small_cube_pose, plain.privileged().small_cube_pose)
+                assert len(pv.push) == 0
+                start = pv.small_cube_pose[:3].copy()
+                expert = ScriptedExpert(env.config)
+                expert.reset(obs.joint_position, pv.small_cube_pose, pv.big_cube_pose, seed)
+                first_near = None
+                for _ in range(120):
+                    obs, _ = env.step(expert.act(obs.joint_position), render=False)
+                    p = env.privileged()
+                    if first_near is None and np.linalg.norm(p.gripper_pose[:3] - start) <= cfg.push_trigger:
+                        first_near = env.step_count
+                        cube = p.small_cube_pose[:3]
+                    if len(p.push):
+                        pushes.append(p.push)
+                        break
+                assert first_near is not None and p.push[0] == first_near  # the first step within 10 cm
+                step = np.asarray(cube[:2]) - start[:2]
+                np.testing.assert_allclose(step, p.push[1:], atol=1e-4)  # it moved by what is recorded
+                assert 0.04 - 1e-9 <= np.linalg.norm(step) <= 0.06 + 1e-9 and abs(cube[2] - start[2]) < 1e-3
+                assert np.linalg.norm(cube[:2] - env.big_cube_xy) >= cfg.min_cube_distance - 1e-9
+            np.testing.assert_array_equal(pushes[0], pushes[1])  # same seed, same push

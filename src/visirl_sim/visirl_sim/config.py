@@ -67,8 +67,16 @@ class SimConfig:
     big_cube_xy: tuple[float, float] = (0.5, 0.0)
     """Centre of the target cube on the ground (m)."""
     big_cube_jitter: float = 0.0
-    """Perception data only: each reset moves the target cube by up to this much (m) in x and in y from
-    big_cube_xy (uniform, from the seed), so that a keypoint detector sees it move. 0 (fixed) for the task."""
+    """Each reset places the target cube uniformly within +-big_cube_jitter (m) of big_cube_xy, in x and in y
+    (from the seed): the *moved-target* scenes use 0.08 (SCENES, `eval --scenes moved_target`), and perception
+    data uses it so that a keypoint detector sees the target move. 0: fixed (the default scenes)."""
+    push_distance: tuple[float, float] = (0.0, 0.0)
+    """*Pushed-cube* scenes: (min, max) m. Once the grasp frame first comes within push_trigger of the small
+    cube's centre, the simulator shifts the cube on the ground by a distance uniform in this range, in a random
+    direction (both from the seed, drawn apart from the scene so that the scene itself is unchanged; recorded in
+    Privileged.push). (0, 0): never (the default scenes); SCENES' pushed_cube uses (0.04, 0.06)."""
+    push_trigger: float = 0.10
+    """m: grasp frame to small-cube centre distance that triggers the push (pushed-cube scenes only)."""
     region_x: tuple[float, float] = (0.32, 0.68)
     """Range of the small cube's spawn x (m)."""
     region_y: tuple[float, float] = (-0.28, 0.28)
@@ -104,6 +112,9 @@ class SimConfig:
         check(self.region_x[0] < self.region_x[1] and self.region_y[0] < self.region_y[1], "empty spawn region")
         check(self.min_cube_distance >= 0, "min_cube_distance must be >= 0")
         check(0 <= self.big_cube_jitter <= 0.1, "big_cube_jitter must be in [0, 0.1] m")
+        check(len(self.push_distance) == 2 and 0 <= self.push_distance[0] <= self.push_distance[1] <= 0.15,
+              f"push_distance must be (min, max) with 0 <= min <= max <= 0.15 m, got {self.push_distance}")
+        check(0.02 <= self.push_trigger <= 0.5, f"push_trigger must be in [0.02, 0.5] m, got {self.push_trigger}")
         check(0 <= self.max_yaw_deg <= 180, "max_yaw_deg must be in [0, 180]")
         check(self.friction > 0 and self.finger_force > 0, "friction and finger_force must be positive")
         check(len(self.home_joints) == 7, "home_joints needs 7 values")
@@ -111,6 +122,11 @@ class SimConfig:
         far = max(math.hypot(x - self.big_cube_xy[0], y - self.big_cube_xy[1])
                   for x in self.region_x for y in self.region_y)
         check(far > self.min_cube_distance, "no spawn position is min_cube_distance away from the big cube")
+
+    @property
+    def pushes(self) -> bool:
+        """Whether the small cube is pushed once the gripper comes near (push_distance above 0)."""
+        return self.push_distance[1] > 0
 
     @property
     def image_width(self) -> int:
@@ -139,3 +155,20 @@ class SimConfig:
 
     def replace(self, **changes: Any) -> "SimConfig":
         return dataclasses.replace(self, **changes)
+
+    def with_scenes(self, scenes: str) -> "SimConfig":
+        """This config with the scene family `scenes` (a key of SCENES) applied; ValueError naming them."""
+        if scenes not in SCENES:
+            raise ValueError(f"unknown scenes {scenes!r} (one of {', '.join(SCENES)})")
+        return self.replace(**SCENES[scenes])
+
+
+SCENES: dict[str, dict[str, Any]] = {
+    "default": {},
+    "moved_target": {"big_cube_jitter": 0.08},
+    "pushed_cube": {"push_distance": (0.04, 0.06)},
+}
+"""The scene families every evaluation can run (`eval --scenes NAME`): the default scenes (the target cube
+fixed at big_cube_xy, the small cube still until grasped); *moved target*: the target cube uniformly within
++-8 cm of big_cube_xy per episode; *pushed cube*: once the gripper first comes within 10 cm of the small cube it
+is shifted 4-6 cm on the ground in a random direction. Each is reported as its own row."""

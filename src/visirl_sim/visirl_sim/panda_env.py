@@ -54,6 +54,9 @@ class Privileged:
     gripper_pose: np.ndarray  # (7,) grasp frame (between the fingertips)
     finger_opening: float  # m, distance between the fingers (0 .. 0.08)
     pixels: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (u, v) px of small/big cube, gripper
+    push: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Pushed-cube scenes (SimConfig.push_distance): (control step, dx m, dy m) of the push once it happened,
+    else empty."""
 
 
 @dataclass
@@ -99,6 +102,8 @@ class PandaPickPlaceEnv:
         self._command = np.zeros(8)
         self._cameras = camera_matrices(self.config)  # (views, projection), fixed for the config
         self._rng = np.random.default_rng(0)
+        self._push_plan: tuple[float, np.ndarray] | None = None  # (distance m, candidate directions rad)
+        self.push = np.zeros(0)  # (step, dx, dy) once pushed (Privileged.push)
 
     # --- scene ---------------------------------------------------------------------------
 
@@ -131,6 +136,13 @@ class PandaPickPlaceEnv:
         self._command = np.concatenate([cfg.home_joints, [0.04]])
         self._apply(self._command)
         self.step_count = 0
+        self.push = np.zeros(0)
+        self._push_plan = None
+        if cfg.pushes:
+            # a generator of its own, so that the scene drawn above is the same as without pushes
+            push_rng = np.random.default_rng([self.seed, 7])
+            self._push_plan = (float(push_rng.uniform(*cfg.push_distance)),
+                               push_rng.uniform(-math.pi, math.pi, 16))
         self._success.reset()
         return self.observe()
 
@@ -170,7 +182,33 @@ class PandaPickPlaceEnv:
         for _ in range(self.config.substeps):
             self.client.stepSimulation()
         self.step_count += 1
+        if self._push_plan is not None:
+            self._maybe_push()
         return self.observe(render), self.outcome()
+
+    def _maybe_push(self) -> None:
+        """Pushed-cube scenes: the first time the grasp frame is within push_trigger of the small cube, shift
+        the cube on the ground (SimConfig.push_distance). Of the episode's candidate directions the first that
+        keeps the cube within the spawn region (2 cm of slack) and min_cube_distance from the target is taken;
+        if none does, the one that moves it farthest from the target."""
+        cfg, c = self.config, self.client
+        pos, orn = c.getBasePositionAndOrientation(self.small_cube)
+        grip = c.getLinkState(self.robot, GRASP_LINK, computeForwardKinematics=True)[4]
+        if np.linalg.norm(np.subtract(grip, pos)) > cfg.push_trigger:
+            return
+        distance, angles = self._push_plan
+        self._push_plan = None
+        moves = distance * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        ends = np.asarray(pos[:2]) + moves
+        slack = 0.02
+        inside = ((ends[:, 0] >= cfg.region_x[0] - slack) & (ends[:, 0] <= cfg.region_x[1] + slack)
+                  & (ends[:, 1] >= cfg.region_y[0] - slack) & (ends[:, 1] <= cfg.region_y[1] + slack))
+        clear = np.linalg.norm(ends - self.big_cube_xy, axis=1) >= cfg.min_cube_distance
+        ok = np.nonzero(inside & clear)[0]
+        pick = int(ok[0]) if len(ok) else int(np.argmax(np.linalg.norm(ends - self.big_cube_xy, axis=1)))
+        c.resetBasePositionAndOrientation(self.small_cube, [*ends[pick], pos[2]], orn)
+        c.resetBaseVelocity(self.small_cube, [0, 0, 0], [0, 0, 0])
+        self.push = np.array([self.step_count, *moves[pick]])
 
     def _apply(self, cmd: np.ndarray) -> None:
         c = self.client
@@ -238,7 +276,7 @@ class PandaPickPlaceEnv:
         fingers = [s[0] for s in c.getJointStates(self.robot, FINGER_INDICES)]
         pix = self.project(np.stack([small[:3], big[:3], grip[:3]]))
         return Privileged(small, big, grip, float(sum(fingers)),
-                          {"small_cube": pix[0], "big_cube": pix[1], "gripper": pix[2]})
+                          {"small_cube": pix[0], "big_cube": pix[1], "gripper": pix[2]}, self.push.copy())
 
     # --- task ----------------------------------------------------------------------------
 
