@@ -97,6 +97,8 @@ def cmd_eval(args) -> int:
         # The scenes are rendered as the detector was trained: its image size, views and cameras.
         sim = SimConfig(image_size=64) if detector is None else sim_config_for(detector)
         sim = sim.with_scenes(args.scenes)
+        if mpc_cfg.uses_wrist:
+            sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
         if args.prior_only and (args.ros or not args.policy.startswith("airl")):
             raise ValueError("--prior-only: airl policies in process only")
         policy = make_policy(args.policy, args.models, args.demos, mpc_cfg, sim, detector, prior_only=args.prior_only)

@@ -44,6 +44,8 @@ class EpisodeResult:
     lifted: bool = False
     over_target: bool = False
     longest_placed_steps: int = 0  # longest run of control steps with the cube placed (visirl_sim.success)
+    cube_yaw_deg: float | None = None  # the small cube's yaw at the start (deg)
+    grasp_yaw_offset_deg: float | None = None  # hand yaw - cube yaw (mod 90 deg) as the fingers closed on it
     target_xy: list[float] = field(default_factory=list)  # m, where the target cube stood (moved-target scenes)
     push: list[float] = field(default_factory=list)  # (control step, dx m, dy m) of the push (pushed-cube scenes)
     tracking: dict = field(default_factory=dict)  # what the policy's tracker did (MpcConfig.track), per object
@@ -58,16 +60,36 @@ class StageTracker:
         self.xy = np.asarray(cfg.big_cube_xy if target_xy is None else target_xy, dtype=float)
         self.half = cfg.big_cube_size / 2
         self.min_dist, self.max_rise, self.over = math.inf, 0.0, False
+        self.cube_yaw: float | None = None
+        self.grasp_yaw: float | None = None
 
-    def update(self, gripper: np.ndarray, cube: np.ndarray) -> None:
-        """One step's grasp-frame and small-cube positions (m, world frame)."""
-        self.min_dist = min(self.min_dist, float(np.linalg.norm(gripper - cube)))
+    def update(self, gripper: np.ndarray, cube: np.ndarray, finger_opening: float | None = None) -> None:
+        """One step's grasp-frame and small-cube poses (m, world frame; position (3,) or pose (7,) with a
+        quaternion x y z w) and finger opening (m). With poses and the opening it also records the cube's first
+        yaw and how square the fingers met it: the hand's yaw minus the cube's (mod 90 deg) at the first step
+        the fingers closed below 6 cm within REACH_M of it."""
+        gripper, cube = np.asarray(gripper, dtype=float), np.asarray(cube, dtype=float)
+        dist = float(np.linalg.norm(gripper[:3] - cube[:3]))
+        if len(cube) >= 7 and self.cube_yaw is None:
+            self.cube_yaw = _yaw(cube[3:7])
+        if (len(gripper) >= 7 and len(cube) >= 7 and finger_opening is not None and self.grasp_yaw is None
+                and finger_opening < 0.06 and dist <= REACH_M):
+            self.grasp_yaw = float((_yaw(gripper[3:7]) - _yaw(cube[3:7]) + math.pi / 4) % (math.pi / 2) - math.pi / 4)
+        self.min_dist = min(self.min_dist, dist)
         self.max_rise = max(self.max_rise, float(cube[2] - self.rest_z))
         self.over |= bool(np.all(np.abs(cube[:2] - self.xy) <= self.half) and cube[2] >= self.top_z - 0.005)
 
     def fields(self) -> dict:
+        deg = lambda a: None if a is None else round(math.degrees(a), 2)  # noqa: E731
         return {"min_gripper_to_cube": round(self.min_dist, 4), "reached": self.min_dist <= REACH_M,
-                "lifted": self.max_rise >= LIFT_M, "over_target": self.over}
+                "lifted": self.max_rise >= LIFT_M, "over_target": self.over,
+                "cube_yaw_deg": deg(self.cube_yaw), "grasp_yaw_offset_deg": deg(self.grasp_yaw)}
+
+
+def _yaw(quat) -> float:
+    """rad: heading of a pose's x axis in the ground plane, from its quaternion (x, y, z, w)."""
+    x, y, z, w = quat
+    return math.atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
 
 
 def cube_to_target(cube: np.ndarray, cfg: SimConfig, target_xy=None) -> float:
@@ -103,7 +125,7 @@ def run_episodes(policy, seeds, sim: SimConfig, recorder=None, frames_of_first: 
             stages = StageTracker(env.config, env.big_cube_xy)
 
             def track(p, stages=stages) -> None:
-                stages.update(p.gripper_pose[:3], p.small_cube_pose[:3])
+                stages.update(p.gripper_pose, p.small_cube_pose, p.finger_opening)
 
             track(env.privileged())
             outcome = None
@@ -153,7 +175,42 @@ def summarize(results: list[EpisodeResult]) -> dict:
             "stages": {k: sum(bool(getattr(r, k)) for r in results) for k in ("reached", "lifted", "over_target")},
             "min_gripper_to_cube_cm_median": round(100 * float(np.median([r.min_gripper_to_cube for r in results])),
                                                    2),
-            "failures": reasons}
+            "failures": reasons, **_yaw_summary(results), **_tracking_summary(results)}
+
+
+YAW_BINS_DEG = (0.0, 15.0, 30.0, 45.01)
+"""Bins of the cube's initial |yaw| (deg) that success is split by."""
+
+
+def _yaw_summary(results: list[EpisodeResult]) -> dict:
+    """Success split by the cube's initial |yaw|, and how square the fingers met it (median |offset|)."""
+    out: dict = {}
+    yaws = [r for r in results if r.cube_yaw_deg is not None]
+    if yaws:
+        split = {}
+        for lo, hi in zip(YAW_BINS_DEG[:-1], YAW_BINS_DEG[1:]):
+            inside = [r for r in yaws if lo <= abs(r.cube_yaw_deg) < hi]
+            split[f"{lo:.0f}-{min(hi, 45):.0f} deg"] = f"{sum(r.success for r in inside)}/{len(inside)}"
+        out["success_by_cube_yaw"] = split
+    offsets = [abs(r.grasp_yaw_offset_deg) for r in results if r.grasp_yaw_offset_deg is not None]
+    if offsets:
+        out["grasp_yaw_offset_deg_median"] = round(float(np.median(offsets)), 1)
+        out["grasp_yaw_offset_deg_p90"] = round(float(np.percentile(offsets, 90)), 1)
+    return out
+
+
+def _tracking_summary(results: list[EpisodeResult]) -> dict:
+    """The trackers' counts summed over the episodes (MpcConfig.track), per object."""
+    total: dict = {}
+    for r in results:
+        for obj, counts in (r.tracking or {}).items():
+            if not isinstance(counts, dict):  # a plain count (reapproaches)
+                total[obj] = total.get(obj, 0) + int(counts)
+                continue
+            mine = total.setdefault(obj, {})
+            for k, v in counts.items():
+                mine[k] = mine.get(k, 0) + int(v)
+    return {"tracking": total} if total else {}
 
 
 def frame_strip(frames: list[np.ndarray], path, count: int = 8, title: str = "") -> None:

@@ -86,10 +86,19 @@ class PipelineConfig:
     """Held-out scenes per policy (the README's table uses 100: `./visirl eval --episodes 100`)."""
     eval_seed: int = 20000
     """First evaluation scene."""
+    eval_scenes: tuple[str, ...] = ("moved_target", "pushed_cube")
+    """Further scene families (visirl_sim.config.SCENES) the task_frame policy is also evaluated on, each a row
+    of its own (`irl:task_frame@moved_target`); () for the default scenes only."""
     threads: int = 2
     """torch CPU threads for training."""
 
     def __post_init__(self) -> None:
+        from visirl_sim.config import SCENES
+
+        unknown = sorted(set(self.eval_scenes) - set(SCENES) | ({"default"} & set(self.eval_scenes)))
+        if unknown:
+            raise ValueError(f"PipelineConfig: eval_scenes: unknown or default {', '.join(unknown)} "
+                             f"(one of {', '.join(k for k in SCENES if k != 'default')})")
         if min(self.demos, self.explore_episodes, self.eval_episodes) < 1 or self.heldout_demos < 0:
             raise ValueError("PipelineConfig: demos, explore_episodes, eval_episodes >= 1, heldout_demos >= 0")
         unknown = [c for c in self.costs if c not in LEARNABLE_COSTS]
@@ -147,7 +156,7 @@ class PipelineConfig:
         from visirl_planner.config import MpcConfig
         from visirl_tools.configs import from_mapping, parse_assignments
 
-        if policy != "irl:task_frame":
+        if policy.partition("@")[0] != "irl:task_frame":
             return MpcConfig()
         return from_mapping(MpcConfig, parse_assignments(self.task_frame_mpc, "PipelineConfig.task_frame_mpc"))
 
@@ -321,14 +330,18 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
                 checkpoints=(models / "airl.safetensors", models / "airl_buffer.safetensors"))
     policies = ["expert", "bc", "replay", "fm"] + [f"irl:{c}" for c in cfg.costs] + (
         ["airl"] if cfg.airl_minutes > 0 else [])
+    if "task_frame" in cfg.costs:
+        policies += [f"irl:task_frame@{scenes}" for scenes in cfg.eval_scenes]
     deps = {"expert": [], "bc": ["bc"], "replay": ["replay"], "fm": ["fm"], "airl": ["airl"],
             **{f"irl:{c}": [f"irl_{c}"] for c in cfg.costs}}
     ev.mkdir(exist_ok=True)
     for pol in policies:
-        tag = pol.replace(":", "_")
+        tag = _tag(pol)
         mpc = cfg.mpc_for(pol)
-        r.stage(f"eval_{tag}", {"episodes": cfg.eval_episodes, "seed": cfg.eval_seed, "mpc": asdict(mpc)},
-                deps[pol] + ["demos"], [ev / f"{tag}.json"],
+        name, _, scenes = pol.partition("@")
+        extra = {"scenes": scenes} if scenes else {}
+        r.stage(f"eval_{tag}", {"episodes": cfg.eval_episodes, "seed": cfg.eval_seed, "mpc": asdict(mpc), **extra},
+                deps[name] + ["demos"], [ev / f"{tag}.json"],
                 lambda pol=pol, tag=tag, mpc=mpc: _evaluate(pol, tag, models, data / "demos", ev, cfg, mpc))
     report = write_report(out, cfg, policies, r.timings)
     return report
@@ -349,11 +362,21 @@ def _train_airl(cfg: PipelineConfig, acfg, demos: Path, kp_path: Path, models: P
                asdict(actions.cfg), meta, resume=True, progress=False)
 
 
+def _tag(policy: str) -> str:
+    """File-name tag of a pipeline policy row: irl:task_frame -> irl_task_frame, irl:task_frame@moved_target ->
+    irl_task_frame_moved_target."""
+    return policy.replace(":", "_").replace("@", "_")
+
+
 def _evaluate(policy: str, tag: str, models: Path, demos: Path, ev: Path, cfg: PipelineConfig, mpc) -> None:
+    """One evaluation row: `policy` is a policy name, or NAME@SCENES for another scene family."""
     from visirl_bringup.policies import make_policy
     from visirl_bringup.evaluate import frame_strip, run_episodes, summarize, write_gif
-    sim = cfg.sim_config()
-    pol = make_policy(policy, models, demos, mpc, sim)
+    name, _, scenes = policy.partition("@")
+    sim = cfg.sim_config().with_scenes(scenes or "default")
+    if mpc.uses_wrist:
+        sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
+    pol = make_policy(name, models, demos, mpc, sim)
     frames: list = []
     results = run_episodes(pol, range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes), sim, frames_of_first=frames)
     summary = summarize(results)
@@ -371,7 +394,7 @@ def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: d
     rep.mkdir(exist_ok=True)
     rows = []
     for pol in policies:
-        tag = pol.replace(":", "_")
+        tag = _tag(pol)
         s = json.loads((out / "eval" / f"{tag}.json").read_text())["summary"]
         rows.append((pol, s))
         for suffix in ("_frames.png", "_rollout.gif"):
@@ -402,7 +425,7 @@ def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: d
           "3 cm (lifted), and the cube was above the big cube's footprint, higher than its top (over target).",
           "", *table, "", "![IRL loss](irl_loss.png)", "", "![keypoints](keypoints.png)", "",
           *(["![AIRL / TD-MPC](airl_curves.png)", ""] if (rep / "airl_curves.png").exists() else []),
-          *[f"![{p}]({p.replace(':', '_')}_frames.png)" for p, _ in rows], "",
+          *[f"![{p}]({_tag(p)}_frames.png)" for p, _ in rows], "",
           f"Stage times this run (cached stages 0): {json.dumps({k: round(v) for k, v in timings.items()})}, "
           f"total {total:.0f} s."]
     (rep / "README.md").write_text("\n".join(md) + "\n")

@@ -107,4 +107,9 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=Non
     dynamics = load_dynamics(models / "dynamics.safetensors")
     batch = make_demo_batch(load_sequences([demos], models / "keypoints.safetensors", progress=False),
                             log=lambda _t: None)
-    return MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg, batch.q, batch.u)
+    policy = MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg, batch.q, batch.u)
+    if sim is not None:
+        from visirl_perception.yaw import WristCamera
+
+        policy.ctrl.wrist_camera = WristCamera.from_sim(sim)  # the calibration of the wrist camera it reads
+    return policy

@@ -79,6 +79,8 @@ def run_episodes_ros(policy: str, models: Path, demos_z, mpc_cfg, sim, seeds, re
                              joints=demos_q, commands=demos_u)
             cost = models / ("fm.safetensors" if policy == "fm" else f"irl_{policy[4:]}.safetensors")
             mpc_params = {k: v for k, v in asdict(mpc_cfg).items() if not isinstance(v, (list, tuple)) or v}
+            if mpc_cfg.uses_wrist:  # the wrist camera's calibration, as sim_node renders it
+                mpc_params.update(wrist_fov_deg=float(sim.wrist_fov_deg), wrist_offset=[float(v) for v in sim.wrist_offset])
             commands.append([executable("visirl_perception", "keypoint_node"),
                              *ros_args({"checkpoint": str(kp_ckpt), "threads": 1})])
             commands.append([executable("visirl_planner", "mpc_node"),
@@ -86,6 +88,8 @@ def run_episodes_ros(policy: str, models: Path, demos_z, mpc_cfg, sim, seeds, re
                                         "cost_checkpoint": str(cost), "goal": str(goal), "goal_mode": "relative",
                                         "step_mode": "sim_steps", "threads": 1})])
             ready_topics = {"/joint_states": 2, "/visirl/episode": 2, "/camera/image_raw": 2, "/keypoints": 1}
+            if mpc_cfg.uses_wrist:
+                ready_topics["/wrist_camera/image_raw"] = 1
         results: list[EpisodeResult] = []
         seconds: list[float] = []
         with launched(commands, env) as procs, private_node(f"_visirl_eval_{os.getpid()}", domain) as (node, ex):

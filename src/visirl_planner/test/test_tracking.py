@@ -44,13 +44,14 @@ def test_scene_tracker_stops_tracking_the_cube_once_grasped_and_skips_an_unseen_
     assert tr.target.estimate is None and tr.stats()["target"]["measured"] == 0
 
 
-def _panda_demos(n=6, steps=12, seed=0, rate_std=0.05):
-    """Joint paths from home that close the fingers at step 5 and open them at step 9."""
+def _panda_demos(n=6, steps=12, seed=0, rate_std=0.05, base=(0.0,) * 7):
+    """Joint paths from home (drifting at `base` + noise rad per step) that close the fingers at step 5 and open
+    them at step 9."""
     rng = np.random.default_rng(seed)
     home = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785, 0.04, 0.04])
     qs = []
     for _ in range(n):
-        rate = np.concatenate([rng.normal(0, rate_std, 7), [0, 0]])
+        rate = np.concatenate([np.asarray(base) + rng.normal(0, rate_std, 7), [0, 0]])
         q = home + np.arange(steps)[:, None] * rate
         q[5:9, 7:] = 0.025
         qs.append(q)
@@ -133,3 +134,64 @@ def test_controller_re_aims_at_a_cube_moved_between_two_decisions():
         still.act(frame.numpy(), home)
     torch.testing.assert_close(still.goal.grip, before)
     assert still.track_stats() == {}
+
+
+def test_the_yaw_term_is_zero_when_the_fingers_are_square_and_the_grasp_gate_waits_for_it():
+    from visirl_planner.costs import Trajectory
+    from visirl_planner.task_frame import YAW_TOLERANCE
+
+    q = _panda_demos(n=10)
+    cost, z, _grasp, _release = _scene(q)
+    cost.prepare(z, q, 96)
+    goal = cost.episode_goal(z, q, z[3, 0])
+    assert goal.yaw is None  # no yaw seen: the hand's yaw is left to the demo
+    home = q[3, 0].clone()
+    hand = float(cost.fk.yaw(home))
+    aimed = cost.aim(goal, goal.aim["cube"], None, yaw=hand + 0.4, yaw_weight=0.1)
+    tg, _tr = landmarks(q[3].numpy())
+    assert torch.isfinite(aimed.yaw[:tg]).all() and torch.isnan(aimed.yaw[tg:]).all()  # until the grasp
+
+    def yaw_cost(turn):
+        joints = home.clone()
+        joints[6] += turn  # joint 7 turns the hand about its (downward) axis
+        traj = Trajectory(torch.zeros(1, 3, 4, 3), joints.expand(1, 3, 9).clone(), torch.zeros(1, 2, 8))
+        return float(cost._terms(traj, aimed)[1])
+
+    square = [yaw_cost(t) for t in (-0.4, -0.4 + np.pi / 2, -0.4 - np.pi / 2)]  # joint 7 turns against yaw
+    assert max(square) < 1e-6 < yaw_cost(0.0)  # any quarter turn is square; the demo's own yaw is not
+    gate = aimed.gates[0]
+    at_grasp = home.clone()
+    # put the grasp target where the hand is, so that only the yaw decides whether it has arrived
+    aimed.grip[gate, :3] = cost.fk(at_grasp)[0]
+    assert cost.hold(aimed, gate, at_grasp.numpy(), 0.01) == gate  # 0.4 rad off: wait
+    turned = at_grasp.clone()
+    turned[6] -= 0.4 - 0.5 * YAW_TOLERANCE
+    assert cost.hold(aimed, gate, turned.numpy(), 0.01) is None
+
+
+def test_a_cube_seen_to_move_late_sends_the_hand_back_up_before_the_grasp():
+    from visirl_planner.mpc import MpcController
+
+    q = _panda_demos(n=10, rate_std=0.005, base=(0, 0.06, 0, 0.04, 0, -0.02, 0))  # the hand comes down 1.3 cm a step
+    cost, z, _grasp, _release = _scene(q)
+    cost.prepare(z, q, 96)
+    cfg = MpcConfig(iterations=1, horizon=3, track=True, track_clear_radius=0.0, max_hold=0, max_retries=0,
+                    reapproach_height=0.02)
+    ctrl = MpcController(LinearDynamics(4), cost, cfg)
+    z_now = z[3, 0].clone()
+    ctrl.reset(cost.episode_goal(z, q, z_now))
+    gate = ctrl.goal.gates[0]
+    grip = ctrl.goal.grip
+    for t in range(gate - 1):  # follow the demo down towards its grasp
+        ctrl.act(z_now.numpy(), q[3, t].numpy().astype(np.float64))
+    moved = z_now.clone()
+    moved[2, 0] += 0.04 * 200
+    low = q[3, gate].numpy().astype(np.float64)
+    ctrl.act(moved.numpy(), low)
+    ctrl.act(moved.numpy(), low)  # confirmed: the cube moved while the hand is low
+    assert ctrl.reapproaches == 1 and ctrl.rising is not None
+    row = ctrl.rising[0]
+    assert float(grip[row, 2]) - float(grip[gate, 2]) >= 0.02 and row < gate
+    # the next plans aim at that row and wait there while the hand is low
+    ctrl.act(moved.numpy(), low)
+    assert ctrl.rising is not None and ctrl.goal_step == max(row - 1, 0) + 1  # (one more once it has acted)

@@ -63,14 +63,30 @@ class MpcConfig:
     """See at every decision: re-locate the cube (until the grasp) and the target in each frame's keypoints and
     re-aim the goal (visirl_planner.tracking; costs with `aim`, i.e. task_frame). False: the goal is made from
     the first frame (and again on a retry)."""
-    track_clear_radius: float = 0.12
-    """m: an object is taken to be hidden while the grasp frame is closer than this to it (its estimate held)."""
+    track_clear_radius: float = 0.15
+    """m: the cube is taken to be hidden while the grasp frame is closer than this to it (its estimate held):
+    its keypoint is within 1.8 cm (p90) of it beyond 15 cm, 5-12 cm off within 10 cm (one camera, 96 px)."""
+    track_target_clear_radius: float = 0.2
+    """m: the same for the target cube (the hand, and the cube it carries, cover it from farther: its keypoint
+    is within 1.1 cm (p90) beyond 20 cm, 1.6-2.6 cm off (median) closer)."""
     track_gate: float = 0.02
     """m: a measurement within this of the estimate refines it; farther, it must be confirmed (see tracking)."""
     track_agree: float = 0.015
     """m: two consecutive far measurements this close to each other confirm that the object moved."""
     track_smoothing: float = 0.5
     """Weight of a new measurement in the estimate (exponential smoothing, (0, 1])."""
+    wrist_position: bool = False
+    """With track and a wrist camera: the cube's position from the wrist image (its pixels' centroid through the
+    camera's calibration, visirl_perception.yaw.WristCamera) whenever the whole cube is in view, instead of
+    the scene camera's keypoint, which the hand hides near the grasp."""
+    reapproach_height: float = 0.08
+    """m: with track, when the cube is seen to have moved before the grasp while the hand is less than this
+    above the grasp height, the goal goes back to its last row at least this high (the hand comes down onto
+    the cube's new place from above). 0: never."""
+    grasp_yaw_weight: float = 0.0
+    """With track and a wrist camera (SimConfig.wrist_camera): weight of the term that turns the hand to the
+    cube's yaw seen in the wrist image (visirl_perception.yaw), mod 90 deg, until the grasp; the grasp gate
+    also waits for it. 0: the hand's yaw is left to the demonstration's path."""
     population: int = 64
     """CEM: action sequences sampled per generation."""
     elites: int = 8
@@ -79,6 +95,12 @@ class MpcConfig:
     """CEM: initial std as a fraction of the action bounds."""
     seed: int = 0
     """Seed of the sampling planner."""
+
+    @property
+    def uses_wrist(self) -> bool:
+        """Whether this controller reads a wrist camera (track with grasp_yaw_weight > 0 or wrist_position): the
+        simulator must render one (SimConfig.wrist_camera)."""
+        return self.track and (self.grasp_yaw_weight > 0 or self.wrist_position)
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
@@ -97,9 +119,9 @@ class MpcConfig:
             raise ValueError("MpcConfig: max_retries >= 0, retry_home_tolerance > 0, retry_return_steps >= 1")
         if self.within_data_weight < 0 or not self.within_data_sigma > 0:
             raise ValueError("MpcConfig: within_data_weight >= 0, within_data_sigma > 0")
-        if not (self.track_clear_radius >= 0 and self.track_gate > 0 and self.track_agree > 0
-                and 0 < self.track_smoothing <= 1):
-            raise ValueError("MpcConfig: track_clear_radius >= 0, track_gate > 0, track_agree > 0, "
-                             "0 < track_smoothing <= 1")
+        if not (self.track_clear_radius >= 0 and self.track_target_clear_radius >= 0 and self.track_gate > 0 and self.track_agree > 0
+                and 0 < self.track_smoothing <= 1 and self.grasp_yaw_weight >= 0 and self.reapproach_height >= 0):
+            raise ValueError("MpcConfig: track_clear_radius, track_target_clear_radius >= 0, track_gate > 0, track_agree > 0, "
+                             "0 < track_smoothing <= 1, grasp_yaw_weight >= 0, reapproach_height >= 0")
         if not 2 <= self.population or not 1 <= self.elites < self.population or not self.init_std > 0:
             raise ValueError("MpcConfig: population >= 2, 1 <= elites < population, init_std > 0")

@@ -42,6 +42,11 @@ class Goal:
     gates: tuple[int, ...] = ()
     """Rows a controller should not plan past before the robot has arrived there (see `Cost.hold`): e.g. the
     grasp, where the fingers close, and the release. Empty: a purely time-indexed goal."""
+    yaw: torch.Tensor | None = None
+    """Optional hand-yaw targets per step (T_g,) rad, NaN where free: task_frame aligns the fingers with the
+    cube's seen yaw (mod 90 deg) until the grasp (MpcConfig.grasp_yaw_weight)."""
+    yaw_weight: float = 0.0
+    """Weight of the yaw term where `yaw` is set."""
     aim: dict | None = None
     """What a goal that can be re-aimed was built from (task_frame: the demonstration and where the cube and
     the target were seen), for `Cost.aim` when a controller sees them move (MpcConfig.track). Not carried
@@ -61,6 +66,10 @@ class Goal:
             self.grip = torch.as_tensor(self.grip).to(self.z.dtype)
             if self.grip.shape != (*self.z.shape[:-2], 4):
                 raise ValueError(f"Goal: grip targets must be {(*self.z.shape[:-2], 4)}, got {tuple(self.grip.shape)}")
+        if self.yaw is not None:
+            self.yaw = torch.as_tensor(self.yaw).to(self.z.dtype)
+            if self.yaw.shape != self.z.shape[:-2]:
+                raise ValueError(f"Goal: yaw targets must be {tuple(self.z.shape[:-2])}, got {tuple(self.yaw.shape)}")
         self._cache: dict[tuple[str, int], torch.Tensor] = {}
 
     @property
@@ -88,11 +97,16 @@ class Goal:
             raise ValueError("Goal: this goal has no grasp-frame targets (the task_frame cost needs them)")
         return self._steps("grip", self.grip, steps, -2)
 
+    def yaw_per_step(self, steps: int) -> torch.Tensor:
+        """(steps,) hand-yaw targets for plan steps 1..steps (NaN: free)."""
+        return self._steps("yaw", self.yaw[..., None], steps, -2)[..., 0]
+
     def head(self, rows: int) -> "Goal":
         """The goal's first `rows` rows (a goal shorter than the plan repeats its last row: wait there)."""
         cut = lambda x: None if x is None else x[..., :rows, :]  # noqa: E731
+        yaw = None if self.yaw is None else self.yaw[..., :rows]
         return Goal(self.z[..., :rows, :, :], cut(self.q), self.t0, self.total, cut(self.grip),
-                    tuple(g for g in self.gates if g < rows))
+                    tuple(g for g in self.gates if g < rows), yaw, self.yaw_weight)
 
     def final(self) -> torch.Tensor:
         """The last step's keypoints: (K, 3) or (B, K, 3)."""
@@ -101,10 +115,12 @@ class Goal:
     def from_step(self, t: int) -> "Goal":
         """The goal as seen from step t (its steps t+1, t+2, ...)."""
         if self.steps == 1:
-            return Goal(self.z, self.q, self.t0 + t, self.total, self.grip)
+            return Goal(self.z, self.q, self.t0 + t, self.total, self.grip, yaw=self.yaw, yaw_weight=self.yaw_weight)
         i = min(t + 1, self.steps - 1)
         cut = lambda x: None if x is None else x[..., i:, :]  # noqa: E731
-        return Goal(self.z[..., i:, :, :], cut(self.q), self.t0 + t, self.total, cut(self.grip))
+        yaw = None if self.yaw is None else self.yaw[..., i:]
+        return Goal(self.z[..., i:, :, :], cut(self.q), self.t0 + t, self.total, cut(self.grip), yaw=yaw,
+                    yaw_weight=self.yaw_weight)
 
     def step_index(self, steps: int) -> tuple[torch.Tensor, int]:
         """(episode step of each plan step 1..steps, minus one: 0-based), and the normalising length."""

@@ -73,6 +73,17 @@ class PandaFK(nn.Module):
         self.register_buffer("tip", tip.float(), persistent=False)
 
     def forward(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        t = self.frame(q)
+        return t[..., :3, 3], t[..., :3, 2]
+
+    def yaw(self, q: torch.Tensor) -> torch.Tensor:
+        """(...,) rad: the heading of the grasp frame's x axis in the ground plane (the hand's yaw; the fingers
+        close along its y axis)."""
+        r = self.frame(q)
+        return torch.atan2(r[..., 1, 0], r[..., 0, 0])
+
+    def frame(self, q: torch.Tensor) -> torch.Tensor:
+        """(..., 4, 4) the grasp frame's pose in the robot base frame."""
         q = q[..., :7]
         c, s = torch.cos(q), torch.sin(q)
         zero, one = torch.zeros_like(c), torch.ones_like(c)
@@ -83,5 +94,4 @@ class PandaFK(nn.Module):
         t = local[..., 0, :, :]
         for i in range(1, 7):
             t = t @ local[..., i, :, :]
-        t = t @ self.tip.to(q.dtype)
-        return t[..., :3, 3], t[..., :3, 2]
+        return t @ self.tip.to(q.dtype)

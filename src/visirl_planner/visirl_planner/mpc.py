@@ -227,7 +227,10 @@ class MpcController:
 
         from visirl_planner.costs import WithinData
 
+        from visirl_perception.yaw import WristCamera
+
         self.cfg = config
+        self.wrist_camera = WristCamera()  # the wrist camera's calibration (set_wrist_camera for another)
         self.base_cost = cost  # the cost itself (below it may be wrapped): its `aim` and locators for tracking
         self.planner = make_planner(joint_rollout(dynamics, cost, config.joint_rollout, keypoints=False), config)
         if config.within_data_weight > 0 and hasattr(dynamics, "in_mean"):
@@ -251,6 +254,8 @@ class MpcController:
         self.q_prev: np.ndarray | None = None
         self.last: PlanResult | None = None
         self.tracker = None  # visirl_planner.tracking.SceneTracker of this episode (MpcConfig.track)
+        self.reapproaches = 0  # times the goal went back up because the cube moved (MpcConfig.reapproach_height)
+        self.rising: tuple[int, float, int] | None = None  # (goal row, hand height to reach, last step) then
         self._tracked: Goal | None = None  # the goal the tracker's estimates belong to
 
     @property
@@ -258,9 +263,10 @@ class MpcController:
         """Whether this controller re-aims its goal at every decision (MpcConfig.track, a cost with `aim`)."""
         return self.cfg.track and hasattr(self.base_cost, "aim")
 
-    def _track(self, z: np.ndarray, q: np.ndarray) -> None:
-        """MpcConfig.track: re-locate the cube (until the fingers close on it) and the target in z, and re-aim
-        the goal when an estimate changed (see visirl_planner.tracking)."""
+    def _track(self, z: np.ndarray, q: np.ndarray, wrist: np.ndarray | None = None) -> None:
+        """MpcConfig.track: re-locate the cube (until the fingers close on it) and the target in z, and the
+        cube's yaw in the wrist image when given, and re-aim the goal when an estimate changed (see
+        visirl_planner.tracking)."""
         aim = self.goal.aim
         if aim is None or "cube" not in aim:
             return
@@ -272,20 +278,59 @@ class MpcController:
             self.tracker = SceneTracker(lambda z: cost.locate(torch.as_tensor(z)).numpy(),
                                         lambda z: (None if (t := cost.locate_target(torch.as_tensor(z))) is None
                                                    else t.numpy()),
-                                        c.track_clear_radius, c.track_gate, c.track_agree, c.track_smoothing)
+                                        c.track_clear_radius, c.track_gate, c.track_agree, c.track_smoothing,
+                                        target_clear_radius=c.track_target_clear_radius)
         if self.goal is not self._tracked:  # a new goal (the episode's first, or a retry's): start from it
             self.tracker.reset(aim["cube"].numpy(), None if aim.get("target") is None else aim["target"].numpy())
         with torch.no_grad():
-            hand, _ = cost.fk(torch.as_tensor(q, dtype=torch.float32))
+            qt = torch.as_tensor(q, dtype=torch.float32)
+            hand, _ = cost.fk(qt)
         grasping = not self.goal.gates or self.goal_step <= self.goal.gates[0]
-        if self.tracker.update(z, hand.numpy(), cube=grasping):
-            t = self.tracker.target.estimate
-            self.goal = cost.aim(self.goal, self.tracker.cube.estimate, t)
+        yaw = wrist_xy = None
+        if wrist is not None and grasping:
+            from visirl_perception.yaw import centroid, image_angle, world_yaw
+
+            angle, _pixels = image_angle(wrist)
+            if angle is not None:
+                with torch.no_grad():
+                    frame = cost.fk.frame(qt).numpy()
+                yaw = world_yaw(angle, float(np.arctan2(frame[1, 0], frame[0, 0])))
+                if self.cfg.wrist_position:
+                    uv, _pixels = centroid(wrist)
+                    wrist_xy = self.wrist_camera.ground_point(frame, uv, wrist.shape[0], self.wrist_camera.cube_plane)
+        jumps = self.tracker.cube.stats.jumps
+        if self.tracker.update(z, hand.numpy(), cube=grasping, yaw=yaw, wrist=wrist is not None,
+                               wrist_xy=wrist_xy):
+            tr = self.tracker
+            self.goal = cost.aim(self.goal, tr.cube.estimate, tr.target.estimate, tr.yaw.estimate,
+                                 self.cfg.grasp_yaw_weight)
+            if tr.cube.stats.jumps > jumps:
+                self._reapproach(float(hand[2]))
         self._tracked = self.goal
+
+    def _reapproach(self, hand_z: float) -> None:
+        """The cube moved (a confirmed jump) before the grasp: if the hand is already lower than
+        MpcConfig.reapproach_height above the grasp, go back in the goal to its last row before the grasp at
+        least that high, so that the hand comes down onto the cube's new place from above instead of sweeping
+        into it sideways."""
+        grip, gates = self.goal.grip, self.goal.gates
+        if grip is None or not gates:
+            return
+        rise = self.cfg.reapproach_height
+        grasp_z = float(grip[gates[0], 2])
+        if hand_z - grasp_z >= rise:
+            return
+        high = [r for r in range(min(self.goal_step, gates[0]) + 1) if float(grip[r, 2]) - grasp_z >= rise]
+        if high:
+            self.held = self.t - high[-1]
+            self.waited = {}
+            self.reapproaches += 1
+            # wait at that row until the hand is back up there (at most retry_return_steps)
+            self.rising = (high[-1], grasp_z + 0.8 * rise, self.t + self.cfg.retry_return_steps)
 
     def track_stats(self) -> dict:
         """The tracker's counts this episode (visirl_planner.tracking.TrackStats per object); {} untracked."""
-        return {} if self.tracker is None else self.tracker.stats()
+        return {} if self.tracker is None else {**self.tracker.stats(), "reapproaches": self.reapproaches}
 
     @property
     def goal_step(self) -> int:
@@ -314,6 +359,15 @@ class MpcController:
     def goal_now(self, q: np.ndarray | None = None) -> Goal:
         """The goal from the current goal step; with q, decide phase stopping first (see the class)."""
         self.holding = None
+        if self.rising is not None and q is not None:
+            row, height, until = self.rising
+            with torch.no_grad():
+                hand, _ = self.base_cost.fk(torch.as_tensor(q, dtype=torch.float32))
+            if float(hand[2]) >= height or self.t >= until:
+                self.rising = None
+            else:
+                self.held = self.t - max(row - 1, 0)  # plan step 1 aims at that row, and the plan waits there
+                return self.goal.head(row + 1).from_step(self.goal_step)
         if q is not None and self.goal.gates and self.cfg.max_hold > 0:
             gate = self.cost.hold(self.goal, self.goal_step, q, self.cfg.hold_tolerance)
             if gate is not None and self.waited.get(gate, 0) < self.cfg.max_hold:
@@ -323,9 +377,11 @@ class MpcController:
                 return self.goal.head(gate + 1).from_step(self.goal_step)
         return self.goal.from_step(self.goal_step)
 
-    def act(self, z: np.ndarray, q: np.ndarray, q_prev: np.ndarray | None = None, t: int | None = None) -> np.ndarray:
+    def act(self, z: np.ndarray, q: np.ndarray, q_prev: np.ndarray | None = None, t: int | None = None,
+            wrist: np.ndarray | None = None) -> np.ndarray:
         """Replan and return the absolute command (8,). q_prev: the joints one 5 Hz step (0.2 s) ago (default:
-        those of the previous call); t: the episode step to plan at (default: one more than the last call)."""
+        those of the previous call); t: the episode step to plan at (default: one more than the last call);
+        wrist: this step's wrist-camera image, for tracking the cube's yaw (MpcConfig.track)."""
         if self.goal is None:
             raise RuntimeError("MpcController: no goal set")
         if t is not None:
@@ -346,7 +402,7 @@ class MpcController:
         goal = self._retry(np.asarray(z), q)
         if goal is None:
             if self.tracks:
-                self._track(np.asarray(z), q)
+                self._track(np.asarray(z), q, wrist)
             goal = self.goal_now(q)
         self.last = self.planner.plan(PlanState.single(z, q, q_prev), self.cost, goal, warm)
         self.q_prev = q  # the joints this plan started from

@@ -15,6 +15,10 @@ step_mode 'sim_steps' (a lockstep simulator, `./visirl eval --ros`): acts once p
 keypoints, joint states and episode status of that step (same stamp) are in; it decides every
 `control_per_step` steps (5 Hz at 30 Hz) and ramps the commands in between, exactly as the in-process
 evaluation does. A lockstep simulator waits for the command, so nothing goes stale there.
+With a config that reads a wrist camera (MpcConfig.uses_wrist: track with grasp_yaw_weight or wrist_position)
+it also subscribes /wrist_camera/image_raw (sensor_msgs/Image rgb8) and passes the newest image to the tracker
+(sim_steps: the one of the same step; the wrist camera's calibration from the wrist_fov_deg and wrist_offset
+parameters, as sim_node's).
 Malformed input (NaN/inf, wrong length, a K other than the model's) is logged once per kind and dropped.
 """
 
@@ -27,7 +31,7 @@ import numpy as np
 import torch
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Float64MultiArray
 
 from visirl_msgs.msg import EpisodeStatus, Keypoints
@@ -38,7 +42,7 @@ from visirl_planner.goals import load_goal_demos
 from visirl_planner.mpc import MpcController
 from visirl_planner.policy import CommandRamp
 from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
-from visirl_tools.convert import MessageError, joint_state_to_arrays, msg_to_keypoints
+from visirl_tools.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_keypoints
 from visirl_tools.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
 from visirl_tools.rosnode import LogOnce, main_for, synced_subscriptions
 
@@ -63,6 +67,9 @@ class MpcNode(Node):
         self.control_per_step = int(declare(self, "control_per_step", 6,
                                             "sim_steps: simulator steps per decision (30 Hz / 5 Hz)"))
         threads = int(declare(self, "threads", 1, "torch CPU threads"))
+        wrist_fov = float(declare(self, "wrist_fov_deg", 70.0, "wrist camera field of view (deg; SimConfig's)"))
+        wrist_offset = [float(v) for v in declare(self, "wrist_offset", [0.06, 0.0, 0.0],
+                                                  "wrist camera position in the hand frame (m; SimConfig's)")]
         warn_unknown_overrides(self)
         freeze_parameters(self)
         if self.step_mode not in STEP_MODES:
@@ -100,6 +107,10 @@ class MpcNode(Node):
                              "./visirl goal writes them)")
         self.cost = cost
         self.controller = MpcController(self.dynamics, cost, self.config)
+        from visirl_perception.yaw import WristCamera
+
+        self.controller.wrist_camera = WristCamera(wrist_fov, tuple(wrist_offset))
+        self.wrist: np.ndarray | None = None  # the newest wrist image (timer mode)
         self.bad = LogOnce(self.get_logger())
         self.keypoints: tuple[float, np.ndarray] | None = None  # (receive time, (K, 3))
         self.joints: collections.deque[tuple[float, np.ndarray]] = collections.deque(maxlen=200)
@@ -108,19 +119,25 @@ class MpcNode(Node):
         self.holding = False
         self.plans = 0
         self.pub = self.create_publisher(Float64MultiArray, "/joint_commands", RELIABLE)
+        self.uses_wrist = self.config.uses_wrist
         if self.step_mode == "timer":
             self.create_subscription(Keypoints, "/keypoints", self.on_keypoints, RELIABLE)
             self.create_subscription(JointState, "/joint_states", self.on_joints, RELIABLE)
             self.create_subscription(EpisodeStatus, "/visirl/episode", self.on_episode, RELIABLE)
+            if self.uses_wrist:
+                self.create_subscription(Image, "/wrist_camera/image_raw", self.on_wrist, RELIABLE)
             self.create_timer(1.0 / self.rate_hz, self.on_timer)
             pace = f"replanning at {self.rate_hz:g} Hz"
         else:
             self.ramp = CommandRamp(self.control_per_step)
             self.q_decided: np.ndarray | None = None
+            topics = [(Keypoints, "/keypoints"), (JointState, "/joint_states"), (EpisodeStatus, "/visirl/episode")]
             self.sync = synced_subscriptions(
-                self, [(Keypoints, "/keypoints"), (JointState, "/joint_states"), (EpisodeStatus, "/visirl/episode")],
-                self.on_step, RELIABLE)
+                self, topics + ([(Image, "/wrist_camera/image_raw")] if self.uses_wrist else []), self.on_step,
+                RELIABLE)
             pace = f"acting on every simulator step, deciding every {self.control_per_step}"
+        if self.uses_wrist:
+            pace += ", reading the wrist camera"
         d, t = self.goal_keypoints.shape[:2]
         self.get_logger().info(
             f"mpc_node: {self.config.planner} planner, horizon {self.config.horizon}, {self.config.iterations} "
@@ -150,6 +167,12 @@ class MpcNode(Node):
             self.bad(exc.kind, f"dropped a joint state: {exc}")
             return
         self.joints.append((time.monotonic(), q))
+
+    def on_wrist(self, msg: Image) -> None:
+        try:
+            self.wrist = image_msg_to_rgb(msg)
+        except MessageError as exc:
+            self.bad(exc.kind, f"dropped a wrist image: {exc}")
 
     def on_episode(self, msg: EpisodeStatus) -> None:
         if msg.episode != self.episode:
@@ -184,15 +207,17 @@ class MpcNode(Node):
             self.controller.reset(self.make_goal(kp), regoal=self.make_goal)
             self.anchor_time = now
         step = int((now - self.anchor_time) / LEARNING_DT)
-        cmd = self.controller.act(kp, q, q_prev=self._q_at(now - LEARNING_DT), t=step)
+        cmd = self.controller.act(kp, q, q_prev=self._q_at(now - LEARNING_DT), t=step, wrist=self.wrist)
         self.plans += 1
         self.publish(cmd)
 
-    def on_step(self, kp_msg: Keypoints, js_msg: JointState, status: EpisodeStatus) -> None:
+    def on_step(self, kp_msg: Keypoints, js_msg: JointState, status: EpisodeStatus, wrist_msg: Image | None = None
+                ) -> None:
         """sim_steps mode: one simulator step's inputs (same stamp) in, that step's command out."""
         try:
             kp = msg_to_keypoints(kp_msg, expected_k=self.k)
             q = joint_state_to_arrays(js_msg, JOINT_NAMES).position
+            wrist = None if wrist_msg is None else image_msg_to_rgb(wrist_msg)
         except MessageError as exc:
             self.bad(exc.kind, f"dropped a step: {exc}")
             return
@@ -203,7 +228,7 @@ class MpcNode(Node):
             self.ramp.reset(q[:8])
             self.q_decided = q.copy()
         if self.ramp.due(step):
-            cmd = self.controller.act(kp, q, q_prev=self.q_decided, t=step // self.control_per_step)
+            cmd = self.controller.act(kp, q, q_prev=self.q_decided, t=step // self.control_per_step, wrist=wrist)
             self.q_decided = q.copy()
             self.plans += 1
             self.ramp.decide(cmd)

@@ -107,6 +107,7 @@ class KeypointPolicy(Policy):
 
     def act(self, obs):
         if self.ramp.due(self.step):
+            self.wrist = getattr(obs, "wrist_rgb", None)  # the wrist camera's image, where there is one
             t0 = time.perf_counter()
             cmd = self.decide(self.keypoints(obs.rgb), obs.joint_position, self.q_prev)
             self.plan_ms.append(1000 * (time.perf_counter() - t0))
@@ -142,7 +143,7 @@ class MpcPolicy(KeypointPolicy):
                                       self.demos_u)
 
     def decide(self, z, q, q_prev):
-        return self.ctrl.act(z, q, q_prev=q_prev)
+        return self.ctrl.act(z, q, q_prev=q_prev, wrist=getattr(self, "wrist", None))
 
     def episode_stats(self) -> dict:
         """What the episode's tracker did (MpcConfig.track; visirl_planner.tracking), {} without it."""

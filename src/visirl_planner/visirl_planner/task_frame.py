@@ -42,6 +42,8 @@ OPEN = 0.08
 """m: the fingers' opening when open."""
 RELEASE_HEIGHT = 0.02
 """m: at the release gate the grasp frame may be this much above the demo's release height."""
+YAW_TOLERANCE = float(np.radians(8.0))
+"""rad: at the grasp gate, with a yaw target, the hand's yaw must be this close to it (mod 90 deg)."""
 TARGET_SPREAD = 0.02
 """m: the target locator is fitted only when the calibration's release points spread by more than this (std
 norm): the target cube was seen in different places."""
@@ -281,9 +283,11 @@ class TaskFrameCost(Cost):
         return self.aim(Goal(torch.zeros(1, self.k, 3), aim=aim), cube, target)
 
     @torch.no_grad()
-    def aim(self, goal: Goal, cube_xy, target_xy=None) -> Goal:
+    def aim(self, goal: Goal, cube_xy, target_xy=None, yaw: float | None = None, yaw_weight: float = 0.0) -> Goal:
         """The goal `goal` (built by episode_goal) re-aimed at a cube seen at cube_xy (2,) m and a target seen
-        at target_xy (2,) m (None: where the demo's was)."""
+        at target_xy (2,) m (None: where the demo's was); with `yaw` (rad, the cube's yaw seen by the wrist
+        camera) and yaw_weight > 0 the rows until the grasp also ask for the hand's yaw to match it mod 90 deg
+        (the fingers square on the cube's faces)."""
         a = goal.aim
         cube = torch.as_tensor(cube_xy, dtype=torch.float32)
         shift_t = None
@@ -291,14 +295,22 @@ class TaskFrameCost(Cost):
             shift_t = torch.as_tensor(target_xy, dtype=torch.float32) - a["demo_target"]
         grip = self.grip_targets(a["demo_q"], cube - a["grasp"], a["demo_u"], shift_t)
         rel = Goal.relative(a["demo_z"], a["z0"]).z
-        aim = {**a, "cube": cube, "target": None if target_xy is None else torch.as_tensor(target_xy).float()}
-        return Goal(rel[1:], None, 0, len(a["demo_q"]) - 1, grip[1:], self.gate_rows(a["demo_q"]), aim)
+        aim = {**a, "cube": cube, "target": None if target_xy is None else torch.as_tensor(target_xy).float(),
+               "yaw": yaw}
+        yaws = None
+        if yaw is not None and yaw_weight > 0:
+            tg, _tr = landmarks(a["demo_q"].numpy())
+            yaws = torch.full((len(a["demo_q"]) - 1,), float("nan"))
+            yaws[: max(tg, 1)] = float(yaw)  # rows 0 .. tg - 1 are demo steps 1 .. tg: until the fingers close
+        return Goal(rel[1:], None, 0, len(a["demo_q"]) - 1, grip[1:], self.gate_rows(a["demo_q"]), yaws,
+                    float(yaw_weight) if yaws is not None else 0.0, aim)
 
     def hold(self, goal: Goal, step: int, q, tolerance: float) -> int | None:
         """The gate row `step` would plan past while the grasp frame (forward kinematics of q) has not arrived:
         at the grasp, farther than `tolerance` from the row's target; at the release (the last of two gates),
         farther than `tolerance` in xy or more than RELEASE_HEIGHT above it (the cube in the hand may rest on
-        the target above the height the demo let go at, which depends on where the demo held its cube)."""
+        the target above the height the demo let go at, which depends on where the demo held its cube). With a
+        yaw target at the grasp, the hand's yaw must also be within YAW_TOLERANCE of it (mod 90 deg)."""
         if step not in goal.gates or goal.grip is None:
             return None
         with torch.no_grad():
@@ -308,6 +320,11 @@ class TaskFrameCost(Cost):
             arrived = float(err[:2].norm()) <= tolerance and float(err[2]) <= RELEASE_HEIGHT
         else:
             arrived = float(err.norm()) <= tolerance
+            if arrived and goal.yaw is not None and bool(torch.isfinite(goal.yaw[step])):
+                with torch.no_grad():
+                    hand = float(self.fk.yaw(torch.as_tensor(np.asarray(q), dtype=torch.float32)))
+                off = (hand - float(goal.yaw[step]) + np.pi / 4) % (np.pi / 2) - np.pi / 4
+                arrived = abs(off) <= YAW_TOLERANCE  # and the fingers square on the cube
         return None if arrived else step
 
     def failed(self, goal: Goal, step: int, q) -> bool:
@@ -336,18 +353,36 @@ class TaskFrameCost(Cost):
 
     def terms(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
         """(B, T, 3) the unweighted position, opening and pointing-down errors of plan steps 1..T."""
+        return self._terms(traj, goal)[0]
+
+    def _terms(self, traj: Trajectory, goal: Goal) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """terms, and (B,) the yaw term summed over the plan (None without yaw targets): yaw_weight x
+        (1 - cos 4 (hand yaw - target)) / 2 where the goal sets a target, zero when the fingers are square on
+        the cube's faces (any multiple of 90 deg)."""
         steps = traj.q.shape[1] - 1
         q = traj.q[:, 1:]
-        pos, axis = self.fk(q)
+        frame = self.fk.frame(q)
+        pos, axis = frame[..., :3, 3], frame[..., :3, 2]
         g = goal.grip_per_step(steps)
         e_pos = (pos - g[..., :3]).pow(2).sum(-1) / POS_SCALE ** 2
         e_open = (finger_opening(q) - g[..., 3]).pow(2) / OPEN_SCALE ** 2
         e_down = (axis - self.down.to(q.dtype)).pow(2).sum(-1)
-        return torch.stack([e_pos, e_open, e_down], dim=-1)
+        e_yaw = None
+        if goal.yaw is not None and goal.yaw_weight > 0:
+            target = goal.yaw_per_step(steps).to(q.dtype)
+            on = torch.isfinite(target)
+            if bool(on.any()):
+                hand = torch.atan2(frame[..., 1, 0], frame[..., 0, 0])
+                err = 0.5 * (1 - torch.cos(4 * (hand - torch.where(on, target, torch.zeros_like(target)))))
+                e_yaw = goal.yaw_weight * (err * on).sum(-1)
+        return torch.stack([e_pos, e_open, e_down], dim=-1), e_yaw
 
     def per_candidate(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
         steps = traj.q.shape[1] - 1
-        c = (self.terms(traj, goal) * self.weights(steps, goal)).sum((-1, -2))
+        terms, e_yaw = self._terms(traj, goal)
+        c = (terms * self.weights(steps, goal)).sum((-1, -2))
+        if e_yaw is not None:
+            c = c + e_yaw
         return c + self.action_weight * traj.du.pow(2).sum((-1, -2))
 
     def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:

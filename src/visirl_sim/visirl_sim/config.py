@@ -37,6 +37,17 @@ class SimConfig:
     """Position of the second camera (m); the default mirrors the first across the x-z plane (84 deg apart)."""
     camera2_target: tuple[float, float, float] = (0.41, 0.03, 0.28)
     """Point the second camera looks at (m)."""
+    wrist_camera: bool = False
+    """A camera on the hand (eye in hand, as a RealSense on a Panda's hand): looking along the grasp frame's z
+    axis from wrist_offset, rendered every control step into Observation.wrist_rgb (wrist_image_size square)
+    and published on /wrist_camera/image_raw. It sees the cube from above before the grasp (its yaw:
+    visirl_perception.yaw)."""
+    wrist_image_size: int = 64
+    """Wrist camera image width = height (px)."""
+    wrist_fov_deg: float = 70.0
+    """Wrist camera vertical field of view (degrees)."""
+    wrist_offset: tuple[float, float, float] = (0.06, 0.0, 0.0)
+    """Wrist camera position in the hand frame (m): beside the fingers, along the hand's x axis."""
     render_depth: bool = False
     """Also return a depth image (metres) with each observation."""
     render_segmentation: bool = False
@@ -101,6 +112,9 @@ class SimConfig:
         check(0 < self.camera_fov_deg < 180, "camera_fov_deg must be in (0, 180)")
         check(0 < self.camera_near < self.camera_far, "need 0 < camera_near < camera_far")
         check(self.camera_views in (1, 2), f"camera_views must be 1 or 2, got {self.camera_views}")
+        check(16 <= self.wrist_image_size <= 256, f"wrist_image_size must be in [16, 256], got {self.wrist_image_size}")
+        check(10 <= self.wrist_fov_deg <= 120, f"wrist_fov_deg must be in [10, 120], got {self.wrist_fov_deg}")
+        check(len(self.wrist_offset) == 3, "wrist_offset needs 3 values (m, hand frame)")
         check(self.physics_hz > 0 and self.control_hz > 0 and self.learning_hz > 0, "rates must be positive")
         check(self.physics_hz % self.control_hz == 0, "physics_hz must be a multiple of control_hz")
         check(self.control_hz % self.learning_hz == 0, "control_hz must be a multiple of learning_hz")

@@ -18,7 +18,7 @@ import pybullet as pb
 import pybullet_data
 from visirl_sim.config import SimConfig
 from visirl_sim.success import SuccessMonitor, placed
-from visirl_sim.robot import (ARM_EFFORT, ARM_INDICES, COMMAND_VEL_LIMIT, FINGER_INDICES, GRASP_LINK,
+from visirl_sim.robot import (ARM_EFFORT, ARM_INDICES, COMMAND_VEL_LIMIT, FINGER_INDICES, GRASP_LINK, HAND_LINK,
                               clamp_command, connect, load_panda, normalize_command)
 
 
@@ -43,6 +43,8 @@ class Observation:
     last_command: np.ndarray | None = None
     """(8,) the joint command in force (the last one sent, clamped to the joint limits), as a real robot's
     controller reports it."""
+    wrist_rgb: np.ndarray | None = None
+    """(h, h, 3) uint8 image of the wrist camera (SimConfig.wrist_camera), None without one."""
 
 
 @dataclass
@@ -236,7 +238,23 @@ class PandaPickPlaceEnv:
         obs = Observation(None, pos, vel, eff, self.step_count, last_command=self._command.copy())
         if render:
             obs.rgb, obs.depth, obs.segmentation = self.render()
+            if self.config.wrist_camera:
+                obs.wrist_rgb = self.render_wrist()
         return obs
+
+    def render_wrist(self) -> np.ndarray:
+        """(h, h, 3) uint8 wrist-camera image (SimConfig.wrist_camera): from wrist_offset in the hand frame,
+        looking along the hand's z axis (the grasp direction), the image's up along the hand's x axis."""
+        cfg, c = self.config, self.client
+        state = c.getLinkState(self.robot, HAND_LINK, computeForwardKinematics=True)
+        rot = np.asarray(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+        eye = np.asarray(state[4]) + rot @ np.asarray(cfg.wrist_offset)
+        view = pb.computeViewMatrix(eye.tolist(), (eye + rot[:, 2]).tolist(), rot[:, 0].tolist())
+        proj = pb.computeProjectionMatrixFOV(cfg.wrist_fov_deg, 1.0, 0.01, 2.0)
+        n = cfg.wrist_image_size
+        _w, _h, rgba, _d, _s = c.getCameraImage(n, n, view, proj, renderer=pb.ER_TINY_RENDERER,
+                                                flags=pb.ER_NO_SEGMENTATION_MASK, lightDirection=[0.6, 0.4, 1.0])
+        return np.asarray(rgba, dtype=np.uint8).reshape(n, n, 4)[:, :, :3].copy()
 
     def render(self):
         """(rgb (H, W, 3) uint8, depth (H, W) m or None, segmentation (H, W) or None) with TinyRenderer;

@@ -29,6 +29,7 @@ COMMAND_NAMES = ARM_JOINTS + ["panda_finger_joint1"]
 ARM_INDICES = list(range(7))
 FINGER_INDICES = [9, 10]
 GRASP_LINK = 11  # panda_grasptarget: between the fingertips, 0.105 m below the hand
+HAND_LINK = 8  # panda_hand: the wrist camera's mount
 # The Panda's visible links (panda_link1..7, panda_hand, both fingers) and their names.
 ARM_LINKS = (0, 1, 2, 3, 4, 5, 6, 8, 9, 10)
 ARM_LINK_NAMES = ("link1", "link2", "link3", "link4", "link5", "link6", "link7", "hand", "left_finger",

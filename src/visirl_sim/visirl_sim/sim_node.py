@@ -4,6 +4,7 @@ Publishes (reliable; every step unless noted)
   /camera/image_raw      sensor_msgs/Image rgb8, image_size high, camera_views x image_size wide (views side by side)
   /camera/camera_info    sensor_msgs/CameraInfo (transient local, once; the first view's intrinsics)
   /camera/depth/image_raw  sensor_msgs/Image 32FC1, metres (only with render_depth)
+  /wrist_camera/image_raw  sensor_msgs/Image rgb8, wrist_image_size square (only with wrist_camera)
   /joint_states          sensor_msgs/JointState, 9 joints (panda_joint1..7, panda_finger_joint1..2)
   /clock                 rosgraph_msgs/Clock, sim time (when publish_clock)
   /visirl/episode        visirl_msgs/EpisodeStatus
@@ -84,6 +85,8 @@ class SimNode(Node):
         self.pub_info = self.create_publisher(CameraInfo, "/camera/camera_info", LATCHED)
         self.pub_depth = (self.create_publisher(Image, "/camera/depth/image_raw", RELIABLE)
                           if self.config.render_depth else None)
+        self.pub_wrist = (self.create_publisher(Image, "/wrist_camera/image_raw", RELIABLE)
+                          if self.config.wrist_camera else None)
         self.pub_joints = self.create_publisher(JointState, "/joint_states", RELIABLE)
         self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE) if self.publish_clock else None
         self.pub_episode = self.create_publisher(EpisodeStatus, "/visirl/episode", RELIABLE)
@@ -238,6 +241,10 @@ class SimNode(Node):
                           is_bigendian=0, step=self.obs.depth.shape[1] * 4, data=self.obs.depth.tobytes())
             depth.header = image.header
             self.pub_depth.publish(depth)
+        if self.pub_wrist is not None and self.obs.wrist_rgb is not None:
+            wrist = rgb_to_image_msg(self.obs.wrist_rgb)
+            wrist.header.stamp, wrist.header.frame_id = stamp, "wrist_camera"
+            self.pub_wrist.publish(wrist)
         joints = joint_state_msg(self.obs.joint_position, self.obs.joint_velocity, self.obs.joint_effort)
         joints.header.stamp = stamp
         self.pub_joints.publish(joints)

@@ -1,0 +1,130 @@
+"""The small cube seen by the wrist camera (no rclpy, no learning): its yaw from the minimum-area rectangle of its
+pixels, its position from their centroid through the camera's calibration.
+
+The scene camera cannot tell the yaw: the 5 cm cube is ~4 px wide at 96 px. The wrist camera
+(SimConfig.wrist_camera, on the hand, looking along the grasp direction) sees it from above at 30-500 px before
+the grasp. Its pixels are found by colour (the cube is the scene's only red object: a prior about the object,
+as a real system would have for a known part), and the yaw mod 90 deg is the angle of the smallest rectangle
+around them (rotating calipers over 0.5 deg steps). An image angle becomes a world yaw through the hand's own
+yaw (forward kinematics): yaw = hand_yaw - image_angle (mod 90 deg), for a camera whose image 'up' is the hand's
+x axis (`visirl_sim.panda_env.PandaPickPlaceEnv.render_wrist`). The centroid of the pixels, cast as a ray from
+the calibrated camera (`WristCamera`: its mount on the hand and its field of view, what a real eye-in-hand
+set-up is calibrated for; the hand's pose by forward kinematics) onto the plane of the cube's top face, gives
+its xy. Labels (the simulator's cube pose) are used only to measure both (`./visirl bench wrist`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+QUARTER = math.pi / 2
+
+
+@dataclass(frozen=True)
+class YawConfig:
+    """The colour test and the limits of one wrist-image yaw estimate."""
+
+    red_min: float = 0.45
+    """A cube pixel's red channel is above this (0-1)..."""
+    other_max: float = 0.3
+    """... and its green and blue channels below this."""
+    min_pixels: int = 60
+    """Fewer cube pixels than this: no estimate (the cube too far or mostly out of view)."""
+    step_deg: float = 0.5
+    """Angular step of the rectangle search (degrees)."""
+
+    def __post_init__(self) -> None:
+        if not (0 < self.red_min <= 1 and 0 <= self.other_max < 1 and self.min_pixels >= 4
+                and 0 < self.step_deg <= 10):
+            raise ValueError("YawConfig: 0 < red_min <= 1, 0 <= other_max < 1, min_pixels >= 4, 0 < step_deg <= 10")
+
+
+def cube_mask(rgb: np.ndarray, cfg: YawConfig = YawConfig()) -> np.ndarray:
+    """(H, W) bool: the cube's pixels in an (H, W, 3) uint8 image."""
+    f = np.asarray(rgb, dtype=np.float32) / 255.0
+    return (f[..., 0] > cfg.red_min) & (f[..., 1] < cfg.other_max) & (f[..., 2] < cfg.other_max)
+
+
+def image_angle(rgb: np.ndarray, cfg: YawConfig = YawConfig()) -> tuple[float | None, int]:
+    """(angle in [0, pi/2) of the cube's minimum-area rectangle in image coordinates (u right, v down), or None,
+    and the number of cube pixels). None when fewer than min_pixels are seen or they touch the image border
+    (the cube partly out of view)."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"image_angle: expected an (H, W, 3) image, got {rgb.shape}")
+    mask = cube_mask(rgb, cfg)
+    n = int(mask.sum())
+    if n < cfg.min_pixels or mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any():
+        return None, n
+    v, u = np.nonzero(mask)
+    corners = np.concatenate([np.stack([u + a, v + b], 1) for a in (0, 1) for b in (0, 1)]).astype(np.float64)
+    corners -= corners.mean(0)
+    th = np.radians(np.arange(0.0, 90.0, cfg.step_deg))
+    c, s = np.cos(th), np.sin(th)
+    x = corners[:, :1] * c + corners[:, 1:] * s
+    y = corners[:, 1:] * c - corners[:, :1] * s
+    area = (x.max(0) - x.min(0)) * (y.max(0) - y.min(0))
+    return float(th[int(np.argmin(area))]), n
+
+
+def centroid(rgb: np.ndarray, cfg: YawConfig = YawConfig()) -> tuple[np.ndarray | None, int]:
+    """((u, v) px, the centre of the cube's pixels, or None; their number), None as for image_angle."""
+    mask = cube_mask(rgb, cfg)
+    n = int(mask.sum())
+    if n < cfg.min_pixels or mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any():
+        return None, n
+    v, u = np.nonzero(mask)
+    return np.array([u.mean() + 0.5, v.mean() + 0.5]), n
+
+
+@dataclass(frozen=True)
+class WristCamera:
+    """The wrist camera's calibration (SimConfig.wrist_fov_deg, wrist_offset; the image size comes with the
+    image): a pinhole looking along the grasp frame's z axis from `offset` in the hand frame, image 'up' along
+    the hand's x axis."""
+
+    fov_deg: float = 70.0
+    offset: tuple[float, float, float] = (0.06, 0.0, 0.0)
+    hand_to_grasp: float = 0.105
+    """m from the hand to the grasp frame along z (panda_grasptarget)."""
+    cube_plane: float = 0.035
+    """m: the height at which the ray through the cube pixels' centroid is cut: the silhouette holds the top face
+    (at 5 cm) and the visible sides, so its centre lies below the top. Chosen on 30 development frames (wrist
+    rotated at random above the cube, seeds 52000-52029) against the simulator's poses, a calibration a real
+    set-up makes once: 0.035 gave 0.30 cm median error, the top face's 0.05 gave 0.50 cm."""
+
+    @classmethod
+    def from_sim(cls, sim) -> "WristCamera":
+        return cls(float(sim.wrist_fov_deg), tuple(float(v) for v in sim.wrist_offset))
+
+    def ground_point(self, grasp_frame: np.ndarray, uv, size: int, height: float) -> np.ndarray | None:
+        """(x, y) m where the ray through pixel uv (u right, v down) of a size x size image meets the plane
+        z = height, for the grasp frame's pose (4, 4) in the base frame; None if the ray misses it."""
+        t = np.asarray(grasp_frame, dtype=np.float64)
+        rot = t[:3, :3]
+        eye = t[:3, 3] - self.hand_to_grasp * rot[:, 2] + rot @ np.asarray(self.offset)
+        f, up = rot[:, 2], rot[:, 0]
+        side = np.cross(f, up)
+        side /= np.linalg.norm(side)
+        cam_up = np.cross(side, f)
+        k = math.tan(math.radians(self.fov_deg) / 2)
+        x = (2 * uv[0] / size - 1) * k
+        y = (1 - 2 * uv[1] / size) * k
+        ray = f + x * side + y * cam_up
+        if abs(ray[2]) < 1e-9:
+            return None
+        s = (height - eye[2]) / ray[2]
+        return None if s <= 0 else (eye + s * ray)[:2]
+
+
+def world_yaw(angle: float, hand_yaw: float) -> float:
+    """The cube's yaw in [-pi/4, pi/4) (mod 90 deg) from an image angle and the hand's yaw (rad)."""
+    return wrap_quarter(hand_yaw - angle)
+
+
+def wrap_quarter(a):
+    """Angles (rad) wrapped into [-pi/4, pi/4): a square's yaw is defined mod 90 deg."""
+    return (np.asarray(a) + QUARTER / 2) % QUARTER - QUARTER / 2
