@@ -2,9 +2,10 @@
 # Every field of visirl_bringup.pipeline.PipelineConfig; see `./visirl pipeline --help`.
 seed: 0                    # first demo seed; exploration seed + 1000, held-out demos seed + 5000
 demos: 20                  # expert demonstrations (the paper's 20)
-heldout_demos: 10          # demos on other seeds, for held-out IRL losses
+heldout_demos: 20          # demos on other seeds: held-out IRL losses, task_frame's cube and target locators
+heldout_big_cube_jitter: 0.08  # m; their target cube moves (within +-8 cm): the target locator's calibration
 explore_episodes: 60       # noisy-expert episodes with held joint offsets (keypoints, dynamics)
-explore_big_cube_jitter: 0.0   # m; > 0 moves the target cube between exploration episodes (a keypoint for it)
+explore_big_cube_jitter: 0.08  # m; the target cube moves between exploration episodes: a keypoint follows it
 image_size: 96
 camera_views: 1            # 2: a second camera beside the first (3D from keypoints; 2x render + detector cost)
 sim: []                    # further SimConfig fields, FIELD=VALUE (camera poses, ...) for every recording and evaluation
@@ -16,7 +17,7 @@ foreground_weight: 0.0
 dynamics_iterations: 3000
 costs: [weighted, time_dependent, rbf, relational, task_frame]
 task_frame_calibration: [heldout_demos]   # data folders calibrating task_frame's cube locator beside the demos
-task_frame_mpc: [iterations=30, lr=0.02, max_finger_step=0.08]   # MpcConfig fields of the task_frame policy
+task_frame_mpc: [iterations=30, lr=0.02, max_finger_step=0.08, track=true, wrist_position=true, grasp_yaw_weight=0.01]   # MpcConfig fields of the task_frame policy (it sees at every decision)
 irl_iterations: 2000       # train irl's default is the paper's 5000
 fm_iterations: 20
 bc_iterations: 3000
@@ -24,4 +25,5 @@ airl_minutes: 4.0          # AIRL / TD-MPC training budget; 4 keeps the pipeline
 airl: []                   # further AirlConfig fields, FIELD=VALUE (eval_episodes=5 ...; ./visirl train airl --help)
 eval_episodes: 30          # the README table uses 100 (./visirl eval --episodes 100)
 eval_seed: 20000
+eval_scenes: [moved_target, pushed_cube]   # task_frame is also evaluated on these scene families (rows of their own)
 threads: 2

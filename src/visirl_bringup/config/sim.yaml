@@ -18,7 +18,11 @@ sim_node:
     small_cube_size: 0.05
     big_cube_size: 0.09
     big_cube_xy: [0.5, 0.0]
-    big_cube_jitter: 0.0    # m; > 0 moves the target cube per episode (perception data only)
+    big_cube_jitter: 0.0    # m; > 0 moves the target cube per episode (moved-target scenes: 0.08)
+    push_distance: [0.0, 0.0]   # m (min, max); pushed-cube scenes [0.04, 0.06]: the cube shifted once the hand is near
+    push_trigger: 0.10      # m: grasp frame to cube distance that triggers the push
+    wrist_camera: false     # true: a camera on the hand, /wrist_camera/image_raw (the cube's yaw and position)
+    wrist_image_size: 64
     region_x: [0.32, 0.68]
     region_y: [-0.28, 0.28]
     min_cube_distance: 0.14

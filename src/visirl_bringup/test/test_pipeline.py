@@ -151,6 +151,16 @@ def _eval_ros_agrees(out: Path, env: dict) -> None:
     kp, size = load_goal(out / "goal.npz", expected_k=4)
     assert kp.shape[0] == 2 and kp.shape[2:] == (4, 3) and size == 64
     assert abs(ros["steps"] - local["steps"]) <= 6 and abs(ros["final_distance"] - local["final_distance"]) < 0.02
+    # task_frame seeing at every step through the graph on a moved-target scene: sim_node renders the wrist
+    # camera, mpc_node reads it with the keypoints, the target stands where the in-process episode had it
+    res = subprocess.run(cli_command("eval", "--policy", "irl:task_frame", "--ros", "--scenes", "moved_target",
+                                     "--episodes", "1", "--models", str(out / "models"), "--demos",
+                                     str(out / "data" / "demos"), "--json", str(out / "ros_tf.json")), env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    ros = json.loads((out / "ros_tf.json").read_text())
+    local = json.loads((out / "eval" / "irl_task_frame_moved_target.json").read_text())["episodes"][0]
+    assert ros["summary"]["scenes"] == "moved_target" and ros["episodes"][0]["target_xy"] == local["target_xy"]
 
 
 def test_a_stage_resumes_when_interrupted_and_starts_afresh_when_its_settings_change(tmp_path):

@@ -31,13 +31,18 @@ class PipelineConfig:
     """Seed of the first demonstration; exploration uses seed + 1000, held-out demos seed + 5000."""
     demos: int = 20
     """Expert demonstrations (the paper's 20)."""
-    heldout_demos: int = 10
-    """Demonstrations on other seeds, for held-out IRL losses."""
+    heldout_demos: int = 20
+    """Demonstrations on other seeds: held-out IRL losses, and the calibration of task_frame's cube and target
+    locators (task_frame_calibration)."""
+    heldout_big_cube_jitter: float = 0.08
+    """SimConfig.big_cube_jitter of the held-out demonstrations (m): where they release over a target seen in
+    different places calibrates task_frame's target locator (0: every demo's target stands in one place, and the
+    policy takes the target to be where the demos' was)."""
     explore_episodes: int = 60
     """Exploration episodes (noisy expert with held joint offsets) for keypoints and dynamics."""
-    explore_big_cube_jitter: float = 0.0
+    explore_big_cube_jitter: float = 0.08
     """SimConfig.big_cube_jitter of the exploration episodes (m): a target cube that moves between them gets
-    keypoints of its own (0: it never moves, and the detector leaves it to the background)."""
+    a keypoint of its own (0: it never moves, and the detector leaves it to the background)."""
     image_size: int = 96
     """Camera image size (px): at 96 px one keypoint locates the small cube on the ground to ~1 cm (at 64 px
     ~3 cm, too coarse to grasp it)."""
@@ -64,13 +69,18 @@ class PipelineConfig:
     costs: tuple[str, ...] = LEARNABLE_COSTS
     """IRL cost parameterisations to learn."""
     task_frame_calibration: tuple[str, ...] = ("heldout_demos",)
-    """Data folders (of this pipeline: heldout_demos, explore) whose grasps calibrate task_frame's cube locator
-    beside the 20 demos; () for the demos alone. The exploration episodes' grasp points are several cm off their
-    cube (the held joint offsets), so they are not the default."""
-    task_frame_mpc: tuple[str, ...] = ("iterations=30", "lr=0.02", "max_finger_step=0.08")
+    """Data folders (of this pipeline: heldout_demos, explore) whose grasps and releases calibrate task_frame's
+    cube and target locators beside the 20 demos; () for the demos alone. The exploration episodes' grasp and
+    release points are several cm off their cubes (the held joint offsets: 6 cm leave-one-out for the cube, 8 cm
+    for the target, against 1.2 and 0.5 cm with the held-out demos), so they are not the default."""
+    task_frame_mpc: tuple[str, ...] = ("iterations=30", "lr=0.02", "max_finger_step=0.08", "track=true",
+                                       "wrist_position=true", "grasp_yaw_weight=0.01")
     """MpcConfig fields (FIELD=VALUE) of the task_frame policy's evaluation: it tracks a grasp-frame path and
     needs a larger planner budget than the other costs' default; a finger step of 0.08 m lets it close in one
-    step as the demonstrator did, instead of half-closing the fingers ahead of the grasp."""
+    step as the demonstrator did, instead of half-closing the fingers ahead of the grasp. track, wrist_position
+    and grasp_yaw_weight: it sees at every decision (docs/methods.md#seeing-at-every-step); on 50 development
+    scenes each (seeds 41000-41049) 49 / 50 / 49 of default / moved-target / pushed-cube scenes, against 49 /
+    46 / 44 with the goal made from the first image only."""
     irl_iterations: int = 2000
     """Outer IRL iterations per cost (the paper's 5000 is `train irl`'s default; 2000 fits the time budget)."""
     fm_iterations: int = 20
@@ -113,8 +123,8 @@ class PipelineConfig:
             raise ValueError("PipelineConfig: camera_views must be 1 or 2 and divide num_keypoints")
         self.sim_config()  # FIELD=VALUE pairs that SimConfig accepts
         self.keypoint_config()  # and KeypointConfig
-        if not 0 <= self.explore_big_cube_jitter <= 0.1:
-            raise ValueError("PipelineConfig: explore_big_cube_jitter must be in [0, 0.1] m")
+        if not (0 <= self.explore_big_cube_jitter <= 0.1 and 0 <= self.heldout_big_cube_jitter <= 0.1):
+            raise ValueError("PipelineConfig: explore_big_cube_jitter and heldout_big_cube_jitter must be in [0, 0.1] m")
         if self.airl_minutes < 0:
             raise ValueError("PipelineConfig.airl_minutes must be >= 0 (0: no airl stage)")
         self.airl_config()  # FIELD=VALUE pairs that AirlConfig accepts
@@ -270,9 +280,10 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
 
     r.stage("demos", {"n": cfg.demos, "seed": cfg.seed, "size": cfg.image_size, **sim_key}, [], [data / "demos" / "episodes.yaml"],
             record(data / "demos", cfg.demos, cfg.seed, "demo"))
-    r.stage("heldout_demos", {"n": cfg.heldout_demos, "seed": cfg.seed + 5000, "size": cfg.image_size, **sim_key}, [],
-            [data / "heldout_demos" / "episodes.yaml"],
-            record(data / "heldout_demos", max(cfg.heldout_demos, 1), cfg.seed + 5000, "demo"))
+    hjitter = {"big_cube_jitter": cfg.heldout_big_cube_jitter} if cfg.heldout_big_cube_jitter else {}
+    r.stage("heldout_demos", {"n": cfg.heldout_demos, "seed": cfg.seed + 5000, "size": cfg.image_size, **sim_key,
+                              **hjitter}, [], [data / "heldout_demos" / "episodes.yaml"],
+            record(data / "heldout_demos", max(cfg.heldout_demos, 1), cfg.seed + 5000, "demo", extra=hjitter))
     expert = dict(COLLECT_EXPERT, seed=cfg.seed + 1000)
     jitter = {"big_cube_jitter": cfg.explore_big_cube_jitter} if cfg.explore_big_cube_jitter else {}
     r.stage("explore", {"n": cfg.explore_episodes, "seed": cfg.seed + 1000, "size": cfg.image_size, "expert": expert,

@@ -69,6 +69,10 @@ class MpcConfig:
     track_target_clear_radius: float = 0.2
     """m: the same for the target cube (the hand, and the cube it carries, cover it from farther: its keypoint
     is within 1.1 cm (p90) beyond 20 cm, 1.6-2.6 cm off (median) closer)."""
+    track_target_moves: bool = False
+    """Whether the target may be seen to move within an episode (confirmed jumps, as for the cube). False: it
+    stays where it was first seen, refined by measurements near that place (no scene family moves it during an
+    episode, and the arm covering its keypoint gave false moves)."""
     track_gate: float = 0.02
     """m: a measurement within this of the estimate refines it; farther, it must be confirmed (see tracking)."""
     track_agree: float = 0.015

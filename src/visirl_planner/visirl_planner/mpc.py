@@ -279,7 +279,8 @@ class MpcController:
                                         lambda z: (None if (t := cost.locate_target(torch.as_tensor(z))) is None
                                                    else t.numpy()),
                                         c.track_clear_radius, c.track_gate, c.track_agree, c.track_smoothing,
-                                        target_clear_radius=c.track_target_clear_radius)
+                                        target_clear_radius=c.track_target_clear_radius,
+                                        target_moves=c.track_target_moves)
         if self.goal is not self._tracked:  # a new goal (the episode's first, or a retry's): start from it
             self.tracker.reset(aim["cube"].numpy(), None if aim.get("target") is None else aim["target"].numpy())
         with torch.no_grad():

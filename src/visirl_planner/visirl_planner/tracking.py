@@ -17,7 +17,9 @@ and the target's is within 1.1 cm (p90) while the hand is more than 20 cm from i
   the next visible measurement agrees with it within `agree` (two frames, 0.2 s apart), and the estimate jumps
   there. A single outlier (a keypoint that slipped for one frame) is dropped.
 
-The cube is tracked until the fingers close on it (then it moves with the hand); the target throughout.
+The cube is tracked until the fingers close on it (then it moves with the hand); the target throughout, but by
+default as an object that stays put (MpcConfig.track_target_moves): its keypoint is covered by the arm as well
+as the hand, and on the development scenes two agreeing wrong frames moved its estimate in 8 of 50 episodes.
 
 With a wrist camera (SimConfig.wrist_camera) the cube's **yaw** (mod 90 deg) is tracked too, until the grasp:
 each wrist image that shows the whole cube (visirl_perception.yaw) gives a measurement, smoothed on the circle
@@ -61,6 +63,9 @@ class ObjectTrack:
     height: float = 0.0
     """m: the object's reference height above the ground (its centre, or the target's top) for the hand's
     3D distance."""
+    moves: bool = True
+    """Whether confirmed jumps are accepted (False: the object is taken to stay put; far measurements are all
+    dropped, near ones refine it)."""
     estimate: np.ndarray | None = None
     candidate: np.ndarray | None = None
     stats: TrackStats = field(default_factory=TrackStats)
@@ -91,7 +96,7 @@ class ObjectTrack:
             self.estimate = self.estimate + self.smoothing * (xy - self.estimate)
             self.candidate = None
             return False
-        if self.candidate is not None and np.linalg.norm(xy - self.candidate) <= self.agree:
+        if self.moves and self.candidate is not None and np.linalg.norm(xy - self.candidate) <= self.agree:
             st.jumps += 1
             self.estimate = 0.5 * (xy + self.candidate)
             self.candidate = None
@@ -138,11 +143,11 @@ class SceneTracker:
 
     def __init__(self, locate, locate_target, clear_radius: float = 0.15, gate: float = 0.02,
                  agree: float = 0.015, smoothing: float = 0.5, cube_height: float = 0.025,
-                 target_height: float = 0.09, target_clear_radius: float = 0.2):
+                 target_height: float = 0.09, target_clear_radius: float = 0.2, target_moves: bool = False):
         self.locate, self.locate_target = locate, locate_target
         kw = dict(gate=gate, agree=agree, smoothing=smoothing)
         self.cube = ObjectTrack(clear_radius=clear_radius, height=cube_height, **kw)
-        self.target = ObjectTrack(clear_radius=target_clear_radius, height=target_height, **kw)
+        self.target = ObjectTrack(clear_radius=target_clear_radius, height=target_height, moves=target_moves, **kw)
         self.yaw = YawTrack(smoothing)
         self.wrist_fixes = 0  # decisions whose cube measurement came from the wrist camera
 
