@@ -47,14 +47,15 @@ def test_world_yaw_wraps_into_a_quarter_turn():
 def test_rendered_wrist_frames_give_the_cube_yaw_and_position():
     """Frames from the simulator's wrist camera, the hand above the cube at several heights and turns; the
     simulator's poses only score them."""
-    import torch
+    import pybullet as pb
 
-    from visirl_planner.kinematics import PandaFK
     from visirl_sim.config import SimConfig
     from visirl_sim.expert import ScriptedExpert
     from visirl_sim.panda_env import PandaPickPlaceEnv
 
-    fk, cam = PandaFK(), WristCamera()
+    from visirl_sim.robot import GRASP_LINK
+
+    cam = WristCamera()
     cfg = SimConfig(image_size=32, wrist_camera=True)
     rng = np.random.default_rng(0)
     yaw_err, xy_err = [], []
@@ -75,7 +76,10 @@ def test_rendered_wrist_frames_give_the_cube_yaw_and_position():
                 angle, _n = image_angle(img)
                 uv, _n = centroid(img)
                 assert angle is not None and uv is not None
-                frame = fk.frame(torch.as_tensor(q, dtype=torch.float64)).numpy()
+                link = env.client.getLinkState(env.robot, GRASP_LINK, computeForwardKinematics=True)
+                frame = np.eye(4)  # the grasp frame's pose, as the robot's forward kinematics gives it
+                frame[:3, :3] = np.asarray(pb.getMatrixFromQuaternion(link[5])).reshape(3, 3)
+                frame[:3, 3] = link[4]
                 x, y, z, w = pv.small_cube_pose[3:]
                 true_yaw = math.atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
                 yaw_err.append(abs(float(wrap_quarter(world_yaw(angle, math.atan2(frame[1, 0], frame[0, 0]))
