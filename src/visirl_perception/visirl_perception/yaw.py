@@ -48,16 +48,25 @@ def cube_mask(rgb: np.ndarray, cfg: YawConfig = YawConfig()) -> np.ndarray:
     return (f[..., 0] > cfg.red_min) & (f[..., 1] < cfg.other_max) & (f[..., 2] < cfg.other_max)
 
 
+def _whole_cube(rgb: np.ndarray, cfg: YawConfig) -> tuple[np.ndarray | None, int]:
+    """(the cube's pixel mask, or None when fewer than min_pixels are seen or they touch the image border; their
+    number)."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"wrist image: expected an (H, W, 3) image, got {rgb.shape}")
+    mask = cube_mask(rgb, cfg)
+    n = int(mask.sum())
+    if n < cfg.min_pixels or mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any():
+        return None, n
+    return mask, n
+
+
 def image_angle(rgb: np.ndarray, cfg: YawConfig = YawConfig()) -> tuple[float | None, int]:
     """(angle in [0, pi/2) of the cube's minimum-area rectangle in image coordinates (u right, v down), or None,
     and the number of cube pixels). None when fewer than min_pixels are seen or they touch the image border
     (the cube partly out of view)."""
-    rgb = np.asarray(rgb)
-    if rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise ValueError(f"image_angle: expected an (H, W, 3) image, got {rgb.shape}")
-    mask = cube_mask(rgb, cfg)
-    n = int(mask.sum())
-    if n < cfg.min_pixels or mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any():
+    mask, n = _whole_cube(rgb, cfg)
+    if mask is None:
         return None, n
     v, u = np.nonzero(mask)
     corners = np.concatenate([np.stack([u + a, v + b], 1) for a in (0, 1) for b in (0, 1)]).astype(np.float64)
@@ -72,9 +81,8 @@ def image_angle(rgb: np.ndarray, cfg: YawConfig = YawConfig()) -> tuple[float | 
 
 def centroid(rgb: np.ndarray, cfg: YawConfig = YawConfig()) -> tuple[np.ndarray | None, int]:
     """((u, v) px, the centre of the cube's pixels, or None; their number), None as for image_angle."""
-    mask = cube_mask(rgb, cfg)
-    n = int(mask.sum())
-    if n < cfg.min_pixels or mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any():
+    mask, n = _whole_cube(rgb, cfg)
+    if mask is None:
         return None, n
     v, u = np.nonzero(mask)
     return np.array([u.mean() + 0.5, v.mean() + 0.5]), n
