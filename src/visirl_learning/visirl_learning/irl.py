@@ -103,7 +103,11 @@ def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_
     if hasattr(cost, "locator_loo"):  # task_frame: how well its cube locator was calibrated
         record["locator"] = {"episodes": int(getattr(cost, "calibration_episodes", len(demos.names))),
                              "keypoint": int(cost.locator_k),
-                             "loo_error_cm": round(100 * float(cost.locator_loo[int(cost.locator_k)]), 2)}
+                             "loo_error_cm": round(100 * float(cost.locator_loo[int(cost.locator_k)]), 2),
+                             "target_fitted": bool(cost.sees_target),
+                             "target_keypoint": int(cost.target_k) if cost.sees_target else None,
+                             "target_loo_error_cm": (round(100 * float(cost.target_loo[int(cost.target_k)]), 2)
+                                                     if cost.sees_target else None)}
     step = 0
     if resume and out.exists():
         tensors, meta = load_checkpoint(out, CHECKPOINT_KIND)
