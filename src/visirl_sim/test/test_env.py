@@ -278,3 +278,31 @@ def test_scene_families_moved_target_and_pushed_cube():
                 assert 0.04 - 1e-9 <= np.linalg.norm(step) <= 0.06 + 1e-9 and abs(cube[2] - start[2]) < 1e-3
                 assert np.linalg.norm(cube[:2] - env.big_cube_xy) >= cfg.min_cube_distance - 1e-9
             np.testing.assert_array_equal(pushes[0], pushes[1])  # same seed, same push
+
+
+def test_the_bag_recheck_exempts_only_the_first_step_of_the_final_streak_from_the_speed_test():
+    """A cube that moves a little just after the step the simulator saw it at rest (a settling bounce): the
+    bag's forward difference cannot tell, so that one step may fail the speed test alone; any other may not."""
+    from types import SimpleNamespace
+
+    from visirl_sim.config import SimConfig
+    from visirl_sim.success import hold_steps, success_from_episode
+
+    cfg = SimConfig()
+    n = hold_steps(cfg)
+    top = cfg.big_cube_size + cfg.small_cube_size / 2
+
+    def episode(moving_step: int):
+        t = n + 10
+        cube = np.tile([*cfg.big_cube_xy, top], (t, 1))
+        cube[moving_step + 1:, 0] += 0.0015  # 4.5 cm/s out of this step
+        big = np.tile([*cfg.big_cube_xy, cfg.big_cube_size / 2], (t, 1))
+        return SimpleNamespace(small_cube=cube, big_cube=big, gripper=cube + [0, 0, 0.2],
+                               finger_opening=np.full(t, 0.08))
+
+    assert success_from_episode(episode(10), cfg)  # the first step of the last n
+    assert not success_from_episode(episode(11), cfg)  # the second: a cube still moving
+    far = episode(10)
+    far.gripper = far.small_cube.copy()  # held at the first step too: not only the speed fails there
+    far.finger_opening[10] = 0.05
+    assert not success_from_episode(far, cfg)

@@ -10,7 +10,7 @@ The two sources differ in what they can see, and only there:
 | quantity | in the simulator (`SuccessMonitor.update`) | from a bag (`success_from_episode`) |
 |---|---|---|
 | released | no contact point between robot and cube | fingers open wider than the cube + 5 mm, or the grasp frame > 6 cm from the cube (contacts are not recorded) |
-| at rest | the cube's instantaneous linear speed < 2 cm/s and angular speed < 0.5 rad/s | the forward-difference speed to the next control step < 2 cm/s (the last step: from the one before; no velocities in bags, and a backward difference lags the simulator's velocity by a step) |
+| at rest | the cube's instantaneous linear speed < 2 cm/s and angular speed < 0.5 rad/s | the forward-difference speed to the next control step < 2 cm/s (the last step: from the one before; no velocities in bags, and a backward difference lags the simulator's velocity by a step); the first step of the final streak is exempt (the step the cube comes to rest, which a difference cannot resolve) |
 
 Everything else (on top, inside, the streak length, the target's position: where the big cube is this
 episode) is the same function of the same poses. `./visirl eval --record` checks that both agree on every
@@ -89,9 +89,9 @@ OLD_HOLD_STEPS = 5
 kept only to show both counts side by side (EpisodeResult.longest_placed_steps)."""
 
 
-def placed_steps(small_cube, big_cube, gripper, finger_opening, cfg: SimConfig) -> np.ndarray:
+def placed_steps(small_cube, big_cube, gripper, finger_opening, cfg: SimConfig, at_rest: bool = True) -> np.ndarray:
     """The bag's side, per control step: (T,) bool from the recorded privileged poses of one episode (30 Hz):
-    small_cube, big_cube, gripper (T, >= 3) m and finger_opening (T,) m."""
+    small_cube, big_cube, gripper (T, >= 3) m and finger_opening (T,) m; at_rest=False leaves the speed out."""
     pos = np.asarray(small_cube, dtype=np.float64)[:, :3]
     step = np.linalg.norm(np.diff(pos, axis=0), axis=1) * cfg.control_hz
     # the motion out of each step (the last: into it): the simulator's velocity after a step is that of its last
@@ -99,15 +99,23 @@ def placed_steps(small_cube, big_cube, gripper, finger_opening, cfg: SimConfig) 
     speed = np.concatenate([step, step[-1:]]) if len(step) else np.zeros(len(pos))
     released = ((np.asarray(finger_opening) > cfg.small_cube_size + RELEASE_CLEARANCE)
                 | (np.linalg.norm(np.asarray(gripper)[:, :3] - pos, axis=1) > RELEASE_DISTANCE))
-    return placed(pos, np.asarray(big_cube)[:, :2], speed, released, cfg)
+    return placed(pos, np.asarray(big_cube)[:, :2], speed if at_rest else np.zeros(len(pos)), released, cfg)
 
 
 def success_from_episode(episode, cfg: SimConfig) -> bool:
     """Whether a recorded episode (visirl_sim.dataset.Episode at the control rate) ends in success: its last
-    hold_steps(cfg) steps are all placed (an episode stops at the step its success is decided)."""
+    hold_steps(cfg) steps are all placed (an episode stops at the step its success is decided). The first of
+    them, the step at which the cube comes to rest, may fail the speed test alone: a bag's forward difference
+    over the next step cannot resolve the instantaneous speed there (seen at 2.1-6.5 cm/s where the simulator's
+    was under 2 cm/s, as the fingers opened; docs/benchmarks.md#seeing-ros)."""
     n = hold_steps(cfg)
-    ok = placed_steps(episode.small_cube, episode.big_cube, episode.gripper, episode.finger_opening, cfg)
-    return bool(len(ok) >= n and np.all(ok[-n:]))
+    args = (episode.small_cube, episode.big_cube, episode.gripper, episode.finger_opening, cfg)
+    ok = placed_steps(*args)
+    if len(ok) < n:
+        return False
+    if np.all(ok[-n:]):
+        return True
+    return bool(np.all(ok[len(ok) - n + 1:]) and placed_steps(*args, at_rest=False)[len(ok) - n])
 
 
 def success_from_bag(path, cfg: SimConfig) -> bool:
