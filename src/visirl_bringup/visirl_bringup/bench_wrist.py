@@ -26,7 +26,7 @@ def measure(seeds, turns_per_scene: int = 2, image_size: int = 32, rng_seed: int
     from tqdm import tqdm
 
     from visirl_perception.yaw import WristCamera, centroid, image_angle, world_yaw, wrap_quarter
-    from visirl_planner.kinematics import PandaFK
+    from visirl_planner.kinematics import PandaFK, frame_yaw
     from visirl_sim.config import SimConfig
     from visirl_sim.expert import ScriptedExpert
     from visirl_sim.panda_env import PandaPickPlaceEnv
@@ -58,7 +58,7 @@ def measure(seeds, turns_per_scene: int = 2, image_size: int = 32, rng_seed: int
                 row = {"seed": int(seed), "height_m": round(height, 4), "pixels": pixels, "yaw_error_deg": None,
                        "position_error_cm": None}
                 if angle is not None and uv is not None:
-                    yaw = world_yaw(angle, math.atan2(frame[1, 0], frame[0, 0]))
+                    yaw = world_yaw(angle, float(frame_yaw(frame)))
                     row["yaw_error_deg"] = round(math.degrees(abs(float(wrap_quarter(yaw - _yaw(truth[3:7]))))), 2)
                     xy = cam.ground_point(frame, uv, img.shape[0], cam.cube_plane)
                     if xy is not None:

@@ -13,6 +13,7 @@ import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -63,6 +64,12 @@ def panda_chain(urdf: str | Path | None = None) -> tuple[torch.Tensor, torch.Ten
     return origins, tip
 
 
+def frame_yaw(frame):
+    """(...,) rad: the heading of a pose's x axis in the ground plane, from (..., 4, 4) (torch or numpy)."""
+    atan2 = torch.atan2 if isinstance(frame, torch.Tensor) else np.arctan2
+    return atan2(frame[..., 1, 0], frame[..., 0, 0])
+
+
 class PandaFK(nn.Module):
     """q (..., >=7) rad -> (grasp-frame position (..., 3) m, its z axis (..., 3)); differentiable in q."""
 
@@ -79,8 +86,7 @@ class PandaFK(nn.Module):
     def yaw(self, q: torch.Tensor) -> torch.Tensor:
         """(...,) rad: the heading of the grasp frame's x axis in the ground plane (the hand's yaw; the fingers
         close along its y axis)."""
-        r = self.frame(q)
-        return torch.atan2(r[..., 1, 0], r[..., 0, 0])
+        return frame_yaw(self.frame(q))
 
     def frame(self, q: torch.Tensor) -> torch.Tensor:
         """(..., 4, 4) the grasp frame's pose in the robot base frame."""

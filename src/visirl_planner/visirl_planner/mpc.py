@@ -230,7 +230,7 @@ class MpcController:
         from visirl_perception.yaw import WristCamera
 
         self.cfg = config
-        self.wrist_camera = WristCamera()  # the wrist camera's calibration (set_wrist_camera for another)
+        self.wrist_camera = WristCamera()  # the wrist camera's calibration (assign another for other mounts)
         self.base_cost = cost  # the cost itself (below it may be wrapped): its `aim` and locators for tracking
         self.planner = make_planner(joint_rollout(dynamics, cost, config.joint_rollout, keypoints=False), config)
         if config.within_data_weight > 0 and hasattr(dynamics, "in_mean"):
@@ -284,23 +284,22 @@ class MpcController:
         if self.goal is not self._tracked:  # a new goal (the episode's first, or a retry's): start from it
             self.tracker.reset(aim["cube"].numpy(), None if aim.get("target") is None else aim["target"].numpy())
         with torch.no_grad():
-            qt = torch.as_tensor(q, dtype=torch.float32)
-            hand, _ = cost.fk(qt)
+            frame = cost.fk.frame(torch.as_tensor(q, dtype=torch.float32)).numpy()  # the grasp frame, once
+        hand = frame[:3, 3]
         grasping = not self.goal.gates or self.goal_step <= self.goal.gates[0]
         yaw = wrist_xy = None
         if wrist is not None and grasping:
             from visirl_perception.yaw import centroid, image_angle, world_yaw
+            from visirl_planner.kinematics import frame_yaw
 
             angle, _pixels = image_angle(wrist)
             if angle is not None:
-                with torch.no_grad():
-                    frame = cost.fk.frame(qt).numpy()
-                yaw = world_yaw(angle, float(np.arctan2(frame[1, 0], frame[0, 0])))
+                yaw = world_yaw(angle, float(frame_yaw(frame)))
                 if self.cfg.wrist_position:
                     uv, _pixels = centroid(wrist)
                     wrist_xy = self.wrist_camera.ground_point(frame, uv, wrist.shape[0], self.wrist_camera.cube_plane)
         jumps = self.tracker.cube.stats.jumps
-        if self.tracker.update(z, hand.numpy(), cube=grasping, yaw=yaw, wrist=wrist is not None,
+        if self.tracker.update(z, hand, cube=grasping, yaw=yaw, wrist=wrist is not None,
                                wrist_xy=wrist_xy):
             tr = self.tracker
             self.goal = cost.aim(self.goal, tr.cube.estimate, tr.target.estimate, tr.yaw.estimate,

@@ -372,7 +372,9 @@ class TaskFrameCost(Cost):
             target = goal.yaw_per_step(steps).to(q.dtype)
             on = torch.isfinite(target)
             if bool(on.any()):
-                hand = torch.atan2(frame[..., 1, 0], frame[..., 0, 0])
+                from visirl_planner.kinematics import frame_yaw
+
+                hand = frame_yaw(frame)
                 err = 0.5 * (1 - torch.cos(4 * (hand - torch.where(on, target, torch.zeros_like(target)))))
                 e_yaw = goal.yaw_weight * (err * on).sum(-1)
         return torch.stack([e_pos, e_open, e_down], dim=-1), e_yaw
