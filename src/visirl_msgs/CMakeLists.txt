@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Metric.msg"
   "msg/TrainingProgress.msg"
   "msg/PrivilegedState.msg"
+  "msg/PlanStatus.msg"
   "srv/ResetEpisode.srv"
   DEPENDENCIES std_msgs geometry_msgs
 )

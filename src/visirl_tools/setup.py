@@ -24,6 +24,7 @@ setup(
     entry_points={
         "console_scripts": [
             "synthetic_keypoints = visirl_tools.synthetic_keypoints_node:main",
+            "bag_record = visirl_tools.cli.bag:record_main",
         ],
     },
 )

@@ -22,6 +22,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_eval_parser(verbs)
     from visirl_bringup.pipeline import add_parser as add_pipeline_parser
+    from visirl_bringup.live import add_parser as add_launch_parser
+
+    add_launch_parser(verbs)
 
     add_pipeline_parser(verbs)
     bench = verbs.add_parser("bench", help="benchmarks that print measured figures",

@@ -8,9 +8,14 @@ set of them. With goal_mode 'relative' the cost makes each episode's goal from t
 (`Cost.episode_goal`: for the paper's costs the demonstration nearest in keypoints, shifted to start there; for
 task_frame the grasp-frame path of the demo nearest the located cube, which needs the goal file's joints);
 'absolute' uses the first demonstration as is.
-step_mode 'timer' (default, a live robot): replans from a timer at `rate_hz` (5 Hz or faster) and publishes the
-plan's first action. Watchdog: if the newest keypoints or joint states are older than `stale_after` s, the node
-stops planning, commands the last measured joint positions (hold) and logs once; it resumes when data flows again.
+step_mode 'timer' (default, a live robot): decides at `rate_hz` (5 Hz or faster) on the arrival of fresh keypoints
+(a decision is due 1/rate_hz after the last one; so the image -> command latency is the detector's and the
+planner's time, not a timer's phase) and publishes the plan's first action, then a visirl_msgs/PlanStatus on
+/mpc/plan (the image stamp it used, the planner's time). Time is the node's clock: with use_sim_time it is the
+simulator's /clock. Watchdog (a timer at rate_hz): if the newest keypoints or joint states are older than
+`stale_after` s, the node stops planning, commands the last measured joint positions (hold) and logs once; it
+resumes when data flows again. A new episode (/visirl/episode) re-anchors the goal at the first keypoints of an
+image stamped at or after the episode's first step, never at a frame of the last episode still in flight.
 step_mode 'sim_steps' (a lockstep simulator, `./visirl eval --ros`): acts once per simulator step, when the
 keypoints, joint states and episode status of that step (same stamp) are in; it decides every
 `control_per_step` steps (5 Hz at 30 Hz) and ramps the commands in between, exactly as the in-process
@@ -34,7 +39,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Float64MultiArray
 
-from visirl_msgs.msg import EpisodeStatus, Keypoints
+from visirl_msgs.msg import EpisodeStatus, Keypoints, PlanStatus
 from visirl_planner.config import MpcConfig
 from visirl_planner.registry import COSTS, make_cost
 from visirl_planner.costs import Goal
@@ -42,7 +47,7 @@ from visirl_planner.goals import load_goal_demos
 from visirl_planner.mpc import MpcController
 from visirl_planner.policy import CommandRamp
 from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
-from visirl_tools.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_keypoints
+from visirl_tools.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_keypoints, stamp_to_ns
 from visirl_tools.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
 from visirl_tools.rosnode import LogOnce, main_for, synced_subscriptions
 
@@ -65,7 +70,8 @@ class MpcNode(Node):
         self.step_mode = str(declare(self, "step_mode", "timer", "'timer' (replan at rate_hz, wall clock) or "
                                      "'sim_steps' (act on every simulator step, ramp between 5 Hz decisions)"))
         self.control_per_step = int(declare(self, "control_per_step", 6,
-                                            "sim_steps: simulator steps per decision (30 Hz / 5 Hz)"))
+                                            "camera frames (simulator steps) per decision, 30 Hz / 5 Hz: the "
+                                            "commands in between ramp to the decision"))
         threads = int(declare(self, "threads", 1, "torch CPU threads"))
         wrist_fov = float(declare(self, "wrist_fov_deg", 70.0, "wrist camera field of view (deg; SimConfig's)"))
         wrist_offset = [float(v) for v in declare(self, "wrist_offset", [0.06, 0.0, 0.0],
@@ -112,13 +118,18 @@ class MpcNode(Node):
         self.controller.wrist_camera = WristCamera(wrist_fov, tuple(wrist_offset))
         self.wrist: np.ndarray | None = None  # the newest wrist image (timer mode)
         self.bad = LogOnce(self.get_logger())
-        self.keypoints: tuple[float, np.ndarray] | None = None  # (receive time, (K, 3))
+        self.keypoints: tuple[float, np.ndarray, object] | None = None  # (receive time, (K, 3), header)
         self.joints: collections.deque[tuple[float, np.ndarray]] = collections.deque(maxlen=200)
         self.episode: int | None = None
+        self.episode_start_ns = 0  # stamp of the first /visirl/episode seen of the current episode
+        self.episode_seen_at = -1e9
         self.anchor_time: float | None = None
+        self.last_plan: float | None = None
+        self.decision = 0
         self.holding = False
         self.plans = 0
         self.pub = self.create_publisher(Float64MultiArray, "/joint_commands", RELIABLE)
+        self.pub_plan = self.create_publisher(PlanStatus, "/mpc/plan", RELIABLE)
         self.uses_wrist = self.config.uses_wrist
         if self.step_mode == "timer":
             self.create_subscription(Keypoints, "/keypoints", self.on_keypoints, RELIABLE)
@@ -127,7 +138,10 @@ class MpcNode(Node):
             if self.uses_wrist:
                 self.create_subscription(Image, "/wrist_camera/image_raw", self.on_wrist, RELIABLE)
             self.create_timer(1.0 / self.rate_hz, self.on_timer)
-            pace = f"replanning at {self.rate_hz:g} Hz"
+            self.ramp = CommandRamp(self.control_per_step)
+            self.ramp_index: int | None = None
+            clock = "sim time (/clock)" if self.get_parameter("use_sim_time").value else "wall time"
+            pace = f"deciding at {self.rate_hz:g} Hz on fresh keypoints, {clock}"
         else:
             self.ramp = CommandRamp(self.control_per_step)
             self.q_decided: np.ndarray | None = None
@@ -152,13 +166,24 @@ class MpcNode(Node):
 
     # --- input -------------------------------------------------------------------------------
 
+    def now(self) -> float:
+        """The node's time in seconds: ROS time (the simulator's /clock with use_sim_time, else wall time)."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
     def on_keypoints(self, msg: Keypoints) -> None:
         try:
             kp = msg_to_keypoints(msg, expected_k=self.k)
         except MessageError as exc:
             self.bad(exc.kind, f"dropped keypoints: {exc}")
             return
-        self.keypoints = (time.monotonic(), kp)
+        if stamp_to_ns(msg.header.stamp) < self.episode_start_ns:
+            return  # a frame of the last episode, still in flight after the reset
+        self.keypoints = (self.now(), kp, msg.header)
+        if self.last_plan is None or self.now() - self.last_plan >= 1.0 / self.rate_hz - 1e-3:
+            self.decide()
+        elif not self.holding and self.ramp_index is not None:  # between decisions: the next ramp command
+            self.ramp_index = min(self.ramp_index + 1, self.control_per_step - 1)
+            self.publish(self.ramp.ramp[self.ramp_index], header=msg.header, mode="ramp")
 
     def on_joints(self, msg: JointState) -> None:
         try:
@@ -166,7 +191,7 @@ class MpcNode(Node):
         except MessageError as exc:
             self.bad(exc.kind, f"dropped a joint state: {exc}")
             return
-        self.joints.append((time.monotonic(), q))
+        self.joints.append((self.now(), q))
 
     def on_wrist(self, msg: Image) -> None:
         try:
@@ -177,7 +202,16 @@ class MpcNode(Node):
     def on_episode(self, msg: EpisodeStatus) -> None:
         if msg.episode != self.episode:
             self.episode = msg.episode
+            # Frames stamped before the first status seen of this episode belong to an earlier one (the first
+            # seen is step 0 unless this node joined mid-episode; then a few frames more are skipped).
+            self.episode_start_ns = stamp_to_ns(msg.header.stamp)
+            self.episode_seen_at = self.now()
             self.anchor_time = None  # re-anchor the goal at the next plan
+            self.last_plan = None
+            if self.step_mode == "timer":
+                self.ramp_index = None
+            if self.keypoints is not None and stamp_to_ns(self.keypoints[2].stamp) < self.episode_start_ns:
+                self.keypoints = None
 
     # --- control -----------------------------------------------------------------------------
 
@@ -185,31 +219,54 @@ class MpcNode(Node):
         """The joint state received closest to time t (for q_t-1: one 5 Hz step ago)."""
         return min(self.joints, key=lambda item: abs(item[0] - t))[1]
 
+    def fresh(self) -> tuple[bool, bool]:
+        """(keypoints fresh, joint states fresh) by the watchdog's stale_after."""
+        now = self.now()
+        return (self.keypoints is not None and now - self.keypoints[0] <= self.stale_after,
+                bool(self.joints) and now - self.joints[-1][0] <= self.stale_after)
+
     def on_timer(self) -> None:
-        now = time.monotonic()
-        fresh_kp = self.keypoints is not None and now - self.keypoints[0] <= self.stale_after
-        fresh_q = bool(self.joints) and now - self.joints[-1][0] <= self.stale_after
-        if not (fresh_kp and fresh_q):
-            if not self.holding:
-                what = " and ".join(n for n, ok in (("keypoints", fresh_kp), ("joint states", fresh_q)) if not ok)
-                self.get_logger().warning(f"watchdog: no fresh {what} for {self.stale_after:g} s: holding position")
-                self.holding = True
-            if self.joints:
-                q = self.joints[-1][1]
-                self.publish(np.concatenate([q[:7], [q[7]]]))
+        """The watchdog: hold the arm while the inputs are stale (the decisions come with the keypoints)."""
+        fresh_kp, fresh_q = self.fresh()
+        if fresh_kp and fresh_q:
             return
+        if self.keypoints is None and (self.now() - self.episode_seen_at < 1.0 or self.plans == 0):
+            pass  # before the first input, or a new episode's first image on its way: hold quietly
+        elif not self.holding:
+            what = " and ".join(n for n, ok in (("keypoints", fresh_kp), ("joint states", fresh_q)) if not ok)
+            self.get_logger().warning(f"watchdog: no fresh {what} for {self.stale_after:g} s: holding position")
+            self.holding = True
+        self.ramp_index = None
+        if self.joints:
+            q = self.joints[-1][1]
+            self.publish(np.concatenate([q[:7], [q[7]]]), mode="hold")
+
+    def decide(self) -> None:
+        """One decision from the newest keypoints and joint states (timer mode)."""
+        fresh_kp, fresh_q = self.fresh()
+        if not (fresh_kp and fresh_q):
+            return
+        now = self.now()
         if self.holding:
             self.get_logger().info("watchdog: input flows again: planning resumes")
             self.holding = False
             self.anchor_time = None
-        kp, q = self.keypoints[1], self.joints[-1][1]
+        _, kp, header = self.keypoints
+        q = self.joints[-1][1]
         if self.anchor_time is None:
             self.controller.reset(self.make_goal(kp), regoal=self.make_goal)
+            self.ramp.reset(q[:8])
             self.anchor_time = now
-        step = int((now - self.anchor_time) / LEARNING_DT)
+        step = int(round((now - self.anchor_time) / LEARNING_DT))
+        t0 = time.perf_counter()
         cmd = self.controller.act(kp, q, q_prev=self._q_at(now - LEARNING_DT), t=step, wrist=self.wrist)
+        self.last_plan = now
+        self.decision = step
         self.plans += 1
-        self.publish(cmd)
+        # Streamed as in process: the decision is reached over control_per_step frames (CommandRamp).
+        self.ramp.decide(cmd)
+        self.ramp_index = 0
+        self.publish(self.ramp.ramp[0], header=header, plan_ms=1e3 * (time.perf_counter() - t0))
 
     def on_step(self, kp_msg: Keypoints, js_msg: JointState, status: EpisodeStatus, wrist_msg: Image | None = None
                 ) -> None:
@@ -234,12 +291,20 @@ class MpcNode(Node):
             self.ramp.decide(cmd)
         self.publish(self.ramp.command(step))
 
-    def publish(self, cmd: np.ndarray) -> None:
+    def publish(self, cmd: np.ndarray, mode: str = "plan", header=None, plan_ms: float = 0.0) -> None:
         cmd = np.clip(np.asarray(cmd, dtype=np.float64), COMMAND_LOWER, COMMAND_UPPER)
         if not np.all(np.isfinite(cmd)):
             self.bad("command", "planner produced a non-finite command: not sent", level="error")
             return
         self.pub.publish(Float64MultiArray(data=cmd.tolist()))
+        if self.step_mode == "timer":
+            status = PlanStatus(mode=mode, episode=int(self.episode or 0), decision=int(self.decision),
+                                plan_ms=float(plan_ms), command=cmd.tolist())
+            if header is not None:
+                status.header = header
+            else:
+                status.header.stamp = self.get_clock().now().to_msg()
+            self.pub_plan.publish(status)
 
 
 main = main_for(MpcNode)

@@ -17,10 +17,15 @@ Service
   /sim/reset             visirl_msgs/srv/ResetEpisode (seed < 0: next seed)
 
 Modes (parameter `mode`): realtime (steps at control_hz wall clock), fast (as fast as possible, applies
-the latest command), lockstep (after each step waits for a command, up to lockstep_timeout s, so a
+the latest command; in both a command watchdog holds the arm where it is once no command came for
+command_timeout s, so a controller that dies cannot leave it executing a stale target), lockstep (after each step waits for a command, up to lockstep_timeout s, so a
 controller in another process is in the loop at full speed: what demos and evaluation use; the first
 episode starts with the first /sim/reset call).
-Every field of SimConfig is a parameter too (see src/visirl_bringup/config/sim.yaml).
+Every field of SimConfig is a parameter too (see src/visirl_bringup/config/sim.yaml). With `camera_from` (a keypoint
+checkpoint) the camera is the one that detector was trained for: its image size, views and camera poses replace
+those parameters, so the images always fit the detector.
+Scene after scene: with auto_reset the next episode (seed + 1) starts auto_reset_delay s after one ends (or at once
+when the controller's /visirl/expert_phase says done).
 """
 
 from __future__ import annotations
@@ -44,6 +49,18 @@ from visirl_tools.convert import ns_to_stamp, rgb_to_image_msg
 from visirl_tools.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
 from visirl_tools.rosnode import LogOnce, main_for
 
+
+def camera_config(config: SimConfig, checkpoint: str) -> SimConfig:
+    """`config` with the camera a keypoint checkpoint was trained for (image size, views, camera poses)."""
+    from visirl_perception.train import load_detector, sim_config_for
+    from visirl_tools.configs import to_dict
+
+    cams = to_dict(sim_config_for(load_detector(checkpoint)))
+    keep = {k: v for k, v in to_dict(config).items()
+            if k not in ("image_size", "camera_views") and not k.startswith("camera")}
+    return SimConfig.from_mapping({**keep, **{k: v for k, v in cams.items()
+                                              if k in ("image_size", "camera_views") or k.startswith("camera")}})
+
 MODES = ("realtime", "fast", "lockstep")
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -53,6 +70,11 @@ class SimNode(Node):
     def __init__(self, **node_kwargs) -> None:
         super().__init__("sim_node", **node_kwargs)
         self.config = declare_config(self, SimConfig)
+        camera_from = str(declare(self, "camera_from", "",
+                                  "a keypoint checkpoint: render the camera it was trained for (image size, views, "
+                                  "poses), overriding those parameters ('' = the parameters as given)"))
+        if camera_from:
+            self.config = camera_config(self.config, camera_from)
         self.mode = declare(self, "mode", "realtime", "realtime | fast | lockstep (see the node's docstring)")
         if self.mode not in MODES:
             raise ValueError(f"sim_node: mode must be one of {', '.join(MODES)}, got '{self.mode}'")
@@ -63,7 +85,14 @@ class SimNode(Node):
                                               "lockstep: seconds to wait for a command before stepping anyway "
                                               "(0: wait until a command or a reset comes)"))
         self.auto_reset = bool(declare(self, "auto_reset", False,
-                                       "start the next episode by itself once one is done and the controller says done"))
+                                       "start the next episode (next seed) by itself auto_reset_delay s after one "
+                                       "ends, or as soon as the controller says done"))
+        self.auto_reset_delay = float(declare(self, "auto_reset_delay", 2.0,
+                                              "auto_reset: seconds between the end of an episode and the next one"))
+        self.command_timeout = float(declare(
+            self, "command_timeout", 0.4,
+            "realtime / fast: with no command for this long (s) the arm holds its measured position (the fingers "
+            "keep their last command); 0: keep executing the last command"))
         self.frame_id = str(declare(self, "camera_frame_id", "camera", "frame_id of the image and camera_info"))
         self.wait_subscribers = int(declare(
             self, "lockstep_wait_subscribers", 1,
@@ -75,8 +104,8 @@ class SimNode(Node):
             "lockstep: once an episode has ended, ignore commands until the next /sim/reset (the end step is the "
             "last one published), so an evaluator can reset without the old episode's last command stepping the "
             "new one"))
-        if self.lockstep_timeout < 0:
-            raise ValueError("sim_node: lockstep_timeout must be >= 0")
+        if self.lockstep_timeout < 0 or self.command_timeout < 0 or self.auto_reset_delay < 0:
+            raise ValueError("sim_node: lockstep_timeout, command_timeout and auto_reset_delay must be >= 0")
 
         warn_unknown_overrides(self)
         freeze_parameters(self)
@@ -104,6 +133,9 @@ class SimNode(Node):
         self.first_step_pending = False
         self.fresh_command = False
         self.waiting_since = time.monotonic()
+        self.last_command_at: float | None = None  # monotonic time of the last valid command
+        self.holding = False
+        self.done_at: float | None = None  # monotonic time the current episode ended
         # Lockstep runs are orchestrated: the first episode starts with the first /sim/reset, so no command
         # meant for an earlier episode can step a new one.
         if self.mode == "lockstep":
@@ -135,6 +167,7 @@ class SimNode(Node):
         self.outcome = Outcome(False, False, "")
         self.phase = "running"
         self.pending_command = None
+        self.done_at = None
         if self.mode == "lockstep" and not self._peers_matched():
             self.first_step_pending = True  # published by the watchdog once everyone is matched
         else:
@@ -178,6 +211,10 @@ class SimNode(Node):
             self.bad("clamped", "a joint command was outside the joint limits and was clamped", "info")
         self.pending_command = clamped
         self.fresh_command = True
+        self.last_command_at = time.monotonic()
+        if self.holding:
+            self.holding = False
+            self.get_logger().info("commands flow again: the arm follows them")
         if self.mode == "lockstep":
             self.step_once()
 
@@ -202,13 +239,36 @@ class SimNode(Node):
 
     # --- stepping ------------------------------------------------------------------------
 
+    def _command_watchdog(self) -> None:
+        """realtime / fast: once no command came for command_timeout s, hold the arm at its measured position
+        (the fingers keep their last command, so a grasped cube stays grasped)."""
+        if not self.command_timeout or self.last_command_at is None or self.holding:
+            return
+        if time.monotonic() - self.last_command_at > self.command_timeout:
+            q = self.obs.joint_position
+            finger = self.env._command[7] if getattr(self.env, "_command", None) is not None else q[7]
+            self.pending_command, _ = clamp_command(np.concatenate([q[:7], [finger]]))
+            self.holding = True
+            self.get_logger().warning(f"no joint command for {self.command_timeout:g} s: holding the arm where it is")
+
     def step_once(self) -> None:
+        if self.mode != "lockstep":
+            self._command_watchdog()
+            if (self.auto_reset and self.done_at is not None
+                    and time.monotonic() - self.done_at >= self.auto_reset_delay):
+                self.start_episode(self.next_seed)
+                return
         command, self.fresh_command = self.pending_command, False
         self.obs, outcome = self.env.step(command)
         self.pending_command = None if self.mode == "lockstep" else self.pending_command
         self.total_steps += 1
         if not self.outcome.done:
             self.outcome = outcome  # the first end of an episode sticks until the next reset
+            if outcome.done:
+                self.done_at = time.monotonic()
+                self.get_logger().info(f"episode {self.episode} (seed {self.seed}) ended: "
+                                       f"{'success' if outcome.success else 'failure'}"
+                                       f"{'' if outcome.success else f' ({outcome.reason})'} after {self.env.step_count} steps")
         self.publish_step()
 
     def _stamp(self):

@@ -25,7 +25,7 @@ def private_node(name: str, domain_id: int | None = None, signal_handlers: bool 
     on exit. For tools, recorders and benches that share a process with other rclpy users."""
     apply_network_defaults()
     context = Context()
-    rclpy.init(context=context, domain_id=domain_id,
+    rclpy.init(args=[], context=context, domain_id=domain_id,  # not sys.argv: its ROS arguments are not ours
                signal_handler_options=SignalHandlerOptions.ALL if signal_handlers else SignalHandlerOptions.NO)
     node = rclpy.create_node(name, context=context, **node_kwargs)
     executor = SingleThreadedExecutor(context=context)

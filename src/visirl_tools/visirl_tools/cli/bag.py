@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import re
 import signal
@@ -27,6 +28,7 @@ def add_parser(verbs) -> None:
     q.add_argument("-s", "--storage", choices=["mcap", "sqlite3"], default="mcap", help="storage (default mcap)")
     q.add_argument("-x", "--exclude-regex", default=None, help="with -a: skip topics matching this regex")
     q.add_argument("--max-duration", type=float, default=0.0, help="stop after this many seconds")
+    q.add_argument("--node-name", default=None, help="name of the recorder's node (default: a hidden one)")
     q.set_defaults(func=lambda a: run_guarded(cmd_record, a))
 
     q = sub.add_parser("info", help="summarise a bag", description="Print a bag's files, size, duration and topics.")
@@ -84,7 +86,14 @@ def cmd_record(args) -> int:
     stop_ns = [0]  # wall time (ns) of the stop request; 0 while recording
     after_stop: set[str] = set()
     try:
-        with tool_node("bag_record", signal_handlers=False) as node, BagWriter(out, args.storage) as bag:
+        if args.node_name:
+            from visirl_tools.rosnode import private_node
+
+            named = private_node(args.node_name, enable_rosout=False)
+            recorder = _first(named)
+        else:
+            recorder = tool_node("bag_record", signal_handlers=False)
+        with recorder as node, BagWriter(out, args.storage) as bag:
             print(f"recording to {out} ({args.storage}); Ctrl-C to stop", file=sys.stderr, flush=True)
             subs = {}
 
@@ -141,6 +150,28 @@ def cmd_record(args) -> int:
     for name, n in sorted(counts.items()):
         print(f"  {name}: {n}", file=sys.stderr)
     return 0
+
+
+@contextlib.contextmanager
+def _first(ctx):
+    with ctx as (node, _executor):
+        yield node
+
+
+def record_main(argv=None) -> int:
+    """Console script `bag_record`: `./visirl bag record` as a launchable node (`- node: {pkg: visirl_tools, exec:
+    bag_record, args: "-a -o DIR"}`); the launch file's `-r __node:=NAME` names the recorder's node."""
+    import argparse
+
+    from rclpy.utilities import remove_ros_args
+
+    argv = list(sys.argv if argv is None else argv)
+    name = next((a.split(":=", 1)[1] for a in argv if a.startswith("__node:=")), None)
+    rest = remove_ros_args(argv)[1:]
+    parser = argparse.ArgumentParser(prog="bag_record")
+    add_parser(parser.add_subparsers(dest="verb"))
+    args = parser.parse_args(["bag", "record", *rest, *(["--node-name", name] if name else [])])
+    return args.func(args)
 
 
 # --- info ------------------------------------------------------------------------------------

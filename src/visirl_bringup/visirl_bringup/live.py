@@ -1,0 +1,225 @@
+"""`./visirl launch`: the trained system live on the ROS graph, from a YAML launch file.
+
+The default launch file (src/visirl_bringup/launch/live.launch.yaml) starts sim_node in real time (30 Hz, a new
+scene after each episode), keypoint_node and mpc_node with a pipeline run's trained models and best policy, and
+optionally a recorder. What the nodes need beyond the models (the goal from the demonstrations, the policy's MPC
+settings) is written once into RUN/live/ (`prepare_live`, also a pipeline stage): a goal file and a ROS 2
+parameters file, so that the launch file only names them. The simulator renders the camera the detector was
+trained for (sim_node's camera_from), so image size and views always agree.
+
+While the graph runs this process prints each process and its topics once they are up, and one line per
+episode (success, steps, running success rate) from /visirl/episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+LIVE_POLICY = "irl:task_frame"
+
+
+def default_launch_file() -> Path:
+    """The installed live.launch.yaml (the source tree's when the package is not installed)."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        path = Path(get_package_share_directory("visirl_bringup")) / "launch" / "live.launch.yaml"
+        if path.is_file():
+            return path
+    except Exception:  # noqa: BLE001  (not installed: fall back to the source tree)
+        pass
+    return Path(__file__).resolve().parents[1] / "launch" / "live.launch.yaml"
+
+
+def prepare_live(run: Path, policy: str = LIVE_POLICY, mpc_cfg=None, log=print) -> Path:
+    """Write RUN/live/goal.npz and RUN/live/params.yaml for the live graph from RUN/models and RUN/data/demos;
+    returns the live folder. mpc_cfg: the policy's MpcConfig (default: the pipeline's for `policy`)."""
+    import yaml
+
+    from visirl_bringup.pipeline import PipelineConfig
+    from visirl_bringup.policies import make_policy
+    from visirl_perception.train import load_detector, sim_config_for
+    from visirl_planner.goals import save_goal
+
+    run = Path(run)
+    models, demos = run / "models", run / "data" / "demos"
+    for need in (models / "keypoints.safetensors", models / "dynamics.safetensors", demos):
+        if not need.exists():
+            raise FileNotFoundError(f"{need}: not found (run ./visirl pipeline first, or give the run folder)")
+    mpc_cfg = mpc_cfg or PipelineConfig().mpc_for(policy)
+    detector = load_detector(models / "keypoints.safetensors")
+    sim = sim_config_for(detector)
+    if mpc_cfg.uses_wrist:
+        sim = sim.replace(wrist_camera=True)
+    pol = make_policy(policy, models, demos, mpc_cfg, sim, detector)
+    live = run / "live"
+    live.mkdir(parents=True, exist_ok=True)
+    goal = save_goal(live / "goal.npz", pol.demos_z.numpy(), sim.image_size, source=str(demos),
+                     joints=None if pol.demos_q is None else pol.demos_q.numpy(),
+                     commands=None if pol.demos_u is None else pol.demos_u.numpy())
+    cost = models / ("fm.safetensors" if policy == "fm" else f"irl_{policy[4:]}.safetensors")
+    mpc = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(mpc_cfg).items()
+           if not isinstance(v, (list, tuple)) or v}
+    mpc.update(dynamics=str(models.resolve() / "dynamics.safetensors"), cost_checkpoint=str(cost.resolve()),
+               goal=str(Path(goal).resolve()), goal_mode="relative", step_mode="timer", rate_hz=5.0,
+               control_per_step=sim.control_hz // 5, threads=1,
+               wrist_fov_deg=float(sim.wrist_fov_deg), wrist_offset=[float(v) for v in sim.wrist_offset])
+    params = {
+        "sim_node": {"ros__parameters": {"camera_from": str((models / "keypoints.safetensors").resolve()),
+                                         "wrist_camera": bool(mpc_cfg.uses_wrist)}},
+        "keypoint_node": {"ros__parameters": {"checkpoint": str((models / "keypoints.safetensors").resolve()),
+                                              "threads": 1}},
+        "mpc_node": {"ros__parameters": mpc},
+    }
+    header = (f"# The live graph's parameters for {policy}, written by `./visirl launch` / the pipeline from "
+              f"{models}.\n# Used by src/visirl_bringup/launch/live.launch.yaml; regenerate with "
+              f"`./visirl launch --prepare`.\n")
+    tmp = live / "params.yaml.tmp"
+    tmp.write_text(header + yaml.safe_dump(params, sort_keys=False))
+    os.replace(tmp, live / "params.yaml")
+    log(f"live: wrote {live / 'goal.npz'} and {live / 'params.yaml'} ({policy})")
+    return live
+
+
+class LiveMonitor:
+    """The launcher's eyes on the graph: prints the processes' topics once their nodes are up, and one line per
+    finished episode. Spins a private node of its own; `tick()` is the launcher's run-loop callback."""
+
+    def __init__(self, node_names: list[str], out=sys.stdout, discovery_timeout: float = 30.0):
+        from visirl_msgs.msg import EpisodeStatus
+        from visirl_tools.rosnode import private_node
+
+        self.out = out
+        self._ctx = private_node(f"_visirl_launch_{os.getpid()}", enable_rosout=False,
+                                 start_parameter_services=False)
+        self.node, self.executor = self._ctx.__enter__()
+        self.node_names = list(node_names)
+        self.t0 = time.monotonic()
+        self.discovery_timeout = discovery_timeout
+        self.graph_printed = False
+        self.results: list[tuple[int, int, bool, int, str]] = []  # (episode, seed, success, steps, reason)
+        self.current: tuple[int, float] | None = None  # (episode, start time)
+        self._done_episodes: set[int] = set()
+        self.node.create_subscription(EpisodeStatus, "/visirl/episode", self.on_status, 50)
+
+    def say(self, text: str) -> None:
+        print(f"[launch] {text}", file=self.out, flush=True)
+
+    def on_status(self, msg) -> None:
+        if self.current is None or self.current[0] != msg.episode:
+            self.current = (int(msg.episode), time.monotonic())
+        if msg.done and msg.episode not in self._done_episodes:
+            self._done_episodes.add(int(msg.episode))
+            self.results.append((int(msg.episode), int(msg.seed), bool(msg.success), int(msg.step), msg.reason))
+            n, ok = len(self.results), sum(r[2] for r in self.results)
+            secs = time.monotonic() - self.current[1]
+            what = "success" if msg.success else f"failure ({msg.reason or 'ended'})"
+            self.say(f"episode {msg.episode} (seed {msg.seed}): {what} after {msg.step} steps, {secs:.1f} s; "
+                     f"{ok}/{n} placed so far ({100 * ok / n:.0f} %)")
+
+    def print_graph(self) -> None:
+        names = dict((n, ns) for n, ns in self.node.get_node_names_and_namespaces())
+        for name in self.node_names:
+            base = name.rsplit("/", 1)[-1]
+            if base not in names:
+                self.say(f"{name}: not on the graph (yet)")
+                continue
+            ns = names[base]
+            pubs = self.node.get_publisher_names_and_types_by_node(base, ns)
+            subs = self.node.get_subscriber_names_and_types_by_node(base, ns)
+            hide = ("/rosout", "/parameter_events")
+            fmt = lambda items: ", ".join(f"{t}" for t, _ty in sorted(items) if t not in hide) or "-"  # noqa: E731
+            self.say(f"{name}: publishes {fmt(pubs)}")
+            self.say(f"{' ' * len(name)}  subscribes {fmt(subs)}")
+
+    def tick(self, launcher) -> None:
+        self.executor.spin_once(timeout_sec=0.05)
+        if not self.graph_printed:
+            up = {n for n, _ns in self.node.get_node_names_and_namespaces()}
+            if all(n.rsplit("/", 1)[-1] in up for n in self.node_names) or (
+                    time.monotonic() - self.t0 > self.discovery_timeout):
+                time.sleep(0.3)
+                self.executor.spin_once(timeout_sec=0.2)
+                self.print_graph()
+                self.graph_printed = True
+
+    def close(self) -> None:
+        n, ok = len(self.results), sum(r[2] for r in self.results)
+        if n:
+            self.say(f"{ok}/{n} episodes placed the cube ({100 * ok / n:.0f} %)")
+        self._ctx.__exit__(None, None, None)
+
+
+def add_parser(verbs) -> None:
+    p = verbs.add_parser(
+        "launch", help="start a graph from a ROS 2 YAML launch file (default: the trained system live)",
+        description="Start the processes of a ROS 2 YAML launch file (launch: / - arg / - node: {pkg, exec, name, "
+                    "namespace, param, remap, respawn} / - executable), print each one's output with its name, "
+                    "restart those with respawn: true, and stop them all on Ctrl-C / SIGTERM. The default file "
+                    "runs the pipeline's trained policy live: sim_node in real time (a new scene after each "
+                    "episode), keypoint_node, mpc_node, and with --record a bag recorder. Arguments of the file "
+                    "as NAME:=VALUE (e.g. run:=runs/pipeline seed:=100).",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("file", nargs="?", type=Path, default=None,
+                   help="launch file (default: src/visirl_bringup/launch/live.launch.yaml)")
+    p.add_argument("launch_args", nargs="*", metavar="NAME:=VALUE", help="launch arguments")
+    p.add_argument("--record", type=Path, default=None, metavar="DIR",
+                   help="record every topic but the images' overlay to bag DIR (the file's `record` argument)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--prepare", action="store_true",
+                   help="(re)write RUN/live/ (goal and parameters) from RUN's models before starting")
+    p.add_argument("--show-args", action="store_true", help="print the file's arguments and exit")
+    p.set_defaults(func=cmd_launch)
+
+
+def cmd_launch(args) -> int:
+    from visirl_tools.launch_file import LaunchFileError, load_launch_file
+    from visirl_tools.launcher import Launcher
+
+    file = args.file
+    extra = list(args.launch_args)
+    if file is not None and ":=" in str(file):  # only arguments given: the default file
+        extra.insert(0, str(file))
+        file = None
+    file = file or default_launch_file()
+    overrides = {}
+    for a in extra:
+        name, sep, value = a.partition(":=")
+        if not sep or not name:
+            print(f"error: launch argument {a!r}: give NAME:=VALUE", file=sys.stderr)
+            return 2
+        overrides[name] = value
+    if args.record is not None:
+        if args.record.exists():
+            print(f"error: --record {args.record}: exists (give a new folder)", file=sys.stderr)
+            return 2
+        overrides["record"] = str(args.record)
+        overrides["recording"] = "true"
+    try:
+        if args.show_args:
+            desc = load_launch_file(file, {})
+            for a in desc.args:
+                print(f"{a.name} (default {a.default!r}): {a.description}")
+            return 0
+        run = overrides.get("run")
+        if file == default_launch_file():
+            run = Path(run or "runs/pipeline")
+            if args.prepare or not (run / "live" / "params.yaml").is_file():
+                prepare_live(run, log=lambda t: print(f"[launch] {t}", file=sys.stderr))
+        desc = load_launch_file(file, overrides)
+    except (LaunchFileError, FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"[launch] {file}: {len(desc.processes)} process(es): {', '.join(p.name for p in desc.processes)}; "
+          f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}; Ctrl-C stops them all", flush=True)
+    monitor = LiveMonitor([p.name for p in desc.processes if p.is_node])
+    launcher = Launcher(desc, os.environ, on_tick=monitor.tick)
+    try:
+        return launcher.run(duration=args.duration)
+    finally:
+        monitor.close()
