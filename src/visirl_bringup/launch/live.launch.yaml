@@ -25,7 +25,7 @@ launch:
     - {name: seed, value: $(var seed)}
     - {name: auto_reset, value: true}
     - {name: auto_reset_delay, value: 1.5}
-    - {name: command_timeout, value: 0.4}
+    - {name: command_timeout, value: 0.25}
     - {name: publish_clock, value: true}
     - {name: big_cube_jitter, value: $(var target_jitter)}
 

@@ -5,13 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 
-from visirl_tools.cli import bag, topic
+from visirl_tools.cli import bag, service, topic
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="./visirl", description="visirl command-line tools")
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="<verb>")
     topic.add_parser(verbs)
     bag.add_parser(verbs)
+    service.add_parsers(verbs)
     from visirl_sim import record  # job verbs of the stage packages
 
     record.add_parsers(verbs)
@@ -66,10 +67,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from visirl_tools.cli.common import install_sigterm, interrupted_status
+
+    install_sigterm()  # SIGTERM unwinds like Ctrl-C: checkpoints and bags are closed by their `finally`
     try:
         return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        return 130
+    except KeyboardInterrupt as exc:
+        return interrupted_status(exc)
 
 
 if __name__ == "__main__":

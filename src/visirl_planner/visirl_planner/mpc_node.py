@@ -14,7 +14,7 @@ planner's time, not a timer's phase) and publishes the plan's first action, then
 /mpc/plan (the image stamp it used, the planner's time). Time is the node's clock: with use_sim_time it is the
 simulator's /clock. Watchdog (a timer at rate_hz): if the newest keypoints or joint states are older than
 `stale_after` s, the node stops planning, commands the last measured joint positions (hold) and logs once; it
-resumes when data flows again. A new episode (/visirl/episode) re-anchors the goal at the first keypoints of an
+resumes where the episode was when data flows again (a restarted keypoint_node). A new episode (/visirl/episode) re-anchors the goal at the first keypoints of an
 image stamped at or after the episode's first step, never at a frame of the last episode still in flight.
 step_mode 'sim_steps' (a lockstep simulator, `./visirl eval --ros`): acts once per simulator step, when the
 keypoints, joint states and episode status of that step (same stamp) are in; it decides every
@@ -48,12 +48,16 @@ from visirl_planner.mpc import MpcController
 from visirl_planner.policy import CommandRamp
 from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
 from visirl_tools.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_keypoints, stamp_to_ns
-from visirl_tools.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
+from visirl_tools.params import declare, declare_config, tunable_parameters, warn_unknown_overrides
 from visirl_tools.rosnode import LogOnce, main_for, synced_subscriptions
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LEARNING_DT = 0.2  # s, one step of the dynamics model (5 Hz)
 STEP_MODES = ("timer", "sim_steps")
+#: MpcConfig fields `./visirl param set /mpc_node NAME VALUE` changes while the node runs (the planner reads them
+#: at every decision); the others shape the planner and are read at start-up.
+TUNABLE = ("iterations", "lr", "lr_decay", "optimizer", "population", "elites", "init_std", "hold_tolerance",
+           "max_hold", "max_retries", "grasp_yaw_weight", "reapproach_height")
 
 
 class MpcNode(Node):
@@ -77,7 +81,7 @@ class MpcNode(Node):
         wrist_offset = [float(v) for v in declare(self, "wrist_offset", [0.06, 0.0, 0.0],
                                                   "wrist camera position in the hand frame (m; SimConfig's)")]
         warn_unknown_overrides(self)
-        freeze_parameters(self)
+        tunable_parameters(self, TUNABLE, self.retune)
         if self.step_mode not in STEP_MODES:
             raise ValueError(f"mpc_node: step_mode must be one of {', '.join(STEP_MODES)}, got {self.step_mode!r}")
         if self.control_per_step < 1:
@@ -123,6 +127,7 @@ class MpcNode(Node):
         self.episode: int | None = None
         self.episode_start_ns = 0  # stamp of the first /visirl/episode seen of the current episode
         self.episode_seen_at = -1e9
+        self.started = time.monotonic()
         self.anchor_time: float | None = None
         self.last_plan: float | None = None
         self.decision = 0
@@ -137,7 +142,8 @@ class MpcNode(Node):
             self.create_subscription(EpisodeStatus, "/visirl/episode", self.on_episode, RELIABLE)
             if self.uses_wrist:
                 self.create_subscription(Image, "/wrist_camera/image_raw", self.on_wrist, RELIABLE)
-            self.create_timer(1.0 / self.rate_hz, self.on_timer)
+            # The watchdog checks 4x per stale_after (at least at rate_hz): a hold within ~1.25 stale_after.
+            self.create_timer(min(1.0 / self.rate_hz, self.stale_after / 4), self.on_timer)
             self.ramp = CommandRamp(self.control_per_step)
             self.ramp_index: int | None = None
             clock = "sim time (/clock)" if self.get_parameter("use_sim_time").value else "wall time"
@@ -156,6 +162,13 @@ class MpcNode(Node):
         self.get_logger().info(
             f"mpc_node: {self.config.planner} planner, horizon {self.config.horizon}, {self.config.iterations} "
             f"iterations, cost {cost_name}, goal {goal_path} ({d} x {t} steps, {self.goal_mode}), {pace}")
+
+    def retune(self, changes: dict) -> None:
+        """Run-time MpcConfig changes (TUNABLE): validated as a whole config, then used from the next decision."""
+        import dataclasses
+
+        cfg = dataclasses.replace(self.config, **changes)  # ValueError (the reason) if the result is invalid
+        self.config = self.controller.cfg = self.controller.planner.cfg = cfg
 
     def make_goal(self, kp: np.ndarray) -> Goal:
         """The goal of an episode that starts with keypoints `kp` (see the module docstring)."""
@@ -230,8 +243,14 @@ class MpcNode(Node):
         fresh_kp, fresh_q = self.fresh()
         if fresh_kp and fresh_q:
             return
-        if self.keypoints is None and (self.now() - self.episode_seen_at < 1.0 or self.plans == 0):
-            pass  # before the first input, or a new episode's first image on its way: hold quietly
+        if self.plans == 0:  # no decision yet: hold quietly, say once what is missing after 5 s
+            if not self.holding and time.monotonic() - self.started > 5.0:
+                what = " and ".join(n for n, ok in (("keypoints", fresh_kp), ("joint states", fresh_q)) if not ok)
+                self.get_logger().warning(f"no {what} after 5 s: holding (is keypoint_node running, and are the "
+                                          "images the size its detector expects?)")
+                self.holding = True
+        elif self.keypoints is None and self.now() - self.episode_seen_at < 1.0:
+            pass  # a new episode's first image on its way: hold quietly
         elif not self.holding:
             what = " and ".join(n for n, ok in (("keypoints", fresh_kp), ("joint states", fresh_q)) if not ok)
             self.get_logger().warning(f"watchdog: no fresh {what} for {self.stale_after:g} s: holding position")
@@ -247,10 +266,9 @@ class MpcNode(Node):
         if not (fresh_kp and fresh_q):
             return
         now = self.now()
-        if self.holding:
+        if self.holding:  # the episode goes on where it was (the controller keeps its phase and its estimates)
             self.get_logger().info("watchdog: input flows again: planning resumes")
             self.holding = False
-            self.anchor_time = None
         _, kp, header = self.keypoints
         q = self.joints[-1][1]
         if self.anchor_time is None:

@@ -57,3 +57,28 @@ def freeze_parameters(node) -> None:
         return SetParametersResult(successful=False, reason="parameters are read at start-up; restart the node")
 
     node.add_on_set_parameters_callback(refuse)
+
+
+def tunable_parameters(node, names, apply) -> None:
+    """Accept run-time changes of the parameters in `names` (`./visirl param set`): `apply({name: value})` takes
+    them (raising ValueError to refuse, its message the reason); any other parameter is refused as by
+    `freeze_parameters`."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    names = set(names)
+
+    def on_set(params):
+        fixed = sorted(p.name for p in params if p.name not in names)
+        if fixed:
+            why = (f"{', '.join(fixed)}: read at start-up (restart the node); changeable while running: "
+                   f"{', '.join(sorted(names))}")
+            node.get_logger().warning(f"refused to change {why}")
+            return SetParametersResult(successful=False, reason=why)
+        try:
+            apply({p.name: p.value for p in params})
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        node.get_logger().info("set " + ", ".join(f"{p.name}={p.value}" for p in params))
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
