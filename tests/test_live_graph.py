@@ -110,10 +110,11 @@ def test_the_default_live_launch_file_parses(tmp_path):
     live.mkdir(parents=True)
     (live / "params.yaml").write_text("{}\n")
     desc = load_launch_file(default_launch_file(), {"run": str(tmp_path / "run")})
-    assert [p.name for p in desc.processes] == ["sim_node", "keypoint_node", "mpc_node"]
+    assert [p.name for p in desc.processes] == ["sim_node", "keypoint_node", "mpc_node", "foxglove_bridge"]
     rec = load_launch_file(default_launch_file(), {"run": str(tmp_path / "run"), "recording": "true",
                                                    "record": str(tmp_path / "bag")})
-    assert rec.processes[-1].name == "recorder" and str(tmp_path / "bag") in rec.processes[-1].cmd
+    recorder = next(p for p in rec.processes if p.name == "recorder")
+    assert str(tmp_path / "bag") in recorder.cmd
 
 
 def test_node_ros_args_quote_strings_that_would_parse_as_yaml():

@@ -25,6 +25,7 @@ setup(
         "console_scripts": [
             "synthetic_keypoints = visirl_tools.synthetic_keypoints_node:main",
             "bag_record = visirl_tools.cli.bag:record_main",
+            "foxglove_bridge = visirl_tools.foxglove_bridge:main",
         ],
     },
 )

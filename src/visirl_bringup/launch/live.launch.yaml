@@ -2,6 +2,7 @@
 #   ./visirl launch                          the pipeline's best policy, scene after scene, in real time
 #   ./visirl launch --record runs/live_bag   ... and record every topic (but the overlay) to a bag
 #   ./visirl launch run:=runs/other seed:=500 scenes_jitter:=0.08
+# Watch it: Foxglove app > Open connection > Foxglove WebSocket > ws://localhost:8765 (foxglove:=false: no bridge).
 # In a second shell: ./visirl topic list | hz /camera/image_raw | echo /visirl/episode,
 # ./visirl service call /sim/reset "{seed: 7}", ./visirl param set /mpc_node iterations 20.
 # RUN/live/params.yaml (the goal file, the policy's MPC settings, the detector the camera follows) is written by
@@ -14,6 +15,8 @@ launch:
 - arg: {name: target_jitter, default: "0.0", description: "m: > 0 moves the target cube per scene (0.08: moved-target scenes)"}
 - arg: {name: respawn, default: "true", description: "restart keypoint_node and mpc_node when they exit"}
 - arg: {name: mode, default: realtime, description: "sim_node mode: realtime (30 Hz wall clock) or fast"}
+- arg: {name: foxglove, default: "true", description: "serve the graph to the Foxglove app on ws://127.0.0.1:PORT"}
+- arg: {name: foxglove_port, default: "8765", description: "foxglove_bridge's WebSocket port"}
 
 - node:
     pkg: visirl_sim
@@ -54,3 +57,11 @@ launch:
     name: recorder
     if: $(var recording)
     args: "-a -x ^/keypoints/image$ -o $(var record)"
+
+- node:
+    pkg: visirl_tools
+    exec: foxglove_bridge
+    name: foxglove_bridge
+    if: $(var foxglove)
+    param:
+    - {name: port, value: $(var foxglove_port)}

@@ -1,0 +1,277 @@
+"""`./visirl bench live` and `./visirl bench soak`: the live graph (live.launch.yaml, a pipeline run's models),
+measured from outside while it runs episode after episode.
+
+Per minute: episodes and successes, end-to-end latency (camera image -> command: the wall time from an image's
+arrival at this process to the arrival of the /mpc/plan that names the image's stamp, so both legs go through
+the same DDS transport; `decision` rows are the 5 Hz planned commands, `all` includes the ramp commands in
+between), the planner's own time per decision, messages lost on reliable topics (the simulator stamps step k at
+k / 30 s, so a gap in the stamps of /joint_states or /visirl/episode received here is a lost message: counted at
+both ends), and the resident memory of each process. bench soak adds memory growth after the first minute.
+With --faults, keypoint_node and then mpc_node are killed (SIGKILL) in the middle of an episode: the time until
+the arm holds and until the respawned node plans again is printed, and the success rate before and after.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import struct
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+
+def _rss_mb(pid: int | None) -> float | None:
+    if pid is None:
+        return None
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
+def _pct(values, q) -> float | None:
+    return None if not values else round(float(np.percentile(values, q)), 1)
+
+
+def add_parsers(bench_verbs) -> None:
+    for name, minutes, mode, what in (
+            ("live", 2.0, "realtime", "latency and success of the live graph in real time"),
+            ("soak", 10.0, "fast", "the live graph for a long run: memory, lost messages, latency per minute")):
+        p = bench_verbs.add_parser(name, help=what, description=__doc__.split("\n\n")[0] + f" This verb: {what}.")
+        p.add_argument("--run", type=Path, default=Path("runs/pipeline"), help="pipeline run (default %(default)s)")
+        p.add_argument("--minutes", type=float, default=minutes, help="how long (default %(default)s)")
+        p.add_argument("--mode", choices=["realtime", "fast"], default=mode, help="sim_node mode (default %(default)s)")
+        p.add_argument("--seed", type=int, default=27000, help="first scene (default %(default)s; held out)")
+        p.add_argument("--faults", action="store_true",
+                       help="kill keypoint_node, then mpc_node, mid-episode (SIGKILL) and measure the recovery")
+        p.add_argument("--json", type=Path, default=None, help="also write the figures to this JSON file")
+        p.set_defaults(func=cmd_bench_live, soak=name == "soak")
+
+
+def _cdr_stamp_ns(data: bytes) -> int:
+    """The header stamp of a CDR-serialised message whose first field is a std_msgs/Header (4 bytes of
+    encapsulation, then int32 sec, uint32 nanosec): no deserialisation of the image itself."""
+    sec, nsec = struct.unpack_from("<iI", data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+class Watch:
+    """The bench's node: what arrives, stamped with each message's *publish* time (DDS source timestamp, the
+    publisher's system clock), so this process's own delays do not enter the figures. Raw subscriptions: the
+    images are never deserialised here."""
+
+    def __init__(self, node):
+        from sensor_msgs.msg import Image, JointState
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+        from rclpy.serialization import deserialize_message
+
+        from visirl_msgs.msg import EpisodeStatus, PlanStatus
+
+        self.img_pub: dict[int, int] = {}  # image stamp -> publish time (ns)
+        self.lat: list[tuple[int, str, float, float]] = []  # (publish ns, mode, latency ms, plan ms)
+        self.js_stamps: list[int] = []
+        self.ep_stamps: list[int] = []
+        self.speed: list[tuple[int, float]] = []  # (publish ns, max |arm joint velocity|)
+        self.episodes: list[tuple[int, int, bool, int]] = []  # (publish ns, episode, success, steps)
+        self.episode_now: int | None = None
+        self.step_now = 0
+        self._done: set[int] = set()
+        self._plan_cls, self._js_cls, self._ep_cls = PlanStatus, JointState, EpisodeStatus
+        self._de = deserialize_message
+        rel = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+        node.create_subscription(Image, "/camera/image_raw", self.on_image, qos_profile_sensor_data, raw=True)
+        node.create_subscription(PlanStatus, "/mpc/plan", self.on_plan, rel, raw=True)
+        node.create_subscription(JointState, "/joint_states", self.on_joints, rel, raw=True)
+        node.create_subscription(EpisodeStatus, "/visirl/episode", self.on_episode, rel, raw=True)
+
+    def on_image(self, data, info) -> None:
+        self.img_pub[_cdr_stamp_ns(data)] = info["source_timestamp"]
+        if len(self.img_pub) > 5000:
+            for k in sorted(self.img_pub)[:1000]:
+                del self.img_pub[k]
+
+    def on_plan(self, data, info) -> None:
+        msg = self._de(data, self._plan_cls)
+        sent = self.img_pub.get(_cdr_stamp_ns(data))
+        if sent is not None and msg.mode in ("plan", "ramp"):
+            self.lat.append((info["source_timestamp"], msg.mode, (info["source_timestamp"] - sent) / 1e6, msg.plan_ms))
+
+    def on_joints(self, data, info) -> None:
+        msg = self._de(data, self._js_cls)
+        self.js_stamps.append(_cdr_stamp_ns(data))
+        v = float(np.max(np.abs(msg.velocity[:7]))) if len(msg.velocity) >= 7 else 0.0
+        self.speed.append((info["source_timestamp"], v))
+        if len(self.speed) > 20000:
+            del self.speed[:5000]
+
+    def on_episode(self, data, info) -> None:
+        msg = self._de(data, self._ep_cls)
+        self.ep_stamps.append(_cdr_stamp_ns(data))
+        self.episode_now, self.step_now = int(msg.episode), int(msg.step)
+        if msg.done and msg.episode not in self._done:
+            self._done.add(int(msg.episode))
+            self.episodes.append((info["source_timestamp"], int(msg.episode), bool(msg.success), int(msg.step)))
+
+
+def _lost(stamps: list[int], dt_ns: int) -> tuple[int, int]:
+    """(received, missing) of a stream stamped k * dt: gaps in the received stamps (duplicates ignored)."""
+    if not stamps:
+        return 0, 0
+    s = np.unique(np.asarray(stamps, dtype=np.int64))
+    expected = int((s[-1] - s[0]) // dt_ns) + 1
+    return len(s), expected - len(s)
+
+
+def _held_after(speed, t_kill_ns: int, still: float = 0.02, settle_s: float = 0.3) -> float | None:
+    """Seconds from the kill until the arm's joint speed stayed below `still` rad/s for `settle_s` (publish times)."""
+    settle = int(settle_s * 1e9)
+    after = [(t, v) for t, v in list(speed) if t >= t_kill_ns]
+    for i, (t, v) in enumerate(after):
+        if v < still and all(w < still for s, w in after[i:] if s <= t + settle) and after[-1][0] >= t + settle:
+            return round((t - t_kill_ns) / 1e9, 3)
+    return None
+
+
+def cmd_bench_live(args) -> int:
+    from visirl_bringup.live import LiveMonitor, default_launch_file, prepare_live
+    from visirl_tools.launch_file import LaunchFileError, load_launch_file
+    from visirl_tools.launcher import Launcher
+    from visirl_tools.rosnode import private_node
+
+    run = args.run
+    try:
+        if not (run / "live" / "params.yaml").is_file():
+            prepare_live(run, log=lambda t: print(t, file=sys.stderr))
+        desc = load_launch_file(default_launch_file(), {"run": str(run), "seed": str(args.seed), "mode": args.mode,
+                                                        "foxglove": "false"})
+    except (LaunchFileError, FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    dt_ns = 1_000_000_000 // 30
+    import io
+
+    log = io.StringIO()
+    monitor = LiveMonitor([p.name for p in desc.processes if p.is_node], out=log)
+    launcher = Launcher(desc, os.environ, out=log)
+    rows: list[dict] = []
+    faults: dict = {}
+    with private_node(f"_visirl_bench_live_{os.getpid()}", enable_rosout=False) as (node, ex):
+        watch = Watch(node)
+        stop = {"flag": False}
+        old = {s: signal.signal(s, lambda *_: stop.update(flag=True)) for s in (signal.SIGINT, signal.SIGTERM)}
+        t0 = time.monotonic()
+        fault_plan = ["keypoint_node", "mpc_node"] if args.faults else []
+        fault_at: dict | None = None
+        try:
+            for r in launcher.running:
+                launcher.start(r)
+            # The bench's node spins in a thread of its own, so its queues never wait on this loop.
+            spinner = threading.Thread(target=ex.spin, daemon=True)
+            spinner.start()
+            # Up: the first decision seen.
+            while not watch.lat and time.monotonic() - t0 < 120 and not stop["flag"]:
+                launcher._reap()
+                monitor.tick(launcher)
+            if not watch.lat:
+                print("error: the live graph made no decision within 120 s:\n" + log.getvalue()[-3000:], file=sys.stderr)
+                return 1
+            start = time.monotonic()
+            minute_start, lat_i, ep_i, js_i, ep_s_i = start, 0, 0, 0, 0
+            print(f"bench {'soak' if args.soak else 'live'}: {args.mode} mode, {args.minutes:g} min from seed "
+                  f"{args.seed}, run {run}; the graph was up in {start - t0:.1f} s", flush=True)
+            print("| min | episodes | placed | decision latency p50 / p95 ms | all commands p50 / p95 ms | "
+                  "plan ms p50 / p95 | lost /joint_states | lost /visirl/episode | RSS MB (sim / kp / mpc) |")
+            print("|---|---|---|---|---|---|---|---|---|")
+            while not stop["flag"] and time.monotonic() - start < 60 * args.minutes:
+                launcher._reap()
+                monitor.tick(launcher)
+                now = time.monotonic()
+                # Faults: kill a node at step ~60 of an episode (mid-approach), one per two episodes.
+                if fault_plan and fault_at is None and watch.step_now in range(60, 90) and len(watch.episodes) >= (
+                        2 if fault_plan[0] == "keypoint_node" else 4):
+                    name = fault_plan.pop(0)
+                    launcher.kill(name)
+                    fault_at = {"node": name, "t": now, "t_ns": time.time_ns(), "episode": watch.episode_now,
+                                "episodes_before": len(watch.episodes)}
+                if fault_at is not None and now - fault_at["t"] > 1.5 and "held_s" not in fault_at:
+                    fault_at["held_s"] = _held_after(watch.speed, fault_at["t_ns"])
+                if fault_at is not None and "held_s" in fault_at:
+                    after = fault_at["t_ns"] + 500_000_000
+                    plan_again = next((t for t, m, _l, _p in reversed(watch.lat[-50:]) if m == "plan" and t > after), None)
+                    if plan_again is not None:
+                        plan_again = next(t for t, m, _l, _p in watch.lat if m == "plan" and t > after)
+                        fault_at["plans_again_after_s"] = round((plan_again - fault_at["t_ns"]) / 1e9, 2)
+                        faults[fault_at.pop("node")] = {k: v for k, v in fault_at.items() if k not in ("t", "t_ns")}
+                        fault_at = None
+                if now - minute_start >= 60 or now - start >= 60 * args.minutes:
+                    lat = watch.lat[lat_i:]
+                    eps = watch.episodes[ep_i:]
+                    rec_js, lost_js = _lost(watch.js_stamps[js_i:], dt_ns)
+                    rec_ep, lost_ep = _lost(watch.ep_stamps[ep_s_i:], dt_ns)
+                    rss = [_rss_mb(launcher.pid(n)) for n in ("sim_node", "keypoint_node", "mpc_node")]
+                    dec = [v for _t, m, v, _p in lat if m == "plan"]
+                    row = {"minute": len(rows) + 1, "episodes": len(eps), "placed": sum(e[2] for e in eps),
+                           "decision_ms": [_pct(dec, 50), _pct(dec, 95)],
+                           "all_ms": [_pct([v for *_x, v, _p in lat], 50), _pct([v for *_x, v, _p in lat], 95)],
+                           "plan_ms": [_pct([p for *_x, p in lat if _x[1] == "plan"], 50),
+                                       _pct([p for *_x, p in lat if _x[1] == "plan"], 95)],
+                           "joint_states": [rec_js, lost_js], "episode_status": [rec_ep, lost_ep],
+                           "rss_mb": [None if v is None else round(v) for v in rss]}
+                    rows.append(row)
+                    print(f"| {row['minute']} | {row['episodes']} | {row['placed']} | {row['decision_ms'][0]} / "
+                          f"{row['decision_ms'][1]} | {row['all_ms'][0]} / {row['all_ms'][1]} | {row['plan_ms'][0]} / "
+                          f"{row['plan_ms'][1]} | {lost_js} of {rec_js + lost_js} | {lost_ep} of {rec_ep + lost_ep} | "
+                          f"{' / '.join('-' if v is None else str(v) for v in row['rss_mb'])} |", flush=True)
+                    minute_start, lat_i, ep_i = now, len(watch.lat), len(watch.episodes)
+                    # The stamp streams overlap by one message so that a loss at the boundary is counted.
+                    js_i, ep_s_i = max(0, len(watch.js_stamps) - 1), max(0, len(watch.ep_stamps) - 1)
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+            launcher.stop()
+            ex.shutdown(timeout_sec=1.0)
+            monitor.close()
+    dec = [v for _t, m, v, _p in watch.lat if m == "plan"]
+    alls = [v for _t, _m, v, _p in watch.lat]
+    eps = watch.episodes
+    out = {"mode": args.mode, "minutes": args.minutes, "seed": args.seed, "run": str(run), "rows": rows,
+           "episodes": len(eps), "placed": sum(e[2] for e in eps),
+           "decision_latency_ms": {"p50": _pct(dec, 50), "p95": _pct(dec, 95), "n": len(dec)},
+           "all_commands_latency_ms": {"p50": _pct(alls, 50), "p95": _pct(alls, 95), "n": len(alls)},
+           "lost_joint_states": sum(r["joint_states"][1] for r in rows),
+           "lost_episode_status": sum(r["episode_status"][1] for r in rows), "faults": faults}
+    if len(rows) >= 2:
+        growth = {}
+        for i, n in enumerate(("sim_node", "keypoint_node", "mpc_node")):
+            a, b = rows[0]["rss_mb"][i], rows[-1]["rss_mb"][i]
+            if a and b and n not in faults:
+                growth[n] = round(100 * (b - a) / a, 1)
+        out["memory_growth_after_minute_1_pct"] = growth
+    print(f"episodes {out['episodes']}, placed {out['placed']}"
+          + (f" ({100 * out['placed'] / out['episodes']:.0f} %)" if eps else "")
+          + f"; decision latency p50 {out['decision_latency_ms']['p50']} ms, p95 {out['decision_latency_ms']['p95']} ms"
+          f" ({len(dec)} decisions); all commands p50 {out['all_commands_latency_ms']['p50']} ms, p95 "
+          f"{out['all_commands_latency_ms']['p95']} ms; lost on reliable topics: /joint_states "
+          f"{out['lost_joint_states']}, /visirl/episode {out['lost_episode_status']}")
+    if "memory_growth_after_minute_1_pct" in out:
+        print(f"memory growth after minute 1: {json.dumps(out['memory_growth_after_minute_1_pct'])} %")
+    for name, f in faults.items():
+        print(f"killed {name} (SIGKILL) in episode {f['episode']}: the arm held after {f['held_s']} s; the respawned "
+              f"node planned again after {f.get('plans_again_after_s')} s")
+    if faults:
+        first = min(f["episodes_before"] for f in faults.values())
+        before, after = eps[:first], eps[first:]
+        print(f"success before the first kill {sum(e[2] for e in before)}/{len(before)}, from it on "
+              f"{sum(e[2] for e in after)}/{len(after)}")
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1))
+    return 0

@@ -1,0 +1,154 @@
+"""foxglove_bridge: a WebSocket client speaking the Foxglove protocol subscribes to the camera channel and gets
+frames of the right size; loopback only; episode status as JSON; bad images are dropped."""
+
+from __future__ import annotations
+
+import json
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Image
+
+from visirl_msgs.msg import EpisodeStatus
+from visirl_tools.convert import rgb_to_image_msg
+from visirl_tools.foxglove_bridge import FoxgloveBridge
+
+
+def _varint(buf: bytes, i: int) -> tuple[int, int]:
+    shift = value = 0
+    while True:
+        b = buf[i]
+        i += 1
+        value |= (b & 0x7F) << shift
+        shift += 7
+        if not b & 0x80:
+            return value, i
+
+
+def protobuf_fields(buf: bytes) -> dict[int, object]:
+    """Top-level fields of a protobuf message: varints as int, length-delimited as bytes (enough for RawImage)."""
+    out, i = {}, 0
+    while i < len(buf):
+        key, i = _varint(buf, i)
+        field, wire = key >> 3, key & 7
+        if wire == 0:
+            out[field], i = _varint(buf, i)
+        elif wire == 2:
+            n, i = _varint(buf, i)
+            out[field], i = buf[i:i + n], i + n
+        elif wire == 5:  # fixed32 (RawImage's width, height, step)
+            out[field], i = struct.unpack_from("<I", buf, i)[0], i + 4
+        elif wire == 1:
+            out[field], i = buf[i:i + 8], i + 8
+        else:
+            raise ValueError(f"wire type {wire}")
+    return out
+
+
+class FoxgloveClient:
+    """A minimal Foxglove WebSocket protocol client (subprotocol foxglove.sdk.v1; foxglove.websocket.v1 before) in a
+    thread."""
+
+    def __init__(self, port: int):
+        from websockets.sync.client import connect
+
+        self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
+                          open_timeout=10).__enter__()
+        self.channels: dict[str, dict] = {}
+        self.messages: dict[int, list[tuple[int, bytes]]] = {}
+        self.server_info: dict | None = None
+        self._stop = False
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self._stop:
+            try:
+                frame = self.ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            except Exception:  # noqa: BLE001  (closed)
+                return
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg.get("op") == "serverInfo":
+                    self.server_info = msg
+                elif msg.get("op") == "advertise":
+                    for ch in msg["channels"]:
+                        self.channels[ch["topic"]] = ch
+            elif frame[0] == 0x01:  # message data: opcode, subscription id, log time, payload
+                sub, log_time = struct.unpack_from("<IQ", frame, 1)
+                self.messages.setdefault(sub, []).append((log_time, bytes(frame[13:])))
+
+    def subscribe(self, sub_id: int, topic: str) -> None:
+        self.ws.send(json.dumps({"op": "subscribe",
+                                 "subscriptions": [{"id": sub_id, "channelId": self.channels[topic]["id"]}]}))
+
+    def close(self) -> None:
+        self._stop = True
+        self.ws.close()
+        self.thread.join(timeout=2)
+
+
+def _wait(predicate, timeout=10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.fixture
+def bridge(make_node):
+    return make_node(cls=FoxgloveBridge, parameter_overrides=[Parameter("port", value=0)])
+
+
+def test_a_foxglove_client_gets_camera_frames_of_the_right_size_and_episode_status(bridge, make_node, spin_until):
+    probe = make_node("fox_probe")
+    pub_img = probe.create_publisher(Image, "/camera/image_raw", 10)
+    pub_ep = probe.create_publisher(EpisodeStatus, "/visirl/episode", 10)
+    client = FoxgloveClient(bridge.port)
+    try:
+        assert _wait(lambda: {"/camera/image_raw", "/visirl/episode", "/keypoints/annotations", "/joint_states",
+                              "/tf"} <= set(client.channels))
+        assert client.channels["/camera/image_raw"]["schemaName"] == "foxglove.RawImage"
+        assert client.channels["/visirl/episode"]["encoding"] == "json"
+        client.subscribe(1, "/camera/image_raw")
+        client.subscribe(2, "/visirl/episode")
+        rgb = np.zeros((48, 80, 3), np.uint8)
+        rgb[10:20, 30:40] = (255, 0, 0)
+
+        def publish_and_check() -> bool:
+            msg = rgb_to_image_msg(rgb)
+            msg.header.stamp.sec = 5
+            pub_img.publish(msg)
+            pub_ep.publish(EpisodeStatus(episode=3, seed=7, step=12, phase="policy"))
+            return len(client.messages.get(1, [])) >= 3 and len(client.messages.get(2, [])) >= 1
+
+        assert spin_until(publish_and_check, timeout=20)
+        log_time, payload = client.messages[1][0]
+        fields = protobuf_fields(payload)  # foxglove.RawImage: width 2, height 3, encoding 4, step 5, data 6
+        assert (fields[2], fields[3], fields[4], fields[5]) == (80, 48, b"rgb8", 240)
+        np.testing.assert_array_equal(np.frombuffer(fields[6], np.uint8).reshape(48, 80, 3), rgb)
+        assert log_time == 5_000_000_000
+        status = json.loads(client.messages[2][0][1])
+        assert status["episode"] == 3 and status["seed"] == 7 and status["phase"] == "policy"
+        # A malformed image is dropped and logged once; the bridge keeps serving.
+        n = len(client.messages[1])
+        bad = rgb_to_image_msg(rgb)
+        bad.data = bad.data[:100]
+        assert spin_until(lambda: pub_img.publish(bad) or bridge.bad.counts, timeout=10)
+        assert spin_until(lambda: publish_and_check() and len(client.messages[1]) > n + 2, timeout=10)
+    finally:
+        client.close()
+
+
+def test_only_loopback_addresses_are_served(make_node):
+    with pytest.raises(ValueError, match="not a loopback address"):
+        make_node(cls=FoxgloveBridge, parameter_overrides=[Parameter("host", value="0.0.0.0"),
+                                                           Parameter("port", value=0)])
