@@ -4,7 +4,6 @@ controller or detector: the arm holds within 0.5 s; a restarted one takes over a
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import textwrap

@@ -20,7 +20,6 @@ import struct
 import sys
 import threading
 import time
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np

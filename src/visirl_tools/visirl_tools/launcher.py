@@ -10,7 +10,6 @@ finish (a recorder completes its bag), then SIGTERM, then SIGKILL.
 from __future__ import annotations
 
 import ctypes
-import os
 import signal
 import subprocess
 import sys
