@@ -25,7 +25,9 @@ def visirl(*args, timeout=120, env=None):
                                   ["demos"], ["collect"], ["bench"], ["bench", "sim"], ["bench", "keypoints"],
                                   ["bench", "dynamics"], ["bench", "mpc"], ["train"], ["train", "keypoints"],
                                   ["train", "dynamics"], ["train", "irl"], ["train", "fm"], ["train", "bc"], ["train", "replay"], ["goal"], ["eval"],
-                                  ["pipeline"]])
+                                  ["pipeline"], ["launch"], ["service"], ["service", "list"], ["service", "call"],
+                                  ["param"], ["param", "list"], ["param", "get"], ["param", "set"], ["param", "dump"],
+                                  ["bench", "live"], ["bench", "soak"]])
 def test_every_verb_has_help(verb):
     res = visirl(*verb, "--help")
     assert res.returncode == 0, res.stderr
@@ -62,6 +64,14 @@ def test_every_verb_has_help(verb):
     (["run", "visirl_learning", "trainer_node", "--ros-args", "-p", "output:=/tmp/c.safetensors"], "demos"),
     (["run", "visirl_planner", "mpc_node", "--ros-args", "-p", "dynamics:=/no/dyn.safetensors", "-p", "goal:=/no/g.npz"],
      "/no/dyn.safetensors"),
+    (["launch", "/no/such.launch.yaml"], "/no/such.launch.yaml"),
+    (["launch", "run:=/no/run"], "/no/run"),
+    (["launch", "nonsense"], "nonsense"),
+    (["service", "call", "/no_such_service", "--timeout", "0.5"], "/no_such_service"),
+    (["service", "call", "/x", "no_pkg/srv/Nope", "{}"], "no_pkg/srv/Nope"),
+    (["param", "get", "/no_such_node", "x", "--timeout", "0.5"], "/no_such_node"),
+    (["run", "visirl_sim", "sim_node", "--ros-args", "-p", "camera_from:=/no/kp.safetensors"], "/no/kp.safetensors"),
+    (["run", "visirl_tools", "foxglove_bridge", "--ros-args", "-p", "host:=0.0.0.0"], "0.0.0.0"),
 ])
 def test_bad_input_is_one_line_naming_it(args, names, ros_subprocess_env):
     res = visirl(*args, env=ros_subprocess_env)

@@ -38,13 +38,14 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run, ros_subprocess_env
     assert (tmp_path / "report" / "irl_loss.png").stat().st_size > 1000
     assert (tmp_path / "report" / "expert_rollout.gif").stat().st_size > 1000
     ran = [t for t in logs if t.endswith("running")]
-    assert len(ran) == 26  # 3 data + keypoints + dynamics + 5 irl + fm + bc + replay + airl + 12 evaluations
+    assert len(ran) == 27  # 3 data + keypoints + dynamics + 5 irl + fm + bc + replay + airl + 12 evaluations + live
     moved = json.loads((tmp_path / "eval" / "irl_task_frame_moved_target.json").read_text())["episodes"][0]
     assert moved["target_xy"] != [0.5, 0.0]  # the moved-target row ran on moved-target scenes
     assert (tmp_path / "report" / "airl_curves.png").stat().st_size > 1000
     _eval_ros_agrees(tmp_path, ros_subprocess_env)
     _bench_irl_curve_runs(tmp_path, ros_subprocess_env)
     _airl_through_ros_and_bench(tmp_path, ros_subprocess_env)
+    _launch_runs_the_live_graph(tmp_path, ros_subprocess_env)
     # Nothing changed: everything is cached. One eval setting changed: only the evaluations run again.
     logs.clear()
     run_pipeline(tmp_path, PipelineConfig(**TINY), log=logs.append)
@@ -373,3 +374,23 @@ def test_a_planted_policy_that_reads_the_simulator_fails(tiny_run):
     # the real policies pass the same harness (the MPC one is the most complex)
     assert _sealed_run(make_policy("irl:task_frame", out / "models", out / "data" / "demos",
                                    MpcConfig(iterations=2), sim), sim)[0].steps == 14
+
+
+def _launch_runs_the_live_graph(run: Path, env) -> None:
+    """`./visirl launch` with the pipeline's live files: the nodes come up with the trained models, the simulator
+    runs episode after episode (fast mode, so the tiny models' episodes end by the step limit), --duration stops
+    everything with status 0 and no process left."""
+    import subprocess
+
+    from visirl_tools.testing import cli_command
+
+    assert (run / "live" / "params.yaml").is_file() and (run / "live" / "goal.npz").is_file()
+    res = subprocess.run(cli_command("launch", f"run:={run}", "mode:=fast", "foxglove:=false", "--duration", "25"),
+                         capture_output=True, text=True, timeout=120, env=env)
+    out = res.stdout + res.stderr
+    assert res.returncode == 0, out[-3000:]
+    for line in ("[sim_node-1] process started", "[keypoint_node-2] process started", "[mpc_node-3] process started",
+                 "sim_node: publishes", "mpc_node: publishes /joint_commands, /mpc/plan", "[launch] episode 0 (seed 20000)",
+                 "[launch] stopping 3 process(es)"):
+        assert line in out, (line, out[-3000:])
+    assert "Traceback" not in out, out[-3000:]

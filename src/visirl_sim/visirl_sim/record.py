@@ -66,6 +66,7 @@ class Recorder:
         self.last_rx = time.monotonic()
         self.phase = ""
         self.status = None
+        self.camera_info: bytes | None = None  # the latched /camera/camera_info, once it arrived
         self.reset_client = node.create_client(ResetEpisode, "/sim/reset")
         self.subscriptions = {}
         for topic, type_name in TOPICS.items():
@@ -92,7 +93,6 @@ class Recorder:
     def count(self, topic: str) -> int:
         """Messages of `topic` in the open bag."""
         return 0 if self.bag is None else int(self.bag.counts.get(topic, 0))
-        self.camera_info: bytes | None = None
 
     def on_raw(self, topic: str, data: bytes, info) -> None:
         from rclpy.serialization import deserialize_message
@@ -163,7 +163,8 @@ def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str
                               and node.count_publishers("/joint_commands") > 0
                               and all(node.count_subscribers(t) >= 2 for t in
                                       ("/visirl/episode", "/joint_states", "/visirl/privileged"))
-                              and rec.matched([t for t in TOPICS if t != "/clock"]), 60.0):
+                              and rec.matched([t for t in TOPICS if t != "/clock"])
+                              and rec.camera_info is not None, 60.0):  # latched: every bag starts with it
                 raise RuntimeError("sim_node / expert_node did not come up within 60 s")
             episode_seed = seed
             for _attempt in range(attempts):
