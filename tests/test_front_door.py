@@ -290,3 +290,77 @@ def test_install_from_before_the_marker_is_recognised_as_moved(tmp_path):
     assert res.returncode == 0, res.stderr
     assert res.stderr.count(f"the checkout moved from {old}") == 2, res.stderr  # .venv and build/install
     assert shebang(tmp_path / "new/install/pkg/lib/pkg/node") == f"#!{tmp_path}/new/.venv/bin/python"
+
+
+def test_corrupt_checkpoint_goal_file_bag_and_launch_file_at_start_up_are_one_line_errors(tmp_path,
+                                                                                          ros_subprocess_env):
+    """What a node or verb reads at start-up, corrupted: one line naming the file, no traceback."""
+    junk = b"\x00not what it claims to be\xff" * 50
+    ckpt, goal, bag, launch = (tmp_path / "kp.safetensors", tmp_path / "goal.npz", tmp_path / "bag",
+                               tmp_path / "x.launch.yaml")
+    ckpt.write_bytes(junk)
+    goal.write_bytes(junk)
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {relative_file_paths: [bag.mcap]}\n")
+    (bag / "bag.mcap").write_bytes(junk)
+    launch.write_text("launch: [{node: {pkg: visirl_sim\n")
+    dyn = tmp_path / "dyn.safetensors"
+    dyn.write_bytes(junk)
+    cases = [
+        (["run", "visirl_perception", "keypoint_node", "--ros-args", "-p", f"checkpoint:={ckpt}"], ckpt),
+        (["run", "visirl_sim", "sim_node", "--ros-args", "-p", f"camera_from:={ckpt}"], ckpt),
+        (["run", "visirl_planner", "mpc_node", "--ros-args", "-p", f"dynamics:={dyn}", "-p", f"goal:={goal}"], dyn),
+        (["bag", "play", str(bag)], bag),
+        (["bag", "info", str(bag)], bag),
+        (["launch", str(launch)], launch),
+    ]
+    for args, name in cases:
+        res = visirl(*args, env=ros_subprocess_env, timeout=60)
+        err = res.stderr.strip()
+        assert res.returncode != 0, args
+        assert str(name) in err and "Traceback" not in err, (args, err[-2000:])
+
+
+def test_corrupt_goal_file_for_mpc_node_is_one_line(tmp_path, ros_subprocess_env):
+    import torch
+
+    from visirl_dynamics.config import DynamicsConfig
+    from visirl_dynamics.model import DynamicsModel
+    from visirl_dynamics.train import CHECKPOINT_KIND
+    from visirl_tools.checkpoint import save_checkpoint
+    from dataclasses import asdict
+
+    torch.manual_seed(0)
+    model = DynamicsModel(DynamicsConfig(num_keypoints=4, hidden=8, ensemble=1))
+    save_checkpoint(tmp_path / "dyn.safetensors", CHECKPOINT_KIND, model, {"model": asdict(model.cfg), "train": {}}, 0)
+    goal = tmp_path / "goal.npz"
+    goal.write_bytes(b"PK\x03\x04 truncated zip" * 10)
+    res = visirl("run", "visirl_planner", "mpc_node", "--ros-args", "-p", f"dynamics:={tmp_path / 'dyn.safetensors'}",
+                 "-p", f"goal:={goal}", env=ros_subprocess_env, timeout=60)
+    assert res.returncode != 0 and str(goal) in res.stderr and "Traceback" not in res.stderr, res.stderr[-2000:]
+
+
+def test_ctrl_c_and_sigterm_stop_verbs_quietly_with_a_nonzero_status(tmp_path, ros_subprocess_env):
+    """topic echo waiting for a message, bag play --loop: SIGINT -> 130, SIGTERM -> 143, no traceback."""
+    import signal
+
+    from visirl_tools.bag import BagWriter
+    from visirl_tools.testing import cli_command
+
+    bag = tmp_path / "loop"
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    with BagWriter(bag) as w:
+        w.add_topic("/loop_test", "std_msgs/msg/String")
+        for i in range(20):
+            w.write("/loop_test", 1_000_000_000 + i * 10_000_000, serialize_message(String(data=str(i))))
+    for args in (["topic", "echo", "/never_published", "std_msgs/msg/String"], ["bag", "play", "--loop", str(bag)]):
+        for sig, code in ((signal.SIGINT, 130), (signal.SIGTERM, 143)):
+            proc = subprocess.Popen(cli_command(*args), env=ros_subprocess_env, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+            time.sleep(4.0)  # up and in its loop
+            proc.send_signal(sig)
+            out, err = proc.communicate(timeout=30)
+            assert proc.returncode == code, (args, sig, proc.returncode, err[-2000:])
+            assert "Traceback" not in err and "Failed to publish" not in err, (args, sig, err[-2000:])

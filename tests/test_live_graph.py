@@ -312,3 +312,55 @@ def test_killed_detector_the_planner_holds_and_a_respawned_one_takes_over(tmp_pa
     print(f"planner held {t_hold - t_kill:.3f} s after the detector was killed")
     assert t_hold - t_kill <= 0.5, f"the planner held only {t_hold - t_kill:.2f} s after the detector died"
     assert "[synthetic_keypoints-2] process has died [signal 9 (SIGKILL)]" in graph.out.getvalue()
+
+
+# --- a killed recorder -------------------------------------------------------------------------
+
+def test_a_recorder_killed_with_sigkill_leaves_a_bag_that_reindex_recovers_up_to_half_a_second(
+        tmp_path, make_node, spin_until, ros_subprocess_env):
+    """SIGKILL the recorder mid-recording: `bag reindex` recovers every message up to its last completed chunk
+    (completed at least every 0.5 s), in order and without gaps."""
+    from std_msgs.msg import String
+
+    from visirl_tools.bag import BagError, BagReader
+    from visirl_tools.testing import cli_command
+
+    probe = make_node("rec_probe")
+    pub = probe.create_publisher(String, "/rec_test", QoS_RELIABLE())
+    bag = tmp_path / "killed"
+    proc = subprocess.Popen(cli_command("bag", "record", "-o", str(bag), "/rec_test"), env=ros_subprocess_env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        assert spin_until(lambda: pub.get_subscription_count() > 0, timeout=30)
+        spin_until(lambda: False, timeout=0.5)  # the recorder's side of the match
+        sent, rate, t0 = 0, 100.0, time.monotonic()
+        while time.monotonic() - t0 < 3.0:
+            pub.publish(String(data=str(sent)))
+            sent += 1
+            spin_until(lambda: False, timeout=1.0 / rate)
+        proc.kill()
+        t_kill = time.monotonic()
+    finally:
+        proc.kill()
+        proc.wait()
+    with pytest.raises(BagError, match="bag reindex"):
+        BagReader(bag)
+    res = subprocess.run(cli_command("bag", "reindex", str(bag)), capture_output=True, text=True, env=ros_subprocess_env,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    from rclpy.serialization import deserialize_message
+
+    with BagReader(bag) as reader:
+        got = [int(deserialize_message(m.data, String).data) for m in reader.messages()]
+    assert got == list(range(len(got))), "recovered messages are not the first ones in order"
+    lost = sent - len(got)
+    print(f"\nrecorder SIGKILLed after {sent} messages at {rate:g} Hz: {len(got)} recovered, {lost} lost "
+          f"({lost / rate:.2f} s)")
+    assert len(got) > 0 and lost / rate <= 0.5 + 0.25, f"lost {lost} messages ({lost / rate:.2f} s)"
+    assert (bag / "killed.mcap.broken").exists() and t_kill > t0
+
+
+def QoS_RELIABLE():
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)

@@ -80,7 +80,7 @@ class Watch:
         self.js_stamps: list[int] = []
         self.ep_stamps: list[int] = []
         self.speed: list[tuple[int, float]] = []  # (publish ns, max |arm joint velocity|)
-        self.episodes: list[tuple[int, int, bool, int]] = []  # (publish ns, episode, success, steps)
+        self.episodes: list[tuple[int, int, bool, int, int]] = []  # (publish ns, episode, success, steps, seed)
         self.episode_now: int | None = None
         self.step_now = 0
         self._done: set[int] = set()
@@ -118,7 +118,8 @@ class Watch:
         self.episode_now, self.step_now = int(msg.episode), int(msg.step)
         if msg.done and msg.episode not in self._done:
             self._done.add(int(msg.episode))
-            self.episodes.append((info["source_timestamp"], int(msg.episode), bool(msg.success), int(msg.step)))
+            self.episodes.append((info["source_timestamp"], int(msg.episode), bool(msg.success), int(msg.step),
+                                  int(msg.seed)))
 
 
 def _lost(stamps: list[int], dt_ns: int) -> tuple[int, int]:
@@ -187,6 +188,10 @@ def cmd_bench_live(args) -> int:
             minute_start, lat_i, ep_i, js_i, ep_s_i = start, 0, 0, 0, 0
             print(f"bench {'soak' if args.soak else 'live'}: {args.mode} mode, {args.minutes:g} min from seed "
                   f"{args.seed}, run {run}; the graph was up in {start - t0:.1f} s", flush=True)
+            if args.mode == "fast":
+                print("fast mode: the simulator steps as fast as it can, faster than the policy decides (it plans in "
+                      "wall time), so episodes are not expected to succeed; this stresses transport and memory. "
+                      "Success and latency that mean something: bench live (real time).", flush=True)
             print("| min | episodes | placed | decision latency p50 / p95 ms | all commands p50 / p95 ms | "
                   "plan ms p50 / p95 | lost /joint_states | lost /visirl/episode | RSS MB (sim / kp / mpc) |")
             print("|---|---|---|---|---|---|---|---|---|")
@@ -247,7 +252,8 @@ def cmd_bench_live(args) -> int:
            "decision_latency_ms": {"p50": _pct(dec, 50), "p95": _pct(dec, 95), "n": len(dec)},
            "all_commands_latency_ms": {"p50": _pct(alls, 50), "p95": _pct(alls, 95), "n": len(alls)},
            "lost_joint_states": sum(r["joint_states"][1] for r in rows),
-           "lost_episode_status": sum(r["episode_status"][1] for r in rows), "faults": faults}
+           "lost_episode_status": sum(r["episode_status"][1] for r in rows), "faults": faults,
+           "episode_results": [{"episode": e[1], "seed": e[4], "success": e[2], "steps": e[3]} for e in eps]}
     if len(rows) >= 2:
         growth = {}
         for i, n in enumerate(("sim_node", "keypoint_node", "mpc_node")):
@@ -264,8 +270,11 @@ def cmd_bench_live(args) -> int:
     if "memory_growth_after_minute_1_pct" in out:
         print(f"memory growth after minute 1: {json.dumps(out['memory_growth_after_minute_1_pct'])} %")
     for name, f in faults.items():
+        ended = next((e for e in eps if e[1] == f["episode"]), None)
+        f["episode_placed"] = None if ended is None else ended[2]
         print(f"killed {name} (SIGKILL) in episode {f['episode']}: the arm held after {f['held_s']} s; the respawned "
-              f"node planned again after {f.get('plans_again_after_s')} s")
+              f"node planned again after {f.get('plans_again_after_s')} s; that episode "
+              f"{'was placed' if f['episode_placed'] else 'failed' if ended else 'did not end'}")
     if faults:
         first = min(f["episodes_before"] for f in faults.values())
         before, after = eps[:first], eps[first:]

@@ -3,6 +3,8 @@
 from dataclasses import asdict
 from types import SimpleNamespace
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -103,6 +105,27 @@ def test_trained_tiny_model_beats_no_change_and_resumes_exactly(tmp_path):
     train_dynamics(seqs, tmp_path / "b.safetensors", mcfg, tcfg, progress=False, stop_after=200)
     train_dynamics(seqs, tmp_path / "b.safetensors", mcfg, tcfg, progress=False)
     a, b = load_dynamics(tmp_path / "a.safetensors"), load_dynamics(tmp_path / "b.safetensors")
+    for pa, pb in zip(a.state_dict().values(), b.state_dict().values()):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0)
+
+
+KILL_CFG = dict(iterations=600, batch_size=64, lr=3e-3, rollout_steps=3, checkpoint_every=50, threads=1)
+
+
+def _train_for_kill(path) -> None:
+    train_dynamics(_toy_sequences(), Path(path), DynamicsConfig(num_keypoints=K, hidden=32, ensemble=2),
+                   TrainDynamicsConfig(**KILL_CFG), progress=False)
+
+
+def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path):
+    from visirl_tools.testing import sigkill_during
+
+    sigkill_during(__file__, "_train_for_kill", tmp_path / "killed.safetensors")
+    killed_at = load_dynamics(tmp_path / "killed.safetensors")  # the last checkpoint is whole (atomic writes)
+    assert killed_at is not None
+    _train_for_kill(tmp_path / "killed.safetensors")  # resumes from the last checkpoint
+    _train_for_kill(tmp_path / "whole.safetensors")
+    a, b = load_dynamics(tmp_path / "whole.safetensors"), load_dynamics(tmp_path / "killed.safetensors")
     for pa, pb in zip(a.state_dict().values(), b.state_dict().values()):
         torch.testing.assert_close(pa, pb, rtol=0, atol=0)
 

@@ -1,5 +1,7 @@
 """Bi-level IRL: the outer gradient through the inner steps, cost invariances, a tiny run, resume, bad input."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -137,6 +139,24 @@ def test_tiny_irl_run_lowers_the_loss_and_resumes_exactly(name, tmp_path):
         # skips a step differs by ~1e-2)
         torch.testing.assert_close(pa, pb, rtol=0, atol=0 if name != "relational" else 2e-5)
     assert (tmp_path / "a_loss.png").stat().st_size > 1000
+
+
+def _train_for_kill(path) -> None:
+    dyn = LinearDynamics(K)
+    cfg = IrlConfig(cost="weighted", iterations=1000, outer_lr=0.05, inner_steps=2, inner_lr=0.05,
+                    checkpoint_every=20, threads=1)
+    train_irl(dyn, _demos(dyn, n=5), Path(path), cfg, progress=False)
+
+
+def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path):
+    from visirl_tools.testing import sigkill_during
+
+    sigkill_during(__file__, "_train_for_kill", tmp_path / "killed.safetensors")
+    _train_for_kill(tmp_path / "killed.safetensors")
+    _train_for_kill(tmp_path / "whole.safetensors")
+    a, b = load_cost(tmp_path / "whole.safetensors"), load_cost(tmp_path / "killed.safetensors")
+    for pa, pb in zip(a.state_dict().values(), b.state_dict().values()):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0)
 
 
 def _seq(name, steps, k):

@@ -1,5 +1,7 @@
 """The keypoint autoencoder: shapes and ranges, gradients, learning on moving squares, checkpoints."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -98,6 +100,23 @@ def test_resume_gives_the_same_weights(tmp_path):
     train_keypoints(episodes, tmp_path / "resumed.safetensors", SMALL, cfg, progress=False, stop_after=13)
     train_keypoints(episodes, tmp_path / "resumed.safetensors", SMALL, cfg, progress=False)  # resumes at 13
     a, b = load_detector(tmp_path / "full.safetensors"), load_detector(tmp_path / "resumed.safetensors")
+    for (na, pa), (nb, pb) in zip(a.state_dict().items(), b.state_dict().items()):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0, msg=na)
+
+
+def _train_for_kill(path) -> None:
+    episodes, _ = squares(4, seed=5)
+    cfg = TrainKeypointsConfig(iterations=150, batch_size=4, checkpoint_every=10, val_fraction=0.25, threads=1)
+    train_keypoints(episodes, Path(path), SMALL, cfg, progress=False)
+
+
+def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path):
+    from visirl_tools.testing import sigkill_during
+
+    sigkill_during(__file__, "_train_for_kill", tmp_path / "killed.safetensors")
+    _train_for_kill(tmp_path / "killed.safetensors")
+    _train_for_kill(tmp_path / "whole.safetensors")
+    a, b = load_detector(tmp_path / "whole.safetensors"), load_detector(tmp_path / "killed.safetensors")
     for (na, pa), (nb, pb) in zip(a.state_dict().items(), b.state_dict().items()):
         torch.testing.assert_close(pa, pb, rtol=0, atol=0, msg=na)
 

@@ -10,6 +10,7 @@ keypoints are nearest to what it sees when an episode starts and shifts it to st
 from __future__ import annotations
 
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -56,8 +57,9 @@ def load_goal_demos(path: str | Path, expected_k: int | None = None):
             kp, size = np.asarray(f["keypoints"], dtype=np.float32), int(f["image_size"])
             q = np.asarray(f["joints"], dtype=np.float32) if "joints" in f.files else None
             u = np.asarray(f["commands"], dtype=np.float32) if "commands" in f.files else None
-    except (OSError, ValueError, KeyError) as exc:
-        raise GoalError(f"{path}: not a readable goal file ({str(exc).splitlines()[0][:100]})") from None
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:  # npz files are zip archives
+        raise GoalError(f"{path}: not a readable goal file ({(str(exc).splitlines() or [type(exc).__name__])[0][:100]})"
+                        ) from None
     if kp.ndim not in (3, 4) or kp.shape[-1] != 3 or 0 in kp.shape or not np.all(np.isfinite(kp)):
         raise GoalError(f"{path}: keypoints must be finite with shape (T, K, 3) or (D, T, K, 3), got {kp.shape}")
     single = kp.ndim == 3

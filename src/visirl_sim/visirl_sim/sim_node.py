@@ -63,6 +63,10 @@ def camera_config(config: SimConfig, checkpoint: str) -> SimConfig:
 
 MODES = ("realtime", "fast", "lockstep")
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+#: The small state topics keep 1000 samples for a subscriber that falls behind (8 s in fast mode, 33 s in real
+#: time) before a reliable writer overwrites what it has not acknowledged: measured in `bench soak`, a Python
+#: subscriber on a saturated 2-core machine lagged past 100.
+RELIABLE_STATE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
@@ -116,10 +120,10 @@ class SimNode(Node):
                           if self.config.render_depth else None)
         self.pub_wrist = (self.create_publisher(Image, "/wrist_camera/image_raw", RELIABLE)
                           if self.config.wrist_camera else None)
-        self.pub_joints = self.create_publisher(JointState, "/joint_states", RELIABLE)
+        self.pub_joints = self.create_publisher(JointState, "/joint_states", RELIABLE_STATE)
         self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE) if self.publish_clock else None
-        self.pub_episode = self.create_publisher(EpisodeStatus, "/visirl/episode", RELIABLE)
-        self.pub_privileged = self.create_publisher(PrivilegedState, "/visirl/privileged", RELIABLE)
+        self.pub_episode = self.create_publisher(EpisodeStatus, "/visirl/episode", RELIABLE_STATE)
+        self.pub_privileged = self.create_publisher(PrivilegedState, "/visirl/privileged", RELIABLE_STATE)
         self.sub_cmd = self.create_subscription(Float64MultiArray, "/joint_commands", self.on_command, RELIABLE)
         self.create_subscription(String, "/visirl/expert_phase", self.on_phase, RELIABLE)
         self.create_service(ResetEpisode, "/sim/reset", self.on_reset)

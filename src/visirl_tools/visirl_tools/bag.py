@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import re
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -113,6 +114,10 @@ class BagWriter:
     ...     bag.write("/keypoints", stamp_ns, cdr_bytes)
     """
 
+    #: MCAP: a chunk is completed and written to disk at least this often (s), so a recorder killed with SIGKILL
+    #: loses at most this much (plus what was in flight): `recover_bag` reads the bag up to its last chunk.
+    FLUSH_EVERY_S = 0.5
+
     def __init__(self, path: str | os.PathLike, storage: str = "mcap"):
         self.path = Path(path)
         if storage not in STORAGES:
@@ -128,6 +133,7 @@ class BagWriter:
             raise BagError(f"{self.path}: cannot create bag: {exc}") from None
         self._connections: dict[str, object] = {}
         self.counts: dict[str, int] = {}
+        self._flushed_at = time.monotonic()
 
     def add_topic(self, topic: str, type_name: str, qos_profiles: Sequence[Qos] = ()) -> None:
         """Declare a topic before writing to it (idempotent for the same type)."""
@@ -146,6 +152,18 @@ class BagWriter:
         """Append one message: `data` is the CDR bytes rclpy serialises; `timestamp_ns` is receive time."""
         self._writer.write(self._connections[topic], int(timestamp_ns), data)
         self.counts[topic] += 1
+        if time.monotonic() - self._flushed_at >= self.FLUSH_EVERY_S:
+            self.flush()
+
+    def flush(self) -> None:
+        """MCAP: complete the pending chunk and hand it to the OS (rosbags otherwise writes a chunk per MiB, and
+        only at close the summary and metadata.yaml), so that what was recorded survives a killed process."""
+        self._flushed_at = time.monotonic()
+        storage = getattr(self._writer, "storage", None)
+        chunk = getattr(storage, "chunk", None)
+        if chunk is not None and hasattr(storage, "close_chunk") and chunk.bio.tell():
+            storage.close_chunk()
+            storage.bio.flush()
 
     def close(self) -> None:
         """Flush and write metadata.yaml; safe to call twice."""
@@ -186,6 +204,9 @@ class BagReader:
         if not self.path.exists():
             raise BagError(f"{self.path}: no such bag folder")
         if not self.path.is_dir() or not (self.path / "metadata.yaml").is_file():
+            if self.path.is_dir() and list(self.path.glob("*.mcap")):
+                raise BagError(f"{self.path}: no metadata.yaml: the recording did not finish (a killed recorder?); "
+                               f"`./visirl bag reindex {self.path}` recovers what was written")
             raise BagError(f"{self.path}: not a rosbag2 bag (no metadata.yaml)")
         try:
             meta = yaml.safe_load((self.path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
@@ -272,3 +293,65 @@ class BagReader:
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
+
+
+# --- recovery ------------------------------------------------------------------------------------
+
+def recover_bag(path: str | os.PathLike) -> dict[str, int]:
+    """Recover an MCAP bag whose recorder was killed (no summary, no metadata.yaml; `ros2 bag reindex`): every
+    complete chunk of `path`/*.mcap is read (the schemas and channels travel in the chunks), the truncated tail is
+    dropped, and the bag is rewritten complete in place (the broken file kept as *.mcap.broken). Returns the
+    messages recovered per topic; BagError when there is nothing to recover from."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    path = Path(path)
+    files = sorted(path.glob("*.mcap"))
+    if not path.is_dir() or not files:
+        raise BagError(f"{path}: no .mcap file to recover")
+    if (path / "metadata.yaml").is_file():
+        raise BagError(f"{path}: already complete (has metadata.yaml)")
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    messages: list[tuple[str, str, int, bytes]] = []
+    for f in files:
+        with open(f, "rb") as stream:
+            try:
+                for rec in StreamReader(stream, skip_magic=False, emit_chunks=False).records:
+                    if isinstance(rec, Schema):
+                        schemas[rec.id] = rec.name
+                    elif isinstance(rec, Channel):
+                        channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+                    elif isinstance(rec, Message) and rec.channel_id in channels:
+                        topic, type_name = channels[rec.channel_id]
+                        messages.append((topic, type_name, rec.log_time, bytes(rec.data)))
+            except (McapError, EOFError, ValueError, struct_error()):
+                pass  # the truncated tail: everything up to the last complete chunk is in `messages`
+    if not channels:
+        raise BagError(f"{path}: no complete chunk in {', '.join(f.name for f in files)}: nothing to recover")
+    tmp = path.with_name(path.name + ".recovering")
+    if tmp.exists():
+        import shutil
+
+        shutil.rmtree(tmp)
+    with BagWriter(tmp, "mcap") as out:
+        for topic, type_name in channels.values():
+            out.add_topic(topic, type_name)
+        for topic, _type, stamp, data in sorted(messages, key=lambda m: m[2]):
+            out.write(topic, stamp, data)
+        counts = dict(out.counts)
+    for f in files:
+        f.rename(f.with_name(f.name + ".broken"))
+    for f in tmp.iterdir():
+        f.rename(path / (path.name + ".mcap" if f.suffix == ".mcap" else f.name))
+    tmp.rmdir()
+    meta = path / "metadata.yaml"
+    meta.write_text(meta.read_text().replace(f"{tmp.name}.mcap", f"{path.name}.mcap"))
+    return counts
+
+
+def struct_error():
+    import struct
+
+    return struct.error

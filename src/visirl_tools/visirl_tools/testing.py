@@ -186,3 +186,34 @@ class FoxgloveClient:
         self.thread.join(timeout=2)
 
 
+
+
+# --- SIGKILL a training and resume it ------------------------------------------------------------
+
+def sigkill_during(test_file: str, function: str, checkpoint, settle: float = 0.3, timeout: float = 120.0) -> None:
+    """Run `function(checkpoint)` of the test module `test_file` in a child process and SIGKILL it once it has
+    written `checkpoint` (and `settle` s more, so that the kill lands between or during later checkpoint writes).
+    AssertionError if the child finished or failed before it could be killed (the test would prove nothing)."""
+    import signal
+    import subprocess
+    import time
+    from pathlib import Path
+
+    checkpoint = Path(checkpoint)
+    code = (f"import importlib.util, sys\n"
+            f"spec = importlib.util.spec_from_file_location('_killed', {str(test_file)!r})\n"
+            f"mod = importlib.util.module_from_spec(spec); spec.loader.exec_module(mod)\n"
+            f"mod.{function}({str(checkpoint)!r})\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + timeout
+        while not checkpoint.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(settle)
+        assert proc.poll() is None, f"the training ended before it was killed: {proc.stderr.read()[-2000:]}"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

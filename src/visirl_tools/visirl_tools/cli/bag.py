@@ -17,7 +17,7 @@ def add_parser(verbs) -> None:
     p = verbs.add_parser("bag", help="record, inspect and play rosbag2 bags (like ros2 bag)",
                          description="Record, inspect and play rosbag2 bags (metadata version 9, MCAP or "
                                      "SQLite 3), readable by the rosbags library and the mcap tools.")
-    sub = p.add_subparsers(dest="bag_verb", required=True, metavar="<record|info|play>")
+    sub = p.add_subparsers(dest="bag_verb", required=True, metavar="<record|info|play|reindex>")
 
     q = sub.add_parser("record", help="record topics to a new bag",
                        description="Record topics to a new bag folder until Ctrl-C/SIGTERM (or --max-duration). "
@@ -36,6 +36,14 @@ def add_parser(verbs) -> None:
     q.add_argument("--no-verify", action="store_true",
                    help="trust metadata.yaml instead of reading every message (faster on big bags)")
     q.set_defaults(func=lambda a: run_guarded(cmd_info, a))
+
+    q = sub.add_parser("reindex", help="recover a bag whose recorder was killed (like ros2 bag reindex)",
+                       description="Recover an MCAP bag left without metadata.yaml by a killed recorder: every "
+                                   "complete chunk is kept (the recorder completes one at least every 0.5 s), the "
+                                   "truncated tail dropped, the bag rewritten complete in place (the broken file kept "
+                                   "as *.mcap.broken).")
+    q.add_argument("bag", help="bag folder")
+    q.set_defaults(func=lambda a: run_guarded(cmd_reindex, a))
 
     q = sub.add_parser("play", help="publish a bag's messages with their recorded timing",
                        description="Publish a bag's messages with their recorded timing and QoS.")
@@ -172,6 +180,16 @@ def record_main(argv=None) -> int:
     add_parser(parser.add_subparsers(dest="verb"))
     args = parser.parse_args(["bag", "record", *rest, *(["--node-name", name] if name else [])])
     return args.func(args)
+
+
+def cmd_reindex(args) -> int:
+    from visirl_tools.bag import recover_bag
+
+    counts = recover_bag(args.bag)
+    print(f"recovered {sum(counts.values())} messages on {len(counts)} topics in {args.bag}")
+    for name, n in sorted(counts.items()):
+        print(f"  {name}: {n}")
+    return 0
 
 
 # --- info ------------------------------------------------------------------------------------
