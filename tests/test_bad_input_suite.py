@@ -24,7 +24,7 @@ from std_msgs.msg import Float64MultiArray, String
 from visirl_msgs.msg import EpisodeStatus, Keypoints, PlanStatus, PrivilegedState
 from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
 from visirl_tools.convert import arrays_to_joint_state, keypoints_to_msg, rgb_to_image_msg
-from visirl_tools.testing import FoxgloveClient
+from visirl_tools.testing import FoxgloveClient, wait_for
 
 K = 6
 RATE_REPEATS = 20  # each case is published this many times back to back
@@ -50,17 +50,6 @@ def models(tmp_path_factory):
     save_checkpoint(d / "dyn.safetensors", DYN, model, {"model": asdict(model.cfg), "train": {}}, 0)
     save_goal(d / "goal.npz", np.tile(np.array([[40.0, 20.0, 1.0]]), (6, K, 1)), 64)
     return d
-
-
-def _wait(predicate, timeout=10.0) -> bool:
-    import time
-
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def _image(h=64, w=64, **fields) -> Image:
@@ -155,7 +144,7 @@ def test_every_subscriber_survives_malformed_input_and_the_graph_still_works(mod
         Parameter("track", value=True), Parameter("wrist_position", value=True)])
     fox = make_node(cls=FoxgloveBridge, parameter_overrides=[Parameter("port", value=0)])
     client = FoxgloveClient(fox.port)  # a viewer on every channel, so the bridge converts (and checks) everything
-    assert _wait(lambda: len(client.channels) >= 8)
+    assert wait_for(lambda: len(client.channels) >= 8)
     for i, topic in enumerate(sorted(client.channels)):
         client.subscribe(i + 1, topic)
     nodes = {"sim_node": sim, "expert_node": expert, "keypoint_node": kp_node, "mpc_node": mpc, "foxglove_bridge": fox}

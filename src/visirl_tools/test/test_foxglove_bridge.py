@@ -4,7 +4,6 @@ frames of the right size; loopback only; episode status as JSON; bad images are 
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -14,16 +13,7 @@ from sensor_msgs.msg import Image
 from visirl_msgs.msg import EpisodeStatus
 from visirl_tools.convert import rgb_to_image_msg
 from visirl_tools.foxglove_bridge import FoxgloveBridge
-from visirl_tools.testing import FoxgloveClient, protobuf_fields
-
-
-def _wait(predicate, timeout=10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return False
+from visirl_tools.testing import FoxgloveClient, protobuf_fields, wait_for
 
 
 @pytest.fixture
@@ -37,7 +27,7 @@ def test_a_foxglove_client_gets_camera_frames_of_the_right_size_and_episode_stat
     pub_ep = probe.create_publisher(EpisodeStatus, "/visirl/episode", 10)
     client = FoxgloveClient(bridge.port)
     try:
-        assert _wait(lambda: {"/camera/image_raw", "/visirl/episode", "/keypoints/annotations", "/joint_states",
+        assert wait_for(lambda: {"/camera/image_raw", "/visirl/episode", "/keypoints/annotations", "/joint_states",
                               "/tf"} <= set(client.channels))
         assert client.channels["/camera/image_raw"]["schemaName"] == "foxglove.RawImage"
         assert client.channels["/visirl/episode"]["encoding"] == "json"

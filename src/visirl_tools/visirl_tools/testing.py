@@ -217,3 +217,16 @@ def sigkill_during(test_file: str, function: str, checkpoint, settle: float = 0.
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float = 10.0, step: float = 0.02) -> bool:
+    """Poll `predicate` (no spinning: for what another thread fills, e.g. a WebSocket client) until it holds or
+    `timeout` s pass; returns whether it held."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(step)
+    return False
