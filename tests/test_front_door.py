@@ -21,7 +21,7 @@ def visirl(*args, timeout=120, env=None):
 
 @pytest.mark.parametrize("verb", [[], ["setup"], ["build"], ["env"], ["run"], ["test"], ["topic"],
                                   ["topic", "list"], ["topic", "info"], ["topic", "echo"], ["topic", "hz"],
-                                  ["topic", "pub"], ["bag"], ["bag", "record"], ["bag", "info"], ["bag", "play"],
+                                  ["topic", "pub"], ["bag"], ["bag", "record"], ["bag", "info"], ["bag", "play"], ["bag", "reindex"],
                                   ["demos"], ["collect"], ["bench"], ["bench", "sim"], ["bench", "keypoints"],
                                   ["bench", "dynamics"], ["bench", "mpc"], ["train"], ["train", "keypoints"],
                                   ["train", "dynamics"], ["train", "irl"], ["train", "fm"], ["train", "bc"], ["train", "replay"], ["goal"], ["eval"],
