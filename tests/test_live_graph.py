@@ -150,6 +150,18 @@ def test_launcher_prefixes_output_reports_exits_respawns_and_stops_everything(tm
     assert not launcher.alive()
 
 
+def test_a_launch_whose_processes_all_failed_exits_nonzero(tmp_path):
+    import io
+
+    desc = _exec_desc(tmp_path, f"""
+    - executable: {{name: bad, cmd: "{sys.executable} -c 'raise SystemExit(3)'"}}
+    - executable: {{name: good, cmd: "{sys.executable} -c 'pass'"}}
+    """)
+    out = io.StringIO()
+    assert Launcher(desc, os.environ, out=out).run(duration=20, install_signals=False) == 1
+    assert "all processes have exited" in out.getvalue() and "[bad-1] process has died [exit code 3]" in out.getvalue()
+
+
 def test_no_process_outlives_a_killed_launcher(tmp_path):
     """SIGKILL the launcher itself: its children get SIGTERM from the kernel (PR_SET_PDEATHSIG)."""
     pids = tmp_path / "pids"

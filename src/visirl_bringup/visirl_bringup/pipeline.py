@@ -190,7 +190,7 @@ STAGE_CODE = {
     "baselines": ("visirl_learning.baselines", "visirl_dynamics.data"),
     "airl": ("visirl_learning.airl", "visirl_learning.agent_env"),
     "eval": ("visirl_bringup.evaluate", "visirl_bringup.policies"),
-    "live": ("visirl_bringup.live",),
+    "live": ("visirl_bringup.live_files",),
 }
 """The modules each kind of stage runs: their source, and that of every workspace module they import, is part of
 the stage's key (visirl_tools.code_version), so a change to the code a stage runs re-runs it."""
@@ -356,11 +356,11 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
                 deps[name] + ["demos"], [ev / f"{tag}.json"],
                 lambda pol=pol, tag=tag, mpc=mpc: _evaluate(pol, tag, models, data / "demos", ev, cfg, mpc))
     if "task_frame" in cfg.costs:  # what `./visirl launch` needs beyond the models: the goal, the MPC settings
-        from visirl_bringup.live import prepare_live
+        from visirl_bringup.live_files import write_live_files
 
         r.stage("live", {"mpc": asdict(cfg.mpc_for("irl:task_frame"))}, ["irl_task_frame", "demos"],
                 [out / "live" / "params.yaml", out / "live" / "goal.npz"],
-                lambda: prepare_live(out, "irl:task_frame", cfg.mpc_for("irl:task_frame"), log=log))
+                lambda: write_live_files(out, "irl:task_frame", cfg.mpc_for("irl:task_frame"), log=log))
     report = write_report(out, cfg, policies, r.timings)
     return report
 

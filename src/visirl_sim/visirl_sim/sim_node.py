@@ -51,15 +51,23 @@ from visirl_tools.rosnode import LogOnce, main_for
 
 
 def camera_config(config: SimConfig, checkpoint: str) -> SimConfig:
-    """`config` with the camera a keypoint checkpoint was trained for (image size, views, camera poses)."""
-    from visirl_perception.train import load_detector, sim_config_for
+    """`config` with the camera a keypoint checkpoint was trained for: its image size and views (the model config
+    in the checkpoint) and the camera_* fields it was trained with (its `cameras`). Read from the checkpoint's
+    metadata alone (visirl_perception sits above this package); CheckpointError (one line) if unusable."""
+    from visirl_tools.checkpoint import CheckpointError, load_checkpoint
     from visirl_tools.configs import to_dict
 
-    cams = to_dict(sim_config_for(load_detector(checkpoint)))
-    keep = {k: v for k, v in to_dict(config).items()
-            if k not in ("image_size", "camera_views") and not k.startswith("camera")}
-    return SimConfig.from_mapping({**keep, **{k: v for k, v in cams.items()
-                                              if k in ("image_size", "camera_views") or k.startswith("camera")}})
+    _tensors, meta = load_checkpoint(checkpoint, "keypoints")
+    try:
+        model = meta["config"]["model"]
+        cams = dict(meta["config"].get("cameras", {}))
+        camera = {**cams, "image_size": int(model.get("image_size", 64)), "camera_views": int(model.get("views", 1))}
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise CheckpointError(f"{checkpoint}: no camera in the keypoint checkpoint's config ({exc})") from None
+    keep = {k: v for k, v in to_dict(config).items() if not k.startswith("camera") and k != "image_size"}
+    defaults = {k: v for k, v in to_dict(SimConfig()).items() if k.startswith("camera")}
+    return SimConfig.from_mapping({**keep, **defaults, **camera})
+
 
 MODES = ("realtime", "fast", "lockstep")
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)

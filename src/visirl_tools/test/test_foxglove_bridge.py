@@ -61,6 +61,23 @@ def test_a_foxglove_client_gets_camera_frames_of_the_right_size_and_episode_stat
         client.close()
 
 
+def test_the_overlay_is_subscribed_only_while_a_client_watches_it(bridge, make_node, spin_until):
+    probe = make_node("fox_overlay_probe")
+    pub = probe.create_publisher(Image, "/keypoints/image", 10)
+    client = FoxgloveClient(bridge.port)
+    try:
+        assert wait_for(lambda: "/keypoints/image" in client.channels)
+        assert spin_until(lambda: False, timeout=0.8) is False and bridge.sub_overlay is None  # nobody watches
+        client.subscribe(5, "/keypoints/image")
+        assert spin_until(lambda: bridge.sub_overlay is not None, timeout=5)
+        overlay = rgb_to_image_msg(np.full((256, 256, 3), 7, np.uint8))
+        assert spin_until(lambda: pub.publish(overlay) or len(client.messages.get(5, [])) >= 2, timeout=10)
+        fields = protobuf_fields(client.messages[5][0][1])
+        assert (fields[2], fields[3]) == (256, 256)
+    finally:
+        client.close()
+
+
 def test_only_loopback_addresses_are_served(make_node):
     with pytest.raises(ValueError, match="not a loopback address"):
         make_node(cls=FoxgloveBridge, parameter_overrides=[Parameter("host", value="0.0.0.0"),

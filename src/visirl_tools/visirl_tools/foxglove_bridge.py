@@ -8,6 +8,9 @@ Foxglove WebSocket, ws://localhost:8765, and watches. Channels (foxglove schemas
   /keypoints/annotations     foxglove.ImageAnnotations the detector's keypoints on the camera image (circles,
                                                       radius by intensity, numbered): pick it as the image
                                                       panel's annotation layer
+  /keypoints/image           foxglove.RawImage        keypoint_node's own overlay (4x, drawn); subscribed on the
+                                                      ROS side only while a Foxglove client watches it, since
+                                                      keypoint_node renders it only while someone subscribes
   /joint_states              foxglove.JointStates     the Panda's 9 joints
   /tf                        foxglove.FrameTransforms world -> gripper, small_cube, big_cube (from
                                                       /visirl/privileged), for the 3D panel
@@ -69,6 +72,7 @@ class FoxgloveBridge(Node):
         self.ch_image = RawImageChannel("/camera/image_raw")
         self.ch_wrist = RawImageChannel("/wrist_camera/image_raw")
         self.ch_kp = ImageAnnotationsChannel("/keypoints/annotations")
+        self.ch_overlay = RawImageChannel("/keypoints/image")
         self.ch_joints = JointStatesChannel("/joint_states")
         self.ch_tf = FrameTransformsChannel("/tf")
         self.ch_scene = SceneUpdateChannel("/visirl/scene")
@@ -86,8 +90,21 @@ class FoxgloveBridge(Node):
         self.create_subscription(PrivilegedState, "/visirl/privileged", self.on_privileged, reliable)
         self.create_subscription(EpisodeStatus, "/visirl/episode", self.on_episode, reliable)
         self.create_subscription(PlanStatus, "/mpc/plan", self.on_plan, reliable)
+        self.sub_overlay = None
+        self.create_timer(0.5, self.watch_overlay)
         self.get_logger().info(f"foxglove_bridge: serving ws://{host}:{self.port} (open it in Foxglove: "
                                "Open connection > Foxglove WebSocket)")
+
+    def watch_overlay(self) -> None:
+        """Subscribe /keypoints/image while a Foxglove client watches its channel (keypoint_node renders it only
+        while it has a subscriber: 384 px frames at 30 Hz are not free on a small machine)."""
+        watched = self.ch_overlay.has_sinks()
+        if watched and self.sub_overlay is None:
+            self.sub_overlay = self.create_subscription(Image, "/keypoints/image",
+                                                        lambda m: self.on_image(m, self.ch_overlay), 10)
+        elif not watched and self.sub_overlay is not None:
+            self.destroy_subscription(self.sub_overlay)
+            self.sub_overlay = None
 
     # --- conversions ---------------------------------------------------------------------------
 

@@ -60,6 +60,7 @@ class Launcher:
         self.stop_timeout, self.tick, self.on_tick = stop_timeout, tick, on_tick
         self.running = [Running(p, i + 1) for i, p in enumerate(desc.processes)]
         self.stop_signal: int | None = None
+        self.failed: list[str] = []  # processes that exited with an error (not on our stop)
         self._lock = threading.Lock()
 
     # --- output ----------------------------------------------------------------------------------
@@ -107,6 +108,8 @@ class Launcher:
             how = f"signal {-code} ({signal.Signals(-code).name})" if code < 0 else f"exit code {code}"
             level = "process has finished cleanly" if code == 0 else f"process has died [{how}]"
             self.say(f"{level}{': ' + last if code and last else ''}", r.label)
+            if code != 0:
+                self.failed.append(r.label)
             r.proc = None
             if r.spec.respawn and self.stop_signal is None:
                 r.restart_at = now + r.spec.respawn_delay
@@ -132,13 +135,14 @@ class Launcher:
 
     def run(self, duration: float | None = None, install_signals: bool = True) -> int:
         """Start everything, watch until a stop is requested (signal, `duration` s, or every process gone
-        without respawn), stop everything. Exit status: 0 when all ended by themselves or after `duration`;
-        130 / 143 when stopped by SIGINT / SIGTERM (as a shell reports it)."""
+        without respawn), stop everything. Exit status: 0 after `duration` or when all ended by themselves (1 if
+        one of them failed); 130 / 143 when stopped by SIGINT / SIGTERM (as a shell reports it)."""
         old = {}
         if install_signals:
             for s in (signal.SIGINT, signal.SIGTERM):
                 old[s] = signal.signal(s, lambda signum, _f: self.request_stop(signum))
         t0 = time.monotonic()
+        all_exited = False
         try:
             for r in self.running:
                 self.start(r)
@@ -146,6 +150,7 @@ class Launcher:
                 self._reap()
                 if not self.alive() and not any(r.restart_at for r in self.running):
                     self.say("all processes have exited")
+                    all_exited = True
                     break
                 if duration is not None and time.monotonic() - t0 >= duration:
                     break
@@ -157,7 +162,9 @@ class Launcher:
             self.stop()
             for s, h in old.items():
                 signal.signal(s, h)
-        return {None: 0, signal.SIGINT: 130, signal.SIGTERM: 143}.get(self.stop_signal, 1)
+        if self.stop_signal is None:
+            return 1 if self.failed and all_exited else 0
+        return {signal.SIGINT: 130, signal.SIGTERM: 143}.get(self.stop_signal, 1)
 
     def stop(self) -> None:
         """SIGINT every child (in reverse start order), then SIGTERM / SIGKILL whoever does not exit in time."""
