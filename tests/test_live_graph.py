@@ -116,6 +116,13 @@ def test_the_default_live_launch_file_parses(tmp_path):
     assert str(tmp_path / "bag") in recorder.cmd
 
 
+def test_show_args_needs_no_files(tmp_path):
+    from visirl_bringup.live import default_launch_file
+
+    desc = load_launch_file(default_launch_file(), {}, args_only=True)  # no runs/pipeline/live here
+    assert {"run", "seed", "record", "recording", "foxglove"} <= {a.name for a in desc.args} and not desc.processes
+
+
 def test_node_ros_args_quote_strings_that_would_parse_as_yaml():
     args = node_ros_args("n", "", {"empty": "", "colon": "a:b", "list": ["x", "y"]}, [], [])
     assert "empty:=''" in args and "colon:='a:b'" in args and "list:=[x,y]" in args

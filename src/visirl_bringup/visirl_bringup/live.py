@@ -159,7 +159,7 @@ def cmd_launch(args) -> int:
         overrides["recording"] = "true"
     try:
         if args.show_args:
-            desc = load_launch_file(file, {})
+            desc = load_launch_file(file, {}, args_only=True)
             for a in desc.args:
                 print(f"{a.name} (default {a.default!r}): {a.description}")
             return 0

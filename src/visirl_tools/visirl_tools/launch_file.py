@@ -132,8 +132,10 @@ def _value(v, sub: Callable[[str], str]):
 
 def load_launch_file(path: Path, overrides: Mapping[str, str] | None = None,
                      find_share: Callable[[str], str] | None = None,
-                     executable: Callable[[str, str], str] | None = None) -> LaunchDescription:
-    """Parse a YAML launch file with `overrides` (name -> value, as `name:=value` on the command line)."""
+                     executable: Callable[[str, str], str] | None = None,
+                     args_only: bool = False) -> LaunchDescription:
+    """Parse a YAML launch file with `overrides` (name -> value, as `name:=value` on the command line).
+    args_only: only the declared arguments (no process is resolved, no file checked: `launch --show-args`)."""
     path = Path(path)
     try:
         doc = yaml.safe_load(path.read_text())
@@ -171,8 +173,10 @@ def load_launch_file(path: Path, overrides: Mapping[str, str] | None = None,
                 variables[name] = overrides.pop(name)
             elif default is not None:
                 variables[name] = default
-            else:
+            elif not args_only:
                 raise LaunchFileError(f"{path}: argument '{name}' has no default: give it as {name}:=VALUE")
+            continue
+        if args_only:
             continue
         keys = NODE_KEYS if kind == "node" else EXEC_KEYS if kind == "executable" else None
         if keys is None:
