@@ -383,3 +383,12 @@ def QoS_RELIABLE():
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     return QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def test_launch_arguments_may_follow_the_options(capsys):
+    from visirl_bringup.cli import main
+
+    assert main(["launch", "--show-args", "seed:=5"]) == 0  # NAME:=VALUE after an option is still an argument
+    assert "seed (default" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["launch", "--show-args", "--no-such-flag"])

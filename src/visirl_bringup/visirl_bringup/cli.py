@@ -68,7 +68,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # launch arguments (NAME:=VALUE) may also come after the options, as with ros2 launch
+        if getattr(args, "verb", None) == "launch" and all(":=" in e and not e.startswith("-") for e in extra):
+            args.launch_args = list(args.launch_args) + extra
+        else:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
     from visirl_tools.cli.common import install_sigterm, interrupted_status
 
     install_sigterm()  # SIGTERM unwinds like Ctrl-C: checkpoints and bags are closed by their `finally`
