@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from visirl_bringup.bench_live import held_after
 from visirl_tools.launch_file import LaunchFileError, load_launch_file, node_ros_args
 from visirl_tools.launcher import Launcher
 
@@ -240,15 +241,6 @@ def _speed_watch(make_node):
     return probe, samples
 
 
-def _held_after(samples, t_kill: float, still: float = 0.02, settle: float = 0.3) -> float | None:
-    """Seconds from t_kill until the arm's joint speed stayed below `still` rad/s for `settle` s (None: never)."""
-    after = [(t, v) for t, v in samples if t >= t_kill]
-    for i, (t, v) in enumerate(after):
-        if v < still and all(w < still for s, w in after[i:] if s <= t + settle) and after[-1][0] >= t + settle:
-            return t - t_kill
-    return None
-
-
 def test_killed_controller_the_simulator_holds_the_arm_within_half_a_second(tmp_path, make_node, spin_until):
     desc = load_launch_file(_write(tmp_path, """
         launch:
@@ -267,7 +259,7 @@ def test_killed_controller_the_simulator_holds_the_arm_within_half_a_second(tmp_
         graph.kill("expert_node")
         t_kill = time.monotonic()
         assert spin_until(lambda: time.monotonic() - t_kill > 1.5, timeout=5)
-        held = _held_after(samples, t_kill)
+        held = held_after(samples, t_kill)
     print(f"arm held {held} s after the controller was killed")
     assert held is not None and held <= 0.5, f"arm still moving {held} s after the controller died"
 

@@ -26,15 +26,11 @@ import numpy as np
 
 
 def _rss_mb(pid: int | None) -> float | None:
-    if pid is None:
-        return None
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        return None
-    return None
+    """Resident memory (MiB) of a launched process; None while it is not running."""
+    from visirl_tools.stats import current_rss_mb
+
+    mb = None if pid is None else current_rss_mb(pid)
+    return None if mb is None or mb != mb else mb
 
 
 def _pct(values, q) -> float | None:
@@ -131,13 +127,14 @@ def _lost(stamps: list[int], dt_ns: int) -> tuple[int, int]:
     return len(s), expected - len(s)
 
 
-def _held_after(speed, t_kill_ns: int, still: float = 0.02, settle_s: float = 0.3) -> float | None:
-    """Seconds from the kill until the arm's joint speed stayed below `still` rad/s for `settle_s` (publish times)."""
-    settle = int(settle_s * 1e9)
-    after = [(t, v) for t, v in list(speed) if t >= t_kill_ns]
+def held_after(speed, t_kill, still: float = 0.02, settle=0.3):
+    """How long after `t_kill` the arm's joint speed went below `still` rad/s and stayed there for `settle`
+    (None: not within the samples). `speed`: (time, max |arm joint velocity|) pairs; times, `t_kill`, `settle`
+    and the result in one unit (the bench: ns of the publishers' clocks; the fault tests: monotonic s)."""
+    after = [(t, v) for t, v in list(speed) if t >= t_kill]
     for i, (t, v) in enumerate(after):
         if v < still and all(w < still for s, w in after[i:] if s <= t + settle) and after[-1][0] >= t + settle:
-            return round((t - t_kill_ns) / 1e9, 3)
+            return t - t_kill
     return None
 
 
@@ -207,7 +204,8 @@ def cmd_bench_live(args) -> int:
                     fault_at = {"node": name, "t": now, "t_ns": time.time_ns(), "episode": watch.episode_now,
                                 "episodes_before": len(watch.episodes)}
                 if fault_at is not None and now - fault_at["t"] > 1.5 and "held_s" not in fault_at:
-                    fault_at["held_s"] = _held_after(watch.speed, fault_at["t_ns"])
+                    held = held_after(watch.speed, fault_at["t_ns"], settle=300_000_000)
+                    fault_at["held_s"] = None if held is None else round(held / 1e9, 3)
                 if fault_at is not None and "held_s" in fault_at:
                     after = fault_at["t_ns"] + 500_000_000
                     plan_again = next((t for t, m, _l, _p in reversed(watch.lat[-50:]) if m == "plan" and t > after), None)

@@ -12,7 +12,7 @@ step_mode 'timer' (default, a live robot): decides at `rate_hz` (5 Hz or faster)
 (a decision is due 1/rate_hz after the last one; so the image -> command latency is the detector's and the
 planner's time, not a timer's phase) and publishes the plan's first action, then a visirl_msgs/PlanStatus on
 /mpc/plan (the image stamp it used, the planner's time). Time is the node's clock: with use_sim_time it is the
-simulator's /clock. Watchdog (a timer at rate_hz): if the newest keypoints or joint states are older than
+simulator's /clock. Watchdog (a timer, 4x per stale_after): if the newest keypoints or joint states are older than
 `stale_after` s, the node stops planning, commands the last measured joint positions (hold) and logs once; it
 resumes where the episode was when data flows again (a restarted keypoint_node). A new episode (/visirl/episode) re-anchors the goal at the first keypoints of an
 image stamped at or after the episode's first step, never at a frame of the last episode still in flight.
@@ -136,6 +136,7 @@ class MpcNode(Node):
         self.pub = self.create_publisher(Float64MultiArray, "/joint_commands", RELIABLE)
         self.pub_plan = self.create_publisher(PlanStatus, "/mpc/plan", RELIABLE)
         self.uses_wrist = self.config.uses_wrist
+        self.ramp = CommandRamp(self.control_per_step)  # both modes stream a decision over the frames after it
         if self.step_mode == "timer":
             self.create_subscription(Keypoints, "/keypoints", self.on_keypoints, RELIABLE)
             self.create_subscription(JointState, "/joint_states", self.on_joints, RELIABLE)
@@ -144,12 +145,10 @@ class MpcNode(Node):
                 self.create_subscription(Image, "/wrist_camera/image_raw", self.on_wrist, RELIABLE)
             # The watchdog checks 4x per stale_after (at least at rate_hz): a hold within ~1.25 stale_after.
             self.create_timer(min(1.0 / self.rate_hz, self.stale_after / 4), self.on_timer)
-            self.ramp = CommandRamp(self.control_per_step)
-            self.ramp_index: int | None = None
+            self.ramp_index: int | None = None  # frames since the last decision (None: no decision to ramp to)
             clock = "sim time (/clock)" if self.get_parameter("use_sim_time").value else "wall time"
             pace = f"deciding at {self.rate_hz:g} Hz on fresh keypoints, {clock}"
         else:
-            self.ramp = CommandRamp(self.control_per_step)
             self.q_decided: np.ndarray | None = None
             topics = [(Keypoints, "/keypoints"), (JointState, "/joint_states"), (EpisodeStatus, "/visirl/episode")]
             self.sync = synced_subscriptions(
@@ -196,7 +195,7 @@ class MpcNode(Node):
             self.decide()
         elif not self.holding and self.ramp_index is not None:  # between decisions: the next ramp command
             self.ramp_index = min(self.ramp_index + 1, self.control_per_step - 1)
-            self.publish(self.ramp.ramp[self.ramp_index], header=msg.header, mode="ramp")
+            self.publish(self.ramp.command(self.ramp_index), header=msg.header, mode="ramp")
 
     def on_joints(self, msg: JointState) -> None:
         try:
@@ -245,15 +244,13 @@ class MpcNode(Node):
             return
         if self.plans == 0:  # no decision yet: hold quietly, say once what is missing after 5 s
             if not self.holding and time.monotonic() - self.started > 5.0:
-                what = " and ".join(n for n, ok in (("keypoints", fresh_kp), ("joint states", fresh_q)) if not ok)
-                self.get_logger().warning(f"no {what} after 5 s: holding (is keypoint_node running, and are the "
+                self.get_logger().warning(f"no {_missing(fresh_kp, fresh_q)} after 5 s: holding (is keypoint_node running, and are the "
                                           "images the size its detector expects?)")
                 self.holding = True
         elif self.keypoints is None and self.now() - self.episode_seen_at < 1.0:
             pass  # a new episode's first image on its way: hold quietly
         elif not self.holding:
-            what = " and ".join(n for n, ok in (("keypoints", fresh_kp), ("joint states", fresh_q)) if not ok)
-            self.get_logger().warning(f"watchdog: no fresh {what} for {self.stale_after:g} s: holding position")
+            self.get_logger().warning(f"watchdog: no fresh {_missing(fresh_kp, fresh_q)} for {self.stale_after:g} s: holding position")
             self.holding = True
         self.ramp_index = None
         if self.joints:
@@ -284,7 +281,7 @@ class MpcNode(Node):
         # Streamed as in process: the decision is reached over control_per_step frames (CommandRamp).
         self.ramp.decide(cmd)
         self.ramp_index = 0
-        self.publish(self.ramp.ramp[0], header=header, plan_ms=1e3 * (time.perf_counter() - t0))
+        self.publish(self.ramp.command(0), header=header, plan_ms=1e3 * (time.perf_counter() - t0))
 
     def on_step(self, kp_msg: Keypoints, js_msg: JointState, status: EpisodeStatus, wrist_msg: Image | None = None
                 ) -> None:
@@ -323,6 +320,11 @@ class MpcNode(Node):
             else:
                 status.header.stamp = self.get_clock().now().to_msg()
             self.pub_plan.publish(status)
+
+
+def _missing(fresh_kp: bool, fresh_q: bool) -> str:
+    """'keypoints', 'joint states' or both: what the watchdog found stale."""
+    return " and ".join(n for n, ok in (("keypoints", fresh_kp), ("joint states", fresh_q)) if not ok)
 
 
 main = main_for(MpcNode)

@@ -17,10 +17,10 @@ def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def current_rss_mb() -> float:
-    """Current resident set size of this process (MiB), from /proc."""
+def current_rss_mb(pid: int | None = None) -> float:
+    """Current resident set size (MiB) of this process, or of process `pid`, from /proc; NaN if unreadable."""
     try:
-        with open("/proc/self/statm") as f:
+        with open(f"/proc/{'self' if pid is None else int(pid)}/statm") as f:
             pages = int(f.read().split()[1])
         return pages * (4096 / 2**20)
     except OSError:
