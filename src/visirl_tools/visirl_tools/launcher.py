@@ -175,15 +175,15 @@ class Launcher:
             self.say(f"stopping {len(todo)} process(es)")
         for r in todo:
             r.proc.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + self.stop_timeout
-        for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+        deadline = time.monotonic() + self.stop_timeout  # then 5 s more after SIGTERM before SIGKILL
+        for sig in (signal.SIGTERM, signal.SIGKILL):
             for r in todo:
                 try:
                     r.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     self.say(f"still running: sending {signal.Signals(sig).name}", r.label)
                     r.proc.send_signal(sig)
-            deadline = time.monotonic() + wait
+            deadline = time.monotonic() + 5.0
         for r in todo:
             r.proc.wait()
             if r.reader is not None:
