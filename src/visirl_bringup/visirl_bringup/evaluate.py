@@ -133,7 +133,7 @@ def run_episodes(policy, seeds, sim: SimConfig, recorder=None, frames_of_first: 
                 recorder(env, obs, Outcome(False, False, ""), None, i)
             while True:
                 cmd = policy.act(obs)
-                obs, outcome = env.step(cmd, render=True)
+                obs, outcome = env.step(cmd, render="lazy")  # rendered when the policy (or a recorder) looks
                 track(env.privileged())
                 if recorder is not None:
                     recorder(env, obs, outcome, env.last_command, i)

@@ -47,6 +47,42 @@ class Observation:
     """(h, h, 3) uint8 image of the wrist camera (SimConfig.wrist_camera), None without one."""
 
 
+class LazyObservation(Observation):
+    """An Observation whose images are rendered when first read, in the control step that made it (reading
+    them after the simulator has moved on is a RuntimeError). A policy that looks at the camera at 5 Hz then
+    pays for 5 renders a second instead of 30; the images are those `observe(render=True)` would have given
+    (rendering does not touch the physics)."""
+
+    _IMAGES = ("rgb", "depth", "segmentation", "wrist_rgb")
+
+    def __init__(self, env: "PandaPickPlaceEnv", joint_position, joint_velocity, joint_effort, step: int,
+                 last_command) -> None:
+        self.__dict__.update(joint_position=joint_position, joint_velocity=joint_velocity,
+                             joint_effort=joint_effort, step=step, last_command=last_command,
+                             _env=env, _token=env._frame_token(), _images=None)
+
+    def _rendered(self) -> dict:
+        if self._images is None:
+            if self._env._frame_token() != self._token:
+                raise RuntimeError(f"LazyObservation of step {self.step}: its images were first read after the "
+                                   "simulator advanced; read them in the step that made them")
+            rgb, depth, seg = self._env.render()
+            wrist = self._env.render_wrist() if self._env.config.wrist_camera else None
+            self.__dict__["_images"] = {"rgb": rgb, "depth": depth, "segmentation": seg, "wrist_rgb": wrist}
+        return self._images
+
+    def __getattribute__(self, name):
+        if name in LazyObservation._IMAGES:
+            return object.__getattribute__(self, "_rendered")()[name]
+        return object.__getattribute__(self, name)
+
+    def __setattr__(self, name, value) -> None:
+        if name in LazyObservation._IMAGES:
+            self._rendered()[name] = value
+        else:
+            self.__dict__[name] = value
+
+
 @dataclass
 class Privileged:
     """Ground truth for evaluation and bags; never a policy input."""
@@ -100,6 +136,7 @@ class PandaPickPlaceEnv:
         self.big_cube_xy = np.asarray(self.config.big_cube_xy, dtype=float)  # this episode's (see big_cube_jitter)
         self.seed: int | None = None
         self.step_count = 0
+        self._resets = 0  # resets so far (LazyObservation's staleness check)
         self._success = SuccessMonitor(self.config)
         self._command = np.zeros(8)
         self._cameras = camera_matrices(self.config)  # (views, projection), fixed for the config
@@ -114,6 +151,7 @@ class PandaPickPlaceEnv:
         placed from `seed`, or exactly at `small_cube_xy_yaw` (x m, y m, yaw rad) when given."""
         cfg, c = self.config, self.client
         self.seed = int(seed)
+        self._resets += 1
         self._rng = np.random.default_rng(self.seed)
         c.resetSimulation()
         c.setPhysicsEngineParameter(fixedTimeStep=1.0 / cfg.physics_hz, numSolverIterations=50,
@@ -171,8 +209,10 @@ class PandaPickPlaceEnv:
 
     # --- control -------------------------------------------------------------------------
 
-    def step(self, command=None, render: bool = True) -> tuple[Observation, Outcome]:
+    def step(self, command=None, render: bool | str = True) -> tuple[Observation, Outcome]:
         """Apply a joint command (8 or 9 values, see visirl_sim.robot), advance one control step.
+        render: True renders the camera(s), False leaves the images None, "lazy" renders them when first read
+        (a LazyObservation).
 
         The command is clamped to the joint position limits; joint speeds are limited to the URDF's
         velocity limits by the motors. None repeats the last command. ValueError for a wrong length,
@@ -233,8 +273,14 @@ class PandaPickPlaceEnv:
         states = self.client.getJointStates(self.robot, ARM_INDICES + FINGER_INDICES)
         return tuple(np.array([s[k] for s in states]) for k in (0, 1, 3))
 
-    def observe(self, render: bool = True) -> Observation:
+    def _frame_token(self) -> tuple[int, int]:
+        """Changes whenever the simulator's state may have: each step and each reset."""
+        return (self._resets, self.step_count)
+
+    def observe(self, render: bool | str = True) -> Observation:
         pos, vel, eff = self.joint_state()
+        if render == "lazy":
+            return LazyObservation(self, pos, vel, eff, self.step_count, self._command.copy())
         obs = Observation(None, pos, vel, eff, self.step_count, last_command=self._command.copy())
         if render:
             obs.rgb, obs.depth, obs.segmentation = self.render()
