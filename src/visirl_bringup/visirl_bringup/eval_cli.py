@@ -43,8 +43,27 @@ def add_parser(verbs) -> None:
     p.add_argument("--ros", action="store_true",
                    help="run through the ROS graph: sim_node (lockstep), keypoint_node and mpc_node, agent_node or expert_node "
                         "as processes, in a ROS domain of their own (policies expert, fm, irl:<cost>; airl with agent_node)")
+    add_pool_flags(p)
     add_config_flags(p, MpcConfig, exclude=("seed",))
     p.set_defaults(func=cmd_eval)
+
+
+def add_pool_flags(p) -> None:
+    """--workers and --ray-address (visirl_tools.workers.PoolConfig)."""
+    p.add_argument("--workers", type=int, default=0,
+                   help="worker processes the episodes are spread over (0: one per core of this machine, or of the "
+                        "cluster with --ray-address; 1: in this process, without Ray). Every episode and the report "
+                        "are the same whatever the number (default %(default)s)")
+    p.add_argument("--ray-address", metavar="ADDR",
+                   help="join this running Ray cluster (e.g. 10.0.0.5:6379; its nodes run this checkout at the same "
+                        "path) instead of starting a local Ray for this command")
+
+
+def pool_config(args, threads: int = 1):
+    """The PoolConfig of --workers / --ray-address; ValueError for bad values."""
+    from visirl_tools.workers import PoolConfig
+
+    return PoolConfig(workers=args.workers, address=args.ray_address, threads=threads)
 
 
 def mpc_config(args, policy: str):
@@ -61,10 +80,9 @@ def mpc_config(args, policy: str):
 
 
 def cmd_eval(args) -> int:
-    from visirl_bringup.bags import EpisodeBags
     from visirl_bringup.policies import check_policy_name, make_policy
     from visirl_sim.success import success_from_bag
-    from visirl_bringup.evaluate import frame_strip, run_episodes, summarize, write_gif
+    from visirl_bringup.evaluate import evaluate, frame_strip, summarize, write_gif
     from visirl_sim.config import SimConfig
     from visirl_tools.bag import BagError
     from visirl_tools.checkpoint import CheckpointError
@@ -127,16 +145,25 @@ def cmd_eval(args) -> int:
             write_index(args.record, args.policy, sim, args.seed, results, seconds)
             bag_names = [f"eval_{i:03d}" for i in range(len(results))]
     else:
-        bags = EpisodeBags(args.record, args.policy, sim, args.seed) if args.record else None
-        frames: list = [] if args.figures else None
-        results = run_episodes(policy, seeds, sim, recorder=bags, frames_of_first=frames)
-        if bags is not None:
-            bags.finish()
-            bag_names = [e["bag"] for e in bags.index["episodes"]]
+        try:
+            pool = pool_config(args, args.threads)
+            results, frames, entries = evaluate(args.policy, args.models, args.demos, mpc_cfg, sim, seeds, pool,
+                                                record=args.record, frames=bool(args.figures),
+                                                prior_only=args.prior_only, built=policy)
+        except (ValueError, RuntimeError, BagError, CheckpointError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        if args.record:
+            bag_names = [e["bag"] for e in entries]
     summary = summarize(results)
     summary.update(policy=args.policy + (" (prior only)" if args.prior_only else ""), first_seed=args.seed,
                    scenes=args.scenes, seconds=round(time.monotonic() - t0, 1),
                    through="ROS graph" if args.ros else "in process")
+    if not args.ros:
+        summary.update(workers=1 if pool.local else (pool.resolved_workers() if pool.address is None
+                                                     else pool.workers or "cluster"),
+                       through="in process" if pool.local else "worker processes (Ray)",
+                       episodes_per_second=round(len(results) / max(summary["seconds"], 1e-9), 3))
     if args.record:
         rechecked = [success_from_bag(args.record / name, sim) for name in bag_names]
         summary["rechecked_from_bags"] = int(sum(rechecked))

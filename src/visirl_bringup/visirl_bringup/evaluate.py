@@ -152,6 +152,67 @@ def run_episodes(policy, seeds, sim: SimConfig, recorder=None, frames_of_first: 
     return results
 
 
+class EvalWorker:
+    """One worker of an evaluation (visirl_tools.workers.WorkerPool): the policy and the simulator are built
+    once, `episode(index, seed)` runs one closed-loop episode (as `run_episodes` does) and returns its result,
+    the first episode's frames when asked, and the index entry of its bag with `record`."""
+
+    def __init__(self, policy: str, models, demos, mpc_cfg, sim: SimConfig, prior_only: bool = False,
+                 record=None, first_seed: int = 0, built=None):
+        from visirl_bringup.policies import make_policy
+        from visirl_sim.panda_env import PandaPickPlaceEnv
+
+        self.policy = built if built is not None else make_policy(policy, models, demos, mpc_cfg, sim,
+                                                                  prior_only=prior_only)
+        self.sim, self.env = sim, PandaPickPlaceEnv(sim)
+        self.bags = None
+        if record is not None:
+            from visirl_bringup.bags import EpisodeBags
+
+            self.bags = EpisodeBags(record, policy, sim, first_seed)
+
+    def episode(self, index: int, seed: int, frames: bool = False):
+        shown: list | None = [] if frames else None
+        bags = self.bags
+        recorder = None if bags is None else (lambda env, obs, out, cmd, _i: bags(env, obs, out, cmd, index))
+        [result] = run_episodes(self.policy, [seed], self.sim, recorder=recorder, frames_of_first=shown,
+                                progress=False, env=self.env)
+        entry = None
+        if bags is not None:
+            bags.close_episode()
+            entry = bags.index["episodes"].pop()
+        return result, shown, entry
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def evaluate(policy: str, models, demos, mpc_cfg, sim: SimConfig, seeds, pool=None, record=None,
+             frames: bool = False, prior_only: bool = False, built=None, progress: bool = True):
+    """Closed-loop results of `policy` on `seeds`, in seed order, spread over the workers of `pool`
+    (visirl_tools.workers.PoolConfig; default one, in this process). Returns (results, the first episode's
+    frames or None, bag index entries or None); with `record` the bags and DIR/episodes.yaml are written.
+    Every episode is the same whichever worker runs it: the scene comes from its seed alone and the policy is
+    reset per episode. `built`: the policy already made (used when the pool runs in this process)."""
+    from visirl_tools.workers import PoolConfig, WorkerPool
+
+    pool = pool or PoolConfig()
+    seeds = [int(s) for s in seeds]
+    first = seeds[0] if seeds else 0
+    args = (policy, models, demos, mpc_cfg, sim, prior_only, record, first, built if pool.local else None)
+    with WorkerPool(EvalWorker, args, pool, desc=f"eval {policy}", progress=progress) as workers:
+        out = workers.map("episode", [(i, s, frames and i == 0) for i, s in enumerate(seeds)])
+    results = [r for r, _f, _e in out]
+    shown = out[0][1] if out and frames else None
+    entries = [e for _r, _f, e in out] if record is not None else None
+    if record is not None:
+        from visirl_bringup.bags import eval_index
+        from visirl_sim.record import write_episodes_index
+
+        write_episodes_index(record, eval_index(policy, sim, first, entries))
+    return results, shown, entries
+
+
 def summarize(results: list[EpisodeResult]) -> dict:
     from visirl_tools.stats import wilson_interval
 
