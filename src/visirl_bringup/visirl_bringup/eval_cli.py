@@ -43,27 +43,11 @@ def add_parser(verbs) -> None:
     p.add_argument("--ros", action="store_true",
                    help="run through the ROS graph: sim_node (lockstep), keypoint_node and mpc_node, agent_node or expert_node "
                         "as processes, in a ROS domain of their own (policies expert, fm, irl:<cost>; airl with agent_node)")
+    from visirl_tools.workers import add_pool_flags
+
     add_pool_flags(p)
     add_config_flags(p, MpcConfig, exclude=("seed",))
     p.set_defaults(func=cmd_eval)
-
-
-def add_pool_flags(p) -> None:
-    """--workers and --ray-address (visirl_tools.workers.PoolConfig)."""
-    p.add_argument("--workers", type=int, default=0,
-                   help="worker processes the episodes are spread over (0: one per core of this machine, or of the "
-                        "cluster with --ray-address; 1: in this process, without Ray). Every episode and the report "
-                        "are the same whatever the number (default %(default)s)")
-    p.add_argument("--ray-address", metavar="ADDR",
-                   help="join this running Ray cluster (e.g. 10.0.0.5:6379; its nodes run this checkout at the same "
-                        "path) instead of starting a local Ray for this command")
-
-
-def pool_config(args, threads: int = 1):
-    """The PoolConfig of --workers / --ray-address; ValueError for bad values."""
-    from visirl_tools.workers import PoolConfig
-
-    return PoolConfig(workers=args.workers, address=args.ray_address, threads=threads)
 
 
 def mpc_config(args, policy: str):
@@ -83,6 +67,7 @@ def cmd_eval(args) -> int:
     from visirl_bringup.policies import check_policy_name, make_policy
     from visirl_sim.success import success_from_bag
     from visirl_bringup.evaluate import evaluate, frame_strip, summarize, write_gif
+    from visirl_tools.workers import pool_from_args
     from visirl_sim.config import SimConfig
     from visirl_tools.bag import BagError
     from visirl_tools.checkpoint import CheckpointError
@@ -146,7 +131,7 @@ def cmd_eval(args) -> int:
             bag_names = [f"eval_{i:03d}" for i in range(len(results))]
     else:
         try:
-            pool = pool_config(args, args.threads)
+            pool = pool_from_args(args, args.threads)
             results, frames, entries = evaluate(args.policy, args.models, args.demos, mpc_cfg, sim, seeds, pool,
                                                 record=args.record, frames=bool(args.figures),
                                                 prior_only=args.prior_only, built=policy)

@@ -100,7 +100,8 @@ class PipelineConfig:
     """Further scene families (visirl_sim.config.SCENES) the task_frame policy is also evaluated on, each a row
     of its own (`irl:task_frame@moved_target`); () for the default scenes only."""
     threads: int = 2
-    """torch CPU threads for training."""
+    """torch CPU threads of the keypoint and dynamics trainings (the other stages run on one: IRL is as fast
+    on one thread as on two, and the evaluations run side by side)."""
 
     def __post_init__(self) -> None:
         from visirl_sim.config import SCENES
@@ -207,6 +208,8 @@ class Runner:
         self.hashes: dict[str, str] = {}
         self.timings: dict[str, float] = {}
         self._code: dict[str, str] = {}
+        self.pending: list = []  # stages to run: (name, hash, outputs, run, deps to wait for, cpus, resuming)
+        self.wall = 0.0
 
     def code(self, stage: str) -> str:
         """The code version of a stage (STAGE_CODE by the stage's kind: its name's prefix)."""
@@ -221,10 +224,13 @@ class Runner:
         return self._code[kind]
 
     def stage(self, name: str, config: dict, deps: list[str], outputs: list[Path], run,
-              checkpoints: tuple[Path, ...] = ()) -> bool:
-        """Run `run()` unless a finished record with the same hash exists; returns True when it ran.
-        `checkpoints`: what the stage resumes from; kept when the same stage was interrupted (its record says
-        started, same hash), deleted when the settings or inputs changed (a new training starts afresh)."""
+              checkpoints: tuple[Path, ...] = (), cpus: int = 1) -> bool:
+        """Add a stage: `run()` unless a finished record with the same hash exists; returns True when it will
+        run. `deps`: the stages whose outputs it reads (their hashes are part of its own, and it starts after
+        them). `cpus`: its thread budget (torch threads; the same in serial and parallel runs, so that a
+        stage's result does not depend on how the pipeline is run). `checkpoints`: what the stage resumes
+        from; kept when the same stage was interrupted (its record says started, same hash), deleted when the
+        settings or inputs changed (a new training starts afresh). The stages run in `execute`."""
         h = _hash({"config": config, "deps": [self.hashes[d] for d in deps], "code": self.code(name)})
         self.hashes[name] = h
         record = self.out / "stages" / f"{name}.json"
@@ -236,22 +242,49 @@ class Runner:
         if prev.get("hash") != h:
             for c in checkpoints:
                 c.unlink(missing_ok=True)
-        record.write_text(json.dumps({"hash": h, "done": False}))
-        self.log(f"[{name}] running" + (" (resuming)" if prev.get("hash") == h and any(c.exists() for c in checkpoints)
-                                         else ""))
-        t0 = time.monotonic()
-        run()
-        dt = time.monotonic() - t0
-        self.timings[name] = dt
-        record.write_text(json.dumps({"hash": h, "done": True, "seconds": dt, "outputs": [str(p) for p in outputs]},
-                                     indent=1))
-        self.log(f"[{name}] done in {dt:.0f} s")
+        resuming = prev.get("hash") == h and any(c.exists() for c in checkpoints)
+        self.pending.append((name, h, outputs, run, [d for d in deps if d in self.pending_names()], cpus,
+                             resuming))
         return True
 
+    def pending_names(self) -> set[str]:
+        return {p[0] for p in self.pending}
 
-def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
-    import torch
+    def execute(self, pool=None) -> None:
+        """Run the added stages: in order in this process (pool None or local), or on Ray workers as many
+        at once as the cores allow, each as soon as the stages it reads are done (visirl_tools.workers)."""
+        from visirl_tools.workers import GraphTask, PoolConfig, run_graph
 
+        pool = pool or PoolConfig(workers=1)
+        (self.out / "logs").mkdir(exist_ok=True)
+        info = {name: (h, outputs, resuming) for name, h, outputs, _r, _d, _c, resuming in self.pending}
+
+        def start(name: str) -> None:
+            h, _outputs, resuming = info[name]
+            (self.out / "stages" / f"{name}.json").write_text(json.dumps({"hash": h, "done": False}))
+            self.log(f"[{name}] running" + (" (resuming)" if resuming else ""))
+
+        def done(name: str, dt: float) -> None:
+            h, outputs, _ = info[name]
+            self.timings[name] = dt
+            (self.out / "stages" / f"{name}.json").write_text(json.dumps(
+                {"hash": h, "done": True, "seconds": dt, "outputs": [str(p) for p in outputs]}, indent=1))
+            self.log(f"[{name}] done in {dt:.0f} s")
+
+        log = None if pool.local else (lambda name: str(self.out / "logs" / f"{name}.log"))
+        tasks = [GraphTask(name, run, tuple(deps), cpus, log and log(name))
+                 for name, _h, _o, run, deps, cpus, _r in self.pending]
+        self.pending = []
+        t0 = time.monotonic()
+        run_graph(tasks, pool, on_start=start, on_done=done, progress=not pool.local, desc="pipeline")
+        self.wall = time.monotonic() - t0
+
+
+def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
+    """Every stage; `pool` (visirl_tools.workers.PoolConfig): run independent stages at once on worker
+    processes (default: one after the other in this process). The results are the same either way: each stage
+    has its own fixed thread budget (IRL and the evaluations 1 thread, the keypoint and dynamics trainings
+    PipelineConfig.threads, the recordings 2 cores for their node processes)."""
     from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
     from visirl_dynamics.data import load_sequences
     from visirl_dynamics.train import load_dynamics, train_dynamics
@@ -267,7 +300,7 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     r = Runner(out, cfg, log)
     data, models, ev = out / "data", out / "models", out / "eval"
     models.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(cfg.threads)
+    rec_cpus = 2  # sim_node, expert_node and the recorder keep two cores busy
 
     def record(folder: Path, n: int, seed: int, kind: str, expert: dict | None = None, extra: dict | None = None):
         def run():
@@ -280,17 +313,19 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     sim_key = {"sim": cfg.sim_overrides()} if cfg.sim_overrides() else {}
 
     r.stage("demos", {"n": cfg.demos, "seed": cfg.seed, "size": cfg.image_size, **sim_key}, [], [data / "demos" / "episodes.yaml"],
-            record(data / "demos", cfg.demos, cfg.seed, "demo"))
+            record(data / "demos", cfg.demos, cfg.seed, "demo"), cpus=rec_cpus)
     hjitter = {"big_cube_jitter": cfg.heldout_big_cube_jitter} if cfg.heldout_big_cube_jitter else {}
     r.stage("heldout_demos", {"n": cfg.heldout_demos, "seed": cfg.seed + 5000, "size": cfg.image_size, **sim_key,
                               **hjitter}, [], [data / "heldout_demos" / "episodes.yaml"],
-            record(data / "heldout_demos", max(cfg.heldout_demos, 1), cfg.seed + 5000, "demo", extra=hjitter))
+            record(data / "heldout_demos", max(cfg.heldout_demos, 1), cfg.seed + 5000, "demo", extra=hjitter),
+            cpus=rec_cpus)
     expert = dict(COLLECT_EXPERT, seed=cfg.seed + 1000)
     jitter = {"big_cube_jitter": cfg.explore_big_cube_jitter} if cfg.explore_big_cube_jitter else {}
     r.stage("explore", {"n": cfg.explore_episodes, "seed": cfg.seed + 1000, "size": cfg.image_size, "expert": expert,
                         **sim_key, **jitter},
             [], [data / "explore" / "episodes.yaml"],
-            record(data / "explore", cfg.explore_episodes, cfg.seed + 1000, "explore", expert, jitter))
+            record(data / "explore", cfg.explore_episodes, cfg.seed + 1000, "explore", expert, jitter),
+            cpus=rec_cpus)
     train_dirs = [data / "explore", data / "demos"]
     kp_path = models / "keypoints.safetensors"
     kcfg = cfg.keypoint_config()
@@ -302,13 +337,13 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
     r.stage("keypoints", {"model": kkey, "train": asdict(ktcfg)}, ["demos", "explore"], [kp_path.with_suffix(".json")],
             lambda: train_keypoints(load_frames(train_dirs, ktcfg.frame_rate_hz), kp_path, kcfg, ktcfg,
                                     cameras=recorded_cameras(train_dirs)),
-            checkpoints=(kp_path,))
+            checkpoints=(kp_path,), cpus=cfg.threads)
     dyn_path = models / "dynamics.safetensors"
     dcfg = DynamicsConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size)
     dtcfg = TrainDynamicsConfig(iterations=cfg.dynamics_iterations, threads=cfg.threads, seed=cfg.seed)
     r.stage("dynamics", {"model": asdict(dcfg), "train": asdict(dtcfg)}, ["keypoints"], [dyn_path.with_suffix(".json")],
             lambda: train_dynamics(load_sequences(train_dirs, kp_path, all_phases=True), dyn_path, dcfg, dtcfg),
-            checkpoints=(dyn_path,))
+            checkpoints=(dyn_path,), cpus=cfg.threads)
     quiet = lambda _t: None  # noqa: E731
     demos = lambda: make_demo_batch(load_sequences([data / "demos"], kp_path, progress=False), log=quiet)  # noqa: E731
     held = lambda: (make_demo_batch(load_sequences([data / "heldout_demos"], kp_path, progress=False), log=quiet)  # noqa: E731
@@ -317,7 +352,7 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
                                                           progress=False), log=quiet)
                            if cfg.task_frame_calibration else None)
     for cost in cfg.costs:
-        icfg = IrlConfig(cost=cost, iterations=cfg.irl_iterations, threads=cfg.threads, seed=cfg.seed)
+        icfg = IrlConfig(cost=cost, iterations=cfg.irl_iterations, threads=1, seed=cfg.seed)  # 1 is as fast as 2
         path = models / f"irl_{cost}.safetensors"
         extra = {"calibration": list(cfg.task_frame_calibration)} if cost == "task_frame" else {}
         r.stage(f"irl_{cost}", {**asdict(icfg), **extra}, ["dynamics", "heldout_demos"], [path.with_suffix(".json")],
@@ -361,7 +396,8 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print) -> dict:
         r.stage("live", {"mpc": asdict(cfg.mpc_for("irl:task_frame"))}, ["irl_task_frame", "demos"],
                 [out / "live" / "params.yaml", out / "live" / "goal.npz"],
                 lambda: write_live_files(out, "irl:task_frame", cfg.mpc_for("irl:task_frame"), log=log))
-    report = write_report(out, cfg, policies, r.timings)
+    r.execute(pool)
+    report = write_report(out, cfg, policies, r.timings, r.wall)
     return report
 
 
@@ -405,7 +441,7 @@ def _evaluate(policy: str, tag: str, models: Path, demos: Path, ev: Path, cfg: P
                                                indent=1))
 
 
-def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: dict) -> dict:
+def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: dict, wall: float = 0.0) -> dict:
     from visirl_learning.irl import plot_curves
 
     rep = out / "report"
@@ -445,7 +481,7 @@ def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: d
           *(["![AIRL / TD-MPC](airl_curves.png)", ""] if (rep / "airl_curves.png").exists() else []),
           *[f"![{p}]({_tag(p)}_frames.png)" for p, _ in rows], "",
           f"Stage times this run (cached stages 0): {json.dumps({k: round(v) for k, v in timings.items()})}, "
-          f"total {total:.0f} s."]
+          f"total {total:.0f} s of stage time in {wall:.0f} s wall."]
     (rep / "README.md").write_text("\n".join(md) + "\n")
     return {"table": "\n".join(table), "report": str(rep / "README.md"), "seconds": total}
 
@@ -457,6 +493,9 @@ def add_parser(verbs) -> None:
                          description=__doc__.split("\n\n")[0] + " Re-runs skip finished stages.")
     p.add_argument("--out", type=Path, default=Path("runs/pipeline"), help="output folder (default %(default)s)")
     p.add_argument("--config", type=Path, help="YAML file with PipelineConfig fields (flags override it)")
+    from visirl_tools.workers import add_pool_flags
+
+    add_pool_flags(p)
     add_config_flags(p, PipelineConfig)
     p.set_defaults(func=cmd_pipeline)
 
@@ -478,7 +517,9 @@ def cmd_pipeline(args) -> int:
                  if getattr(args, f"PipelineConfig.{f.name}", None) is not None}
         cfg = from_mapping(PipelineConfig, {**base, **given})
         t0 = time.monotonic()
-        report = run_pipeline(args.out, cfg, log=lambda t: print(t, file=sys.stderr))
+        from visirl_tools.workers import pool_from_args
+
+        report = run_pipeline(args.out, cfg, log=lambda t: print(t, file=sys.stderr), pool=pool_from_args(args))
     except (ValueError, BagError, CheckpointError, FileExistsError, RuntimeError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

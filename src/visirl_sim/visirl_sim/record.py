@@ -126,95 +126,151 @@ class Recorder:
         return counts
 
 
-def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str, storage: str = "mcap",
-                    expert_params: dict | None = None, max_attempts: int | None = None,
-                    progress: bool = True, sim: dict | None = None) -> list[EpisodeRecord]:
-    """Record `count` episodes (kind 'demo': successful ones only) into `out`; returns their records.
-    sim: SimConfig fields for sim_node beyond the image size, e.g. {"camera_views": 2} for side-by-side
-    images of two cameras; they are written to the index."""
-    from tqdm import tqdm
+class RecordSession:
+    """sim_node (lockstep) and expert_node as processes in a ROS domain of their own, and a recorder node
+    in this process: `episode(path, seed)` records one episode into the bag `path`. A context manager."""
 
-    from visirl_msgs.srv import ResetEpisode
-    from visirl_tools.launch import check_alive, executable, launched, ros_args
-    from visirl_tools.ros_env import session_domain_id
-    from visirl_tools.rosnode import private_node, spin_until
+    def __init__(self, image_size: int, kind: str, storage: str = "mcap", expert_params: dict | None = None,
+                 sim: dict | None = None):
+        import contextlib
 
-    out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        raise FileExistsError(f"{out}: exists and is not empty; choose a new output folder")
-    out.mkdir(parents=True, exist_ok=True)
-    # A domain of our own: a live graph in the user's domain cannot mix into the recording.
-    domain = session_domain_id(os.getpid() + 37)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    max_steps = 480
-    sim_params = {"mode": "lockstep", "lockstep_timeout": 0.0, "lockstep_wait_subscribers": 2,  # expert + us
-                  "seed": seed, "image_size": image_size, "max_steps": max_steps, **(sim or {})}
-    commands = [[executable("visirl_sim", "sim_node"), *ros_args(sim_params)],
-                [executable("visirl_sim", "expert_node"), *ros_args(expert_params or {})]]
-    records: list[EpisodeRecord] = []
-    attempts = max_attempts or (count * 2 if kind == "demo" else count)
-    prefix = "demo" if kind == "demo" else "explore"
-    bar = tqdm(total=count, desc="recording demos" if kind == "demo" else "recording exploration", unit="ep",
-               disable=not progress, file=sys.stderr)
-    with launched(commands, env) as procs, private_node(f"_visirl_recorder_{os.getpid()}", domain) as (node, ex):
-        rec = Recorder(node, storage)
+        self.image_size, self.kind, self.storage = image_size, kind, storage
+        self.expert_params, self.sim = expert_params or {}, dict(sim or {})
+        self.max_steps = 480
+        self._stack = contextlib.ExitStack()
+
+    def __enter__(self) -> "RecordSession":
+        from visirl_tools.launch import check_alive, executable, launched, ros_args
+        from visirl_tools.ros_env import session_domain_id
+        from visirl_tools.rosnode import private_node, spin_until
+
+        # A domain of our own: a live graph in the user's domain, or another worker, cannot mix in.
+        domain = session_domain_id(os.getpid() + 37)
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+        sim_params = {"mode": "lockstep", "lockstep_timeout": 0.0, "lockstep_wait_subscribers": 2,  # expert + us
+                      "seed": 0, "image_size": self.image_size, "max_steps": self.max_steps, **self.sim}
+        commands = [[executable("visirl_sim", "sim_node"), *ros_args(sim_params)],
+                    [executable("visirl_sim", "expert_node"), *ros_args(self.expert_params)]]
         try:
-            if not spin_until(ex, lambda: check_alive(procs) and rec.reset_client.service_is_ready()
+            self.procs = self._stack.enter_context(launched(commands, env))
+            self.node, self.ex = self._stack.enter_context(private_node(f"_visirl_recorder_{os.getpid()}", domain))
+            rec = self.rec = Recorder(self.node, self.storage)
+            self._stack.callback(lambda: rec.bag is not None and rec.close())
+            node, procs = self.node, self.procs
+            if not spin_until(self.ex, lambda: check_alive(procs) and rec.reset_client.service_is_ready()
                               and node.count_publishers("/joint_commands") > 0
                               and all(node.count_subscribers(t) >= 2 for t in
                                       ("/visirl/episode", "/joint_states", "/visirl/privileged"))
                               and rec.matched([t for t in TOPICS if t != "/clock"])
                               and rec.camera_info is not None, 60.0):  # latched: every bag starts with it
                 raise RuntimeError("sim_node / expert_node did not come up within 60 s")
-            episode_seed = seed
-            for _attempt in range(attempts):
-                if len(records) >= count:
-                    break
-                name = f"{prefix}_{len(records):03d}"
-                t0 = time.monotonic()
-                rec.open(out / name)
-                rec.phase, rec.status = "", None
-                future = rec.reset_client.call_async(ResetEpisode.Request(seed=episode_seed))
-                if not spin_until(ex, future.done, 30.0) or not future.result().success:
-                    raise RuntimeError(f"reset to seed {episode_seed} failed")
-                episode = future.result().episode
+        except BaseException:
+            self._stack.close()
+            raise
+        return self
 
-                def finished(episode=episode) -> bool:
-                    check_alive(procs)
-                    st = rec.status
-                    # The expert always reaches "done" (every phase has a timeout); the step cap is a safety net.
-                    return st is not None and st.episode == episode and (
-                        rec.phase == "done" or st.step >= max_steps + 300)
+    def __exit__(self, *exc) -> None:
+        self._stack.close()
 
-                if not spin_until(ex, finished, 120.0):
-                    raise RuntimeError(f"episode with seed {episode_seed} did not finish within 120 s")
-                # Drain what is still in flight (in lockstep every step but the last was answered by one
-                # command), then complete the bag.
-                spin_until(ex, lambda: rec.count("/joint_commands") >= rec.status.step, 5.0)
-                spin_until(ex, lambda: time.monotonic() - rec.last_rx > 0.15, 5.0)
-                st = rec.status
-                counts = rec.close()
-                record = EpisodeRecord(len(records), episode_seed, int(st.step), bool(st.success), st.reason, name,
-                                       round(time.monotonic() - t0, 3))
-                episode_seed += 1
-                if kind == "demo" and not record.success:
-                    shutil.rmtree(out / name)
-                    print(f"seed {record.seed}: expert failed ({record.reason}); skipped", file=sys.stderr)
+    def episode(self, path: Path, seed: int) -> EpisodeRecord:
+        """Record the episode of `seed` into the bag `path`; its record (index -1: the caller numbers them)."""
+        from visirl_msgs.srv import ResetEpisode
+        from visirl_tools.launch import check_alive
+        from visirl_tools.rosnode import spin_until
+
+        rec, ex, procs, max_steps = self.rec, self.ex, self.procs, self.max_steps
+        t0 = time.monotonic()
+        rec.open(Path(path))
+        rec.phase, rec.status = "", None
+        future = rec.reset_client.call_async(ResetEpisode.Request(seed=int(seed)))
+        if not spin_until(ex, future.done, 30.0) or not future.result().success:
+            raise RuntimeError(f"reset to seed {seed} failed")
+        episode = future.result().episode
+
+        def finished() -> bool:
+            check_alive(procs)
+            st = rec.status
+            # The expert always reaches "done" (every phase has a timeout); the step cap is a safety net.
+            return st is not None and st.episode == episode and (rec.phase == "done" or st.step >= max_steps + 300)
+
+        if not spin_until(ex, finished, 120.0):
+            raise RuntimeError(f"episode with seed {seed} did not finish within 120 s")
+        # Drain what is still in flight (in lockstep every step but the last was answered by one command),
+        # then complete the bag.
+        spin_until(ex, lambda: rec.count("/joint_commands") >= rec.status.step, 5.0)
+        spin_until(ex, lambda: time.monotonic() - rec.last_rx > 0.15, 5.0)
+        st = rec.status
+        counts = rec.close()
+        self.last_counts = counts
+        return EpisodeRecord(-1, int(seed), int(st.step), bool(st.success), st.reason, Path(path).name,
+                             round(time.monotonic() - t0, 3))
+
+
+class RecordWorker:
+    """A RecordSession as a worker of visirl_tools.workers.WorkerPool (its nodes start once)."""
+
+    def __init__(self, *session_args):
+        self.session = RecordSession(*session_args).__enter__()
+
+    def episode(self, path: str, seed: int) -> EpisodeRecord:
+        return self.session.episode(Path(path), seed)
+
+    def close(self) -> None:
+        self.session.__exit__(None, None, None)
+
+    def __del__(self) -> None:  # a Ray actor is killed without close()
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str, storage: str = "mcap",
+                    expert_params: dict | None = None, max_attempts: int | None = None,
+                    progress: bool = True, sim: dict | None = None, pool=None) -> list[EpisodeRecord]:
+    """Record `count` episodes (kind 'demo': successful ones only) into `out`; returns their records.
+    sim: SimConfig fields for sim_node beyond the image size, e.g. {"camera_views": 2} for side-by-side
+    images of two cameras; they are written to the index. pool: a visirl_tools.workers.PoolConfig to spread
+    the episodes over workers (each with its own nodes and domain); default one, in this process.
+
+    Episode k is the k-th seed from `seed` on (for demos: the k-th whose expert succeeds; failed seeds are
+    logged and skipped); its bag is `<out>/<prefix>_<k:03d>`. Seeds go out in waves (as many as episodes are
+    still missing), so any number of workers records the same seeds into the same bags."""
+    from visirl_tools.bag import rename_bag
+    from visirl_tools.workers import PoolConfig, WorkerPool
+
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise FileExistsError(f"{out}: exists and is not empty; choose a new output folder")
+    out.mkdir(parents=True, exist_ok=True)
+    staging = out / ".recording"  # bags named by seed until their episode number is known
+    attempts = max_attempts or (count * 2 if kind == "demo" else count)
+    prefix = "demo" if kind == "demo" else "explore"
+    kept: list[EpisodeRecord] = []
+    next_seed, tried = seed, 0
+    desc = "recording demos" if kind == "demo" else "recording exploration"
+    with WorkerPool(RecordWorker, (image_size, kind, storage, expert_params, sim), pool or PoolConfig(),
+                    desc=desc, progress=progress) as workers:
+        while len(kept) < count and tried < attempts:
+            wave = list(range(next_seed, next_seed + min(count - len(kept), attempts - tried)))
+            next_seed, tried = next_seed + len(wave), tried + len(wave)
+            for r in workers.map("episode", [(str(staging / f"seed_{s}"), s) for s in wave]):
+                if kind == "demo" and not r.success:
+                    shutil.rmtree(staging / r.bag)
+                    print(f"seed {r.seed}: expert failed ({r.reason}); skipped", file=sys.stderr)
                     continue
-                records.append(record)
-                bar.update(1)
-                bar.set_postfix(seed=record.seed, steps=record.steps, images=counts.get("/camera/image_raw", 0))
-            if len(records) < count:
-                raise RuntimeError(f"only {len(records)} of {count} episodes succeeded in {attempts} attempts")
-        finally:
-            bar.close()
-            if rec.bag is not None:
-                rec.close()
-    index = {"kind": kind, "image_size": image_size, **({"sim": dict(sim)} if sim else {}), "storage": storage, "first_seed": seed,
-             "expert": expert_params or {}, "control_hz": 30, "learning_hz": 5,
-             "episodes": [vars(r) for r in records]}
+                name = f"{prefix}_{len(kept):03d}"
+                rename_bag(staging / r.bag, out / name)
+                r.index, r.bag = len(kept), name
+                kept.append(r)
+    shutil.rmtree(staging, ignore_errors=True)
+    if len(kept) < count:
+        raise RuntimeError(f"only {len(kept)} of {count} episodes succeeded in {attempts} attempts")
+    index = {"kind": kind, "image_size": image_size, **({"sim": dict(sim)} if sim else {}), "storage": storage,
+             "first_seed": seed, "expert": expert_params or {}, "control_hz": 30, "learning_hz": 5,
+             "episodes": [vars(r) for r in kept]}
     write_episodes_index(out, index)
-    return records
+    return kept
 
 
 def write_episodes_index(out: Path, index: dict) -> None:
@@ -261,6 +317,9 @@ def _add_common(p: argparse.ArgumentParser, default_seed: int) -> None:
                    help="override other SimConfig fields of sim_node, e.g. camera_fov_deg=15 "
                         "camera_eye=[2.4,2.3,2.0] (written to episodes.yaml, where readers of the data find them)")
     p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap", help="bag storage (default mcap)")
+    from visirl_tools.workers import add_pool_flags
+
+    add_pool_flags(p)
 
 
 def add_parsers(verbs) -> None:
@@ -300,7 +359,10 @@ def _run(args, kind: str, count: int, expert: dict) -> int:
         if getattr(args, "big_cube_jitter", 0.0):
             sim["big_cube_jitter"] = args.big_cube_jitter
         sim = typed_sim_fields(sim, args.image_size)  # validated before any node starts
-        records = record_episodes(args.out, count, args.seed, args.image_size, kind, args.storage, expert, sim=sim)
+        from visirl_tools.workers import pool_from_args
+
+        records = record_episodes(args.out, count, args.seed, args.image_size, kind, args.storage, expert, sim=sim,
+                                  pool=pool_from_args(args))
     except (FileExistsError, RuntimeError, BagError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -355,3 +355,24 @@ def struct_error():
     import struct
 
     return struct.error
+
+
+def rename_bag(src: str | os.PathLike, dst: str | os.PathLike) -> None:
+    """Move a closed rosbag2 folder to `dst`, its storage files and metadata.yaml renamed to match (rosbags
+    names them after the folder), as if it had been written at `dst`."""
+    src, dst = Path(src), Path(dst)
+    if dst.exists():
+        raise BagError(f"{dst}: already exists")
+    meta = src / "metadata.yaml"
+    if not meta.is_file():
+        raise BagError(f"{src}: not a bag (no metadata.yaml)")
+    text = meta.read_text()
+    for f in sorted(src.iterdir()):
+        if f.name.startswith(src.name) and f.name != "metadata.yaml":
+            new = dst.name + f.name[len(src.name):]
+            f.rename(src / new)
+            text = text.replace(f.name, new)
+    tmp = src / "metadata.yaml.tmp"
+    tmp.write_text(text)
+    os.replace(tmp, meta)
+    src.rename(dst)

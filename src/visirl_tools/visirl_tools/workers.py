@@ -90,6 +90,22 @@ class PoolConfig:
         return max(1, int(ray.cluster_resources().get("CPU", 1)) // self.threads)
 
 
+def add_pool_flags(p) -> None:
+    """--workers and --ray-address (visirl_tools.workers.PoolConfig)."""
+    p.add_argument("--workers", type=int, default=0,
+                   help="worker processes the episodes are spread over (0: one per core of this machine, or of the "
+                        "cluster with --ray-address; 1: in this process, without Ray). Every episode and the report "
+                        "are the same whatever the number (default %(default)s)")
+    p.add_argument("--ray-address", metavar="ADDR",
+                   help="join this running Ray cluster (e.g. 10.0.0.5:6379; its nodes run this checkout at the same "
+                        "path) instead of starting a local Ray for this command")
+
+
+def pool_from_args(args, threads: int = 1) -> "PoolConfig":
+    """The PoolConfig of --workers / --ray-address; ValueError for bad values."""
+    return PoolConfig(workers=args.workers, address=args.ray_address, threads=threads)
+
+
 class WorkerDied(RuntimeError):
     """A task's worker died more often than PoolConfig.retries allows."""
 
@@ -248,10 +264,28 @@ class GraphTask:
     cpus: int = 1
     log: str | None = None
 
+    @property
+    def seed(self) -> int:
+        """The global generators (random, numpy, torch) are seeded with this before the task runs, so that
+        what a task leaves in them (and a checkpoint saves) does not depend on what ran before it in the same
+        process."""
+        import zlib
 
-def _run_task(fn: Callable, cpus: int, log: str | None):
-    """A graph task on a worker: its thread budget, its output into `log`; returns (result, seconds)."""
+        return zlib.crc32(self.name.encode())
+
+
+def _run_task(fn: Callable, cpus: int, log: str | None, seed: int = 0):
+    """A graph task on a worker: its thread budget, seeded global generators, its output into `log`;
+    returns (result, seconds)."""
+    import random
+
+    import numpy as np
+    import torch
+
     apply_thread_policy(cpus)
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
     t0 = time.monotonic()
     if log is None:
         return fn(), time.monotonic() - t0
@@ -287,7 +321,7 @@ def run_graph(tasks: list[GraphTask], cfg: PoolConfig | None = None, on_start: C
                 bar.set_postfix_str(t.name)
                 if on_start:
                     on_start(t.name)
-                results[t.name], dt = _run_task(t.fn, t.cpus, None)
+                results[t.name], dt = _run_task(t.fn, t.cpus, None, t.seed)
                 if on_done:
                     on_done(t.name, dt)
                 bar.update(1)
@@ -334,7 +368,7 @@ def _graph_ray(ray, tasks, cfg, results, bar, on_start, on_done) -> None:
             used += need
             if on_start:
                 on_start(t.name)
-            running[remote.options(num_cpus=need).remote(t.fn, t.cpus, t.log)] = (t, time.monotonic(), need)
+            running[remote.options(num_cpus=need).remote(t.fn, t.cpus, t.log, t.seed)] = (t, time.monotonic(), need)
         if not running:
             raise RuntimeError("run_graph: tasks wait on dependencies that never run: "
                                + ", ".join(t.name for t in waiting))
