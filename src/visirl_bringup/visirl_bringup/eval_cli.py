@@ -125,7 +125,6 @@ def cmd_eval(args) -> int:
         except (RuntimeError, ValueError, BagError, CheckpointError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
-        bags = None
         if args.record:
             write_index(args.record, args.policy, sim, args.seed, results, seconds)
             bag_names = [f"eval_{i:03d}" for i in range(len(results))]
