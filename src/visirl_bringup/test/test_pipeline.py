@@ -1,6 +1,8 @@
 """The main job on a tiny config: every stage runs, the report has the table, a re-run skips what is done."""
 
 import json
+import os
+import signal
 from dataclasses import asdict
 from pathlib import Path
 
@@ -24,6 +26,65 @@ def tiny_run(tmp_path_factory):
     logs: list[str] = []
     report = run_pipeline(out, PipelineConfig(**TINY), log=logs.append)
     return out, report, logs
+
+
+def _tensors_and_meta(path: Path):
+    """A checkpoint's tensors and its metadata without the wall-clock fields."""
+    from safetensors import safe_open
+    from safetensors.numpy import load_file
+
+    meta = json.loads(safe_open(str(path), "np").metadata()["visirl"])
+    meta.get("extra", {}).get("record", {}).pop("seconds", None)
+    return load_file(str(path)), meta
+
+
+def _same_checkpoint(a: Path, b: Path) -> bool:
+    (ta, ma), (tb, mb) = _tensors_and_meta(a), _tensors_and_meta(b)
+    return ma == mb and set(ta) == set(tb) and all(np.array_equal(ta[k], tb[k]) for k in ta)
+
+
+def _episodes(path: Path) -> list[dict]:
+    return [{k: v for k, v in e.items() if k != "plan_ms"} for e in json.loads(path.read_text())["episodes"]]
+
+
+def test_parallel_pipeline_gives_the_serial_models_and_table(tiny_run, tmp_path):
+    """Stages on two Ray workers: the same models bit for bit (the wall-clock fields aside), the same episodes,
+    the same table; then `eval` on two workers, one killed mid-run, gives the serial episodes."""
+    from visirl_bringup.evaluate import evaluate
+    from visirl_perception.train import load_detector, sim_config_for
+    from visirl_tools.workers import PoolConfig
+
+    serial, report, _ = tiny_run
+    parallel = run_pipeline(tmp_path, PipelineConfig(**TINY), log=lambda _t: None, pool=PoolConfig(workers=2))
+    assert parallel["table"] == report["table"]
+    names = sorted(p.name for p in (serial / "models").glob("*.safetensors"))
+    assert len(names) >= 10 and names == sorted(p.name for p in (tmp_path / "models").glob("*.safetensors"))
+    differ = [n for n in names if not _same_checkpoint(serial / "models" / n, tmp_path / "models" / n)]
+    assert not differ, differ
+    for f in sorted((serial / "eval").glob("*.json")):
+        assert _episodes(f) == _episodes(tmp_path / "eval" / f.name), f.name
+    assert (tmp_path / "logs" / "keypoints.log").stat().st_size > 0  # each stage's output has a file
+    stages = json.loads((tmp_path / "stages" / "irl_weighted.json").read_text())
+    assert stages["cpus"] == 1 and "dynamics" in stages["deps"]
+
+    models, demos = serial / "models", serial / "data" / "demos"
+    sim = sim_config_for(load_detector(models / "keypoints.safetensors"))
+    mpc = PipelineConfig().mpc_for("irl:weighted")
+    seeds = range(20000, 20004)
+    one, _, _ = evaluate("irl:weighted", models, demos, mpc, sim, seeds, PoolConfig(workers=1), progress=False)
+    killed = []
+
+    def kill_first(i, _result, pool):
+        if not killed:
+            pid = pool.pids()[0]
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+
+    two, _, _ = evaluate("irl:weighted", models, demos, mpc, sim, seeds, PoolConfig(workers=2), progress=False,
+                         on_result=kill_first)
+    assert killed and [r.seed for r in two] == list(seeds)
+    strip = lambda rs: [{k: v for k, v in r.__dict__.items() if k != "plan_ms"} for r in rs]  # noqa: E731
+    assert strip(two) == strip(one)
 
 
 def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run, ros_subprocess_env):

@@ -276,7 +276,22 @@ def add_irl_curve_bench_parser(bench_verbs) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/bench_irl_curve"),
                    help="folder for the cost checkpoint and the plot (replaced)")
     p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    from visirl_tools.workers import add_pool_flags
+
+    add_pool_flags(p)
     p.set_defaults(func=cmd_bench_irl_curve)
+
+
+def _curve_policy(name: str, models: Path, ckpt: Path, demos, mpc_cfg):
+    """The MPC policy of a cost checkpoint outside the models folder (bench irl-curve's workers build it)."""
+    from visirl_dynamics.train import load_dynamics
+    from visirl_perception.train import load_detector
+    from visirl_planner.policy import MpcPolicy
+    from visirl_planner.registry import load_cost
+
+    return MpcPolicy(name, load_detector(models / "keypoints.safetensors"),
+                     load_dynamics(models / "dynamics.safetensors"), load_cost(ckpt), demos.z, mpc_cfg, demos.q,
+                     demos.u)
 
 
 def cmd_bench_irl_curve(args) -> int:
@@ -288,11 +303,12 @@ def cmd_bench_irl_curve(args) -> int:
     from visirl_dynamics.train import load_dynamics
     from visirl_perception.train import load_detector, sim_config_for
     from visirl_learning.config import LEARNABLE_COSTS
-    from visirl_bringup.evaluate import run_episodes, summarize
-    from visirl_planner.policy import MpcPolicy
+    import functools
+
+    from visirl_bringup.evaluate import evaluate, summarize
     from visirl_learning.irl import IrlConfig, train_irl
-    from visirl_planner.registry import load_cost
     from visirl_dynamics.data import make_demo_batch
+    from visirl_tools.workers import pool_from_args
     from visirl_bringup.pipeline import PipelineConfig
     from visirl_tools.bag import BagError
     from visirl_tools.checkpoint import CheckpointError
@@ -305,6 +321,7 @@ def cmd_bench_irl_curve(args) -> int:
         return 1
     torch.set_num_threads(args.threads)
     try:
+        pool = pool_from_args(args, args.threads)
         dynamics = load_dynamics(args.models / "dynamics.safetensors")
         detector = load_detector(args.models / "keypoints.safetensors")
 
@@ -326,21 +343,29 @@ def cmd_bench_irl_curve(args) -> int:
     mpc_cfg = PipelineConfig().mpc_for(policy_name)
     sim = sim_config_for(detector)
     seeds = range(args.seed, args.seed + args.episodes)
+    import contextlib
+
+    from visirl_tools.workers import machine_cores, ray_session
+
     rows = []
-    for k in sorted(set(args.at)):
-        rec = train_irl(dynamics, demos, ckpt, cfg, held_out=held, progress=False, stop_after=k, calibration=calib)
-        torch.set_num_threads(args.threads)
-        row = {"iterations": k}
-        if held is not None:  # train_irl scores the held-out demos at the step it stops at
-            row["held_out_loss"] = rec["val_curve"][-1][1]
-        policy = MpcPolicy(policy_name, detector, dynamics, load_cost(ckpt), demos.z, mpc_cfg, demos.q, demos.u)
-        s = summarize(run_episodes(policy, seeds, sim))
-        row.update(successes=s["successes"], episodes=s["episodes"], ci95=s["ci95"],
-                   final_distance_cm_median=s["final_distance_cm_median"])
-        rows.append(row)
-        print(f"  {k:>6d} iterations: {s['successes']}/{s['episodes']} "
-              f"({100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} %)"
-              + (f", held-out L_IRL {row['held_out_loss']:.3f}" if "held_out_loss" in row else ""), flush=True)
+    # One Ray for every evaluation of the curve (each builds its workers for the checkpoint of its point).
+    with contextlib.nullcontext() if pool.local else ray_session(pool.address, machine_cores()):
+        for k in sorted(set(args.at)):
+            rec = train_irl(dynamics, demos, ckpt, cfg, held_out=held, progress=False, stop_after=k, calibration=calib)
+            torch.set_num_threads(args.threads)
+            row = {"iterations": k}
+            if held is not None:  # train_irl scores the held-out demos at the step it stops at
+                row["held_out_loss"] = rec["val_curve"][-1][1]
+            factory = functools.partial(_curve_policy, policy_name, args.models, ckpt, demos, mpc_cfg)
+            results, _f, _e = evaluate(factory, args.models, args.demos, mpc_cfg, sim, seeds, pool,
+                                       built=factory() if pool.local else None)
+            s = summarize(results)
+            row.update(successes=s["successes"], episodes=s["episodes"], ci95=s["ci95"],
+                       final_distance_cm_median=s["final_distance_cm_median"])
+            rows.append(row)
+            print(f"  {k:>6d} iterations: {s['successes']}/{s['episodes']} "
+                  f"({100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} %)"
+                  + (f", held-out L_IRL {row['held_out_loss']:.3f}" if "held_out_loss" in row else ""), flush=True)
     png = _plot_irl_curve(rows, args.out / "irl_curve.png", policy_name)
     print(f"irl-curve ({policy_name}, {args.episodes} scenes from seed {args.seed}; {args.models}):")
     print(f"  {'iterations':>10s} {'success':>10s} {'95 % CI':>10s} {'held-out L_IRL':>15s}")

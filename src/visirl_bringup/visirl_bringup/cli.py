@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_pipeline_parser(verbs)
     bench = verbs.add_parser("bench", help="benchmarks that print measured figures",
                              description="Benchmarks: each prints the figures it measures on this machine.")
-    bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim|keypoints|dynamics|mpc|irl|irl-curve|airl|wrist|live|soak>")
+    bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim|keypoints|dynamics|mpc|irl|irl-curve|airl|wrist|live|soak|scale|threads>")
     from visirl_dynamics.bench import add_bench_parser as add_dynamics_bench
     from visirl_perception.bench import add_bench_parser as add_keypoints_bench
     from visirl_bringup.bench import add_bench_parser as add_mpc_bench
@@ -39,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     from visirl_bringup.bench_wrist import add_parser as add_wrist_bench
     from visirl_bringup.bench_live import add_parsers as add_live_benches
     from visirl_sim.bench import add_bench_parser
+    from visirl_bringup.bench_scale import add_parsers as add_scale_benches
 
     add_bench_parser(bench_verbs)
     add_keypoints_bench(bench_verbs)
@@ -49,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_airl_bench_parser(bench_verbs)
     add_wrist_bench(bench_verbs)
     add_live_benches(bench_verbs)
+    add_scale_benches(bench_verbs)
     train = verbs.add_parser("train", help="train a stage (keypoints, dynamics, irl, airl, and the fm / bc / replay "
                                            "baselines)",
                              description="Train a stage of the pipeline from recorded bags.")

@@ -157,13 +157,18 @@ class EvalWorker:
     once, `episode(index, seed)` runs one closed-loop episode (as `run_episodes` does) and returns its result,
     the first episode's frames when asked, and the index entry of its bag with `record`."""
 
-    def __init__(self, policy: str, models, demos, mpc_cfg, sim: SimConfig, prior_only: bool = False,
+    def __init__(self, policy, models, demos, mpc_cfg, sim: SimConfig, prior_only: bool = False,
                  record=None, first_seed: int = 0, built=None):
         from visirl_bringup.policies import make_policy
         from visirl_sim.panda_env import PandaPickPlaceEnv
 
-        self.policy = built if built is not None else make_policy(policy, models, demos, mpc_cfg, sim,
-                                                                  prior_only=prior_only)
+        if built is not None:
+            self.policy = built
+        elif callable(policy):  # a factory (picklable), for policies that are not in a models folder
+            self.policy = policy()
+        else:
+            self.policy = make_policy(policy, models, demos, mpc_cfg, sim, prior_only=prior_only)
+        policy = self.policy.name
         self.sim, self.env = sim, PandaPickPlaceEnv(sim)
         self.bags = None
         if record is not None:
@@ -187,21 +192,26 @@ class EvalWorker:
         self.env.close()
 
 
-def evaluate(policy: str, models, demos, mpc_cfg, sim: SimConfig, seeds, pool=None, record=None,
-             frames: bool = False, prior_only: bool = False, built=None, progress: bool = True):
-    """Closed-loop results of `policy` on `seeds`, in seed order, spread over the workers of `pool`
+def evaluate(policy, models, demos, mpc_cfg, sim: SimConfig, seeds, pool=None, record=None,
+             frames: bool = False, prior_only: bool = False, built=None, progress: bool = True,
+             on_result=None):
+    """Closed-loop results of `policy` (a name, or a picklable factory of the policy) on `seeds`, in seed
+    order, spread over the workers of `pool`
     (visirl_tools.workers.PoolConfig; default one, in this process). Returns (results, the first episode's
     frames or None, bag index entries or None); with `record` the bags and DIR/episodes.yaml are written.
     Every episode is the same whichever worker runs it: the scene comes from its seed alone and the policy is
-    reset per episode. `built`: the policy already made (used when the pool runs in this process)."""
+    reset per episode. `built`: the policy already made (used when the pool runs in this process).
+    `on_result(index, result, pool)`: sees each episode as it arrives (with the WorkerPool)."""
     from visirl_tools.workers import PoolConfig, WorkerPool
 
-    pool = pool or PoolConfig()
+    pool = pool or PoolConfig(workers=1)
     seeds = [int(s) for s in seeds]
     first = seeds[0] if seeds else 0
     args = (policy, models, demos, mpc_cfg, sim, prior_only, record, first, built if pool.local else None)
-    with WorkerPool(EvalWorker, args, pool, desc=f"eval {policy}", progress=progress) as workers:
-        out = workers.map("episode", [(i, s, frames and i == 0) for i, s in enumerate(seeds)])
+    name = getattr(policy, "name", None) or getattr(getattr(policy, "func", None), "__name__", str(policy))
+    with WorkerPool(EvalWorker, args, pool, desc=f"eval {name}", progress=progress) as workers:
+        seen = None if on_result is None else (lambda i, r: on_result(i, r[0], workers))
+        out = workers.map("episode", [(i, s, frames and i == 0) for i, s in enumerate(seeds)], on_result=seen)
     results = [r for r, _f, _e in out]
     shown = out[0][1] if out and frames else None
     entries = [e for _r, _f, e in out] if record is not None else None
@@ -209,7 +219,7 @@ def evaluate(policy: str, models, demos, mpc_cfg, sim: SimConfig, seeds, pool=No
         from visirl_bringup.bags import eval_index
         from visirl_sim.record import write_episodes_index
 
-        write_episodes_index(record, eval_index(policy, sim, first, entries))
+        write_episodes_index(record, eval_index(policy if isinstance(policy, str) else name, sim, first, entries))
     return results, shown, entries
 
 

@@ -209,14 +209,21 @@ class Runner:
         self.timings: dict[str, float] = {}
         self._code: dict[str, str] = {}
         self.pending: list = []  # stages to run: (name, hash, outputs, run, deps to wait for, cpus, resuming)
+        self.order: list[str] = []  # every stage, in the order added
+        self.shape: dict[str, dict] = {}  # stage -> deps, cpus, kind, episodes (kept in its record)
         self.wall = 0.0
+
+    @staticmethod
+    def code_kind(stage: str) -> str:
+        """The STAGE_CODE entry of a stage: its name's prefix, or the kind of a named stage."""
+        return {"demos": "record", "heldout_demos": "record", "explore": "record", "fm": "baselines",
+                "bc": "baselines", "replay": "baselines"}.get(stage, stage.split("_")[0])
 
     def code(self, stage: str) -> str:
         """The code version of a stage (STAGE_CODE by the stage's kind: its name's prefix)."""
         from visirl_tools.code_version import code_version
 
-        kind = {"demos": "record", "heldout_demos": "record", "explore": "record", "fm": "baselines", "bc": "baselines",
-                "replay": "baselines"}.get(stage, stage.split("_")[0])
+        kind = self.code_kind(stage)
         if kind not in STAGE_CODE:
             raise KeyError(f"pipeline: stage {stage!r} has no entry in STAGE_CODE")
         if kind not in self._code:
@@ -224,15 +231,20 @@ class Runner:
         return self._code[kind]
 
     def stage(self, name: str, config: dict, deps: list[str], outputs: list[Path], run,
-              checkpoints: tuple[Path, ...] = (), cpus: int = 1) -> bool:
+              checkpoints: tuple[Path, ...] = (), cpus: int = 1, episodes: int = 1) -> bool:
         """Add a stage: `run()` unless a finished record with the same hash exists; returns True when it will
         run. `deps`: the stages whose outputs it reads (their hashes are part of its own, and it starts after
         them). `cpus`: its thread budget (torch threads; the same in serial and parallel runs, so that a
         stage's result does not depend on how the pipeline is run). `checkpoints`: what the stage resumes
         from; kept when the same stage was interrupted (its record says started, same hash), deleted when the
-        settings or inputs changed (a new training starts afresh). The stages run in `execute`."""
+        settings or inputs changed (a new training starts afresh). `episodes`: how many episodes an
+        evaluation or recording stage runs (its record keeps it, for `bench scale`'s model of bigger machines).
+        The stages run in `execute`."""
         h = _hash({"config": config, "deps": [self.hashes[d] for d in deps], "code": self.code(name)})
         self.hashes[name] = h
+        self.order.append(name)
+        kind = "eval" if name.startswith("eval_") else "record" if self.code_kind(name) == "record" else "train"
+        self.shape[name] = {"deps": list(deps), "cpus": cpus, "kind": kind, "episodes": episodes}
         record = self.out / "stages" / f"{name}.json"
         prev = json.loads(record.read_text()) if record.is_file() else {}
         if prev.get("hash") == h and prev.get("done", True) and all(p.exists() for p in outputs):
@@ -268,7 +280,8 @@ class Runner:
             h, outputs, _ = info[name]
             self.timings[name] = dt
             (self.out / "stages" / f"{name}.json").write_text(json.dumps(
-                {"hash": h, "done": True, "seconds": dt, "outputs": [str(p) for p in outputs]}, indent=1))
+                {"hash": h, "done": True, "seconds": dt, "outputs": [str(p) for p in outputs], **self.shape[name]},
+                indent=1))
             self.log(f"[{name}] done in {dt:.0f} s")
 
         log = None if pool.local else (lambda name: str(self.out / "logs" / f"{name}.log"))
@@ -276,6 +289,7 @@ class Runner:
                  for name, _h, _o, run, deps, cpus, _r in self.pending]
         self.pending = []
         t0 = time.monotonic()
+        (self.out / "stages" / "order.json").write_text(json.dumps(self.order))
         run_graph(tasks, pool, on_start=start, on_done=done, progress=not pool.local, desc="pipeline")
         self.wall = time.monotonic() - t0
 
@@ -313,19 +327,19 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
     sim_key = {"sim": cfg.sim_overrides()} if cfg.sim_overrides() else {}
 
     r.stage("demos", {"n": cfg.demos, "seed": cfg.seed, "size": cfg.image_size, **sim_key}, [], [data / "demos" / "episodes.yaml"],
-            record(data / "demos", cfg.demos, cfg.seed, "demo"), cpus=rec_cpus)
+            record(data / "demos", cfg.demos, cfg.seed, "demo"), cpus=rec_cpus, episodes=cfg.demos)
     hjitter = {"big_cube_jitter": cfg.heldout_big_cube_jitter} if cfg.heldout_big_cube_jitter else {}
     r.stage("heldout_demos", {"n": cfg.heldout_demos, "seed": cfg.seed + 5000, "size": cfg.image_size, **sim_key,
                               **hjitter}, [], [data / "heldout_demos" / "episodes.yaml"],
             record(data / "heldout_demos", max(cfg.heldout_demos, 1), cfg.seed + 5000, "demo", extra=hjitter),
-            cpus=rec_cpus)
+            cpus=rec_cpus, episodes=max(cfg.heldout_demos, 1))
     expert = dict(COLLECT_EXPERT, seed=cfg.seed + 1000)
     jitter = {"big_cube_jitter": cfg.explore_big_cube_jitter} if cfg.explore_big_cube_jitter else {}
     r.stage("explore", {"n": cfg.explore_episodes, "seed": cfg.seed + 1000, "size": cfg.image_size, "expert": expert,
                         **sim_key, **jitter},
             [], [data / "explore" / "episodes.yaml"],
             record(data / "explore", cfg.explore_episodes, cfg.seed + 1000, "explore", expert, jitter),
-            cpus=rec_cpus)
+            cpus=rec_cpus, episodes=cfg.explore_episodes)
     train_dirs = [data / "explore", data / "demos"]
     kp_path = models / "keypoints.safetensors"
     kcfg = cfg.keypoint_config()
@@ -389,7 +403,7 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
         extra = {"scenes": scenes} if scenes else {}
         r.stage(f"eval_{tag}", {"episodes": cfg.eval_episodes, "seed": cfg.eval_seed, "mpc": asdict(mpc), **extra},
                 deps[name] + ["demos"], [ev / f"{tag}.json"],
-                lambda pol=pol, tag=tag, mpc=mpc: _evaluate(pol, tag, models, data / "demos", ev, cfg, mpc))
+                lambda pol=pol, tag=tag, mpc=mpc: _evaluate(pol, tag, models, data / "demos", ev, cfg, mpc), episodes=cfg.eval_episodes)
     if "task_frame" in cfg.costs:  # what `./visirl launch` needs beyond the models: the goal, the MPC settings
         from visirl_bringup.live_files import write_live_files
 

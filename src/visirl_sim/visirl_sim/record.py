@@ -249,7 +249,7 @@ def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str
     kept: list[EpisodeRecord] = []
     next_seed, tried = seed, 0
     desc = "recording demos" if kind == "demo" else "recording exploration"
-    with WorkerPool(RecordWorker, (image_size, kind, storage, expert_params, sim), pool or PoolConfig(),
+    with WorkerPool(RecordWorker, (image_size, kind, storage, expert_params, sim), pool or PoolConfig(workers=1),
                     desc=desc, progress=progress) as workers:
         while len(kept) < count and tried < attempts:
             wave = list(range(next_seed, next_seed + min(count - len(kept), attempts - tried)))

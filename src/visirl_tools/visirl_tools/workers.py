@@ -122,14 +122,65 @@ def ray_session(address: str | None, num_cpus: int):
         yield ray
         return
     kwargs = dict(include_dashboard=False, log_to_driver=False, configure_logging=True, logging_level="ERROR")
+    watchdog = None
     if address is None:
         ray.init(num_cpus=num_cpus, _node_ip_address="127.0.0.1", **kwargs)
+        watchdog = _start_watchdog()
     else:
         ray.init(address=address, **kwargs)
     try:
         yield ray
     finally:
         ray.shutdown()
+        if watchdog is not None:
+            watchdog.terminate()
+            watchdog.wait()
+
+
+# Ray's servers are this process's descendants, but its agents outlive a driver that is SIGKILLed (they are
+# re-parented to init). The watchdog notes every descendant of the driver and, once the driver is gone
+# without stopping Ray, kills those still running (same pid and start time).
+_WATCHDOG = r"""
+import os, signal, sys, time
+driver = int(sys.argv[1])
+def table():
+    parent, start = {}, {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                f = open(f"/proc/{d}/stat").read().rsplit(")", 1)[1].split()
+                parent[int(d)], start[int(d)] = int(f[1]), f[19]
+            except (OSError, IndexError, ValueError):
+                pass
+    return parent, start
+seen = {}
+signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+while True:
+    parent, start = table()
+    if driver not in parent:
+        break
+    for pid in parent:
+        p = pid
+        while p > 1 and p != driver:
+            p = parent.get(p, 0)
+        if p == driver and pid != os.getpid():
+            seen[pid] = start[pid]
+    time.sleep(1.0)
+_, start = table()
+for pid, t in seen.items():
+    if start.get(pid) == t:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+"""
+
+
+def _start_watchdog():
+    import subprocess
+
+    return subprocess.Popen([sys.executable, "-c", _WATCHDOG, str(os.getpid())], stdin=subprocess.DEVNULL,
+                            start_new_session=True)
 
 
 class _Host:
@@ -166,10 +217,16 @@ class WorkerPool:
             apply_thread_policy(self.cfg.threads)
             self._local = self.factory(*self.args)
             return self
-        ray = self._ray = self._stack.enter_context(ray_session(self.cfg.address, machine_cores()))
+        cpus = max(machine_cores(), self.cfg.workers * self.cfg.threads)  # a local Ray with room for every worker
+        ray = self._ray = self._stack.enter_context(ray_session(self.cfg.address, cpus))
         self.n = self.cfg.resolved_workers()
         self._remote = ray.remote(num_cpus=self.cfg.threads, max_restarts=0)(_Host)
         self._actors = [self._new_actor() for _ in range(self.n)]
+        try:
+            self.pids()  # every worker built: an error in the factory is reported here, once
+        except Exception as exc:
+            self.__exit__(None, None, None)
+            raise RuntimeError(f"{self.desc}: the workers could not start: {_last_line(exc)}") from None
         return self
 
     def __exit__(self, *exc) -> None:
@@ -326,11 +383,17 @@ def run_graph(tasks: list[GraphTask], cfg: PoolConfig | None = None, on_start: C
                     on_done(t.name, dt)
                 bar.update(1)
             return results
-        with ray_session(cfg.address, machine_cores()) as ray:
+        with ray_session(cfg.address, max(machine_cores(), cfg.workers)) as ray:
             _graph_ray(ray, tasks, cfg, results, bar, on_start, on_done)
         return results
     finally:
         bar.close()
+
+
+def _last_line(exc: BaseException) -> str:
+    """The last non-empty line of an exception's text (a worker's traceback ends with the error itself)."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return lines[-1] if lines else type(exc).__name__
 
 
 def _cause(exc) -> BaseException:
