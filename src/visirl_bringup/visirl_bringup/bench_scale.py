@@ -46,6 +46,8 @@ def add_parsers(bench_verbs) -> None:
     p = bench_verbs.add_parser("threads", help="slowdown of a job beside another, with and without the thread policy",
                                description=__doc__.split("\n\n")[2].replace("\n", " "))
     p.add_argument("--iterations", type=int, default=15, help="timed steps per measurement (default %(default)s)")
+    p.add_argument("--spin", nargs="*", default=["100000", "10000", "1000"],
+                   help="GOMP_SPINCOUNT values to try beside libgomp's default (default %(default)s)")
     p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     p.set_defaults(func=cmd_bench_threads)
 
@@ -262,16 +264,16 @@ def _probe(kind: str, threads: int, iters: int, spin: str | None, pair: bool) ->
 
 
 def cmd_bench_threads(args) -> int:
-    from visirl_tools.workers import SPIN_COUNT, machine_cores
+    from visirl_tools.workers import machine_cores
 
     cores = machine_cores()
     print(f"bench threads on {cores} cores: seconds per step alone and with a second copy beside it "
           f"({args.iterations} steps each)", flush=True)
     rows = []
-    cases = [("keypoints", 2, None, "libgomp default spin"), ("keypoints", 2, SPIN_COUNT, "policy: spin 1000"),
-             ("keypoints", 1, SPIN_COUNT, "policy: 1 thread each"), ("irl", 1, SPIN_COUNT, "policy: 1 thread each"),
-             ("irl", 2, None, "libgomp default spin")]
-    for kind, threads, spin, label in cases:
+    cases = [(kind, threads, spin) for kind in ("keypoints", "irl") for threads in (2, 1)
+             for spin in ((None, *args.spin) if threads > 1 else (None,))]
+    for kind, threads, spin in cases:
+        label = "libgomp default spin" if spin is None else f"GOMP_SPINCOUNT={spin}"
         alone = _probe(kind, threads, args.iterations, spin, pair=False)[0]
         pair = _probe(kind, threads, args.iterations, spin, pair=True)
         slow = max(pair) / alone

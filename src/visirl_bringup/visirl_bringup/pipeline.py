@@ -352,6 +352,11 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
             lambda: train_keypoints(load_frames(train_dirs, ktcfg.frame_rate_hz), kp_path, kcfg, ktcfg,
                                     cameras=recorded_cameras(train_dirs)),
             checkpoints=(kp_path,), cpus=cfg.threads)
+    if cfg.airl_minutes > 0:  # added first of what needs the detector: the longest stage on one core starts first
+        acfg = cfg.airl_config()
+        r.stage("airl", {**asdict(acfg), "sim": cfg.sim_overrides()}, ["keypoints", "demos"],
+                [models / "airl.json"], lambda: _train_airl(cfg, acfg, data / "demos", kp_path, models),
+                checkpoints=(models / "airl.safetensors", models / "airl_buffer.safetensors"))
     dyn_path = models / "dynamics.safetensors"
     dcfg = DynamicsConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size)
     dtcfg = TrainDynamicsConfig(iterations=cfg.dynamics_iterations, threads=cfg.threads, seed=cfg.seed)
@@ -384,11 +389,6 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
     rcfg = ReplayConfig()
     r.stage("replay", asdict(rcfg), ["keypoints"], [models / "replay.safetensors"],
             lambda: fit_replay(load_sequences([data / "demos"], kp_path), models / "replay.safetensors", rcfg))
-    if cfg.airl_minutes > 0:
-        acfg = cfg.airl_config()
-        r.stage("airl", {**asdict(acfg), "sim": cfg.sim_overrides()}, ["keypoints", "demos"],
-                [models / "airl.json"], lambda: _train_airl(cfg, acfg, data / "demos", kp_path, models),
-                checkpoints=(models / "airl.safetensors", models / "airl_buffer.safetensors"))
     policies = ["expert", "bc", "replay", "fm"] + [f"irl:{c}" for c in cfg.costs] + (
         ["airl"] if cfg.airl_minutes > 0 else [])
     if "task_frame" in cfg.costs:

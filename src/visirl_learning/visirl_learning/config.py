@@ -38,8 +38,9 @@ class IrlConfig:
     """Demos per outer iteration (0 = all of them)."""
     checkpoint_every: int = 250
     """Outer iterations between checkpoints (and held-out losses)."""
-    threads: int = 2
-    """torch CPU threads."""
+    threads: int = 1
+    """torch CPU threads: 1 is as fast as 2 on this problem's small tensors (300 outer iterations: 16.1 vs
+    15.9 s on 2 cores), and leaves the other core to a second job."""
     seed: int = 0
     """Seed of the batch order."""
 

@@ -24,14 +24,8 @@ from typing import Any, Callable
 
 # Environment of a local Ray instance: servers on 127.0.0.1 only (Ray otherwise binds every interface and
 # resolves "127.0.0.1" to the node's external address), nothing reported home.
-RAY_LOCAL_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0",
+RAY_LOCAL_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0", "RAY_worker_niceness": "0",
                  "RAY_DEDUP_LOGS": "0"}
-
-SPIN_COUNT = "1000"
-"""GOMP_SPINCOUNT of every visirl process: how long an idle OpenMP thread spins before it sleeps. libgomp's
-default (300,000 spins) lets a 2-thread training beside one other busy process run ~7x slower on 2 cores
-(docs/benchmarks.md#threads); 1,000 keeps it near 2x and costs a single job < 5 %."""
-
 
 def machine_cores() -> int:
     """CPU cores this process may run on."""
@@ -43,8 +37,7 @@ def machine_cores() -> int:
 
 def apply_thread_policy(threads: int) -> None:
     """Set this process's torch CPU threads to its budget (`threads`) and keep one inter-op thread; the
-    environment its children inherit says the same (OMP_NUM_THREADS, MKL_NUM_THREADS) and short OpenMP spin
-    waits (SPIN_COUNT, read by libgomp when it loads: `./visirl` exports it for every process)."""
+    environment its children inherit says the same (OMP_NUM_THREADS, MKL_NUM_THREADS)."""
     import torch
 
     if threads < 1:
@@ -53,7 +46,6 @@ def apply_thread_policy(threads: int) -> None:
     with contextlib.suppress(RuntimeError):  # only settable before the first inter-op work
         torch.set_num_interop_threads(1)
     os.environ.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
-    os.environ.setdefault("GOMP_SPINCOUNT", SPIN_COUNT)
 
 
 @dataclass(frozen=True)
@@ -115,7 +107,6 @@ def ray_session(address: str | None, num_cpus: int):
     """Ray for the `with` block: joins `address`, or starts a local instance with `num_cpus` CPUs (loopback
     only) and stops it afterwards. Nested use joins the instance already running."""
     os.environ.update(RAY_LOCAL_ENV)  # before `import ray`: read at import and by the processes it starts
-    os.environ.setdefault("GOMP_SPINCOUNT", SPIN_COUNT)
     import ray
 
     if ray.is_initialized():
@@ -371,7 +362,9 @@ def run_graph(tasks: list[GraphTask], cfg: PoolConfig | None = None, on_start: C
             raise ValueError(f"run_graph: {t.name} depends on {', '.join(missing)}, not listed before it")
         known.add(t.name)
     results: dict = {}
-    bar = tqdm(total=len(tasks), desc=desc, unit="stage", disable=not progress, file=sys.stderr)
+    # Not on a terminal (a log file) the bar is written when a task ends, not every second.
+    bar = tqdm(total=len(tasks), desc=desc, unit="stage", disable=not progress, file=sys.stderr,
+               mininterval=0.1 if sys.stderr.isatty() else 3600.0)
     try:
         if cfg.local:
             for t in tasks:
@@ -415,6 +408,7 @@ def _graph_ray(ray, tasks, cfg, results, bar, on_start, on_done) -> None:
     from ray.exceptions import RayTaskError, WorkerCrashedError, RayActorError
 
     cores = cfg.workers or int(ray.cluster_resources().get("CPU", machine_cores()))
+    live = sys.stderr.isatty()
     remote = ray.remote(max_retries=0)(_run_task)
     waiting = list(tasks)
     running: dict = {}  # ref -> (task, started)
@@ -436,9 +430,10 @@ def _graph_ray(ray, tasks, cfg, results, bar, on_start, on_done) -> None:
             raise RuntimeError("run_graph: tasks wait on dependencies that never run: "
                                + ", ".join(t.name for t in waiting))
         done, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
-        now = time.monotonic()
-        bar.set_postfix_str(", ".join(f"{t.name} {now - t0:.0f}s" for t, t0, _ in running.values()))
-        bar.refresh()
+        if live:  # on a terminal: the running stages and their time so far, refreshed each second
+            now = time.monotonic()
+            bar.set_postfix_str(", ".join(f"{t.name} {now - t0:.0f}s" for t, t0, _ in running.values()),
+                                refresh=True)
         if not done:
             continue
         t, _t0, need = running.pop(done[0])
