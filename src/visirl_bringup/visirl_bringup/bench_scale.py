@@ -6,9 +6,10 @@ the serial fraction f of each (Amdahl: speedup(N) = 1 / (f + (1 - f) / N), fitte
 and from them and a finished pipeline's stage records the time of the pipeline and of a 1,000-scene
 evaluation on bigger machines (a model, printed as one).
 
-threads: a 2-thread keypoint-training step and a 1-thread IRL-sized step, alone and two side by side, with
-libgomp's default spin wait and with the thread policy's (visirl_tools.workers.SPIN_COUNT): the slowdown of
-each job when another runs beside it.
+threads: a keypoint-training step and an IRL-sized step, alone and two copies side by side: with 2 threads
+each (libgomp's default spin wait, or other GOMP_SPINCOUNT values with --spin), with the thread policy (2
+wanted, shared through visirl_tools.threads' ledger), and with 1 thread each: the slowdown of each job when
+another runs beside it.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ def add_parsers(bench_verbs) -> None:
     p = bench_verbs.add_parser("threads", help="slowdown of a job beside another, with and without the thread policy",
                                description=__doc__.split("\n\n")[2].replace("\n", " "))
     p.add_argument("--iterations", type=int, default=15, help="timed steps per measurement (default %(default)s)")
-    p.add_argument("--spin", nargs="*", default=["100000", "10000", "1000"],
+    p.add_argument("--spin", nargs="*", default=[],
                    help="GOMP_SPINCOUNT values to try beside libgomp's default (default %(default)s)")
     p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     p.set_defaults(func=cmd_bench_threads)
@@ -219,8 +220,13 @@ def cmd_bench_scale(args) -> int:
 
 _PROBE = r"""
 import sys, time, numpy as np, torch
-kind, threads, iters = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+kind, threads, iters, ledger = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4] == "ledger"
 torch.set_num_threads(threads)
+budget = None
+if ledger:  # the thread policy: its share of the cores, re-read every 2 s
+    from visirl_tools.threads import ThreadBudget
+    budget = ThreadBudget(threads)
+    budget.refresh(force=True)
 torch.manual_seed(0)
 if kind == "keypoints":
     from visirl_perception.config import KeypointConfig
@@ -242,20 +248,29 @@ else:  # an IRL-sized step: small MLP rollouts and their gradients
             y.square().mean().backward()
 for _ in range(3):
     step()
+time.sleep(2.5)  # both copies are up and have read the ledger
+if budget:
+    budget.refresh()
 t = time.perf_counter()
 for _ in range(iters):
+    if budget:
+        budget.refresh()
     step()
 print((time.perf_counter() - t) / iters)
 """
 
 
 def _probe(kind: str, threads: int, iters: int, spin: str | None, pair: bool) -> list[float]:
+    """Seconds per step of one copy, or of each of two side by side. spin: a GOMP_SPINCOUNT, None for
+    libgomp's default, "ledger" for the thread policy (default spin, threads shared through the ledger)."""
     env = dict(os.environ)
     env.pop("GOMP_SPINCOUNT", None)
     env.pop("OMP_WAIT_POLICY", None)
-    if spin is not None:
+    if spin not in (None, "ledger"):
         env["GOMP_SPINCOUNT"] = spin
-    cmd = [sys.executable, "-c", _PROBE, kind, str(threads), str(iters)]
+    if spin == "ledger":
+        env["VISIRL_THREAD_LEDGER"] = tempfile.mkdtemp(prefix="visirl-bench-ledger-")
+    cmd = [sys.executable, "-c", _PROBE, kind, str(threads), str(iters), "ledger" if spin == "ledger" else "-"]
     procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True) for _ in range(2 if pair else 1)]
     out = [p.communicate()[0] for p in procs]
     if any(p.returncode for p in procs):
@@ -271,9 +286,9 @@ def cmd_bench_threads(args) -> int:
           f"({args.iterations} steps each)", flush=True)
     rows = []
     cases = [(kind, threads, spin) for kind in ("keypoints", "irl") for threads in (2, 1)
-             for spin in ((None, *args.spin) if threads > 1 else (None,))]
+             for spin in ((None, "ledger", *args.spin) if threads > 1 else (None,))]
     for kind, threads, spin in cases:
-        label = "libgomp default spin" if spin is None else f"GOMP_SPINCOUNT={spin}"
+        label = {None: "libgomp default spin", "ledger": "thread policy (ledger)"}.get(spin, f"GOMP_SPINCOUNT={spin}")
         alone = _probe(kind, threads, args.iterations, spin, pair=False)[0]
         pair = _probe(kind, threads, args.iterations, spin, pair=True)
         slow = max(pair) / alone

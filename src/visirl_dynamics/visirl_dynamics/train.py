@@ -78,7 +78,9 @@ def train_dynamics(seqs: list[Sequence], out: str | Path, model_cfg: DynamicsCon
     from tqdm import tqdm
 
     out = Path(out)
-    torch.set_num_threads(cfg.threads)
+    from visirl_tools.threads import process_budget
+
+    budget = process_budget(cfg.threads)  # the thread policy: its share of the cores, re-read while it trains
     k = int(seqs[0].z.shape[1])
     if k != model_cfg.num_keypoints or any(s.z.shape[1] != k for s in seqs):
         raise ValueError(f"keypoints have K={sorted({int(s.z.shape[1]) for s in seqs})}, the model "
@@ -110,6 +112,7 @@ def train_dynamics(seqs: list[Sequence], out: str | Path, model_cfg: DynamicsCon
     end = cfg.iterations if stop_after is None else min(cfg.iterations, stop_after)
     n, e = len(train_w), model_cfg.ensemble
     while step < end:
+        budget.refresh()
         for g in optim.param_groups:
             g["lr"] = _lr_at(cfg, step)
         idx = np.stack([np.random.default_rng([cfg.seed, step, m]).integers(0, n, cfg.batch_size) for m in range(e)])
@@ -133,6 +136,9 @@ def train_dynamics(seqs: list[Sequence], out: str | Path, model_cfg: DynamicsCon
                                             err["joints_rad"][0], err["joints_rad"][-1]])
                 record["val_errors"] = err
             record["seconds"] = record.get("seconds", 0.0) + time.monotonic() - t0
+            if budget.changes:  # another job shared the machine: when the threads changed
+                record["thread_changes"] = record.get("thread_changes", []) + budget.changes
+                budget.changes = []
             t0 = time.monotonic()
             save_checkpoint(out, CHECKPOINT_KIND, model, {"model": asdict(model_cfg), "train": asdict(cfg)}, step,
                             optim, extra={"record": record})

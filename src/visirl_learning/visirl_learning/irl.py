@@ -88,8 +88,10 @@ def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_
     """
     from tqdm import tqdm
 
+    from visirl_tools.threads import process_budget
+
     out = Path(out)
-    torch.set_num_threads(cfg.threads)
+    process_budget(cfg.threads)  # the thread policy (visirl_tools.threads)
     k, horizon = demos.z.shape[2], demos.z.shape[1] - 1
     if k != dynamics.cfg.num_keypoints:
         raise ValueError(f"demonstrations have K={k} keypoints, the dynamics model expects K={dynamics.cfg.num_keypoints}")

@@ -74,7 +74,9 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
     from tqdm import tqdm
 
     out = Path(out)
-    torch.set_num_threads(cfg.threads)
+    from visirl_tools.threads import process_budget
+
+    budget = process_budget(cfg.threads)  # the thread policy: its share of the cores, re-read while it trains
     if len(episodes) < 2:
         raise ValueError("need at least 2 episodes (one is held out for validation)")
     shape = (model_cfg.image_size, model_cfg.image_width, 3)
@@ -112,6 +114,7 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
     model.train()
     end = cfg.iterations if stop_after is None else min(cfg.iterations, stop_after)
     while step < end:
+        budget.refresh()
         for g in optim.param_groups:
             g["lr"] = _lr_at(cfg, step)
         src, tgt = sampler.batch(step, cfg.batch_size)
@@ -130,6 +133,9 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
             if val_sampler is not None:
                 record["val_curve"].append([step, validation_loss(model, val_sampler, cfg.batch_size)])
             record["seconds"] = record.get("seconds", 0.0) + time.monotonic() - t0
+            if budget.changes:  # another job shared the machine: when the threads changed
+                record["thread_changes"] = record.get("thread_changes", []) + budget.changes
+                budget.changes = []
             t0 = time.monotonic()
             save_checkpoint(out, CHECKPOINT_KIND, model, saved, step,
                             optim, extra={"record": record})

@@ -35,17 +35,21 @@ def machine_cores() -> int:
         return os.cpu_count() or 1
 
 
-def apply_thread_policy(threads: int) -> None:
-    """Set this process's torch CPU threads to its budget (`threads`) and keep one inter-op thread; the
-    environment its children inherit says the same (OMP_NUM_THREADS, MKL_NUM_THREADS)."""
+def apply_thread_policy(threads: int):
+    """Set this process's torch CPU threads from its budget (`threads`, shared with the other visirl jobs on
+    the machine: visirl_tools.threads) and keep one inter-op thread; the environment its children inherit says
+    the same (OMP_NUM_THREADS, MKL_NUM_THREADS). Returns the process's ThreadBudget."""
     import torch
+
+    from visirl_tools.threads import process_budget
 
     if threads < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
-    torch.set_num_threads(int(threads))
+    budget = process_budget(int(threads))
     with contextlib.suppress(RuntimeError):  # only settable before the first inter-op work
         torch.set_num_interop_threads(1)
     os.environ.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    return budget
 
 
 @dataclass(frozen=True)
@@ -334,11 +338,16 @@ def _run_task(fn: Callable, cpus: int, log: str | None, seed: int = 0):
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
+    from visirl_tools.threads import release
+
     t0 = time.monotonic()
-    if log is None:
-        return fn(), time.monotonic() - t0
-    with open(log, "a", buffering=1) as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
-        return fn(), time.monotonic() - t0
+    try:
+        if log is None:
+            return fn(), time.monotonic() - t0
+        with open(log, "a", buffering=1) as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+            return fn(), time.monotonic() - t0
+    finally:
+        release()  # an idle worker holds no share of the cores
 
 
 def run_graph(tasks: list[GraphTask], cfg: PoolConfig | None = None, on_start: Callable[[str], None] | None = None,
