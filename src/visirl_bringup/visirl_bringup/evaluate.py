@@ -179,6 +179,10 @@ class EvalWorker:
     def episode(self, index: int, seed: int, frames: bool = False):
         shown: list | None = [] if frames else None
         bags = self.bags
+        if bags is not None:  # what a worker that died left of this episode's bag
+            import shutil
+
+            shutil.rmtree(bags.out / f"eval_{index:03d}", ignore_errors=True)
         recorder = None if bags is None else (lambda env, obs, out, cmd, _i: bags(env, obs, out, cmd, index))
         [result] = run_episodes(self.policy, [seed], self.sim, recorder=recorder, frames_of_first=shown,
                                 progress=False, env=self.env)

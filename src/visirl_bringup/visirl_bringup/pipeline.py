@@ -533,7 +533,10 @@ def cmd_pipeline(args) -> int:
         t0 = time.monotonic()
         from visirl_tools.workers import pool_from_args
 
-        report = run_pipeline(args.out, cfg, log=lambda t: print(t, file=sys.stderr), pool=pool_from_args(args))
+        from tqdm import tqdm
+
+        # tqdm.write: the lines go above the stage bar of a parallel run instead of through it
+        report = run_pipeline(args.out, cfg, log=lambda t: tqdm.write(t, file=sys.stderr), pool=pool_from_args(args))
     except (ValueError, BagError, CheckpointError, FileExistsError, RuntimeError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -180,6 +180,7 @@ class RecordSession:
 
         rec, ex, procs, max_steps = self.rec, self.ex, self.procs, self.max_steps
         t0 = time.monotonic()
+        shutil.rmtree(path, ignore_errors=True)  # what a worker that died left of this episode
         rec.open(Path(path))
         rec.phase, rec.status = "", None
         future = rec.reset_client.call_async(ResetEpisode.Request(seed=int(seed)))

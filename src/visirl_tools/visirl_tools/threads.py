@@ -32,6 +32,7 @@ def _start_time(pid: int) -> str | None:
 
 
 def cores() -> int:
+    """CPU cores this process may run on."""
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:

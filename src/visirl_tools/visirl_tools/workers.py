@@ -27,12 +27,12 @@ from typing import Any, Callable
 RAY_LOCAL_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0", "RAY_worker_niceness": "0",
                  "RAY_DEDUP_LOGS": "0"}
 
+
 def machine_cores() -> int:
     """CPU cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
+    from visirl_tools.threads import cores
+
+    return cores()
 
 
 def apply_thread_policy(threads: int):
