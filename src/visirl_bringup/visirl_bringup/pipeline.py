@@ -309,6 +309,7 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
     from visirl_dynamics.data import make_demo_batch
     from visirl_learning.irl import train_irl
     from visirl_sim.record import COLLECT_EXPERT, record_episodes, recorded_cameras, typed_sim_fields
+    from visirl_tools.workers import PoolConfig
 
     out = Path(out)
     r = Runner(out, cfg, log)
@@ -316,11 +317,15 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
     models.mkdir(parents=True, exist_ok=True)
     rec_cpus = 2  # sim_node, expert_node and the recorder keep two cores busy
 
+    # A parallel run records each folder with two workers (the same bags, visirl_sim.record): ~1.1x on 2 cores.
+    rec_pool = None if pool is None or pool.local else PoolConfig(workers=2, address=pool.address)
+
     def record(folder: Path, n: int, seed: int, kind: str, expert: dict | None = None, extra: dict | None = None):
         def run():
             shutil.rmtree(folder, ignore_errors=True)  # a half-recorded folder is redone
             sim = typed_sim_fields({**cfg.sim_overrides(), **(extra or {})}, cfg.image_size)
-            record_episodes(folder, n, seed, cfg.image_size, kind, expert_params=expert, sim=sim or None)
+            record_episodes(folder, n, seed, cfg.image_size, kind, expert_params=expert, sim=sim or None,
+                            pool=rec_pool)
         return run
 
     # Stage keys name the simulator settings only when there are any, so default runs keep their caches.
@@ -352,11 +357,6 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
             lambda: train_keypoints(load_frames(train_dirs, ktcfg.frame_rate_hz), kp_path, kcfg, ktcfg,
                                     cameras=recorded_cameras(train_dirs)),
             checkpoints=(kp_path,), cpus=cfg.threads)
-    if cfg.airl_minutes > 0:  # added first of what needs the detector: the longest stage on one core starts first
-        acfg = cfg.airl_config()
-        r.stage("airl", {**asdict(acfg), "sim": cfg.sim_overrides()}, ["keypoints", "demos"],
-                [models / "airl.json"], lambda: _train_airl(cfg, acfg, data / "demos", kp_path, models),
-                checkpoints=(models / "airl.safetensors", models / "airl_buffer.safetensors"))
     dyn_path = models / "dynamics.safetensors"
     dcfg = DynamicsConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size)
     dtcfg = TrainDynamicsConfig(iterations=cfg.dynamics_iterations, threads=cfg.threads, seed=cfg.seed)
@@ -389,6 +389,11 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
     rcfg = ReplayConfig()
     r.stage("replay", asdict(rcfg), ["keypoints"], [models / "replay.safetensors"],
             lambda: fit_replay(load_sequences([data / "demos"], kp_path), models / "replay.safetensors", rcfg))
+    if cfg.airl_minutes > 0:  # after the IRL trainings: added before them it would hold a core while the 2-thread
+        acfg = cfg.airl_config()  # dynamics training, which everything else waits for, could not start
+        r.stage("airl", {**asdict(acfg), "sim": cfg.sim_overrides()}, ["keypoints", "demos"],
+                [models / "airl.json"], lambda: _train_airl(cfg, acfg, data / "demos", kp_path, models),
+                checkpoints=(models / "airl.safetensors", models / "airl_buffer.safetensors"))
     policies = ["expert", "bc", "replay", "fm"] + [f"irl:{c}" for c in cfg.costs] + (
         ["airl"] if cfg.airl_minutes > 0 else [])
     if "task_frame" in cfg.costs:
