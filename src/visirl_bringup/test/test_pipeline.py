@@ -243,8 +243,12 @@ def test_a_stage_resumes_when_interrupted_and_starts_afresh_when_its_settings_ch
             raise KeyboardInterrupt
         (tmp_path / "done.json").write_text("{}")
 
-    run = lambda config, **kw: Runner(tmp_path, PipelineConfig(**TINY), log=lambda _t: None).stage(  # noqa: E731
-        "keypoints", config, [], [tmp_path / "done.json"], lambda: train(**kw), checkpoints=(ckpt,))
+    def run(config, **kw) -> bool:
+        runner = Runner(tmp_path, PipelineConfig(**TINY), log=lambda _t: None)
+        ran = runner.stage("keypoints", config, [], [tmp_path / "done.json"], lambda: train(**kw), checkpoints=(ckpt,))
+        runner.execute()  # in this process, as a serial run does
+        return ran
+
     assert run({"lr": 1}) and seen == [None]
     assert not run({"lr": 1})  # cached
     with pytest.raises(KeyboardInterrupt):
