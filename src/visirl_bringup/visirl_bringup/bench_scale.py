@@ -110,7 +110,7 @@ def pipeline_stages(run: Path) -> dict[str, dict]:
     out = {}
     for f in sorted((run / "stages").glob("*.json")):
         rec = json.loads(f.read_text())
-        if not rec.get("done") or "deps" not in rec:
+        if not isinstance(rec, dict) or not rec.get("done") or "deps" not in rec:
             continue
         out[f.stem] = rec
     order = json.loads((run / "stages" / "order.json").read_text()) if (run / "stages" / "order.json").exists() else []
