@@ -367,13 +367,18 @@ class SealedEnv:
 
 
 def _check_observation(obs) -> None:
-    """What a policy is handed holds arrays and numbers only: no simulator inside."""
-    from visirl_sim.panda_env import Observation
+    """What a policy is handed holds arrays and numbers only: no simulator inside (evaluation hands it a
+    LazyObservation, whose images are rendered when first read; once rendered it lets go of the simulator)."""
+    from visirl_sim.panda_env import LazyObservation, Observation
 
-    assert type(obs) is Observation
-    for name, value in vars(obs).items():
-        assert value is None or isinstance(value, (np.ndarray, int)), f"observation field {name}: {type(value)}"
+    assert type(obs) in (Observation, LazyObservation)
     assert obs.rgb is not None and obs.last_command.shape == (8,)
+    fields = dict(vars(obs))
+    if type(obs) is LazyObservation:
+        assert fields.pop("_env") is None and isinstance(fields.pop("_token"), tuple)
+        fields.update(fields.pop("_images"))
+    for name, value in fields.items():
+        assert value is None or isinstance(value, (np.ndarray, int)), f"observation field {name}: {type(value)}"
 
 
 def _sealed_run(policy, sim, steps: int = 14):

@@ -134,10 +134,9 @@ def test_tiny_irl_run_lowers_the_loss_and_resumes_exactly(name, tmp_path):
     train_irl(dyn, demos, tmp_path / "b.safetensors", cfg, progress=False)
     a, b = load_cost(tmp_path / "a.safetensors"), load_cost(tmp_path / "b.safetensors")
     for pa, pb in zip(a.state_dict().values(), b.state_dict().values()):
-        # bit-exact for the goal-distance costs; the relational cost differs at float rounding after a resume
-        # (measured 1e-7 .. 1.5e-6 over 40 steps at lr 0.05, cause not yet found; a resume that repeats or
-        # skips a step differs by ~1e-2)
-        torch.testing.assert_close(pa, pb, rtol=0, atol=0 if name != "relational" else 2e-5)
+        # bit-exact for every cost (the relational one once its targets no longer came from MKL's lstsq,
+        # whose last bits follow the arrays' memory alignment; a resume that repeats or skips a step differs by ~1e-2)
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0)
     assert (tmp_path / "a_loss.png").stat().st_size > 1000
 
 
@@ -188,3 +187,26 @@ def test_nan_loss_is_skipped_and_psi_kept(tmp_path):
                     progress=False)
     assert rec["skipped"] == 5
     torch.testing.assert_close(load_cost(tmp_path / "n.safetensors").phi, torch.ones(K, 2))
+
+
+def test_relational_targets_do_not_depend_on_memory_alignment_or_threads():
+    """The same demonstrations give the same targets bit for bit, however their arrays lie in memory (MKL's
+    lstsq did not: the pipeline's serial and parallel runs trained different relational costs)."""
+    demo_z = torch.rand(4, 31, K, 3, generator=torch.Generator().manual_seed(3)) * 64
+    targets = set()
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        for offset in range(8):
+            buf = torch.empty(demo_z.numel() + offset)
+            z = buf[offset:].view_as(demo_z)
+            z.copy_(demo_z)
+            cost = make_cost("relational", num_keypoints=K, centres=5)
+            cost.init_targets(z, 64)
+            targets.add(cost.target.detach().numpy().tobytes())
+    torch.set_num_threads(1)
+    assert len(targets) == 1
+    d = cost.pair_distances(demo_z, 64).mean(0)
+    from visirl_planner.costs import rbf_basis
+    basis = rbf_basis(d.shape[0], 5, d.dtype)
+    torch.testing.assert_close(cost.target.detach(), torch.linalg.lstsq(basis / basis.sum(1, keepdim=True), d).solution,
+                               rtol=0, atol=1e-5)  # the least-squares solution still

@@ -397,7 +397,10 @@ class RelationalCost(Cost):
         d = self.pair_distances(demo_z, image_size).mean(0)  # (T, P)
         basis = rbf_basis(d.shape[0], self.centres, d.dtype)
         norm = basis / basis.sum(1, keepdim=True)
-        self.target.copy_(torch.linalg.lstsq(norm, d).solution)
+        # The normal equations in float64, not torch.linalg.lstsq: MKL's lstsq gives results that differ in the
+        # last bits with the arrays' memory alignment, so the same demos gave different weights from run to run.
+        a = norm.double()
+        self.target.copy_(torch.linalg.solve(a.T @ a, a.T @ d.double()).to(self.target.dtype))
 
     def per_candidate(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
         steps = traj.z.shape[1] - 1

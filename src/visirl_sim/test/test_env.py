@@ -306,3 +306,20 @@ def test_the_bag_recheck_exempts_only_the_first_step_of_the_final_streak_from_th
     far.gripper = far.small_cube.copy()  # held at the first step too: not only the speed fails there
     far.finger_opening[10] = 0.05
     assert not success_from_episode(far, cfg)
+
+
+def test_a_lazy_observation_renders_the_same_images_once_and_only_in_its_step(env):
+    from visirl_sim.panda_env import LazyObservation
+
+    env.reset(seed=7)
+    eager = env.observe(render=True)
+    lazy = env.observe(render="lazy")
+    assert isinstance(lazy, LazyObservation) and vars(lazy)["_images"] is None  # nothing rendered yet
+    np.testing.assert_array_equal(lazy.rgb, eager.rgb)
+    np.testing.assert_array_equal(lazy.depth, eager.depth)
+    assert vars(lazy)["_env"] is None  # once rendered it holds arrays and numbers only
+    np.testing.assert_array_equal(lazy.joint_position, eager.joint_position)
+    stale, _ = env.step(None, render="lazy")
+    env.step(None, render=False)
+    with pytest.raises(RuntimeError, match="after the simulator advanced"):
+        stale.rgb

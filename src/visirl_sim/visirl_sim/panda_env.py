@@ -69,6 +69,7 @@ class LazyObservation(Observation):
             rgb, depth, seg = self._env.render()
             wrist = self._env.render_wrist() if self._env.config.wrist_camera else None
             self.__dict__["_images"] = {"rgb": rgb, "depth": depth, "segmentation": seg, "wrist_rgb": wrist}
+            self.__dict__["_env"] = None  # rendered: it holds arrays and numbers only, like an Observation
         return self._images
 
     def __getattribute__(self, name):

@@ -106,7 +106,9 @@ def test_two_workers_same_results_a_killed_worker_is_replaced_and_ray_stops():
         with pytest.raises(ValueError, match="task 4 is bad"):  # a task's own error keeps its type
             pool.map("fail", [(4,)])
     assert [r for r, _ in out] == [3 * i for i in range(12)]  # complete, in task order
-    assert killed[0] not in {p for _, p in out[3:]}  # later tasks ran on the live and the new worker
+    # Tasks handed out after the kill ran on the live and the new worker (task 3 may have finished on the
+    # killed one before its result was read).
+    assert killed[0] not in {p for _, p in out[4:]}
     assert not _wait_gone(), "a Ray process outlived the pool"
 
 

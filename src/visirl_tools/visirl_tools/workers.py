@@ -191,6 +191,18 @@ class _Host:
     def pid(self) -> int:
         return os.getpid()
 
+    def close(self) -> None:
+        """Before the pool kills this worker: its object's close() and its entry in the thread ledger (so a job
+        started right after the pool does not see a dying worker's share)."""
+        from visirl_tools.threads import release
+
+        try:
+            close = getattr(self.obj, "close", None)
+            if close is not None:
+                close()
+        finally:
+            release()
+
 
 class WorkerPool:
     """`workers` instances of `factory(*args)`, each in a process of its own; `map(method, tasks)` calls
@@ -225,6 +237,9 @@ class WorkerPool:
         return self
 
     def __exit__(self, *exc) -> None:
+        if self._actors:
+            with contextlib.suppress(Exception):  # a dead or hung worker is killed all the same
+                self._ray.get([a.close.remote() for a in self._actors], timeout=30)
         for a in self._actors:
             with contextlib.suppress(Exception):
                 self._ray.kill(a)
