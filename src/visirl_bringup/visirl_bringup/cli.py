@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_pipeline_parser(verbs)
     bench = verbs.add_parser("bench", help="benchmarks that print measured figures",
                              description="Benchmarks: each prints the figures it measures on this machine.")
-    bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim|keypoints|dynamics|mpc|irl|irl-curve|airl|wrist|live|soak|scale|threads>")
+    bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim|keypoints|precision|dynamics|mpc|irl|irl-curve|airl|wrist|live|soak|scale|threads>")
     from visirl_dynamics.bench import add_bench_parser as add_dynamics_bench
     from visirl_perception.bench import add_bench_parser as add_keypoints_bench
     from visirl_bringup.bench import add_bench_parser as add_mpc_bench

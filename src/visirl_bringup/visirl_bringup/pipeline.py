@@ -64,6 +64,9 @@ class PipelineConfig:
     with one)."""
     foreground_weight: float = 0.0
     """Keypoint loss weight of pixels that differ from the median frame (0: plain reconstruction)."""
+    keypoint_precision: str = "auto"
+    """Keypoint training precision: fp32, bf16 (bfloat16 autocast; weights stay float32) or auto (bf16 where the
+    CPU has AMX / AVX512-BF16: ~2.5x faster here; `./visirl bench precision`)."""
     dynamics_iterations: int = 3000
     """Dynamics model steps."""
     costs: tuple[str, ...] = LEARNABLE_COSTS
@@ -129,6 +132,8 @@ class PipelineConfig:
         if self.airl_minutes < 0:
             raise ValueError("PipelineConfig.airl_minutes must be >= 0 (0: no airl stage)")
         self.airl_config()  # FIELD=VALUE pairs that AirlConfig accepts
+        if self.keypoint_precision not in ("auto", "fp32", "bf16"):
+            raise ValueError(f"PipelineConfig: keypoint_precision must be auto, fp32 or bf16, got {self.keypoint_precision!r}")
         if min(self.keypoint_iterations, self.keypoint_batch_size, self.dynamics_iterations, self.irl_iterations,
                self.fm_iterations, self.bc_iterations, self.threads) < 1:
             raise ValueError("PipelineConfig: iteration counts and threads must be >= 1")
@@ -349,7 +354,8 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
     kp_path = models / "keypoints.safetensors"
     kcfg = cfg.keypoint_config()
     ktcfg = TrainKeypointsConfig(iterations=cfg.keypoint_iterations, batch_size=cfg.keypoint_batch_size,
-                                 foreground_weight=cfg.foreground_weight, threads=cfg.threads, seed=cfg.seed)
+                                 foreground_weight=cfg.foreground_weight, threads=cfg.threads, seed=cfg.seed,
+                                 precision=cfg.keypoint_precision)
     # Fields added after the first runs stay out of the key at their defaults, so those runs keep their caches.
     later = {"views": 1, "heatmap_stride": 4}
     kkey = {k: v for k, v in asdict(kcfg).items() if k not in later or v != later[k]}

@@ -257,7 +257,64 @@ def node_latency(checkpoint: Path, sim, count: int = 300, threads: int = 1) -> d
             "p95_ms": round(float(np.percentile(arr, 95)), 2), "max_ms": round(float(arr.max()), 2)}
 
 
+def train_step_speed(model_cfg, batch_size: int = 16, threads: int = 2, steps: int = 20, rounds: int = 3,
+                     seed: int = 0) -> list[dict]:
+    """Seconds per training step of the keypoint autoencoder in each layout / precision, measured side by side:
+    the cases take turns (`rounds` times `steps` steps each, after warm-up steps) and the median is reported."""
+    import time
+
+    import torch
+
+    from visirl_perception.keypoint_net import Transporter
+    from visirl_tools import precision as prec
+
+    torch.set_num_threads(threads)
+    cases = [("fp32", "contiguous"), ("fp32", "channels_last"), ("bf16", "channels_last")]
+    g = torch.Generator().manual_seed(seed)
+    shape = (batch_size, 3, model_cfg.image_size, model_cfg.image_width)
+    src, tgt = torch.rand(shape, generator=g), torch.rand(shape, generator=g)
+    runs = {}
+    for precision, layout in cases:
+        torch.manual_seed(seed)
+        fmt = torch.channels_last if layout == "channels_last" else torch.contiguous_format
+        model = Transporter(model_cfg).to(memory_format=fmt)
+        optim = torch.optim.Adam(model.parameters(), lr=1e-3)
+        runs[(precision, layout)] = (model, optim, src.contiguous(memory_format=fmt), tgt.contiguous(memory_format=fmt))
+
+    def step(key):
+        model, optim, s, t = runs[key]
+        with prec.autocast(key[0]):
+            loss, _ = model.loss(s, t)
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+
+    times = {key: [] for key in runs}
+    for key in runs:
+        for _ in range(3):
+            step(key)
+    for _ in range(rounds):
+        for key in runs:
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                step(key)
+            times[key].append((time.perf_counter() - t0) / steps)
+    base = float(np.median(times[cases[0]]))
+    return [{"precision": p, "layout": lay, "s_per_step": round(float(np.median(times[(p, lay)])), 4),
+             "speedup": round(base / float(np.median(times[(p, lay)])), 2)} for p, lay in cases]
+
+
 def add_bench_parser(bench_verbs) -> None:
+    q = bench_verbs.add_parser("precision", help="keypoint training step: float32 vs bfloat16, NCHW vs channels-last",
+                               description="Seconds per keypoint-autoencoder training step (the pipeline's model, "
+                               "batch 16) in float32 NCHW, float32 channels-last and bfloat16 autocast channels-last, "
+                               "side by side; and what precision 'auto' picks on this CPU.")
+    q.add_argument("--threads", type=int, default=2, help="torch threads (default %(default)s)")
+    q.add_argument("--image-size", type=int, default=96, help="image side in px (default %(default)s)")
+    q.add_argument("--steps", type=int, default=20, help="steps per round (default %(default)s)")
+    q.add_argument("--rounds", type=int, default=3, help="rounds, the cases taking turns (default %(default)s)")
+    q.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    q.set_defaults(func=cmd_bench_precision)
     p = bench_verbs.add_parser("keypoints", help="keypoint quality on held-out episodes, speed, node latency",
                                description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True, type=Path, help="keypoint checkpoint")
@@ -295,6 +352,23 @@ def cmd_bench_keypoints(args) -> int:
     print(format_report(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
+    return 0
+
+
+def cmd_bench_precision(args) -> int:
+    from visirl_perception.config import KeypointConfig
+    from visirl_tools import precision as prec
+
+    cfg = KeypointConfig(num_keypoints=10, image_size=args.image_size)
+    rows = train_step_speed(cfg, threads=args.threads, steps=args.steps, rounds=args.rounds)
+    flags = sorted(prec.cpu_flags() & set(prec.BF16_FLAGS))
+    print(f"keypoint training step, {args.image_size}px, batch 16, {args.threads} threads; CPU bfloat16 "
+          f"instructions: {', '.join(flags) or 'none'}; precision auto = {prec.resolve('auto')}")
+    for r in rows:
+        print(f"  {r['precision']:5s} {r['layout']:14s} {r['s_per_step']:.3f} s/step   {r['speedup']:.2f}x")
+    if args.json:
+        args.json.write_text(json.dumps({"threads": args.threads, "image_size": args.image_size, "flags": flags,
+                                         "auto": prec.resolve("auto"), "rows": rows}, indent=2))
     return 0
 
 

@@ -82,6 +82,9 @@ class TrainKeypointsConfig:
     """torch CPU threads."""
     seed: int = 0
     """Seed of the initial weights and of every batch."""
+    precision: str = "auto"
+    """fp32, bf16 (the forward pass under bfloat16 autocast, channels-last; weights stay float32) or auto: bf16
+    where the CPU has AMX / AVX512-BF16 (~2.5x faster here), else fp32 (visirl_tools.precision)."""
 
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.batch_size < 1 or self.checkpoint_every < 1:
@@ -90,5 +93,7 @@ class TrainKeypointsConfig:
             raise ValueError("TrainKeypointsConfig: lr in (0, 1), fractions in [0, 1]")
         if self.foreground_weight < 0:
             raise ValueError("TrainKeypointsConfig: foreground_weight must be >= 0")
+        if self.precision not in ("auto", "fp32", "bf16"):
+            raise ValueError(f"TrainKeypointsConfig: precision must be auto, fp32 or bf16, got {self.precision!r}")
         if 30 % self.frame_rate_hz:
             raise ValueError("TrainKeypointsConfig: frame_rate_hz must divide 30")

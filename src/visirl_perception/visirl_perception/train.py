@@ -86,12 +86,15 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
                          f"{sorted({e.shape[1:] for e in episodes})}")
     n_val = max(1, int(round(cfg.val_fraction * len(episodes)))) if cfg.val_fraction else 0
     train_eps, val_eps = episodes[: len(episodes) - n_val], episodes[len(episodes) - n_val:]
+    from visirl_tools import precision as prec
+
+    precision = prec.resolve(cfg.precision)
     torch.manual_seed(cfg.seed)
-    model = Transporter(model_cfg)
+    model = Transporter(model_cfg).to(memory_format=torch.channels_last)  # oneDNN's fast layout on CPU
     optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     seen = {"cameras": dict(cameras)} if cameras else {}
     saved = {"model": asdict(model_cfg), "train": asdict(cfg), **seen}
-    record = {**saved, "curve": [], "val_curve": [],
+    record = {**saved, "precision": precision, "curve": [], "val_curve": [],
               "frames_train": int(sum(len(e) for e in train_eps)), "frames_val": int(sum(len(e) for e in val_eps))}
     step = 0
     if resume and out.exists():
@@ -102,6 +105,8 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
             raise CheckpointError(f"{out}: was trained on frames of other cameras; use a new --out")
         step = restore(tensors, meta, model, optim)
         record = meta["extra"]["record"]
+        if record.get("precision", "fp32") != precision:  # e.g. resumed on another machine
+            record["precision"] = f"{record.get('precision', 'fp32')} then {precision} from step {step}"
         print(f"resuming {out} at step {step}/{cfg.iterations}", file=sys.stderr)
     sampler = PairSampler(train_eps, cfg.cross_episode_fraction, cfg.seed)
     # The scene without the things that move: the per-pixel median of (a sample of) the training frames.
@@ -118,7 +123,8 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
         for g in optim.param_groups:
             g["lr"] = _lr_at(cfg, step)
         src, tgt = sampler.batch(step, cfg.batch_size)
-        loss, info = model.loss(images_to_tensor(src), images_to_tensor(tgt), background, cfg.foreground_weight)
+        with prec.autocast(precision):
+            loss, info = model.loss(_channels_last(src), _channels_last(tgt), background, cfg.foreground_weight)
         if not math.isfinite(info["loss_recon"]):
             raise FloatingPointError(f"loss became {info['loss_recon']} at step {step}; lower --lr")
         optim.zero_grad(set_to_none=True)
@@ -146,6 +152,10 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
     plot_loss(out, record)
     plot_keypoint_grid(out, model, val_eps or train_eps)
     return record
+
+
+def _channels_last(images) -> torch.Tensor:
+    return images_to_tensor(images).contiguous(memory_format=torch.channels_last)
 
 
 @torch.no_grad()
