@@ -15,6 +15,7 @@ keypoint_iterations: 2500
 keypoint_batch_size: 16
 foreground_weight: 0.0
 keypoint_precision: auto  # bf16 where the CPU has AMX / AVX512-BF16 (~2.5x faster keypoint training), else fp32
+device: cpu               # or cuda: the keypoint and dynamics trainings on a GPU (none needed)
 dynamics_iterations: 3000
 costs: [weighted, time_dependent, rbf, relational, task_frame]
 task_frame_calibration: [heldout_demos]   # data folders calibrating task_frame's cube locator beside the demos

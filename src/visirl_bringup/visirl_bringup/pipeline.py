@@ -64,6 +64,8 @@ class PipelineConfig:
     with one)."""
     foreground_weight: float = 0.0
     """Keypoint loss weight of pixels that differ from the median frame (0: plain reconstruction)."""
+    device: str = "cpu"
+    """cpu, cuda or cuda:N: where the keypoint and dynamics trainings run (nothing needs a GPU)."""
     keypoint_precision: str = "auto"
     """Keypoint training precision: fp32, bf16 (bfloat16 autocast; weights stay float32) or auto (bf16 where the
     CPU has AMX / AVX512-BF16: ~2.5x faster here; `./visirl bench precision`)."""
@@ -134,6 +136,9 @@ class PipelineConfig:
         self.airl_config()  # FIELD=VALUE pairs that AirlConfig accepts
         if self.keypoint_precision not in ("auto", "fp32", "bf16"):
             raise ValueError(f"PipelineConfig: keypoint_precision must be auto, fp32 or bf16, got {self.keypoint_precision!r}")
+        if not (self.device == "cpu" or self.device == "cuda" or (self.device.startswith("cuda:")
+                                                                  and self.device[5:].isdigit())):
+            raise ValueError(f"PipelineConfig: device must be cpu, cuda or cuda:N, got {self.device!r}")
         if min(self.keypoint_iterations, self.keypoint_batch_size, self.dynamics_iterations, self.irl_iterations,
                self.fm_iterations, self.bc_iterations, self.threads) < 1:
             raise ValueError("PipelineConfig: iteration counts and threads must be >= 1")
@@ -355,18 +360,20 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
     kcfg = cfg.keypoint_config()
     ktcfg = TrainKeypointsConfig(iterations=cfg.keypoint_iterations, batch_size=cfg.keypoint_batch_size,
                                  foreground_weight=cfg.foreground_weight, threads=cfg.threads, seed=cfg.seed,
-                                 precision=cfg.keypoint_precision)
+                                 precision=cfg.keypoint_precision, device=cfg.device)
     # Fields added after the first runs stay out of the key at their defaults, so those runs keep their caches.
     later = {"views": 1, "heatmap_stride": 4}
     kkey = {k: v for k, v in asdict(kcfg).items() if k not in later or v != later[k]}
-    r.stage("keypoints", {"model": kkey, "train": asdict(ktcfg)}, ["demos", "explore"], [kp_path.with_suffix(".json")],
+    on_cpu = lambda c: {k: v for k, v in asdict(c).items() if k != "device" or v != "cpu"}  # noqa: E731  (old keys)
+    r.stage("keypoints", {"model": kkey, "train": on_cpu(ktcfg)}, ["demos", "explore"], [kp_path.with_suffix(".json")],
             lambda: train_keypoints(load_frames(train_dirs, ktcfg.frame_rate_hz), kp_path, kcfg, ktcfg,
                                     cameras=recorded_cameras(train_dirs)),
             checkpoints=(kp_path,), cpus=cfg.threads)
     dyn_path = models / "dynamics.safetensors"
     dcfg = DynamicsConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size)
-    dtcfg = TrainDynamicsConfig(iterations=cfg.dynamics_iterations, threads=cfg.threads, seed=cfg.seed)
-    r.stage("dynamics", {"model": asdict(dcfg), "train": asdict(dtcfg)}, ["keypoints"], [dyn_path.with_suffix(".json")],
+    dtcfg = TrainDynamicsConfig(iterations=cfg.dynamics_iterations, threads=cfg.threads, seed=cfg.seed,
+                                device=cfg.device)
+    r.stage("dynamics", {"model": asdict(dcfg), "train": on_cpu(dtcfg)}, ["keypoints"], [dyn_path.with_suffix(".json")],
             lambda: train_dynamics(load_sequences(train_dirs, kp_path, all_phases=True), dyn_path, dcfg, dtcfg),
             checkpoints=(dyn_path,), cpus=cfg.threads)
     quiet = lambda _t: None  # noqa: E731

@@ -56,6 +56,8 @@ class TrainDynamicsConfig:
     """torch CPU threads."""
     seed: int = 0
     """Seed of the initial weights and of every batch."""
+    device: str = "cpu"
+    """cpu, cuda or cuda:N: where the training runs (a GPU is never needed; the checkpoint is the same)."""
 
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.batch_size < 1 or self.checkpoint_every < 1:

@@ -35,8 +35,8 @@ def split_episodes(seqs: list[Sequence], val_fraction: float) -> tuple[list[Sequ
     return [s for s, k in zip(seqs, key) if k not in val], [s for s, k in zip(seqs, key) if k in val]
 
 
-def _tensors(w: Windows, idx) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    return torch.from_numpy(w.z[idx]), torch.from_numpy(w.q[idx]), torch.from_numpy(w.du[idx])
+def _tensors(w: Windows, idx, device=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    return tuple(torch.from_numpy(a[idx]).to(device) for a in (w.z, w.q, w.du))
 
 
 def rollout_loss(model: DynamicsModel, z: torch.Tensor, q: torch.Tensor, du: torch.Tensor) -> torch.Tensor:
@@ -57,7 +57,8 @@ def rollout_loss(model: DynamicsModel, z: torch.Tensor, q: torch.Tensor, du: tor
 @torch.no_grad()
 def open_loop_errors(model: DynamicsModel, w: Windows) -> dict[str, list[float]]:
     """Ensemble-mean open-loop errors at each horizon step: keypoints (px, x/y only), joints (rad, arm)."""
-    z, q, du = (torch.from_numpy(a) for a in (w.z, w.q, w.du))
+    device = model.out_std.device
+    z, q, du = (torch.from_numpy(a).to(device) for a in (w.z, w.q, w.du))
     zp, qp = model.rollout(z[:, 0], q[:, 1], q[:, 0], du)
     kp = (zp[:, 1:, :, :2] - z[:, 1:, :, :2]).norm(dim=-1).mean(dim=(0, 2))
     jt = (qp[:, 1:, :7] - q[:, 2:, :7]).abs().mean(dim=(0, 2))
@@ -94,8 +95,12 @@ def train_dynamics(seqs: list[Sequence], out: str | Path, model_cfg: DynamicsCon
     flat = lambda a: torch.from_numpy(a)  # noqa: E731
     model.set_normalization(flat(train_w.z[:, 0]), flat(train_w.q[:, 1]), flat(train_w.q[:, 0]),
                             flat(train_w.du[:, 0]), flat(train_w.z[:, 1]), flat(train_w.q[:, 2]))
+    from visirl_tools.precision import resolve_device
+
+    device = resolve_device(cfg.device)
+    model.to(device)
     optim = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    record = {"model": asdict(model_cfg), "train": asdict(cfg), "curve": [], "val_curve": [],
+    record = {"model": asdict(model_cfg), "train": asdict(cfg), "device": str(device), "curve": [], "val_curve": [],
               "windows_train": len(train_w), "sequences_train": len(train_seqs), "sequences_val": len(val_seqs),
               "data": data_info or {}}
     step = 0
@@ -116,7 +121,7 @@ def train_dynamics(seqs: list[Sequence], out: str | Path, model_cfg: DynamicsCon
         for g in optim.param_groups:
             g["lr"] = _lr_at(cfg, step)
         idx = np.stack([np.random.default_rng([cfg.seed, step, m]).integers(0, n, cfg.batch_size) for m in range(e)])
-        z, q, du = _tensors(train_w, idx)
+        z, q, du = _tensors(train_w, idx, device)
         loss = rollout_loss(model, z, q, du)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"loss became {float(loss)} at step {step}; lower --lr")

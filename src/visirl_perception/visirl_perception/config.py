@@ -85,6 +85,8 @@ class TrainKeypointsConfig:
     precision: str = "auto"
     """fp32, bf16 (the forward pass under bfloat16 autocast, channels-last; weights stay float32) or auto: bf16
     where the CPU has AMX / AVX512-BF16 (~2.5x faster here), else fp32 (visirl_tools.precision)."""
+    device: str = "cpu"
+    """cpu, cuda or cuda:N: where the training runs (a GPU is never needed; the checkpoint is the same)."""
 
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.batch_size < 1 or self.checkpoint_every < 1:

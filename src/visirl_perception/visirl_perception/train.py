@@ -88,13 +88,15 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
     train_eps, val_eps = episodes[: len(episodes) - n_val], episodes[len(episodes) - n_val:]
     from visirl_tools import precision as prec
 
-    precision = prec.resolve(cfg.precision)
+    device = prec.resolve_device(cfg.device)
+    precision = prec.resolve_for(cfg.precision, device)
     torch.manual_seed(cfg.seed)
     model = Transporter(model_cfg).to(memory_format=torch.channels_last)  # oneDNN's fast layout on CPU
+    model.to(device)
     optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     seen = {"cameras": dict(cameras)} if cameras else {}
     saved = {"model": asdict(model_cfg), "train": asdict(cfg), **seen}
-    record = {**saved, "precision": precision, "curve": [], "val_curve": [],
+    record = {**saved, "precision": precision, "device": str(device), "curve": [], "val_curve": [],
               "frames_train": int(sum(len(e) for e in train_eps)), "frames_val": int(sum(len(e) for e in val_eps))}
     step = 0
     if resume and out.exists():
@@ -111,7 +113,8 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
     sampler = PairSampler(train_eps, cfg.cross_episode_fraction, cfg.seed)
     # The scene without the things that move: the per-pixel median of (a sample of) the training frames.
     sample = sampler.all[:: max(1, len(sampler.all) // 500)]
-    background = images_to_tensor(np.median(sample, axis=0).astype(np.uint8))[0] if cfg.foreground_weight else None
+    background = (images_to_tensor(np.median(sample, axis=0).astype(np.uint8))[0].to(device)
+                  if cfg.foreground_weight else None)
     val_sampler = PairSampler(val_eps, cfg.cross_episode_fraction, cfg.seed + 1) if val_eps else None
     bar = tqdm(total=cfg.iterations, initial=step, desc="train keypoints", unit="it", disable=not progress,
                file=sys.stderr)
@@ -123,8 +126,9 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
         for g in optim.param_groups:
             g["lr"] = _lr_at(cfg, step)
         src, tgt = sampler.batch(step, cfg.batch_size)
-        with prec.autocast(precision):
-            loss, info = model.loss(_channels_last(src), _channels_last(tgt), background, cfg.foreground_weight)
+        with prec.autocast_on(precision, device):
+            loss, info = model.loss(_channels_last(src, device), _channels_last(tgt, device), background,
+                                    cfg.foreground_weight)
         if not math.isfinite(info["loss_recon"]):
             raise FloatingPointError(f"loss became {info['loss_recon']} at step {step}; lower --lr")
         optim.zero_grad(set_to_none=True)
@@ -150,18 +154,19 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
         return record
     write_record(out, record)
     plot_loss(out, record)
-    plot_keypoint_grid(out, model, val_eps or train_eps)
+    plot_keypoint_grid(out, model.cpu(), val_eps or train_eps)
     return record
 
 
-def _channels_last(images) -> torch.Tensor:
-    return images_to_tensor(images).contiguous(memory_format=torch.channels_last)
+def _channels_last(images, device=None) -> torch.Tensor:
+    return images_to_tensor(images).to(device).contiguous(memory_format=torch.channels_last)
 
 
 @torch.no_grad()
 def validation_loss(model: Transporter, sampler: PairSampler, batch_size: int, batches: int = 8) -> float:
     model.eval()
-    losses = [float(model.loss(images_to_tensor(s), images_to_tensor(t))[0])
+    device = next(model.parameters()).device
+    losses = [float(model.loss(images_to_tensor(s).to(device), images_to_tensor(t).to(device))[0])
               for s, t in (sampler.batch(10_000_000 + i, batch_size) for i in range(batches))]
     model.train()
     return float(np.mean(losses))

@@ -32,3 +32,13 @@ def test_a_bf16_keypoint_step_keeps_float32_weights_and_is_close_to_fp32():
         assert all(q.dtype == torch.float32 and q.grad.dtype == torch.float32 for q in model.parameters())
         losses[p] = float(loss.detach())
     assert losses["bf16"] == pytest.approx(losses["fp32"], rel=0.05)
+
+
+def test_devices_cpu_and_a_clear_error_without_a_gpu():
+    assert prec.resolve_device("cpu") == torch.device("cpu")
+    with pytest.raises(ValueError, match="device must be cpu, cuda or cuda:N"):
+        prec.resolve_device("gpu0")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="use --device cpu"):
+            prec.resolve_device("cuda")
+    assert prec.resolve_for("auto", torch.device("cpu")) == prec.resolve("auto")

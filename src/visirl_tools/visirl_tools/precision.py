@@ -47,3 +47,38 @@ def autocast(precision: str):
     if precision == "bf16":
         return torch.autocast("cpu", dtype=torch.bfloat16)
     return contextlib.nullcontext()
+
+
+def resolve_device(name: str):
+    """The torch.device of a configured device ('cpu', 'cuda', 'cuda:N'); a one-line ValueError when this
+    torch or this machine has no such device (nothing in visirl needs a GPU)."""
+    import torch
+
+    if not (name == "cpu" or name == "cuda" or (name.startswith("cuda:") and name[5:].isdigit())):
+        raise ValueError(f"device must be cpu, cuda or cuda:N, got {name!r}")
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            build = "a CPU-only build" if torch.version.cuda is None else f"CUDA {torch.version.cuda}, no GPU visible"
+            raise ValueError(f"device {name}: torch {torch.__version__} here is {build}; use --device cpu")
+        index = int(name[5:]) if ":" in name else 0
+        if index >= torch.cuda.device_count():
+            raise ValueError(f"device {name}: only {torch.cuda.device_count()} GPU(s) visible")
+    return torch.device(name)
+
+
+def resolve_for(precision: str, device) -> str:
+    """Like `resolve`, for a device: on a GPU 'auto' is bf16 where it supports bfloat16, else fp32."""
+    if getattr(device, "type", "cpu") == "cuda" and precision == "auto":
+        import torch
+
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    return resolve(precision)
+
+
+def autocast_on(precision: str, device):
+    """`autocast` on the device's type."""
+    import torch
+
+    if precision == "bf16":
+        return torch.autocast(getattr(device, "type", "cpu"), dtype=torch.bfloat16)
+    return contextlib.nullcontext()
