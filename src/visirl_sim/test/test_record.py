@@ -82,3 +82,19 @@ def test_loader_errors_name_the_folder(tmp_path):
         load_dataset(tmp_path / "nope")
     with pytest.raises(BagError, match="episodes.yaml"):
         load_dataset(tmp_path)
+
+
+def test_every_bag_has_one_message_per_step_on_every_per_step_topic(demos):
+    """The recorder closes a bag only once it holds the whole episode (it once closed one while a lagging topic
+    still had 62 messages to come, which then went into the next episode's bag)."""
+    import collections
+
+    from visirl_sim.record import PER_STEP_TOPICS
+    from visirl_tools.bag import BagReader
+
+    out, records = demos
+    for r in records:
+        with BagReader(out / r.bag) as bag:
+            counts = collections.Counter(m.topic for m in bag.messages())
+        assert {counts[t] for t in (*PER_STEP_TOPICS, "/visirl/expert_phase")} == {r.steps + 1}, counts
+        assert counts["/joint_commands"] == r.steps, counts

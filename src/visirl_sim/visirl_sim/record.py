@@ -33,6 +33,8 @@ TOPICS = {
     "/visirl/privileged": "visirl_msgs/msg/PrivilegedState",
     "/visirl/expert_phase": "std_msgs/msg/String",
 }
+#: Topics with one message per control step in a recorded bag (with the expert's phase; commands one fewer).
+PER_STEP_TOPICS = ("/camera/image_raw", "/joint_states", "/clock", "/visirl/episode", "/visirl/privileged")
 
 #: Expert settings for exploration data (`collect`).
 COLLECT_EXPERT = {
@@ -172,16 +174,29 @@ class RecordSession:
     def __exit__(self, *exc) -> None:
         self._stack.close()
 
-    def episode(self, path: Path, seed: int) -> EpisodeRecord:
-        """Record the episode of `seed` into the bag `path`; its record (index -1: the caller numbers them)."""
+    def episode(self, path: Path, seed: int, attempts: int = 3) -> EpisodeRecord:
+        """Record the episode of `seed` into the bag `path`; its record (index -1: the caller numbers them).
+        A bag that is still missing messages when the episode is over is recorded again (the same episode:
+        the scene and the expert's noise come from the seed); after `attempts` such bags, RuntimeError."""
+        t0 = time.monotonic()
+        for attempt in range(1, attempts + 1):
+            st, counts, short = self._record_once(Path(path), seed)
+            if not short:
+                self.last_counts = counts
+                return EpisodeRecord(-1, int(seed), int(st.step), bool(st.success), st.reason, Path(path).name,
+                                     round(time.monotonic() - t0, 3))
+            print(f"recording seed {seed}: the bag is missing messages of {short} (attempt {attempt} of "
+                  f"{attempts}); recording the episode again", file=sys.stderr)
+        raise RuntimeError(f"recording seed {seed}: {attempts} bags in a row were missing messages ({short})")
+
+    def _record_once(self, path: Path, seed: int):
         from visirl_msgs.srv import ResetEpisode
         from visirl_tools.launch import check_alive
         from visirl_tools.rosnode import spin_until
 
         rec, ex, procs, max_steps = self.rec, self.ex, self.procs, self.max_steps
-        t0 = time.monotonic()
-        shutil.rmtree(path, ignore_errors=True)  # what a worker that died left of this episode
-        rec.open(Path(path))
+        shutil.rmtree(path, ignore_errors=True)  # what a worker that died, or a short attempt, left of it
+        rec.open(path)
         rec.phase, rec.status = "", None
         future = rec.reset_client.call_async(ResetEpisode.Request(seed=int(seed)))
         if not spin_until(ex, future.done, 30.0) or not future.result().success:
@@ -196,15 +211,27 @@ class RecordSession:
 
         if not spin_until(ex, finished, 120.0):
             raise RuntimeError(f"episode with seed {seed} did not finish within 120 s")
-        # Drain what is still in flight (in lockstep every step but the last was answered by one command),
-        # then complete the bag.
-        spin_until(ex, lambda: rec.count("/joint_commands") >= rec.status.step, 5.0)
+        short: dict[str, int] = {}
+        if rec.phase == "done":
+            # The expert published one phase per step, "done" last, in order on its topic: so the episode has
+            # that many steps, and every per-step topic must reach that count. A topic can lag far behind the
+            # others (a sample lost on loopback under load waits for its reliable repair, holding back the
+            # ones after it): wait for the counts, not for a quiet moment.
+            n = rec.count("/visirl/expert_phase")
+            topics = [t for t in PER_STEP_TOPICS if rec.subscriptions[t].get_publisher_count() > 0]
+
+            def missing() -> dict[str, int]:
+                want = {t: n for t in topics} | {"/joint_commands": n - 1}
+                return {t: rec.count(t) for t, k in want.items() if rec.count(t) < k}
+
+            spin_until(ex, lambda: not missing(), 30.0)
+            short = missing()
+        else:  # the step cap: drain what is still in flight, then complete the bag
+            spin_until(ex, lambda: rec.count("/joint_commands") >= rec.status.step, 5.0)
         spin_until(ex, lambda: time.monotonic() - rec.last_rx > 0.15, 5.0)
         st = rec.status
         counts = rec.close()
-        self.last_counts = counts
-        return EpisodeRecord(-1, int(seed), int(st.step), bool(st.success), st.reason, Path(path).name,
-                             round(time.monotonic() - t0, 3))
+        return st, counts, short
 
 
 class RecordWorker:
