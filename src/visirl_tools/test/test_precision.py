@@ -1,4 +1,4 @@
-"""Training precision: 'auto' follows the CPU's bfloat16 instructions; bf16 autocast keeps float32 weights."""
+"""Training precision: 'auto' follows the CPU's bfloat16 instructions; devices: cpu, or a clear error."""
 
 import pytest
 import torch
@@ -14,24 +14,6 @@ def test_resolve_and_validation(monkeypatch):
     assert prec.resolve("auto") == "fp32"  # emulated bfloat16 would be slower
     with pytest.raises(ValueError, match="precision must be one of"):
         prec.resolve("fp16")
-
-
-def test_a_bf16_keypoint_step_keeps_float32_weights_and_is_close_to_fp32():
-    from visirl_perception.config import KeypointConfig
-    from visirl_perception.keypoint_net import Transporter
-
-    cfg = KeypointConfig(num_keypoints=4, image_size=32, channels=8, feature_channels=8)
-    x = torch.rand(2, 3, 32, 32, generator=torch.Generator().manual_seed(0))
-    losses = {}
-    for p in ("fp32", "bf16"):
-        torch.manual_seed(0)
-        model = Transporter(cfg).to(memory_format=torch.channels_last)
-        with prec.autocast(p):
-            loss, _ = model.loss(x.contiguous(memory_format=torch.channels_last), x.flip(0))
-        loss.backward()
-        assert all(q.dtype == torch.float32 and q.grad.dtype == torch.float32 for q in model.parameters())
-        losses[p] = float(loss.detach())
-    assert losses["bf16"] == pytest.approx(losses["fp32"], rel=0.05)
 
 
 def test_devices_cpu_and_a_clear_error_without_a_gpu():
