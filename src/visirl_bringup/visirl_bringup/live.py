@@ -97,9 +97,18 @@ class LiveMonitor:
     def tick(self, launcher) -> None:
         self.executor.spin_once(timeout_sec=0.05)
         if not self.graph_printed:
-            up = {n for n, _ns in self.node.get_node_names_and_namespaces()}
-            if all(n.rsplit("/", 1)[-1] in up for n in self.node_names) or (
-                    time.monotonic() - self.t0 > self.discovery_timeout):
+            up = dict(self.node.get_node_names_and_namespaces())
+            hide = ("/rosout", "/parameter_events")
+
+            def ready(name: str) -> bool:  # on the graph, and its own topics discovered (not only /rosout)
+                base = name.rsplit("/", 1)[-1]
+                if base not in up:
+                    return False
+                topics = (self.node.get_publisher_names_and_types_by_node(base, up[base])
+                          + self.node.get_subscriber_names_and_types_by_node(base, up[base]))
+                return any(t not in hide for t, _ty in topics)
+
+            if all(ready(n) for n in self.node_names) or time.monotonic() - self.t0 > self.discovery_timeout:
                 time.sleep(0.3)
                 self.executor.spin_once(timeout_sec=0.2)
                 self.print_graph()
