@@ -134,10 +134,11 @@ class PipelineConfig:
         if self.airl_minutes < 0:
             raise ValueError("PipelineConfig.airl_minutes must be >= 0 (0: no airl stage)")
         self.airl_config()  # FIELD=VALUE pairs that AirlConfig accepts
-        if self.keypoint_precision not in ("auto", "fp32", "bf16"):
+        from visirl_tools.precision import PRECISIONS, is_device_name
+
+        if self.keypoint_precision not in PRECISIONS:
             raise ValueError(f"PipelineConfig: keypoint_precision must be auto, fp32 or bf16, got {self.keypoint_precision!r}")
-        if not (self.device == "cpu" or self.device == "cuda" or (self.device.startswith("cuda:")
-                                                                  and self.device[5:].isdigit())):
+        if not is_device_name(self.device):
             raise ValueError(f"PipelineConfig: device must be cpu, cuda or cuda:N, got {self.device!r}")
         if min(self.keypoint_iterations, self.keypoint_batch_size, self.dynamics_iterations, self.irl_iterations,
                self.fm_iterations, self.bc_iterations, self.threads) < 1:

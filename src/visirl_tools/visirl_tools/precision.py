@@ -42,11 +42,12 @@ def resolve(precision: str) -> str:
 
 def autocast(precision: str):
     """The context a forward pass runs in for a resolved precision."""
-    import torch
+    return autocast_on(precision, None)
 
-    if precision == "bf16":
-        return torch.autocast("cpu", dtype=torch.bfloat16)
-    return contextlib.nullcontext()
+
+def is_device_name(name: str) -> bool:
+    """'cpu', 'cuda' or 'cuda:N' (what the configs' device fields accept)."""
+    return name == "cpu" or name == "cuda" or (name.startswith("cuda:") and name[5:].isdigit())
 
 
 def resolve_device(name: str):
@@ -54,7 +55,7 @@ def resolve_device(name: str):
     torch or this machine has no such device (nothing in visirl needs a GPU)."""
     import torch
 
-    if not (name == "cpu" or name == "cuda" or (name.startswith("cuda:") and name[5:].isdigit())):
+    if not is_device_name(name):
         raise ValueError(f"device must be cpu, cuda or cuda:N, got {name!r}")
     if name.startswith("cuda"):
         if not torch.cuda.is_available():
