@@ -95,7 +95,11 @@ class TrainKeypointsConfig:
             raise ValueError("TrainKeypointsConfig: lr in (0, 1), fractions in [0, 1]")
         if self.foreground_weight < 0:
             raise ValueError("TrainKeypointsConfig: foreground_weight must be >= 0")
-        if self.precision not in ("auto", "fp32", "bf16"):
+        from visirl_tools.precision import PRECISIONS, is_device_name
+
+        if not is_device_name(self.device):
+            raise ValueError(f"TrainKeypointsConfig: device must be cpu, cuda or cuda:N, got {self.device!r}")
+        if self.precision not in PRECISIONS:
             raise ValueError(f"TrainKeypointsConfig: precision must be auto, fp32 or bf16, got {self.precision!r}")
         if 30 % self.frame_rate_hz:
             raise ValueError("TrainKeypointsConfig: frame_rate_hz must divide 30")
