@@ -17,9 +17,10 @@ foreground_weight: 0.0
 keypoint_precision: auto  # bf16 where the CPU has AMX / AVX512-BF16 (~2.5x faster keypoint training), else fp32
 device: cpu               # or cuda: the keypoint and dynamics trainings on a GPU (none needed)
 dynamics_iterations: 3000
-costs: [weighted, time_dependent, rbf, relational, task_frame]
+costs: [weighted, time_dependent, rbf, relational, task_frame, keypoint_frame]
 task_frame_calibration: [heldout_demos]   # data folders calibrating task_frame's cube locator beside the demos
 task_frame_mpc: [iterations=30, lr=0.02, max_finger_step=0.08, track=true, wrist_position=true, grasp_yaw_weight=0.01]   # MpcConfig fields of the task_frame policy (it sees at every decision)
+keypoint_frame_mpc: [iterations=30, lr=0.02, max_finger_step=0.08, horizon=4]   # MpcConfig fields of the keypoint_frame policy (visual MPC through the learned dynamics)
 irl_iterations: 2000       # train irl's default is the paper's 5000
 fm_iterations: 20
 bc_iterations: 3000

@@ -52,7 +52,8 @@ def add_parser(verbs) -> None:
 
 def mpc_config(args, policy: str):
     """The MpcConfig of an evaluation: the flags given, over the policy's defaults (for irl:task_frame the
-    pipeline's `task_frame_mpc`: it needs a larger planner budget than MpcConfig's defaults)."""
+    pipeline's `task_frame_mpc`, for irl:keypoint_frame its `keypoint_frame_mpc`: they need other planner settings than
+    MpcConfig's defaults)."""
     from dataclasses import asdict
 
     from visirl_bringup.pipeline import PipelineConfig

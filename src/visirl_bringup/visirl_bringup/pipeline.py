@@ -86,6 +86,10 @@ class PipelineConfig:
     and grasp_yaw_weight: it sees at every decision (docs/methods.md#seeing-at-every-step); on 50 development
     scenes each (seeds 41000-41049) 49 / 50 / 49 of default / moved-target / pushed-cube scenes, against 49 /
     46 / 44 with the goal made from the first image only."""
+    keypoint_frame_mpc: tuple[str, ...] = ("iterations=30", "lr=0.02", "max_finger_step=0.08", "horizon=4")
+    """MpcConfig fields (FIELD=VALUE) of the keypoint_frame policy's evaluation (visual MPC through the learned
+    dynamics): a short horizon keeps the plan where one-step predictions hold (horizon 2 / 3 / 4 / 10 placed 8 /
+    8 / 10 / 4 of 24 development scenes, docs/experiments/2026-12-17-keypoint-mpc.md)."""
     irl_iterations: int = 2000
     """Outer IRL iterations per cost (the paper's 5000 is `train irl`'s default; 2000 fits the time budget)."""
     fm_iterations: int = 20
@@ -121,6 +125,7 @@ class PipelineConfig:
         if unknown:
             raise ValueError(f"PipelineConfig: unknown cost(s) {', '.join(unknown)} (known: {', '.join(LEARNABLE_COSTS)})")
         self.mpc_for("irl:task_frame")  # FIELD=VALUE pairs that MpcConfig accepts
+        self.mpc_for("irl:keypoint_frame")
         bad = [f for f in self.task_frame_calibration if f not in ("heldout_demos", "explore")]
         if bad:
             raise ValueError(f"PipelineConfig.task_frame_calibration: unknown folder(s) {', '.join(bad)} "
@@ -178,7 +183,11 @@ class PipelineConfig:
         from visirl_planner.config import MpcConfig
         from visirl_tools.configs import from_mapping, parse_assignments
 
-        if policy.partition("@")[0] != "irl:task_frame":
+        name = policy.partition("@")[0]
+        if name == "irl:keypoint_frame":
+            return from_mapping(MpcConfig, parse_assignments(self.keypoint_frame_mpc,
+                                                             "PipelineConfig.keypoint_frame_mpc"))
+        if name != "irl:task_frame":
             return MpcConfig()
         return from_mapping(MpcConfig, parse_assignments(self.task_frame_mpc, "PipelineConfig.task_frame_mpc"))
 

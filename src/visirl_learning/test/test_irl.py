@@ -15,7 +15,7 @@ from visirl_planner.registry import load_cost
 from visirl_planner.toy import LinearDynamics
 
 K = 3
-LEARNABLE = ["weighted", "time_dependent", "rbf", "relational", "task_frame"]
+LEARNABLE = ["weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame"]
 
 
 def _demos(dyn, n=4, steps=6, seed=0, dtype=torch.float32):
@@ -36,7 +36,7 @@ def test_outer_gradient_through_inner_steps_matches_finite_differences(name, var
     dyn = LinearDynamics(K, dtype=torch.float64)
     demos = _demos(dyn, dtype=torch.float64)
     cfg = IrlConfig(cost=name, inner_steps=3, inner_lr=0.05, max_joint_step=10.0, **variant)
-    kw = {"horizon": 5} if name == "time_dependent" else {"centres": 3} if name in ("rbf", "relational", "task_frame") else {}
+    kw = {"horizon": 5} if name == "time_dependent" else {"centres": 3} if name in ("rbf", "relational", "task_frame", "keypoint_frame") else {}
     cost = make_cost(name, num_keypoints=K, **kw).double()
     with torch.no_grad():  # a generic point, not the symmetric initial one
         for p in cost.parameters():
@@ -121,7 +121,10 @@ def test_rbf_cost_is_defined_for_any_horizon():
 def test_tiny_irl_run_lowers_the_loss_and_resumes_exactly(name, tmp_path):
     dyn = LinearDynamics(K)
     demos = _demos(dyn, n=5)
-    cfg = IrlConfig(cost=name, iterations=60, outer_lr=0.05, inner_steps=2, inner_lr=0.05, checkpoint_every=20,
+    # keypoint_frame measures keypoints in units of 2 px, not of the image side: its action gradients are ~30x
+    # larger, and the paper's plain inner step saturates at the action bound (no gradient in psi) unless smaller
+    inner_lr = 0.005 if name == "keypoint_frame" else 0.05
+    cfg = IrlConfig(cost=name, iterations=60, outer_lr=0.05, inner_steps=2, inner_lr=inner_lr, checkpoint_every=20,
                     threads=1, rbf_centres=3)
     rec = train_irl(dyn, demos, tmp_path / "a.safetensors", cfg, held_out=_demos(dyn, n=3, seed=9), progress=False)
     assert rec["final_loss"] < 0.9 * rec["initial_loss"], rec

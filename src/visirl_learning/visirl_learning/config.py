@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 #: Costs that bi-level IRL can learn (registered in visirl_planner.registry; a test checks the two agree).
-LEARNABLE_COSTS = ("weighted", "time_dependent", "rbf", "relational", "task_frame")
+LEARNABLE_COSTS = ("weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame")
 
 
 @dataclass(frozen=True)
@@ -14,7 +14,7 @@ class IrlConfig:
     """Bi-level IRL settings."""
 
     cost: str = "weighted"
-    """Cost parameterisation: weighted, time_dependent, rbf, relational or task_frame."""
+    """Cost parameterisation: weighted, time_dependent, rbf, relational, task_frame or keypoint_frame."""
     iterations: int = 5000
     """Outer iterations (the paper's default)."""
     outer_lr: float = 1e-3

@@ -33,7 +33,7 @@ def build_cost(cfg: IrlConfig, num_keypoints: int, horizon: int, image_size: int
     kw = {}
     if cfg.cost == "time_dependent":
         kw["horizon"] = horizon
-    if cfg.cost in ("rbf", "relational", "task_frame"):
+    if cfg.cost in ("rbf", "relational", "task_frame", "keypoint_frame"):
         kw["centres"] = cfg.rbf_centres
     if cfg.cost == "task_frame":
         kw["image_size"] = int(image_size)

@@ -179,7 +179,7 @@ def test_controller_waits_at_a_gate_then_moves_on():
     class Gated(base):
         arrived = False
 
-        def hold(self, goal, step, q, tolerance):
+        def hold(self, goal, step, q, tolerance, z=None):
             return None if self.arrived or step not in goal.gates else step
 
     cost = Gated(num_keypoints=k)
@@ -234,7 +234,7 @@ def test_controller_retries_from_the_start_pose_with_a_new_goal():
         def home_goal(self, goal, q_start):
             return Goal(torch.full((1, k, 3), -1.0), gates=(0,))
 
-        def hold(self, goal, step, q, tolerance):
+        def hold(self, goal, step, q, tolerance, z=None):
             return None if self.back or goal.z[0, 0, 0] != -1.0 else 0
 
     cost = Retrying(num_keypoints=k)

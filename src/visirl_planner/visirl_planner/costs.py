@@ -156,6 +156,13 @@ class Goal:
 COSTS: dict[str, Callable[..., "Cost"]] = {}
 
 
+def keypoint_space(cost) -> bool:
+    """Whether a cost is visual MPC in the paper's sense: it scores predicted keypoints and uses no forward
+    kinematics (its `scores` declaration, checked by the tests)."""
+    scores = getattr(cost, "scores", ())
+    return "keypoints" in scores and "forward_kinematics" not in scores
+
+
 def register_cost(name: str):
     def deco(cls):
         COSTS[name] = cls
@@ -170,6 +177,11 @@ class Cost(nn.Module):
     uses_keypoints = True
     """Whether the cost reads the planned keypoints (a run-time planner rolling joints out as commanded skips
     the model where it does not)."""
+    scores: tuple[str, ...] = ("keypoints",)
+    """What the cost reads of a planned trajectory and the robot: 'keypoints' (predicted image keypoints),
+    'joints' (predicted or commanded joint states), 'forward_kinematics' (the robot's kinematic model). A
+    keypoint-space cost (`keypoint_space`) reads keypoints and no kinematics; a test checks the declaration
+    by running the cost with the kinematics disabled."""
 
     def prepare(self, demos_z: torch.Tensor, demos_q: torch.Tensor, image_size: int, calibration=None) -> None:
         """Called once before IRL with the (padded) demonstrations (D, T, K, 3) px / (D, T, 9): costs that take
@@ -187,10 +199,11 @@ class Cost(nn.Module):
         paper's relative demo nearest in keypoints (`Goal.nearest_relative`)."""
         return Goal.nearest_relative(demos_z, z0)[0]
 
-    def hold(self, goal: Goal, step: int, q: np.ndarray, tolerance: float) -> int | None:
+    def hold(self, goal: Goal, step: int, q: np.ndarray, tolerance: float, z=None) -> int | None:
         """Phase stopping: when moving the goal on to `step` would plan past one of its `gates` that the
-        measured joints q (9,) have not reached (within `tolerance`, in the cost's own measure), that gate's
-        row (the controller then waits there); else None. Default: never (a time-indexed goal)."""
+        measured joints q (9,) (or, for a cost that looks, the keypoints z (K, 3) seen now) have not reached
+        (within `tolerance`, in the cost's own measure), that gate's row (the controller then waits there);
+        else None. Default: never (a time-indexed goal)."""
         return None
 
     def failed(self, goal: Goal, step: int, q: np.ndarray) -> bool:
@@ -427,8 +440,8 @@ class WithinData(Cost):
         self.register_buffer("std", dynamics.in_std[3 * k:3 * k + 7].detach().clone())
         self.name = f"{cost.name}+within_data"
 
-    def hold(self, goal: Goal, step: int, q: np.ndarray, tolerance: float) -> int | None:
-        return self.inner.hold(goal, step, q, tolerance)
+    def hold(self, goal: Goal, step: int, q: np.ndarray, tolerance: float, z=None) -> int | None:
+        return self.inner.hold(goal, step, q, tolerance, z=z)
 
     def failed(self, goal: Goal, step: int, q: np.ndarray) -> bool:
         return self.inner.failed(goal, step, q)

@@ -340,7 +340,7 @@ class MpcController:
         """The goal to plan with while going back for a retry (None: not going back); see the class."""
         if self.returning is not None:
             home, since = self.returning
-            if (self.cost.hold(home, 0, q, self.cfg.retry_home_tolerance) is None
+            if (self.cost.hold(home, 0, q, self.cfg.retry_home_tolerance, z=z) is None
                     or self.t - since >= self.cfg.retry_return_steps):
                 self.returning = None
                 self.goal = self.regoal(z)  # seen from (near) the start pose, as at the start of the episode
@@ -356,8 +356,9 @@ class MpcController:
                 return home
         return None
 
-    def goal_now(self, q: np.ndarray | None = None) -> Goal:
-        """The goal from the current goal step; with q, decide phase stopping first (see the class)."""
+    def goal_now(self, q: np.ndarray | None = None, z: np.ndarray | None = None) -> Goal:
+        """The goal from the current goal step; with q (and the keypoints z seen now, for costs whose gates
+        look), decide phase stopping first (see the class)."""
         self.holding = None
         if self.rising is not None and q is not None:
             row, height, until = self.rising
@@ -369,7 +370,7 @@ class MpcController:
                 self.held = self.t - max(row - 1, 0)  # plan step 1 aims at that row, and the plan waits there
                 return self.goal.head(row + 1).from_step(self.goal_step)
         if q is not None and self.goal.gates and self.cfg.max_hold > 0:
-            gate = self.cost.hold(self.goal, self.goal_step, q, self.cfg.hold_tolerance)
+            gate = self.cost.hold(self.goal, self.goal_step, q, self.cfg.hold_tolerance, z=z)
             if gate is not None and self.waited.get(gate, 0) < self.cfg.max_hold:
                 self.waited[gate] = self.waited.get(gate, 0) + 1
                 self.held = self.t - (gate - 1)  # goal step gate - 1: plan step 1 aims at the gate row
@@ -403,7 +404,7 @@ class MpcController:
         if goal is None:
             if self.tracks:
                 self._track(np.asarray(z), q, wrist)
-            goal = self.goal_now(q)
+            goal = self.goal_now(q, np.asarray(z))
         self.last = self.planner.plan(PlanState.single(z, q, q_prev), self.cost, goal, warm)
         self.q_prev = q  # the joints this plan started from
         self.t += 1

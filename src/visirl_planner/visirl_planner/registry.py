@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from visirl_planner import task_frame  # noqa: F401  (registers the task_frame cost)
+from visirl_planner import keypoint_frame, task_frame  # noqa: F401  (register the keypoint_frame and task_frame costs)
 from visirl_planner.costs import COSTS, Cost
 from visirl_tools.checkpoint import CheckpointError, load_checkpoint
 

@@ -113,6 +113,8 @@ class TaskFrameCost(Cost):
     joint_rollout = "commanded"
     """Plans roll the joints out as commanded (visirl_planner.mpc.CommandedJoints): this cost scores joints."""
     needs_demo_joints = True
+    scores = ("joints", "forward_kinematics")
+    """It scores planned joints through the robot's forward kinematics: not a keypoint-space cost."""
     uses_keypoints = False
     """It scores planned joints only, so the run-time planner need not predict keypoints (IRL still does: its
     loss is on them)."""
@@ -305,12 +307,13 @@ class TaskFrameCost(Cost):
         return Goal(rel[1:], None, 0, len(a["demo_q"]) - 1, grip[1:], self.gate_rows(a["demo_q"]), yaws,
                     float(yaw_weight) if yaws is not None else 0.0, aim)
 
-    def hold(self, goal: Goal, step: int, q, tolerance: float) -> int | None:
+    def hold(self, goal: Goal, step: int, q, tolerance: float, z=None) -> int | None:
         """The gate row `step` would plan past while the grasp frame (forward kinematics of q) has not arrived:
         at the grasp, farther than `tolerance` from the row's target; at the release (the last of two gates),
         farther than `tolerance` in xy or more than RELEASE_HEIGHT above it (the cube in the hand may rest on
         the target above the height the demo let go at, which depends on where the demo held its cube). With a
-        yaw target at the grasp, the hand's yaw must also be within YAW_TOLERANCE of it (mod 90 deg)."""
+        yaw target at the grasp, the hand's yaw must also be within YAW_TOLERANCE of it (mod 90 deg). z (the keypoints
+        seen now) is not used: the grasp frame comes from the joints."""
         if step not in goal.gates or goal.grip is None:
             return None
         with torch.no_grad():

@@ -1,0 +1,164 @@
+"""The keypoint-frame cost: roles of the keypoints without labels, goals in the frame of the seen cube, gates on
+what is seen, and no forward kinematics anywhere (a planted cost that reads it is told apart)."""
+
+import numpy as np
+import pytest
+import torch
+
+from visirl_planner.costs import Trajectory, keypoint_space
+from visirl_planner.keypoint_frame import keypoint_roles
+from visirl_planner.registry import COSTS, make_cost
+
+K, T, TG, TR = 5, 12, 4, 8  # keypoints, demo steps, grasp step, release step
+
+
+def _demos(n=6, seed=0):
+    """Synthetic demos (n, T, K, 3) / (n, T, 9): keypoint 0 background (still), 1 the cube (still until the grasp,
+    then carried), 2 and 3 the hand (2 meets the cube at the grasp, 3 a little off with scatter), 4 the elbow
+    (moves little but more than the background). Fingers close at TG and open at TR."""
+    g = torch.Generator().manual_seed(seed)
+    z = torch.zeros(n, T, K, 3)
+    z[..., 2] = 1.0
+    q = torch.zeros(n, T, 9)
+    q[:, :, 7:9] = 0.04
+    q[:, TG:TR, 7:9] = 0.02
+    for i in range(n):
+        cube = 30 + 30 * torch.rand(2, generator=g)
+        start = torch.tensor([10.0, 10.0])
+        place = torch.tensor([60.0, 20.0])
+        z[i, :, 0, :2] = torch.tensor([80.0, 80.0])
+        for t in range(T):
+            hand = start + (cube - start) * min(t / TG, 1.0) if t <= TG else \
+                cube + (place - cube) * min((t - TG) / (TR - TG), 1.0)
+            z[i, t, 2, :2] = hand
+            z[i, t, 3, :2] = hand + torch.tensor([3.0, -2.0]) + 0.5 * (t / T) * torch.randn(2, generator=g)
+            z[i, t, 1, :2] = cube if t <= TG else hand
+            z[i, t, 4, :2] = torch.tensor([5.0, 40.0]) + 0.2 * hand
+    return z, q
+
+
+def test_roles_come_from_the_demos_motion_alone():
+    z, q = _demos()
+    roles = keypoint_roles(z, q)
+    assert roles["cube"] == 1
+    assert roles["static"] == [0]
+    assert roles["hand"][0] == 2 and set(roles["hand"]) == {2, 3, 4}  # 2 meets the cube the same way every time
+
+
+def _cost():
+    z, q = _demos()
+    cost = make_cost("keypoint_frame", num_keypoints=K, centres=3)
+    cost.prepare(z, q, 96)
+    return cost, z, q
+
+
+def test_the_goal_moves_with_the_seen_cube_and_keeps_the_hand_to_cube_relation():
+    cost, z, q = _cost()
+    d = 2
+    for shift in (torch.tensor([0.0, 0.0]), torch.tensor([4.0, -3.0]), torch.tensor([-6.0, 5.0])):
+        z0 = z[d, 0].clone()
+        z0[1, :2] += shift  # the cube seen elsewhere, nothing else moved
+        goal = cost.episode_goal(z[d:d + 1], q[d:d + 1], z0)
+        grasp_row = TG - 1  # row r is demo step r + 1
+        rel = goal.z[grasp_row, 2, :2] - goal.z[grasp_row, 1, :2]
+        torch.testing.assert_close(rel, z[d, TG, 2, :2] - z[d, TG, 1, :2])  # the hand meets the cube as in the demo
+        torch.testing.assert_close(goal.z[grasp_row, 1, :2], z0[1, :2])  # where the cube is seen now
+        torch.testing.assert_close(goal.z[-1, 2, :2], z[d, -1, 2, :2])  # placed where the demos' target stood
+        torch.testing.assert_close(goal.z[:, 0, :2], z0[0, :2].expand(T - 1, 2))  # background: no cost
+    # the whole scene elsewhere in the image (a shifted camera): until the grasp, the goal shifts with it
+    s = torch.tensor([7.0, -4.0])
+    moved = z.clone()
+    moved[..., :2] += s
+    a = cost.episode_goal(z, q, z[d, 0])
+    b = cost.episode_goal(moved, q, moved[d, 0])
+    torch.testing.assert_close(b.z[: TG, :, :2], a.z[: TG, :, :2] + s)
+
+
+def test_gates_wait_on_the_seen_hand_and_at_the_release_on_the_cube():
+    cost, z, q = _cost()
+    goal = cost.episode_goal(z[:1], q[:1], z[0, 0])
+    grasp, release = goal.gates
+    assert (grasp, release) == (TG - 2, TR - 2)
+    seen = goal.z[grasp].clone()
+    assert cost.hold(goal, grasp, q[0, 0].numpy(), 0.01, z=seen.numpy()) is None
+    away = seen.clone()
+    away[cost.hand_k, :2] += 3.0
+    assert cost.hold(goal, grasp, q[0, 0].numpy(), 0.01, z=away.numpy()) == grasp
+    assert cost.hold(goal, grasp + 1, q[0, 0].numpy(), 0.01, z=away.numpy()) is None  # not a gate
+    at_release = goal.z[release].clone()
+    at_release[1, :2] += 3.0  # the hand is there, the carried cube is not where the demo's was
+    assert cost.hold(goal, release, q[0, 0].numpy(), 0.01, z=at_release.numpy()) == release
+    assert cost.hold(goal, grasp, q[0, 0].numpy(), 0.01) is None  # nothing seen: no gate
+
+
+def test_the_cost_reads_keypoints_and_joints_and_is_differentiable():
+    cost, z, q = _cost()
+    goal = cost.episode_goal(z[:1], q[:1], z[0, 0])
+    g = torch.Generator().manual_seed(1)
+    traj = Trajectory(goal.z[None, :5] + torch.randn(1, 5, K, 3, generator=g),
+                      q[:1, :5] + 0.01 * torch.randn(1, 5, 9, generator=g),
+                      0.01 * torch.randn(1, 4, 8, generator=g), 96)
+    c = cost(traj, goal)
+    (grad,) = torch.autograd.grad(c, [cost.log_w])
+    assert torch.isfinite(grad).all() and (grad.abs().sum(0) > 0).all()  # every keypoint, opening and posture term
+    hand, bent = traj.z.clone(), traj.q.clone()
+    hand[:, :, 2, :2] += 2.0
+    bent[:, 1:, 0] += 0.3
+    with torch.no_grad():
+        assert float(cost(Trajectory(hand, traj.q, traj.du, 96), goal)) > float(c)
+        assert float(cost(Trajectory(traj.z, bent, traj.du, 96), goal)) > float(c)
+
+
+@pytest.fixture
+def no_kinematics(monkeypatch):
+    """The robot's kinematic model disabled: any use raises."""
+    from visirl_planner import kinematics
+
+    def refuse(*_a, **_k):
+        raise AssertionError("forward kinematics used")
+
+    for name in ("forward", "frame", "yaw"):
+        monkeypatch.setattr(kinematics.PandaFK, name, refuse)
+
+
+def _run_everything(name, z, q):
+    cost = make_cost(name, num_keypoints=K, centres=3)
+    cost.prepare(z, q, 96)
+    goal = cost.episode_goal(z, q, z[0, 0])
+    steps = 4
+    traj = Trajectory(z[:1, : steps + 1].clone(), q[:1, : steps + 1].clone(), torch.zeros(1, steps, 8), 96)
+    cost(traj, goal.from_step(0))
+    for gate in goal.gates:
+        cost.hold(goal, gate, q[0, 0].numpy(), 0.01, z=z[0, 0].numpy())
+    cost.failed(goal, 5, q[0, 0].numpy())
+    cost.home_goal(goal, q[0, 0].numpy())
+    return cost
+
+
+def test_keypoint_frame_declares_and_keeps_to_keypoints_without_kinematics(no_kinematics):
+    z, q = _demos()
+    cost = _run_everything("keypoint_frame", z, q)
+    assert keypoint_space(cost) and cost.uses_keypoints
+
+
+def test_a_cost_that_reads_forward_kinematics_is_not_a_keypoint_space_cost(no_kinematics):
+    """The planted case: task_frame scores joints through forward kinematics; with the kinematics disabled it
+    fails, and its declaration says so."""
+    z, q = _demos()
+    with pytest.raises(AssertionError, match="forward kinematics used"):
+        _run_everything("task_frame", z, q)
+    assert not keypoint_space(COSTS["task_frame"])
+    assert {n for n, c in COSTS.items() if keypoint_space(c)} >= {"keypoint_frame", "weighted", "rbf"}
+
+
+def test_a_failed_grasp_sends_the_hand_back_to_the_seen_start():
+    cost, z, q = _cost()
+    goal = cost.episode_goal(z[:1], q[:1], z[0, 0])
+    shut = q[0, TG].numpy().copy()
+    shut[7:9] = 0.0
+    assert cost.failed(goal, goal.gates[0] + 3, shut)
+    assert not cost.failed(goal, goal.gates[0] + 3, q[0, TG].numpy())  # holding something
+    home = cost.home_goal(goal, q[0, 0].numpy())
+    assert home.gates == (0,) and home.steps == 1
+    torch.testing.assert_close(home.z[0], z[0, 0])
+    assert np.isclose(float(home.grip[0, 3]), 0.08)

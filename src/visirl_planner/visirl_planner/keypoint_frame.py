@@ -1,0 +1,216 @@
+"""The keypoint-frame cost (ours): the paper's visual MPC with goals in the frame of the perceived objects.
+
+The paper's costs compare the predicted keypoints with a demonstration shifted by *each keypoint's own* start
+offset, which sends the gripper's keypoints to where the demo's gripper went over the *demo's* cube. This cost
+scores the keypoints the learned dynamics predicts (no forward kinematics anywhere: it declares `scores`) against
+the keypoint path of the demonstration whose cube was seen nearest, moved in the image by where the cube is seen
+now:
+
+- **roles of the keypoints**, found once from the demonstrations without any label or kinematics: the *cube
+  keypoint* stays still while the fingers are open and moves once they have closed (the grasp and release steps
+  come from the finger opening, proprioception: `task_frame.landmarks`); *static* keypoints (background, the
+  target cube) hardly move in any demo; the *hand keypoints* are the moving ones whose offset to the cube
+  keypoint at the grasp varies least between demos (what the gripper looks like next to the cube);
+- **the goal**: the nearest demo's keypoints, every moving keypoint shifted by (cube seen now - demo's cube at
+  its start) until the grasp, blending to no shift by the release (the target stands where the demos' did);
+  static keypoints are compared with where they are seen (no cost); the finger opening follows the demo's
+  commands (the joint state, not vision);
+- **gates**: at the grasp and the release the controller waits until the hand keypoints seen now are within
+  `hold_px` of the goal row (`Cost.hold` with the current keypoints);
+- **retries**: fingers that closed on nothing (their opening, as task_frame) send the hand back to where its
+  keypoints were at the start and a new goal is made from what is seen there.
+
+psi (learned by bi-level IRL): RBF-in-time weights per keypoint on the squared image distance, and one on the
+finger opening, softplus-positive.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from visirl_planner.costs import Cost, Goal, Trajectory, register_cost, rbf_basis
+from visirl_planner.task_frame import MISSED_OPENING, OPEN, OPEN_SCALE, finger_opening, landmarks
+
+PX_SCALE = 2.0
+"""px: keypoint errors are measured in units of 2 px (about 3 cm at 96 px)."""
+JOINT_SCALE = 0.1
+"""rad: arm-joint errors to the demo's posture in units of 0.1 rad."""
+STATIC_PX = 0.8
+"""px per 5 Hz step: keypoints that move less than this on average over the demos are static."""
+HAND_KEYPOINTS = 3
+"""How many keypoints stand for the hand at the gates."""
+
+
+def keypoint_roles(demos_z: torch.Tensor, demos_q: torch.Tensor, lengths=None) -> dict:
+    """FK-free roles of the K keypoints from demonstrations (D, T, K, 3) / (D, T, 9): {"cube": k, "static":
+    [k...], "hand": [k...]} (see the module docstring)."""
+    z = torch.as_tensor(demos_z, dtype=torch.float64)[..., :2]
+    d, _t, k = z.shape[:3]
+    lengths = [z.shape[1]] * d if lengths is None else list(lengths)
+    pre, post, total, grasp_off = [], [], [], []
+    for i in range(d):
+        n = int(lengths[i])
+        tg, tr = landmarks(np.asarray(demos_q[i]), n)
+        step = (z[i, 1:n] - z[i, : n - 1]).norm(dim=-1)  # (n-1, K) px per step
+        pre.append(step[: max(tg, 1)].mean(0))
+        post.append(step[tg: max(tr, tg + 1)].mean(0))
+        total.append(step.mean(0))
+        grasp_off.append(z[i, tg])
+    pre, post, total = torch.stack(pre).mean(0), torch.stack(post).mean(0), torch.stack(total).mean(0)
+    cube = int((post - 3 * pre).argmax())
+    static = [j for j in range(k) if j != cube and float(total[j]) < STATIC_PX]
+    moving = [j for j in range(k) if j != cube and j not in static]
+    g = torch.stack(grasp_off)  # (D, K, 2)
+    spread = (g - g[:, cube: cube + 1]).std(0).norm(dim=-1)  # (K,) px
+    hand = sorted(moving, key=lambda j: float(spread[j]))[:HAND_KEYPOINTS]
+    return {"cube": cube, "static": static, "hand": hand, "spread": spread.float()}
+
+
+@register_cost("keypoint_frame")
+class KeypointFrameCost(Cost):
+    """Sum over plan steps of sum_k w_k(t) |z_t,k - g_t,k|^2 / (2 px)^2 + w_open(t) (o(q_t) - o*_t)^2 / (1 cm)^2
+    plus a small action penalty; z the keypoints and q the joints the learned dynamics predicts, (g, o*) the
+    goal (module docstring). Each w is softplus of J RBFs over normalised episode time (psi)."""
+
+    joint_rollout = "commanded"
+    """Plans predict the keypoints with the learned dynamics and roll the joints out as commanded (what a
+    position-controlled arm does; the opening term reads the fingers' commanded joints)."""
+    needs_demo_joints = True
+    """The demos' joints give the landmarks (finger opening) and the opening targets."""
+    uses_keypoints = True
+    scores = ("keypoints", "finger_opening")
+    """What the cost reads of a planned trajectory: predicted keypoints and the predicted finger joints (no
+    forward kinematics, no object poses)."""
+
+    def __init__(self, num_keypoints: int, centres: int = 5, action_weight: float = 1e-3, hold_px: float = 1.5,
+                 posture_weight: float = 0.5):
+        super().__init__()
+        self.k = int(num_keypoints)
+        self.centres = int(centres)
+        self.action_weight = float(action_weight)
+        self.hold_px = float(hold_px)
+        self.posture_weight = float(posture_weight)
+        # psi: (J, K + 2) before softplus: keypoints 0.02 each, opening 0.02 (as task_frame's position/opening),
+        # posture 0.02 x posture_weight
+        self.log_w = nn.Parameter(torch.full((self.centres, self.k + 2), -3.902))
+        self.register_buffer("cube_k", torch.zeros((), dtype=torch.long))
+        self.register_buffer("moving", torch.ones(self.k))
+        """1 for the keypoints the goal moves with the cube (not static, the cube's included)."""
+        self.register_buffer("hand_k", torch.zeros(HAND_KEYPOINTS, dtype=torch.long))
+
+    @torch.no_grad()
+    def prepare(self, demos_z, demos_q, image_size: int, calibration=None) -> None:
+        """The keypoints' roles from the demonstrations (`keypoint_roles`)."""
+        roles = keypoint_roles(demos_z, demos_q)
+        self.cube_k.fill_(roles["cube"])
+        self.moving.fill_(1.0)
+        for j in roles["static"]:
+            self.moving[j] = 0.0
+        hand = roles["hand"] + [roles["cube"]] * (HAND_KEYPOINTS - len(roles["hand"]))
+        self.hand_k.copy_(torch.tensor(hand[:HAND_KEYPOINTS]))
+        self.roles = roles
+
+    # --- goals -------------------------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def path(self, demo_z: torch.Tensor, demo_q: torch.Tensor, z0: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+        """(T, K, 3) the demo's keypoints with the moving ones shifted by `shift` (2,) px until the grasp, blending
+        to none by the release; static ones where z0 sees them."""
+        tg, tr = landmarks(demo_q.numpy())
+        t = torch.arange(len(demo_z), dtype=torch.float32)
+        beta = torch.clamp((tr - t) / max(tr - tg, 1), 0, 1)
+        beta[: tg + 1] = 1.0
+        out = demo_z.clone()
+        m = self.moving[None, :, None]
+        own = (z0[:, :2] - demo_z[0, :, :2])[None]  # the paper's relative shift, for static keypoints
+        out[..., :2] = out[..., :2] + m * beta[:, None, None] * shift[None, None] + (1 - m) * own
+        return out
+
+    @staticmethod
+    def _opening(demo_q: torch.Tensor, demo_u: torch.Tensor | None) -> torch.Tensor:
+        opening = finger_opening(demo_q).clone()
+        if demo_u is not None:
+            opening[1:] = 2 * torch.as_tensor(demo_u, dtype=opening.dtype)[:-1, 7]
+        return opening
+
+    def _goal(self, demo_z, demo_q, demo_u, z0, shift, aim=None) -> Goal:
+        z = self.path(demo_z, demo_q, z0, shift)
+        opening = self._opening(demo_q, demo_u)
+        grip = torch.zeros(len(demo_z), 4)
+        grip[:, 3] = opening
+        return Goal(z[1:], demo_q[1:], 0, len(demo_z) - 1, grip[1:], self.gate_rows(demo_q), aim=aim)
+
+    @staticmethod
+    def gate_rows(demo_q: torch.Tensor) -> tuple[int, ...]:
+        """As task_frame's: the last row before the fingers close, and before they open over the target."""
+        tg, tr = landmarks(demo_q.numpy())
+        return tuple(sorted({tg - 2, tr - 2} - {-1, -2}))
+
+    @torch.no_grad()
+    def demo_goal(self, demos_z, demos_q, demos_u=None) -> Goal:
+        goals = [self._goal(z, q, None if demos_u is None else demos_u[i], z[0], torch.zeros(2))
+                 for i, (z, q) in enumerate(zip(demos_z, demos_q))]
+        return Goal(torch.stack([g.z for g in goals]), torch.stack([g.q for g in goals]),
+                    grip=torch.stack([g.grip for g in goals]))
+
+    @torch.no_grad()
+    def episode_goal(self, demos_z, demos_q, z0, demos_u=None) -> Goal:
+        """The demo whose cube keypoint started nearest the one seen in z0, moved onto it."""
+        z0 = torch.as_tensor(z0, dtype=torch.float32)
+        c = int(self.cube_k)
+        d = int(((demos_z[:, 0, c, :2] - z0[None, c, :2]) ** 2).sum(-1).argmin())
+        shift = z0[c, :2] - demos_z[d, 0, c, :2]
+        return self._goal(demos_z[d], demos_q[d], None if demos_u is None else demos_u[d], z0, shift,
+                          aim={"demo": d, "z0": z0})
+
+    def hold(self, goal: Goal, step: int, q, tolerance: float, z=None) -> int | None:
+        """The gate row `step` would plan past while the hand keypoints seen now (z; at the release, and the cube
+        keypoint, on its own) are farther than hold_px (mean) from that row's; `tolerance` (metres, for kinematic costs) is
+        not used."""
+        if step not in goal.gates or z is None:
+            return None
+        z = torch.as_tensor(np.asarray(z), dtype=torch.float32)
+        err = lambda k: float((z[k, :2] - goal.z[step, k, :2]).norm(dim=-1).mean())  # noqa: E731
+        arrived = err(self.hand_k) <= self.hold_px
+        if arrived and len(goal.gates) > 1 and step == goal.gates[-1]:  # the release: the carried cube too
+            arrived = err(self.cube_k[None]) <= self.hold_px
+        return None if arrived else step
+
+    def failed(self, goal: Goal, step: int, q) -> bool:
+        """As task_frame's: shortly after the fingers were commanded shut, an opening below MISSED_OPENING holds
+        nothing."""
+        if not goal.gates or not goal.gates[0] + 3 <= step <= goal.gates[0] + 5:
+            return False
+        return float(q[7] + q[8]) < MISSED_OPENING
+
+    @torch.no_grad()
+    def home_goal(self, goal: Goal, q_start) -> Goal | None:
+        """The keypoints seen at the start of the episode, fingers open, as a one-row gated goal."""
+        if goal.aim is None:
+            return None
+        grip = torch.tensor([[0.0, 0.0, 0.0, OPEN]])
+        return Goal(goal.aim["z0"][None], None, 0, goal.total, grip, (0,))
+
+    # --- the cost ------------------------------------------------------------------------------------------------
+
+    def weights(self, steps: int, goal: Goal) -> torch.Tensor:
+        """(steps, K + 2) weights of each keypoint's term, the opening term and the posture term at each plan
+        step."""
+        basis = rbf_basis(steps, self.centres, self.log_w.dtype, *goal.step_index(steps))
+        return basis @ torch.nn.functional.softplus(self.log_w)
+
+    def per_candidate(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
+        steps = traj.z.shape[1] - 1
+        w = self.weights(steps, goal)
+        d = (traj.z[:, 1:, :, :2] - goal.per_step(steps)[..., :2]).pow(2).sum(-1) / PX_SCALE ** 2  # (B, T, K)
+        e_open = (finger_opening(traj.q[:, 1:]) - goal.grip_per_step(steps)[..., 3]).pow(2) / OPEN_SCALE ** 2
+        c = (d * w[..., : self.k]).sum((-1, -2)) + (e_open * w[..., self.k]).sum(-1)
+        if self.posture_weight and goal.q is not None:
+            e_q = (traj.q[:, 1:, :7] - goal.joints_per_step(steps)[..., :7]).pow(2).sum(-1) / JOINT_SCALE ** 2
+            c = c + self.posture_weight * (e_q * w[..., self.k + 1]).sum(-1)
+        return c + self.action_weight * traj.du.pow(2).sum((-1, -2))
+
+    def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
+        return self.per_candidate(traj, goal).sum()
