@@ -11,8 +11,9 @@ import pytest
 import yaml
 
 from visirl_bringup.pipeline import PipelineConfig, Runner, run_pipeline
+from visirl_learning.config import LEARNABLE_COSTS
 
-TINY = dict(demos=2, heldout_demos=1, explore_episodes=2, image_size=64, num_keypoints=4, keypoint_iterations=10,
+TINY = dict(costs=LEARNABLE_COSTS, demos=2, heldout_demos=1, explore_episodes=2, image_size=64, num_keypoints=4, keypoint_iterations=10,
             dynamics_iterations=10, irl_iterations=3, fm_iterations=2, bc_iterations=10, eval_episodes=1, threads=1,
             airl_minutes=2.0, airl=("steps=24", "episode_steps=12", "seed_steps=12", "pretrain_iterations=10",
                                     "model_pretrain_iterations=2", "batch_size=16", "eval_episodes=1",

@@ -273,6 +273,9 @@ def add_irl_curve_bench_parser(bench_verbs) -> None:
     p.add_argument("--episodes", type=int, default=20, help="scenes per evaluation (default %(default)s)")
     p.add_argument("--seed", type=int, default=20000, help="first scene seed (default %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default %(default)s)")
+    p.add_argument("--irl", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="further IrlConfig fields (e.g. inner_horizon=4 inner_optimizer=adam inner_steps=30: the "
+                        "controller's problem; ./visirl train irl --help lists them)")
     p.add_argument("--out", type=Path, default=Path("runs/bench_irl_curve"),
                    help="folder for the cost checkpoint and the plot (replaced)")
     p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
@@ -339,7 +342,14 @@ def cmd_bench_irl_curve(args) -> int:
     args.out.mkdir(parents=True)
     ckpt = args.out / f"irl_{args.cost}.safetensors"
     policy_name = f"irl:{args.cost}"
-    cfg = IrlConfig(cost=args.cost, iterations=max(args.at), threads=args.threads)
+    try:
+        from visirl_tools.configs import parse_assignments
+
+        extra = parse_assignments(args.irl, "--irl")
+        cfg = IrlConfig(**{**extra, "cost": args.cost, "iterations": max(args.at), "threads": args.threads})
+    except (TypeError, ValueError) as exc:
+        print(f"error: --irl: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 1
     mpc_cfg = PipelineConfig().mpc_for(policy_name)
     sim = sim_config_for(detector)
     seeds = range(args.seed, args.seed + args.episodes)

@@ -247,6 +247,7 @@ def summarize(results: list[EpisodeResult]) -> dict:
             "final_distance_cm_median": round(100 * float(np.median([r.final_distance for r in results])), 2),
             "episode_steps_mean": round(float(np.mean([r.steps for r in results])), 1),
             "plan_ms_median": round(float(np.median(plan)), 2) if plan else None,
+            "plan_ms_p95": round(float(np.percentile(plan, 95)), 2) if plan else None,
             "stages": {k: sum(bool(getattr(r, k)) for r in results) for k in ("reached", "lifted", "over_target")},
             "min_gripper_to_cube_cm_median": round(100 * float(np.median([r.min_gripper_to_cube for r in results])),
                                                    2),

@@ -71,8 +71,10 @@ class PipelineConfig:
     CPU has AMX / AVX512-BF16: ~2.5x faster here; `./visirl bench precision`)."""
     dynamics_iterations: int = 3000
     """Dynamics model steps."""
-    costs: tuple[str, ...] = LEARNABLE_COSTS
-    """IRL cost parameterisations to learn."""
+    costs: tuple[str, ...] = ("weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame")
+    """IRL cost parameterisations to learn (each one more IRL stage and evaluation; LEARNABLE_COSTS lists all,
+    keypoint_frame_weighted and keypoint_frame_time_dependent are left out of the default to keep the pipeline's
+    wall time)."""
     task_frame_calibration: tuple[str, ...] = ("heldout_demos",)
     """Data folders (of this pipeline: heldout_demos, explore) whose grasps and releases calibrate task_frame's
     cube and target locators beside the 20 demos; () for the demos alone. The exploration episodes' grasp and
@@ -89,7 +91,7 @@ class PipelineConfig:
     keypoint_frame_mpc: tuple[str, ...] = ("iterations=30", "lr=0.02", "max_finger_step=0.08", "horizon=4")
     """MpcConfig fields (FIELD=VALUE) of the keypoint_frame policy's evaluation (visual MPC through the learned
     dynamics): a short horizon keeps the plan where one-step predictions hold (horizon 2 / 3 / 4 / 10 placed 8 /
-    8 / 10 / 4 of 24 development scenes, docs/experiments/2026-12-17-keypoint-mpc.md)."""
+    8 / 10 / 4 of 24 development scenes, docs/experiments/2026-12-16-keypoint-mpc.md)."""
     irl_iterations: int = 2000
     """Outer IRL iterations per cost (the paper's 5000 is `train irl`'s default; 2000 fits the time budget)."""
     fm_iterations: int = 20

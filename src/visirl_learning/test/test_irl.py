@@ -15,7 +15,8 @@ from visirl_planner.registry import load_cost
 from visirl_planner.toy import LinearDynamics
 
 K = 3
-LEARNABLE = ["weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame"]
+LEARNABLE = ["weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame", "keypoint_frame_weighted",
+             "keypoint_frame_time_dependent"]
 
 
 def _demos(dyn, n=4, steps=6, seed=0, dtype=torch.float32):
@@ -29,14 +30,15 @@ def _demos(dyn, n=4, steps=6, seed=0, dtype=torch.float32):
     return DemoBatch(z, q, [steps] * n, [f"d{i}" for i in range(n)])
 
 
-@pytest.mark.parametrize("variant", [{}, {"joint_loss_weight": 0.5}, {"inner_optimizer": "ngd"}],
-                         ids=["paper", "joint_loss", "ngd"])
+@pytest.mark.parametrize("variant", [{}, {"joint_loss_weight": 0.5}, {"inner_optimizer": "ngd"},
+                                     {"inner_optimizer": "adam", "inner_lr_decay": True, "inner_horizon": 2}],
+                         ids=["paper", "joint_loss", "ngd", "mpc_windows"])
 @pytest.mark.parametrize("name", LEARNABLE)
 def test_outer_gradient_through_inner_steps_matches_finite_differences(name, variant):
     dyn = LinearDynamics(K, dtype=torch.float64)
     demos = _demos(dyn, dtype=torch.float64)
     cfg = IrlConfig(cost=name, inner_steps=3, inner_lr=0.05, max_joint_step=10.0, **variant)
-    kw = {"horizon": 5} if name == "time_dependent" else {"centres": 3} if name in ("rbf", "relational", "task_frame", "keypoint_frame") else {}
+    kw = {"horizon": 5} if "time_dependent" in name else {"centres": 3} if name in ("rbf", "relational", "task_frame", "keypoint_frame") else {}
     cost = make_cost(name, num_keypoints=K, **kw).double()
     with torch.no_grad():  # a generic point, not the symmetric initial one
         for p in cost.parameters():
@@ -55,6 +57,37 @@ def test_outer_gradient_through_inner_steps_matches_finite_differences(name, var
         flat[i] = old
         fd = (up - down) / (2 * eps)
         assert abs(fd - grad.view(-1)[i].item()) <= 1e-5 * max(1.0, abs(fd)), (name, i, fd, grad.view(-1)[i].item())
+
+
+def test_window_irl_plans_the_controllers_problem_from_demo_steps():
+    """inner_horizon > 0: H-step plans from demo steps with the MPC's optimiser; each window's plan is what
+    GradientMPC.optimize returns for that start and the goal seen from there, and the loss is their mean error."""
+    from visirl_planner.mpc import PlanState
+
+    dyn = LinearDynamics(K, dtype=torch.float64)
+    demos = _demos(dyn, steps=6, dtype=torch.float64)
+    cfg = IrlConfig(cost="rbf", inner_optimizer="adam", inner_steps=3, inner_lr=0.05, inner_lr_decay=True,
+                    inner_horizon=2, window_starts=0, rbf_centres=3)
+    cost = make_cost("rbf", num_keypoints=K, centres=3).double()
+    irl = BilevelIrl(dyn, cost, cfg, horizon=5)
+    assert irl.window_starts(demos, step=7) == [0, 1, 2, 3, 4]
+    loss = irl.loss(demos, create_graph=False)
+    goal = cost.demo_goal(demos.z, demos.q)
+    expect = []
+    for t in range(5):
+        h = min(2, 5 - t)
+        mpc = irl.planner(h)
+        assert mpc.cfg.optimizer == "adam" and mpc.cfg.lr_decay and mpc.cfg.iterations == 3
+        state = PlanState(demos.z[:, t], demos.q[:, t], demos.q[:, max(t - 1, 0)])
+        du = mpc.optimize(state, cost, goal.from_step(t))
+        z_hat, _ = dyn.rollout(state.z, state.q, state.q_prev, du)
+        expect.append(((z_hat[:, 1:, :, :2] - demos.z[:, t + 1: t + 1 + h, :, :2]) / 64).pow(2).sum((1, 2, 3)).mean())
+    torch.testing.assert_close(loss, torch.stack(expect).mean())
+    drawn = IrlConfig(cost="rbf", inner_horizon=2, window_starts=2, seed=3)
+    few = BilevelIrl(dyn, cost, drawn, horizon=5)
+    assert few.window_starts(demos, 11) == few.window_starts(demos, 11) and len(few.window_starts(demos, 11)) == 2
+    with pytest.raises(ValueError, match="inner_horizon"):
+        IrlConfig(inner_horizon=-1)
 
 
 def test_joint_loss_term_adds_the_joint_error_of_the_inner_plan():
@@ -123,7 +156,7 @@ def test_tiny_irl_run_lowers_the_loss_and_resumes_exactly(name, tmp_path):
     demos = _demos(dyn, n=5)
     # keypoint_frame measures keypoints in units of 2 px, not of the image side: its action gradients are ~30x
     # larger, and the paper's plain inner step saturates at the action bound (no gradient in psi) unless smaller
-    inner_lr = 0.005 if name == "keypoint_frame" else 0.05
+    inner_lr = 0.005 if name.startswith("keypoint_frame") else 0.05
     cfg = IrlConfig(cost=name, iterations=60, outer_lr=0.05, inner_steps=2, inner_lr=inner_lr, checkpoint_every=20,
                     threads=1, rbf_centres=3)
     rec = train_irl(dyn, demos, tmp_path / "a.safetensors", cfg, held_out=_demos(dyn, n=3, seed=9), progress=False)

@@ -6,7 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 #: Costs that bi-level IRL can learn (registered in visirl_planner.registry; a test checks the two agree).
-LEARNABLE_COSTS = ("weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame")
+LEARNABLE_COSTS = ("weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame",
+                   "keypoint_frame_weighted", "keypoint_frame_time_dependent")
 
 
 @dataclass(frozen=True)
@@ -14,7 +15,8 @@ class IrlConfig:
     """Bi-level IRL settings."""
 
     cost: str = "weighted"
-    """Cost parameterisation: weighted, time_dependent, rbf, relational, task_frame or keypoint_frame."""
+    """Cost parameterisation: weighted, time_dependent, rbf, relational, task_frame, keypoint_frame (rbf over
+    time), keypoint_frame_weighted or keypoint_frame_time_dependent."""
     iterations: int = 5000
     """Outer iterations (the paper's default)."""
     outer_lr: float = 1e-3
@@ -24,10 +26,23 @@ class IrlConfig:
     inner_lr: float = 0.01
     """alpha, the inner gradient step size (with inner_optimizer 'ngd': rad, RMS over the plan's actions)."""
     inner_optimizer: str = "gd"
-    """The inner update: 'gd' (the paper's gradient steps) or 'ngd' (normalised gradient steps, scale-free in
-    the cost like the MPC's Adam: psi then learns the terms' ratios, not the step's size)."""
+    """The inner update: 'gd' (the paper's gradient steps), 'ngd' (normalised gradient steps, scale-free in
+    the cost like the MPC's Adam: psi then learns the terms' ratios, not the step's size) or 'adam' (the MPC's
+    own optimiser, differentiated through)."""
+    inner_lr_decay: bool = False
+    """Shrink the inner step linearly over the inner steps, as the MPC does (MpcConfig.lr_decay)."""
+    inner_horizon: int = 0
+    """0: the paper's inner problem, one open-loop plan over each demo's whole length from its first step.
+    H > 0: the controller's problem, H-step plans from demo steps (receding windows): the loss scores each
+    window's H predicted steps against the demo's (with inner_optimizer 'adam', inner_steps, inner_lr and
+    inner_lr_decay set as the MPC runs, IRL differentiates the problem the policy solves)."""
+    window_starts: int = 4
+    """With inner_horizon > 0: demo steps each outer iteration plans windows from (drawn from (seed, step));
+    0: every step."""
     max_joint_step: float = 0.25
     """Inner action bound (rad per 5 Hz step), as in the MPC."""
+    max_finger_step: float = 0.04
+    """Inner bound on the finger command (m per 5 Hz step), as MpcConfig.max_finger_step."""
     joint_loss_weight: float = 0.0
     """Weight of the joint-state term in L_IRL: + w * sum_t ||q_demo,t - q_hat_t||^2 over the 7 arm joints
     (rad), beside the keypoints (0 = the paper's keypoint-only loss). The state the dynamics predicts is
@@ -50,10 +65,12 @@ class IrlConfig:
             raise ValueError(f"IrlConfig: unknown cost {self.cost!r} (known: {', '.join(learnable)})")
         if self.iterations < 1 or self.inner_steps < 1 or self.checkpoint_every < 1 or self.rbf_centres < 1:
             raise ValueError("IrlConfig: iterations, inner_steps, checkpoint_every, rbf_centres must be >= 1")
-        if not (self.outer_lr > 0 and self.inner_lr > 0 and self.max_joint_step > 0):
-            raise ValueError("IrlConfig: outer_lr, inner_lr and max_joint_step must be positive")
-        if self.inner_optimizer not in ("gd", "ngd"):
-            raise ValueError(f"IrlConfig: inner_optimizer must be 'gd' or 'ngd', got {self.inner_optimizer!r}")
+        if not (self.outer_lr > 0 and self.inner_lr > 0 and self.max_joint_step > 0 and self.max_finger_step > 0):
+            raise ValueError("IrlConfig: outer_lr, inner_lr, max_joint_step and max_finger_step must be positive")
+        if self.inner_optimizer not in ("gd", "ngd", "adam"):
+            raise ValueError(f"IrlConfig: inner_optimizer must be 'gd', 'ngd' or 'adam', got {self.inner_optimizer!r}")
+        if self.inner_horizon < 0 or self.window_starts < 0:
+            raise ValueError("IrlConfig: inner_horizon >= 0, window_starts >= 0")
         if not self.joint_loss_weight >= 0:
             raise ValueError("IrlConfig: joint_loss_weight must be >= 0")
         if self.batch_size < 0 or self.threads < 1:

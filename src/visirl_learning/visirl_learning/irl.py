@@ -31,7 +31,7 @@ from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, s
 
 def build_cost(cfg: IrlConfig, num_keypoints: int, horizon: int, image_size: int = 64):
     kw = {}
-    if cfg.cost == "time_dependent":
+    if cfg.cost in ("time_dependent", "keypoint_frame_time_dependent"):
         kw["horizon"] = horizon
     if cfg.cost in ("rbf", "relational", "task_frame", "keypoint_frame"):
         kw["centres"] = cfg.rbf_centres
@@ -49,9 +49,11 @@ class BilevelIrl:
 
     def planner(self, horizon: int) -> GradientMPC:
         cfg = self.cfg
-        return GradientMPC(joint_rollout(self.dynamics, self.cost), MpcConfig(optimizer=cfg.inner_optimizer, lr=cfg.inner_lr, lr_decay=False,
+        return GradientMPC(joint_rollout(self.dynamics, self.cost), MpcConfig(optimizer=cfg.inner_optimizer, lr=cfg.inner_lr,
+                                                    lr_decay=cfg.inner_lr_decay,
                                                     iterations=cfg.inner_steps, horizon=horizon,
-                                                    max_joint_step=cfg.max_joint_step))
+                                                    max_joint_step=cfg.max_joint_step,
+                                                    max_finger_step=cfg.max_finger_step))
 
     def predict(self, demos: DemoBatch, create_graph: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
         """(z_hat (D, T, K, 3), q_hat (D, T, 9)): the rollout of the actions the inner loop finds for each
@@ -65,15 +67,53 @@ class BilevelIrl:
         du = self.mpc.optimize(state, self.cost, goal, create_graph=create_graph)
         return self.mpc.dynamics.rollout(z0, q0, q0, du)
 
-    def loss(self, demos: DemoBatch, create_graph: bool = True) -> torch.Tensor:
-        """L_IRL = sum_t ||z_demo,t - z_hat_t||^2 (x, y / image size), averaged over demos; plus
-        `joint_loss_weight` * sum_t ||q_demo,t - q_hat_t||^2 (arm joints, rad) where that is on."""
-        z_hat, q_hat = self.predict(demos, create_graph)
+    def _error(self, z_hat, q_hat, z, q) -> torch.Tensor:
+        """(D,) sum over steps of the keypoint (x, y / image size) and, with joint_loss_weight, arm-joint errors."""
         n = self.dynamics.cfg.image_size
-        loss = ((z_hat[..., :2] - demos.z[..., :2]) / n).pow(2).sum((1, 2, 3))
+        loss = ((z_hat[..., :2] - z[..., :2]) / n).pow(2).sum((1, 2, 3))
         if self.cfg.joint_loss_weight > 0:
-            loss = loss + self.cfg.joint_loss_weight * (q_hat[..., :7] - demos.q[..., :7]).pow(2).sum((1, 2))
-        return loss.mean()
+            loss = loss + self.cfg.joint_loss_weight * (q_hat[..., :7] - q[..., :7]).pow(2).sum((1, 2))
+        return loss
+
+    def window_starts(self, demos: DemoBatch, step: int | None) -> list[int]:
+        """The demo steps this outer iteration plans windows from (IrlConfig.window_starts of them, drawn from
+        (seed, step); all with step None or window_starts 0)."""
+        starts = list(range(demos.z.shape[1] - 1))
+        n = self.cfg.window_starts
+        if step is None or not n or n >= len(starts):
+            return starts
+        return sorted(np.random.default_rng([self.cfg.seed, 1, step]).choice(starts, n, replace=False).tolist())
+
+    def window_loss(self, demos: DemoBatch, create_graph: bool = True, step: int | None = None) -> torch.Tensor:
+        """The controller's problem (IrlConfig.inner_horizon H > 0): from demo step t (each of `window_starts`),
+        an H-step plan from the demo's state (z_t, q_t, q_t-1) against the cost's demo goal seen from step t
+        (`Goal.from_step(t)`, as MpcController.goal_now hands it to the planner at goal step t);
+        the loss sums each window's predicted steps' errors against the demo's t+1..t+H, averaged over demos
+        and over the windows' starts (so that its scale does not depend on how many are drawn)."""
+        goal = self.cost.demo_goal(demos.z, demos.q, demos.u)
+        total, starts = 0.0, self.window_starts(demos, step)
+        last = demos.z.shape[1] - 1
+        for t in starts:
+            h = min(self.cfg.inner_horizon, last - t)
+            if h != self.mpc.cfg.horizon:
+                self.mpc = self.planner(h)
+            q_prev = demos.q[:, max(t - 1, 0)]
+            state = PlanState(demos.z[:, t], demos.q[:, t], q_prev)
+            du = self.mpc.optimize(state, self.cost, goal.from_step(t), create_graph=create_graph)
+            z_hat, q_hat = self.mpc.dynamics.rollout(state.z, state.q, state.q_prev, du)
+            total = total + self._error(z_hat[:, 1:], q_hat[:, 1:], demos.z[:, t + 1: t + 1 + h],
+                                        demos.q[:, t + 1: t + 1 + h]).mean()
+        return total / len(starts)
+
+    def loss(self, demos: DemoBatch, create_graph: bool = True, step: int | None = None) -> torch.Tensor:
+        """L_IRL = sum_t ||z_demo,t - z_hat_t||^2 (x, y / image size), averaged over demos; plus
+        `joint_loss_weight` * sum_t ||q_demo,t - q_hat_t||^2 (arm joints, rad) where that is on. With
+        IrlConfig.inner_horizon > 0 the same errors over receding windows (`window_loss`; `step` draws their
+        starts, None: every start)."""
+        if self.cfg.inner_horizon > 0:
+            return self.window_loss(demos, create_graph, step)
+        z_hat, q_hat = self.predict(demos, create_graph)
+        return self._error(z_hat, q_hat, demos.z, demos.q).mean()
 
 
 def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_out: DemoBatch | None = None,
@@ -136,7 +176,7 @@ def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_
         if cfg.batch_size and cfg.batch_size < len(demos.names):
             idx = np.random.default_rng([cfg.seed, step]).choice(len(demos.names), cfg.batch_size, replace=False)
             batch = demos.subset(idx)
-        loss = irl.loss(batch)
+        loss = irl.loss(batch, step=step)
         optim.zero_grad(set_to_none=True)
         if not torch.isfinite(loss):
             skipped += 1  # a NaN/inf loss: logged and skipped, psi unchanged

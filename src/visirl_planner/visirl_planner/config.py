@@ -59,6 +59,10 @@ class MpcConfig:
     (0 = off): a trust region against exploiting the model where it has no data."""
     within_data_sigma: float = 2.0
     """Width of that region in standard deviations."""
+    disagreement_weight: float = 0.0
+    """Penalty weight on the dynamics ensemble's disagreement along the plan (costs.EnsembleDisagreement: the
+    members' keypoint variance, px^2, summed over plan steps); 0: off. An uncertainty-aware planner: plans stay
+    where the learned model's members agree."""
     track: bool = False
     """See at every decision: re-locate the cube (until the grasp) and the target in each frame's keypoints and
     re-aim the goal (visirl_planner.tracking; costs with `aim`, i.e. task_frame). False: the goal is made from
@@ -123,6 +127,8 @@ class MpcConfig:
             raise ValueError("MpcConfig: max_retries >= 0, retry_home_tolerance > 0, retry_return_steps >= 1")
         if self.within_data_weight < 0 or not self.within_data_sigma > 0:
             raise ValueError("MpcConfig: within_data_weight >= 0, within_data_sigma > 0")
+        if not self.disagreement_weight >= 0:
+            raise ValueError("MpcConfig: disagreement_weight >= 0")
         if not (self.track_clear_radius >= 0 and self.track_target_clear_radius >= 0 and self.track_gate > 0 and self.track_agree > 0
                 and 0 < self.track_smoothing <= 1 and self.grasp_yaw_weight >= 0 and self.reapproach_height >= 0):
             raise ValueError("MpcConfig: track_clear_radius, track_target_clear_radius >= 0, track_gate > 0, track_agree > 0, "

@@ -191,7 +191,7 @@ class Cost(nn.Module):
     def demo_goal(self, demos_z: torch.Tensor, demos_q: torch.Tensor, demos_u: torch.Tensor | None = None) -> Goal:
         """What IRL plans each demonstration against (relative demos: itself, from its first step on);
         demos_u: the demonstrator's commands (D, T, 8), for costs that score commanded joints."""
-        return Goal(demos_z[:, 1:])
+        return Goal(demos_z[:, 1:], total=demos_z.shape[1] - 1)
 
     def episode_goal(self, demos_z: torch.Tensor, demos_q: torch.Tensor, z0: torch.Tensor,
                      demos_u: torch.Tensor | None = None) -> Goal:
@@ -427,7 +427,25 @@ class RelationalCost(Cost):
         return self.per_candidate(traj, goal).sum()
 
 
-class WithinData(Cost):
+class CostWrapper(Cost):
+    """A cost with a penalty added (`inner` the cost itself): gates, failures and retries are the inner cost's."""
+
+    inner: Cost
+
+    def hold(self, goal: Goal, step: int, q: np.ndarray, tolerance: float, z=None) -> int | None:
+        return self.inner.hold(goal, step, q, tolerance, z=z)
+
+    def failed(self, goal: Goal, step: int, q: np.ndarray) -> bool:
+        return self.inner.failed(goal, step, q)
+
+    def home_goal(self, goal: Goal, q_start: np.ndarray) -> Goal | None:
+        return self.inner.home_goal(goal, q_start)
+
+    def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
+        return self.per_candidate(traj, goal).sum()
+
+
+class WithinData(CostWrapper):
     """A cost plus a penalty for planned joint states outside the region the dynamics was trained on:
     weight * sum relu(|q - mean| - k std)^2 over the arm joints, with the dynamics model's input statistics.
     Keeps a planner from exploiting the model where it has never seen data (a simple trust region)."""
@@ -440,23 +458,11 @@ class WithinData(Cost):
         self.register_buffer("std", dynamics.in_std[3 * k:3 * k + 7].detach().clone())
         self.name = f"{cost.name}+within_data"
 
-    def hold(self, goal: Goal, step: int, q: np.ndarray, tolerance: float, z=None) -> int | None:
-        return self.inner.hold(goal, step, q, tolerance, z=z)
-
-    def failed(self, goal: Goal, step: int, q: np.ndarray) -> bool:
-        return self.inner.failed(goal, step, q)
-
-    def home_goal(self, goal: Goal, q_start: np.ndarray) -> Goal | None:
-        return self.inner.home_goal(goal, q_start)
-
     def _excess(self, q: torch.Tensor) -> torch.Tensor:
         return torch.relu((q[:, 1:, :7] - self.mean).abs() - self.k_sigma * self.std)
 
     def per_candidate(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
         return self.inner.per_candidate(traj, goal) + self.weight * self._excess(traj.q).pow(2).sum((-1, -2))
-
-    def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
-        return self.per_candidate(traj, goal).sum()
 
     def trajectory_grad(self, traj: Trajectory, goal: Goal):
         gz, gq, gu = self.inner.trajectory_grad(traj, goal)
@@ -464,3 +470,35 @@ class WithinData(Cost):
         extra[:, 1:, :7] = 2 * self.weight * self._excess(traj.q) * torch.sign(traj.q[:, 1:, :7] - self.mean)
         return gz, extra if gq is None else gq + extra, gu
 
+
+class EnsembleDisagreement(CostWrapper):
+    """A cost plus a penalty on where the learned dynamics' ensemble members disagree (an uncertainty-aware
+    planner, as PETS / MBPO-style planners penalise epistemic uncertainty): at each plan step t, each member's
+    prediction of the next keypoints from the planned state (z_t, q_t, q_t-1) and action du_t; the penalty is
+    weight * sum_t mean_k (the members' variance of keypoint k's x, y, in px^2). Plans then stay where the
+    members were trained on data and agree. The first step's q_t-1 is taken as q_0 (the trajectory does not
+    carry the state before it)."""
+
+    def __init__(self, cost: Cost, dynamics, weight: float = 0.1):
+        super().__init__()
+        if not hasattr(dynamics, "step_members") or dynamics.cfg.ensemble < 2:
+            raise ValueError("EnsembleDisagreement needs a dynamics ensemble of at least 2 members")
+        self.inner, self.model, self.weight = cost, dynamics, float(weight)
+        self.name = f"{cost.name}+disagreement"
+        self.uses_keypoints = True  # the penalty reads the planned keypoints
+        for attr in ("joint_rollout", "scores"):
+            if hasattr(cost, attr):
+                setattr(self, attr, getattr(cost, attr))
+
+    def disagreement(self, traj: Trajectory) -> torch.Tensor:
+        """(B, T) the members' mean keypoint variance (px^2) at each plan step's prediction."""
+        e = self.model.cfg.ensemble
+        z, q, du = traj.z[:, :-1], traj.q[:, :-1], traj.du
+        q_prev = torch.cat([q[:, :1], q[:, :-1]], dim=1)
+        rep = lambda x: x.reshape(-1, *x.shape[2:]).expand(e, *(-1 for _ in x.shape[1:]))  # noqa: E731
+        z_next, _ = self.model.step_members(rep(z), rep(q), rep(q_prev), rep(du))  # (E, B*T, K, 3)
+        var = z_next[..., :2].var(0, unbiased=False).sum(-1).mean(-1)  # (B*T,)
+        return var.reshape(z.shape[0], z.shape[1])
+
+    def per_candidate(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
+        return self.inner.per_candidate(traj, goal) + self.weight * self.disagreement(traj).sum(-1)

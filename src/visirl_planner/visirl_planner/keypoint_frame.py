@@ -20,8 +20,11 @@ now:
 - **retries**: fingers that closed on nothing (their opening, as task_frame) send the hand back to where its
   keypoints were at the start and a new goal is made from what is seen there.
 
-psi (learned by bi-level IRL): RBF-in-time weights per keypoint on the squared image distance, and one on the
-finger opening, softplus-positive.
+psi (learned by bi-level IRL): softplus-positive weights per keypoint and axis on the squared image distance,
+one on the finger opening and one on a posture term (the nearest demo's arm joints: a single view cannot tell
+how far along the camera's rays the hand is; the joints can); over time as RBFs (`keypoint_frame`), constant
+(`keypoint_frame_weighted`) or per step (`keypoint_frame_time_dependent`): the paper's three parameterisations
+with goals in the object frame.
 """
 
 from __future__ import annotations
@@ -70,9 +73,10 @@ def keypoint_roles(demos_z: torch.Tensor, demos_q: torch.Tensor, lengths=None) -
 
 @register_cost("keypoint_frame")
 class KeypointFrameCost(Cost):
-    """Sum over plan steps of sum_k w_k(t) |z_t,k - g_t,k|^2 / (2 px)^2 + w_open(t) (o(q_t) - o*_t)^2 / (1 cm)^2
-    plus a small action penalty; z the keypoints and q the joints the learned dynamics predicts, (g, o*) the
-    goal (module docstring). Each w is softplus of J RBFs over normalised episode time (psi)."""
+    """Sum over plan steps of sum_k,axis w_k,a(t) (z_t,k,a - g_t,k,a)^2 / (2 px)^2 + w_open(t) (o(q_t) -
+    o*_t)^2 / (1 cm)^2 + posture_weight w_post(t) |q_t - q*_t|^2 / (0.1 rad)^2 (arm joints) plus a small action
+    penalty; z the keypoints the learned dynamics predicts, q the planned (commanded) joints, (g, o*, q*) the
+    goal (module docstring). Each w is softplus of psi spanned over time by the parameterisation."""
 
     joint_rollout = "commanded"
     """Plans predict the keypoints with the learned dynamics and roll the joints out as commanded (what a
@@ -80,21 +84,28 @@ class KeypointFrameCost(Cost):
     needs_demo_joints = True
     """The demos' joints give the landmarks (finger opening) and the opening targets."""
     uses_keypoints = True
-    scores = ("keypoints", "finger_opening")
-    """What the cost reads of a planned trajectory: predicted keypoints and the predicted finger joints (no
-    forward kinematics, no object poses)."""
+    scores = ("keypoints", "joints")
+    """What the cost reads of a planned trajectory: predicted keypoints and the planned joints (finger opening,
+    posture); no forward kinematics, no object poses."""
+
+    parameterisation = "rbf"
+    """How psi spans time (the paper's three): 'rbf' (J radial basis functions over normalised episode time),
+    'weighted' (one weight per keypoint and axis, the same at every step) or 'time_dependent' (one per episode
+    step, the last reused beyond `horizon`)."""
 
     def __init__(self, num_keypoints: int, centres: int = 5, action_weight: float = 1e-3, hold_px: float = 1.5,
-                 posture_weight: float = 0.5):
+                 posture_weight: float = 0.5, horizon: int = 40):
         super().__init__()
         self.k = int(num_keypoints)
         self.centres = int(centres)
+        self.horizon = int(horizon)
         self.action_weight = float(action_weight)
         self.hold_px = float(hold_px)
         self.posture_weight = float(posture_weight)
-        # psi: (J, K + 2) before softplus: keypoints 0.02 each, opening 0.02 (as task_frame's position/opening),
-        # posture 0.02 x posture_weight
-        self.log_w = nn.Parameter(torch.full((self.centres, self.k + 2), -3.902))
+        rows = {"rbf": self.centres, "weighted": 1, "time_dependent": self.horizon}[self.parameterisation]
+        # psi: (rows, 2K + 2) before softplus: each keypoint's x and y 0.02, the opening 0.02 (as task_frame's
+        # position / opening), the posture 0.02 x posture_weight
+        self.log_w = nn.Parameter(torch.full((rows, 2 * self.k + 2), -3.902))
         self.register_buffer("cube_k", torch.zeros((), dtype=torch.long))
         self.register_buffer("moving", torch.ones(self.k))
         """1 for the keypoints the goal moves with the cube (not static, the cube's included)."""
@@ -152,8 +163,8 @@ class KeypointFrameCost(Cost):
     def demo_goal(self, demos_z, demos_q, demos_u=None) -> Goal:
         goals = [self._goal(z, q, None if demos_u is None else demos_u[i], z[0], torch.zeros(2))
                  for i, (z, q) in enumerate(zip(demos_z, demos_q))]
-        return Goal(torch.stack([g.z for g in goals]), torch.stack([g.q for g in goals]),
-                    grip=torch.stack([g.grip for g in goals]))
+        return Goal(torch.stack([g.z for g in goals]), torch.stack([g.q for g in goals]), 0, demos_z.shape[1] - 1,
+                    torch.stack([g.grip for g in goals]))
 
     @torch.no_grad()
     def episode_goal(self, demos_z, demos_q, z0, demos_u=None) -> Goal:
@@ -196,21 +207,43 @@ class KeypointFrameCost(Cost):
     # --- the cost ------------------------------------------------------------------------------------------------
 
     def weights(self, steps: int, goal: Goal) -> torch.Tensor:
-        """(steps, K + 2) weights of each keypoint's term, the opening term and the posture term at each plan
-        step."""
-        basis = rbf_basis(steps, self.centres, self.log_w.dtype, *goal.step_index(steps))
-        return basis @ torch.nn.functional.softplus(self.log_w)
+        """(steps, 2K + 2) weights of each keypoint's x and y terms, the opening term and the posture term at
+        each plan step."""
+        w = torch.nn.functional.softplus(self.log_w)
+        if self.parameterisation == "weighted":
+            return w.expand(steps, -1)
+        index, total = goal.step_index(steps)
+        if self.parameterisation == "time_dependent":
+            return w[index.clamp(max=self.horizon - 1)]
+        return rbf_basis(steps, self.centres, self.log_w.dtype, index, total) @ w
 
     def per_candidate(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
         steps = traj.z.shape[1] - 1
         w = self.weights(steps, goal)
-        d = (traj.z[:, 1:, :, :2] - goal.per_step(steps)[..., :2]).pow(2).sum(-1) / PX_SCALE ** 2  # (B, T, K)
+        k2 = 2 * self.k
+        d = (traj.z[:, 1:, :, :2] - goal.per_step(steps)[..., :2]).pow(2).flatten(-2) / PX_SCALE ** 2  # (B, T, 2K)
         e_open = (finger_opening(traj.q[:, 1:]) - goal.grip_per_step(steps)[..., 3]).pow(2) / OPEN_SCALE ** 2
-        c = (d * w[..., : self.k]).sum((-1, -2)) + (e_open * w[..., self.k]).sum(-1)
+        c = (d * w[..., :k2]).sum((-1, -2)) + (e_open * w[..., k2]).sum(-1)
         if self.posture_weight and goal.q is not None:
             e_q = (traj.q[:, 1:, :7] - goal.joints_per_step(steps)[..., :7]).pow(2).sum(-1) / JOINT_SCALE ** 2
-            c = c + self.posture_weight * (e_q * w[..., self.k + 1]).sum(-1)
+            c = c + self.posture_weight * (e_q * w[..., k2 + 1]).sum(-1)
         return c + self.action_weight * traj.du.pow(2).sum((-1, -2))
 
     def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
         return self.per_candidate(traj, goal).sum()
+
+
+@register_cost("keypoint_frame_weighted")
+class KeypointFrameWeightedCost(KeypointFrameCost):
+    """keypoint_frame with the paper's `weighted` parameterisation: one weight per keypoint and axis (and the
+    opening and posture terms), the same at every step."""
+
+    parameterisation = "weighted"
+
+
+@register_cost("keypoint_frame_time_dependent")
+class KeypointFrameTimeDependentCost(KeypointFrameCost):
+    """keypoint_frame with the paper's `time_dependent` parameterisation: a weight per episode step (up to
+    `horizon`, the last reused after), keypoint and axis."""
+
+    parameterisation = "time_dependent"

@@ -225,7 +225,7 @@ class MpcController:
     def __init__(self, dynamics, cost: Cost, config: MpcConfig, goal: Goal | None = None):
         from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
 
-        from visirl_planner.costs import WithinData
+        from visirl_planner.costs import EnsembleDisagreement, WithinData
 
         from visirl_perception.yaw import WristCamera
 
@@ -235,6 +235,8 @@ class MpcController:
         self.planner = make_planner(joint_rollout(dynamics, cost, config.joint_rollout, keypoints=False), config)
         if config.within_data_weight > 0 and hasattr(dynamics, "in_mean"):
             cost = WithinData(cost, dynamics, config.within_data_weight, config.within_data_sigma)
+        if config.disagreement_weight > 0 and hasattr(dynamics, "step_members"):
+            cost = EnsembleDisagreement(cost, dynamics, config.disagreement_weight)
         self.cost = cost
         self.goal = goal
         self.lower, self.upper = COMMAND_LOWER, COMMAND_UPPER

@@ -268,7 +268,7 @@ class TaskFrameCost(Cost):
     def demo_goal(self, demos_z, demos_q, demos_u=None) -> Goal:
         grip = torch.stack([self.grip_targets(q, torch.zeros(2), None if demos_u is None else demos_u[i])
                             for i, q in enumerate(demos_q)])
-        return Goal(demos_z[:, 1:], grip=grip[:, 1:])
+        return Goal(demos_z[:, 1:], total=demos_z.shape[1] - 1, grip=grip[:, 1:])
 
     @torch.no_grad()
     def episode_goal(self, demos_z, demos_q, z0, demos_u=None) -> Goal:
