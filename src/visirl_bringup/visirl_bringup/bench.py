@@ -268,8 +268,8 @@ def add_irl_curve_bench_parser(bench_verbs) -> None:
     p.add_argument("--calibration", nargs="*", default=[], type=Path,
                    help="task_frame: further episodes for the cube locator (the pipeline gives its held-out demos)")
     p.add_argument("--cost", default="task_frame", help="cost to train (default %(default)s)")
-    p.add_argument("--at", nargs="+", type=int, default=[1, 1000, 2000, 3000, 5000],
-                   help="outer iterations to evaluate at (default %(default)s)")
+    p.add_argument("--at", nargs="+", type=int, default=[0, 1000, 2000, 3000, 5000],
+                   help="outer iterations to evaluate at; 0: the untrained cost (default %(default)s)")
     p.add_argument("--episodes", type=int, default=20, help="scenes per evaluation (default %(default)s)")
     p.add_argument("--seed", type=int, default=20000, help="first scene seed (default %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default %(default)s)")
@@ -319,8 +319,8 @@ def cmd_bench_irl_curve(args) -> int:
     if args.cost not in LEARNABLE_COSTS:
         print(f"error: unknown cost {args.cost!r} (one of {', '.join(sorted(LEARNABLE_COSTS))})", file=sys.stderr)
         return 1
-    if min(args.at) < 1 or args.episodes < 1 or args.threads < 1:
-        print("error: --at, --episodes and --threads must be >= 1", file=sys.stderr)
+    if min(args.at) < 0 or args.episodes < 1 or args.threads < 1:
+        print("error: --at must be >= 0 (0: the untrained cost), --episodes and --threads >= 1", file=sys.stderr)
         return 1
     torch.set_num_threads(args.threads)
     try:

@@ -186,7 +186,7 @@ class PipelineConfig:
         from visirl_tools.configs import from_mapping, parse_assignments
 
         name = policy.partition("@")[0]
-        if name == "irl:keypoint_frame":
+        if name.startswith("irl:keypoint_frame"):  # and its weighted / time_dependent parameterisations
             return from_mapping(MpcConfig, parse_assignments(self.keypoint_frame_mpc,
                                                              "PipelineConfig.keypoint_frame_mpc"))
         if name != "irl:task_frame":

@@ -246,3 +246,18 @@ def test_relational_targets_do_not_depend_on_memory_alignment_or_threads():
     basis = rbf_basis(d.shape[0], 5, d.dtype)
     torch.testing.assert_close(cost.target.detach(), torch.linalg.lstsq(basis / basis.sum(1, keepdim=True), d).solution,
                                rtol=0, atol=1e-5)  # the least-squares solution still
+
+
+def test_zero_iterations_write_the_untrained_cost(tmp_path):
+    dyn = LinearDynamics(K)
+    demos = _demos(dyn, n=3)
+    cfg = IrlConfig(cost="keypoint_frame", iterations=0, rbf_centres=3)
+    rec = train_irl(dyn, demos, tmp_path / "u.safetensors", cfg, held_out=_demos(dyn, n=2, seed=4), progress=False)
+    fresh = make_cost("keypoint_frame", num_keypoints=K, centres=3)
+    fresh.prepare(demos.z, demos.q, 64)
+    loaded = load_cost(tmp_path / "u.safetensors")
+    torch.testing.assert_close(loaded.log_w, fresh.log_w)
+    assert int(loaded.cube_k) == int(fresh.cube_k) and rec["final_loss"] == rec["initial_loss"]
+    assert rec["val_curve"][0][0] == 0
+    with pytest.raises(ValueError, match="iterations >= 0"):
+        IrlConfig(iterations=-1)

@@ -18,7 +18,8 @@ class IrlConfig:
     """Cost parameterisation: weighted, time_dependent, rbf, relational, task_frame, keypoint_frame (rbf over
     time), keypoint_frame_weighted or keypoint_frame_time_dependent."""
     iterations: int = 5000
-    """Outer iterations (the paper's default)."""
+    """Outer iterations (the paper's default); 0 writes psi as initialised (the untrained cost, prepared on the
+    demos: the baseline IRL's contribution is measured against)."""
     outer_lr: float = 1e-3
     """eta, Adam's learning rate on psi."""
     inner_steps: int = 1
@@ -63,8 +64,8 @@ class IrlConfig:
         if self.cost not in LEARNABLE_COSTS:
             learnable = sorted(LEARNABLE_COSTS)
             raise ValueError(f"IrlConfig: unknown cost {self.cost!r} (known: {', '.join(learnable)})")
-        if self.iterations < 1 or self.inner_steps < 1 or self.checkpoint_every < 1 or self.rbf_centres < 1:
-            raise ValueError("IrlConfig: iterations, inner_steps, checkpoint_every, rbf_centres must be >= 1")
+        if self.iterations < 0 or self.inner_steps < 1 or self.checkpoint_every < 1 or self.rbf_centres < 1:
+            raise ValueError("IrlConfig: iterations >= 0; inner_steps, checkpoint_every, rbf_centres >= 1")
         if not (self.outer_lr > 0 and self.inner_lr > 0 and self.max_joint_step > 0 and self.max_finger_step > 0):
             raise ValueError("IrlConfig: outer_lr, inner_lr, max_joint_step and max_finger_step must be positive")
         if self.inner_optimizer not in ("gd", "ngd", "adam"):

@@ -213,6 +213,11 @@ def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_
         if stop:
             break
     bar.close()
+    if step == 0 and end == 0:  # the untrained cost (iterations or stop_after 0): psi as initialised, prepared
+        if held_out is not None:
+            record["val_curve"].append([0, float(irl.loss(held_out, create_graph=False))])
+        record["curve"].append([0, record["initial_loss"]])
+        save_checkpoint(out, CHECKPOINT_KIND, cost, config, 0, optim, extra={"record": record})
     if step < cfg.iterations:
         return record
     record["final_loss"] = record["curve"][-1][1] if record["curve"] else float("nan")
