@@ -1,6 +1,6 @@
-"""The cost registry: every cost by name (the paper's three, relational, task_frame, keypoint_goal), built by
+"""The cost registry: every cost by name (the paper's three, relational, task_frame, keypoint_frame and its weighted / time_dependent forms, keypoint_goal), built by
 `make_cost` and loaded from a learned checkpoint by `load_cost`. Importing this module registers them all;
-the cost classes live in visirl_planner.costs and visirl_planner.task_frame."""
+the cost classes live in visirl_planner.costs, visirl_planner.task_frame and visirl_planner.keypoint_frame."""
 
 from __future__ import annotations
 
