@@ -95,15 +95,18 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run, ros_subprocess_env
     tmp_path, report, logs = tiny_run
     logs = list(logs)
     table = report["table"]
-    for policy in ("expert", "bc", "replay", "fm", "irl:weighted", "irl:time_dependent", "irl:rbf", "irl:relational",
-                   "irl:task_frame", "airl", "irl:task_frame@moved_target", "irl:task_frame@pushed_cube"):
+    for policy in ("expert", "bc", "replay", "fm", *(f"irl:{c}" for c in LEARNABLE_COSTS), "airl",
+                   "irl:task_frame@moved_target", "irl:task_frame@pushed_cube"):
         assert f"| {policy} |" in table
     assert "| expert | 1/1" in table  # the expert succeeds on the held-out scene
     assert (tmp_path / "report" / "README.md").read_text().count("|") > 20
     assert (tmp_path / "report" / "irl_loss.png").stat().st_size > 1000
     assert (tmp_path / "report" / "expert_rollout.gif").stat().st_size > 1000
     ran = [t for t in logs if t.endswith("running")]
-    assert len(ran) == 27  # 3 data + keypoints + dynamics + 5 irl + fm + bc + replay + airl + 12 evaluations + live
+    costs = len(LEARNABLE_COSTS)  # TINY learns every cost
+    # 3 data + keypoints + dynamics + the irl costs + fm + bc + replay + airl + evaluations (expert, bc, replay, fm,
+    # each cost, airl, task_frame on 2 more scene families) + live
+    assert len(ran) == 3 + 2 + costs + 4 + (4 + costs + 1 + 2) + 1
     moved = json.loads((tmp_path / "eval" / "irl_task_frame_moved_target.json").read_text())["episodes"][0]
     assert moved["target_xy"] != [0.5, 0.0]  # the moved-target row ran on moved-target scenes
     assert (tmp_path / "report" / "airl_curves.png").stat().st_size > 1000
@@ -118,9 +121,8 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run, ros_subprocess_env
     logs.clear()
     run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_seed": 20001}), log=logs.append)
     assert sorted(t.split("]")[0][1:] for t in logs if t.endswith("running")) == sorted(
-        ["eval_expert", "eval_bc", "eval_replay", "eval_fm", "eval_irl_weighted", "eval_irl_time_dependent", "eval_irl_rbf",
-         "eval_irl_relational", "eval_irl_task_frame", "eval_airl", "eval_irl_task_frame_moved_target",
-         "eval_irl_task_frame_pushed_cube"])
+        ["eval_expert", "eval_bc", "eval_replay", "eval_fm", *(f"eval_irl_{c}" for c in LEARNABLE_COSTS), "eval_airl",
+         "eval_irl_task_frame_moved_target", "eval_irl_task_frame_pushed_cube"])
     summary = json.loads((tmp_path / "eval" / "expert.json").read_text())["summary"]
     assert summary["episodes"] == 1
 
