@@ -34,7 +34,8 @@ import torch
 from torch import nn
 
 from visirl_planner.costs import Cost, Goal, Trajectory, register_cost, rbf_basis
-from visirl_planner.task_frame import MISSED_OPENING, OPEN, OPEN_SCALE, finger_opening, landmarks
+from visirl_planner.task_frame import (OPEN, OPEN_SCALE, finger_opening, frame_blend, gate_rows, landmarks,
+                                       missed_grasp, opening_targets)
 
 PX_SCALE = 2.0
 """px: keypoint errors are measured in units of 2 px (about 3 cm at 96 px)."""
@@ -129,35 +130,18 @@ class KeypointFrameCost(Cost):
     def path(self, demo_z: torch.Tensor, demo_q: torch.Tensor, z0: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
         """(T, K, 3) the demo's keypoints with the moving ones shifted by `shift` (2,) px until the grasp, blending
         to none by the release; static ones where z0 sees them."""
-        tg, tr = landmarks(demo_q.numpy())
-        t = torch.arange(len(demo_z), dtype=torch.float32)
-        beta = torch.clamp((tr - t) / max(tr - tg, 1), 0, 1)
-        beta[: tg + 1] = 1.0
+        beta = frame_blend(demo_q)
         out = demo_z.clone()
         m = self.moving[None, :, None]
         own = (z0[:, :2] - demo_z[0, :, :2])[None]  # the paper's relative shift, for static keypoints
         out[..., :2] = out[..., :2] + m * beta[:, None, None] * shift[None, None] + (1 - m) * own
         return out
 
-    @staticmethod
-    def _opening(demo_q: torch.Tensor, demo_u: torch.Tensor | None) -> torch.Tensor:
-        opening = finger_opening(demo_q).clone()
-        if demo_u is not None:
-            opening[1:] = 2 * torch.as_tensor(demo_u, dtype=opening.dtype)[:-1, 7]
-        return opening
-
     def _goal(self, demo_z, demo_q, demo_u, z0, shift, aim=None) -> Goal:
         z = self.path(demo_z, demo_q, z0, shift)
-        opening = self._opening(demo_q, demo_u)
         grip = torch.zeros(len(demo_z), 4)
-        grip[:, 3] = opening
-        return Goal(z[1:], demo_q[1:], 0, len(demo_z) - 1, grip[1:], self.gate_rows(demo_q), aim=aim)
-
-    @staticmethod
-    def gate_rows(demo_q: torch.Tensor) -> tuple[int, ...]:
-        """As task_frame's: the last row before the fingers close, and before they open over the target."""
-        tg, tr = landmarks(demo_q.numpy())
-        return tuple(sorted({tg - 2, tr - 2} - {-1, -2}))
+        grip[:, 3] = opening_targets(demo_q, demo_u)
+        return Goal(z[1:], demo_q[1:], 0, len(demo_z) - 1, grip[1:], gate_rows(demo_q), aim=aim)
 
     @torch.no_grad()
     def demo_goal(self, demos_z, demos_q, demos_u=None) -> Goal:
@@ -190,11 +174,8 @@ class KeypointFrameCost(Cost):
         return None if arrived else step
 
     def failed(self, goal: Goal, step: int, q) -> bool:
-        """As task_frame's: shortly after the fingers were commanded shut, an opening below MISSED_OPENING holds
-        nothing."""
-        if not goal.gates or not goal.gates[0] + 3 <= step <= goal.gates[0] + 5:
-            return False
-        return float(q[7] + q[8]) < MISSED_OPENING
+        """As task_frame's (`missed_grasp`): an opening too small shortly after the fingers closed holds nothing."""
+        return missed_grasp(goal, step, q)
 
     @torch.no_grad()
     def home_goal(self, goal: Goal, q_start) -> Goal | None:

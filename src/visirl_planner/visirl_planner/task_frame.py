@@ -71,6 +71,46 @@ def landmarks(q: np.ndarray, length: int | None = None, drop: float = 0.01) -> t
     return tg, max(tr, tg)
 
 
+def frame_blend(demo_q: torch.Tensor) -> torch.Tensor:
+    """(T,) per demo step: 1 until the grasp (the cube's frame), falling linearly to 0 by the release (the
+    target's), from the landmarks of the demo's joints (T, 9)."""
+    tg, tr = landmarks(demo_q.numpy())
+    t = torch.arange(len(demo_q), dtype=torch.float32)
+    beta = torch.clamp((tr - t) / max(tr - tg, 1), 0, 1)
+    beta[: tg + 1] = 1.0
+    return beta
+
+
+def opening_targets(demo_q: torch.Tensor, demo_u: torch.Tensor | None = None) -> torch.Tensor:
+    """(T,) m: the finger-opening target of each demo step: the demonstrator's finger *command* of the step
+    before (demo_u (T, 8)) where given (plans roll the joints out as commanded, and a demo holding the cube
+    measured 5 cm between its fingers while commanding them shut: the squeeze that holds it), else the measured
+    opening."""
+    opening = finger_opening(demo_q).clone()
+    if demo_u is not None:
+        opening[1:] = 2 * torch.as_tensor(demo_u, dtype=opening.dtype)[:-1, 7]
+    return opening
+
+
+def gate_rows(demo_q: torch.Tensor) -> tuple[int, ...]:
+    """Rows of the goal (row r is demo step r + 1) where the controller should wait for the robot to arrive: the
+    last step before the fingers close on the cube (grasp step - 1), and the last before they open over the
+    target (release step - 1). Measured and commanded openings agree on these rows: the command of step t - 1 is
+    the opening target of step t."""
+    tg, tr = landmarks(demo_q.numpy())
+    return tuple(sorted({tg - 2, tr - 2} - {-1, -2}))
+
+
+def missed_grasp(goal, step: int, q) -> bool:
+    """From two to four steps after the fingers were commanded shut at the grasp (goal steps grasp gate + 3 to
+    + 5), their measured opening (q (9,)) says whether they hold the cube: below MISSED_OPENING they closed on
+    nothing, or on its edge. (Fingers that stay open were seen carrying a cube wedged between them: not counted
+    as failed.)"""
+    if not goal.gates or not goal.gates[0] + 3 <= step <= goal.gates[0] + 5:
+        return False
+    return float(q[7] + q[8]) < MISSED_OPENING
+
+
 def _quad(uv: torch.Tensor) -> torch.Tensor:
     u, v = uv[..., 0], uv[..., 1]
     return torch.stack([torch.ones_like(u), u, v, u * u, u * v, v * v], dim=-1)
@@ -243,26 +283,13 @@ class TaskFrameCost(Cost):
         as commanded, and a demo holding the cube measured 5 cm between its fingers while commanding them shut
         (the squeeze that holds it); without demo_u, the measured opening."""
         p, _ = self.fk(demo_q)
-        tg, tr = landmarks(demo_q.numpy())
-        t = torch.arange(len(demo_q), dtype=torch.float32)
-        beta = torch.clamp((tr - t) / max(tr - tg, 1), 0, 1)
-        beta[: tg + 1] = 1.0
+        beta = frame_blend(demo_q)
         p = p.clone()
         after = torch.zeros(2) if target_shift is None else torch.as_tensor(target_shift, dtype=p.dtype)
         p[:, :2] += beta[:, None] * shift_xy[None] + (1 - beta)[:, None] * after[None]
-        opening = finger_opening(demo_q).clone()
-        if demo_u is not None:
-            opening[1:] = 2 * torch.as_tensor(demo_u, dtype=opening.dtype)[:-1, 7]
-        return torch.cat([p, opening[:, None]], dim=-1)
+        return torch.cat([p, opening_targets(demo_q, demo_u)[:, None]], dim=-1)
 
-    @staticmethod
-    def gate_rows(demo_q: torch.Tensor) -> tuple[int, ...]:
-        """Rows of the goal (row r is demo step r + 1) where the controller should wait for the robot to
-        arrive: the last step before the fingers close on the cube (grasp step - 1), and the last before they
-        open over the target (release step - 1). Measured and commanded openings agree on these rows: the
-        command of step t - 1 is the opening target of step t."""
-        tg, tr = landmarks(demo_q.numpy())
-        return tuple(sorted({tg - 2, tr - 2} - {-1, -2}))
+    gate_rows = staticmethod(gate_rows)
 
     @torch.no_grad()
     def demo_goal(self, demos_z, demos_q, demos_u=None) -> Goal:
@@ -331,13 +358,8 @@ class TaskFrameCost(Cost):
         return None if arrived else step
 
     def failed(self, goal: Goal, step: int, q) -> bool:
-        """From two to four steps after the fingers were commanded shut at the grasp (goal steps grasp gate + 3
-        to + 5), their measured opening says whether they hold the cube: below MISSED_OPENING they closed on
-        nothing, or on its edge. (Fingers that stay open were seen carrying a cube wedged between them: not
-        counted as failed.)"""
-        if not goal.gates or not goal.gates[0] + 3 <= step <= goal.gates[0] + 5:
-            return False
-        return float(q[7] + q[8]) < MISSED_OPENING
+        """`missed_grasp`: the fingers closed on nothing, or on the cube's edge."""
+        return missed_grasp(goal, step, q)
 
     @torch.no_grad()
     def home_goal(self, goal: Goal, q_start) -> Goal:
