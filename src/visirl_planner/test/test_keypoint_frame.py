@@ -74,6 +74,36 @@ def test_the_goal_moves_with_the_seen_cube_and_keeps_the_hand_to_cube_relation()
     torch.testing.assert_close(b.z[: TG, :, :2], a.z[: TG, :, :2] + s)
 
 
+def _posture(cube: torch.Tensor) -> torch.Tensor:
+    """(7,) a made-up grasp posture, quadratic in the cube keypoint's image position."""
+    x, y = (cube[0] - 45) / 10, (cube[1] - 45) / 10
+    return torch.stack([0.1 * x, -0.05 * y, 0.02 * x * y, -2.0 + 0.03 * x * x, 0.01 * y, 1.5 + 0.04 * y * y,
+                        0.2 * x - 0.1 * y])
+
+
+def test_the_arm_goal_follows_the_grasp_posture_the_demos_used_for_the_seen_cube():
+    """The posture goal: the demos' grasp joints learned against their cube keypoint (a quadratic map, no
+    kinematics); the goal's arm joints move by the map's change until the grasp and not after the release."""
+    z, q = _demos(n=16)
+    for i in range(16):  # arms that reach the cube: a posture per cube position, held from the grasp on
+        grasp = _posture(z[i, 0, 1, :2])
+        q[i, :, :7] = grasp * torch.clamp(torch.arange(T, dtype=torch.float32) / TG, max=1.0)[:, None]
+        q[i, TR:, :7] = grasp + 0.3
+    cost = make_cost("keypoint_frame", num_keypoints=K, centres=3)
+    cost.prepare(z, q, 96)
+    for cube in (torch.tensor([33.0, 52.0]), torch.tensor([50.0, 40.0])):  # within the demos' spread
+        torch.testing.assert_close(cost.grasp_posture(cube), _posture(cube), atol=1e-3, rtol=0)
+    d = 3
+    z0 = z[d, 0].clone()
+    z0[1, :2] = torch.tensor([50.0, 40.0])
+    goal = cost.episode_goal(z[d:d + 1], q[d:d + 1], z0)
+    torch.testing.assert_close(goal.q[TG - 1, :7], _posture(z0[1, :2]), atol=1e-3, rtol=0)  # row TG-1 = step TG
+    torch.testing.assert_close(goal.q[TR:, :7], q[d, TR + 1:, :7])  # after the release: the demo's own
+    torch.testing.assert_close(goal.q[:, 7:], q[d, 1:, 7:])  # fingers untouched
+    same = cost.episode_goal(z[d:d + 1], q[d:d + 1], z[d, 0])  # the demo's own cube: (almost) its own joints
+    torch.testing.assert_close(same.q, q[d, 1:], atol=1e-3, rtol=0)
+
+
 def test_gates_wait_on_the_seen_hand_and_at_the_release_on_the_cube():
     cost, z, q = _cost()
     goal = cost.episode_goal(z[:1], q[:1], z[0, 0])

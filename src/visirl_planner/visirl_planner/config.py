@@ -95,6 +95,10 @@ class MpcConfig:
     """With track and a wrist camera (SimConfig.wrist_camera): weight of the term that turns the hand to the
     cube's yaw seen in the wrist image (visirl_perception.yaw), mod 90 deg, until the grasp; the grasp gate
     also waits for it. 0: the hand's yaw is left to the demonstration's path."""
+    wrist_yaw: bool = False
+    """With a wrist camera, for costs that turn the hand without kinematics (keypoint_frame's `turn`): at
+    every decision until the grasp, joint 7's goal squares the fingers with the cube's angle seen in the wrist
+    image (visirl_perception.yaw.image_angle, mod 90 deg), and the grasp gate waits for it. Needs no `track`."""
     population: int = 64
     """CEM: action sequences sampled per generation."""
     elites: int = 8
@@ -106,9 +110,9 @@ class MpcConfig:
 
     @property
     def uses_wrist(self) -> bool:
-        """Whether this controller reads a wrist camera (track with grasp_yaw_weight > 0 or wrist_position): the
-        simulator must render one (SimConfig.wrist_camera)."""
-        return self.track and (self.grasp_yaw_weight > 0 or self.wrist_position)
+        """Whether this controller reads a wrist camera (track with grasp_yaw_weight > 0 or wrist_position, or
+        wrist_yaw): the simulator must render one (SimConfig.wrist_camera)."""
+        return (self.track and (self.grasp_yaw_weight > 0 or self.wrist_position)) or self.wrist_yaw
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:

@@ -29,6 +29,8 @@ with goals in the object frame.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 from torch import nn
@@ -45,6 +47,41 @@ STATIC_PX = 0.8
 """px per 5 Hz step: keypoints that move less than this on average over the demos are static."""
 HAND_KEYPOINTS = 3
 """How many keypoints stand for the hand at the gates."""
+YAW_TOLERANCE = 0.1
+"""rad: with a wrist camera (`turn`), the grasp gate also waits until joint 7 is this close to the turn that
+squares the fingers with the cube seen in the wrist image."""
+WRIST_TURN = 1.0
+"""rad of joint 7 per rad of the cube's angle in the wrist image: the wrist camera sits on the hand, so turning
+the last joint by a turns the image by a (the mount's calibration: hand pointing down, image angle measured as
+visirl_perception.yaw.image_angle; not a kinematic model of the arm)."""
+POSTURE_FEATURES = 6
+"""The grasp-posture map's features of the cube keypoint's image position (normalised): 1, x, y, x^2, y^2, xy."""
+
+
+def posture_features(xy: torch.Tensor, degree: int = 2) -> torch.Tensor:
+    """(..., POSTURE_FEATURES) quadratic features of normalised image positions (..., 2); those above `degree`
+    are zero."""
+    x, y = xy[..., 0], xy[..., 1]
+    one = torch.ones_like(x)
+    f = torch.stack([one, x, y, x * x, y * y, x * y], -1)
+    keep = {0: 1, 1: 3}.get(degree, POSTURE_FEATURES)
+    return torch.cat([f[..., :keep], torch.zeros_like(f[..., keep:])], -1)
+
+
+def fit_posture_map(cube_xy: torch.Tensor, grasp_q: torch.Tensor, ridge: float = 1e-6):
+    """(mu (2,), sd (2,), W (POSTURE_FEATURES, 7)): least squares of the demos' arm joints at the grasp (D, 7)
+    on quadratic features of their cube keypoint's first image position (D, 2); linear below 12 demos, the
+    mean below 4. The normal equations in float64 (as RelationalCost.init_targets: MKL's lstsq differs in the
+    last bits with memory alignment)."""
+    xy, q = cube_xy.double(), grasp_q.double()
+    d = len(xy)
+    mu = xy.mean(0)
+    sd = xy.std(0).clamp(min=1.0) if d > 1 else torch.ones(2, dtype=xy.dtype)
+    degree = 2 if d >= 12 else (1 if d >= 4 else 0)
+    f = posture_features((xy - mu) / sd, degree)
+    a = f.T @ f + ridge * torch.eye(POSTURE_FEATURES, dtype=f.dtype)
+    w = torch.linalg.solve(a, f.T @ q)
+    return mu.float(), sd.float(), w.float()
 
 
 def keypoint_roles(demos_z: torch.Tensor, demos_q: torch.Tensor, lengths=None) -> dict:
@@ -111,11 +148,23 @@ class KeypointFrameCost(Cost):
         self.register_buffer("moving", torch.ones(self.k))
         """1 for the keypoints the goal moves with the cube (not static, the cube's included)."""
         self.register_buffer("hand_k", torch.zeros(HAND_KEYPOINTS, dtype=torch.long))
+        self.register_buffer("posture_mu", torch.zeros(2))
+        self.register_buffer("posture_sd", torch.ones(2))
+        self.register_buffer("posture_w", torch.zeros(POSTURE_FEATURES, 7))
+        """The grasp-posture map (`fit_posture_map`): the arm joints the demos grasped with, against where their
+        cube keypoint was first seen; zero until `prepare`."""
 
     @torch.no_grad()
     def prepare(self, demos_z, demos_q, image_size: int, calibration=None) -> None:
-        """The keypoints' roles from the demonstrations (`keypoint_roles`)."""
+        """The keypoints' roles from the demonstrations (`keypoint_roles`) and the grasp-posture map
+        (`fit_posture_map`)."""
         roles = keypoint_roles(demos_z, demos_q)
+        q = torch.as_tensor(demos_q, dtype=torch.float32)
+        grasp = torch.stack([q[i, landmarks(q[i].numpy())[0], :7] for i in range(len(q))])
+        mu, sd, w = fit_posture_map(torch.as_tensor(demos_z)[:, 0, roles["cube"], :2], grasp)
+        self.posture_mu.copy_(mu)
+        self.posture_sd.copy_(sd)
+        self.posture_w.copy_(w)
         self.cube_k.fill_(roles["cube"])
         self.moving.fill_(1.0)
         for j in roles["static"]:
@@ -137,11 +186,33 @@ class KeypointFrameCost(Cost):
         out[..., :2] = out[..., :2] + m * beta[:, None, None] * shift[None, None] + (1 - m) * own
         return out
 
-    def _goal(self, demo_z, demo_q, demo_u, z0, shift, aim=None) -> Goal:
+    def grasp_posture(self, cube_xy: torch.Tensor) -> torch.Tensor:
+        """(7,) rad: the arm joints the demonstrations grasp a cube with whose keypoint is seen at cube_xy (2,)
+        px (the grasp-posture map; joints learned against a keypoint, no kinematics)."""
+        f = posture_features((torch.as_tensor(cube_xy, dtype=torch.float32) - self.posture_mu) / self.posture_sd)
+        return f @ self.posture_w
+
+    @torch.no_grad()
+    def posture_path(self, demo_q: torch.Tensor, cube_xy: torch.Tensor | None) -> torch.Tensor:
+        """(T, 9) the demo's joints with the arm moved by (grasp posture for the cube seen at cube_xy - the demo's
+        own grasp posture) until the grasp, blending to no change by the release (as `path` moves the
+        keypoints); cube_xy None: the demo's joints."""
+        if cube_xy is None or not bool(self.posture_w.abs().sum() > 0):
+            return demo_q
+        tg, _ = landmarks(demo_q.numpy())
+        delta = self.grasp_posture(cube_xy) - demo_q[tg, :7]
+        out = demo_q.clone()
+        out[:, :7] = out[:, :7] + frame_blend(demo_q)[:, None] * delta[None]
+        return out
+
+    def _goal(self, demo_z, demo_q, demo_u, z0, shift, aim=None, cube_xy=None) -> Goal:
         z = self.path(demo_z, demo_q, z0, shift)
         grip = torch.zeros(len(demo_z), 4)
         grip[:, 3] = opening_targets(demo_q, demo_u)
-        return Goal(z[1:], demo_q[1:], 0, len(demo_z) - 1, grip[1:], gate_rows(demo_q), aim=aim)
+        q = self.posture_path(demo_q, cube_xy)
+        if aim is not None:
+            aim = {**aim, "q": q[1:], "blend": frame_blend(demo_q)[1:]}
+        return Goal(z[1:], q[1:], 0, len(demo_z) - 1, grip[1:], gate_rows(demo_q), aim=aim)
 
     @torch.no_grad()
     def demo_goal(self, demos_z, demos_q, demos_u=None) -> Goal:
@@ -152,18 +223,20 @@ class KeypointFrameCost(Cost):
 
     @torch.no_grad()
     def episode_goal(self, demos_z, demos_q, z0, demos_u=None) -> Goal:
-        """The demo whose cube keypoint started nearest the one seen in z0, moved onto it."""
+        """The demo whose cube keypoint started nearest the one seen in z0, moved onto it: its keypoints by the
+        cube keypoint's shift, its arm joints by the grasp-posture map's change (`posture_path`)."""
         z0 = torch.as_tensor(z0, dtype=torch.float32)
         c = int(self.cube_k)
         d = int(((demos_z[:, 0, c, :2] - z0[None, c, :2]) ** 2).sum(-1).argmin())
         shift = z0[c, :2] - demos_z[d, 0, c, :2]
         return self._goal(demos_z[d], demos_q[d], None if demos_u is None else demos_u[d], z0, shift,
-                          aim={"demo": d, "z0": z0})
+                          aim={"demo": d, "z0": z0}, cube_xy=z0[c, :2])
 
     def hold(self, goal: Goal, step: int, q, tolerance: float, z=None) -> int | None:
         """The gate row `step` would plan past while the hand keypoints seen now (z; at the release, and the cube
-        keypoint, on its own) are farther than hold_px (mean) from that row's; `tolerance` (metres, for kinematic costs) is
-        not used."""
+        keypoint, on its own) are farther than hold_px (mean) from that row's, or (at the grasp, after a `turn`)
+        joint 7 is farther than YAW_TOLERANCE from the turn; `tolerance` (metres, for kinematic costs) is not
+        used."""
         if step not in goal.gates or z is None:
             return None
         z = torch.as_tensor(np.asarray(z), dtype=torch.float32)
@@ -171,7 +244,30 @@ class KeypointFrameCost(Cost):
         arrived = err(self.hand_k) <= self.hold_px
         if arrived and len(goal.gates) > 1 and step == goal.gates[-1]:  # the release: the carried cube too
             arrived = err(self.cube_k[None]) <= self.hold_px
+        turn = None if goal.aim is None else goal.aim.get("turn")
+        if arrived and turn is not None and step == goal.gates[0]:
+            arrived = abs(float(np.asarray(q)[6]) - turn) <= YAW_TOLERANCE
         return None if arrived else step
+
+    @torch.no_grad()
+    def turn(self, goal: Goal, step: int, q, angle: float) -> Goal:
+        """The goal with joint 7 turned so that the fingers close square to the cube, from the cube's angle in
+        the wrist image (`angle` rad, mod 90 deg; MpcConfig.wrist_yaw) seen at the joints q, until the grasp
+        (`step`, the controller's goal step, not past the grasp row): joint 7's goal is q7 + WRIST_TURN angle (of
+        the square's four equivalent angles, the one nearest the last turn, else the smallest), blending back to
+        the demo's by the release as the rest of the goal does. The grasp gate then also waits for it (`hold`).
+        Goals without an aim (IRL's) are returned as they are."""
+        if goal.aim is None or "q" not in goal.aim or not goal.gates or step > goal.gates[0] or goal.q is None:
+            return goal
+        quarter = np.pi / 2
+        q7 = float(np.asarray(q)[6])
+        options = q7 + WRIST_TURN * (float(angle) + quarter * np.arange(-2, 3))
+        last = goal.aim.get("turn")
+        target = float(options[np.argmin(np.abs(options - (q7 if last is None else last)))])
+        base, blend = goal.aim["q"], goal.aim["blend"]
+        joints = base.clone()
+        joints[:, 6] = base[:, 6] + blend * (target - base[goal.gates[0], 6])
+        return dataclasses.replace(goal, q=joints, aim={**goal.aim, "turn": target})
 
     def failed(self, goal: Goal, step: int, q) -> bool:
         """As task_frame's (`missed_grasp`): an opening too small shortly after the fingers closed holds nothing."""

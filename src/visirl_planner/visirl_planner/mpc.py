@@ -330,6 +330,15 @@ class MpcController:
             # wait at that row until the hand is back up there (at most retry_return_steps)
             self.rising = (high[-1], grasp_z + 0.8 * rise, self.t + self.cfg.retry_return_steps)
 
+    def _turn(self, q: np.ndarray, wrist: np.ndarray) -> None:
+        """MpcConfig.wrist_yaw: the cube's angle in the wrist image, when the whole cube is in view, turns the
+        goal's last joint (the cost's `turn`, until the grasp)."""
+        from visirl_perception.yaw import image_angle
+
+        angle, _pixels = image_angle(wrist)
+        if angle is not None:
+            self.goal = self.base_cost.turn(self.goal, self.goal_step, q, angle)
+
     def track_stats(self) -> dict:
         """The tracker's counts this episode (visirl_planner.tracking.TrackStats per object); {} untracked."""
         return {} if self.tracker is None else {**self.tracker.stats(), "reapproaches": self.reapproaches}
@@ -406,6 +415,8 @@ class MpcController:
         if goal is None:
             if self.tracks:
                 self._track(np.asarray(z), q, wrist)
+            elif self.cfg.wrist_yaw and wrist is not None and hasattr(self.base_cost, "turn"):
+                self._turn(q, wrist)
             goal = self.goal_now(q, np.asarray(z))
         self.last = self.planner.plan(PlanState.single(z, q, q_prev), self.cost, goal, warm)
         self.q_prev = q  # the joints this plan started from
