@@ -188,7 +188,68 @@ def test_a_failed_grasp_sends_the_hand_back_to_the_seen_start():
     shut[7:9] = 0.0
     assert cost.failed(goal, goal.gates[0] + 3, shut)
     assert not cost.failed(goal, goal.gates[0] + 3, q[0, TG].numpy())  # holding something
-    home = cost.home_goal(goal, q[0, 0].numpy())
+    start = q[0, 0].numpy().copy()
+    start[:7] = [0.1, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8]
+    home = cost.home_goal(goal, start)
     assert home.gates == (0,) and home.steps == 1
     torch.testing.assert_close(home.z[0], z[0, 0])
+    torch.testing.assert_close(home.q[0], torch.as_tensor(start, dtype=torch.float32))  # the posture too
     assert np.isclose(float(home.grip[0, 3]), 0.08)
+
+
+def test_the_wrist_image_turns_the_last_joint_square_to_the_cube_and_the_grasp_waits_for_it():
+    """`turn`: joint 7's goal is the joints seen now plus the cube's angle in the wrist image (of the square's
+    equivalent angles, the nearest the last turn), until the grasp, blending back by the release; the grasp gate
+    waits for it; goals without an aim (IRL's) are untouched."""
+    cost, z, q = _cost()
+    goal = cost.episode_goal(z[:1], q[:1], z[0, 0])
+    grasp, release = goal.gates
+    now = q[0, 0].numpy().copy()
+    now[6] = 0.5
+    turned = cost.turn(goal, 1, now, np.radians(30))
+    target = 0.5 + np.radians(30)
+    assert np.isclose(turned.aim["turn"], target)
+    torch.testing.assert_close(turned.q[: grasp + 1, 6], torch.full((grasp + 1,), target), atol=1e-6, rtol=0)
+    torch.testing.assert_close(turned.q[release + 1:, 6], goal.q[release + 1:, 6])  # after the release: the demo's
+    torch.testing.assert_close(turned.q[:, :6], goal.q[:, :6])  # nothing else turns
+    # seen at 89 deg after turning 1 deg too far: -1 deg of the same square, not a turn of 89 deg more
+    now[6] = target + np.radians(1)
+    again = cost.turn(turned, 2, now, np.radians(89))
+    assert np.isclose(again.aim["turn"], target, atol=1e-6)
+    # the grasp gate: the hand keypoints are there, joint 7 is not yet
+    seen = goal.z[grasp].numpy()
+    assert cost.hold(again, grasp, now, 0.01, z=seen) is None  # 1 deg off: within YAW_TOLERANCE
+    now[6] = target - 0.3
+    assert cost.hold(again, grasp, now, 0.01, z=seen) == grasp
+    assert cost.hold(goal, grasp, now, 0.01, z=seen) is None  # never turned: the keypoints alone
+    assert cost.turn(again, grasp + 1, now, 0.2) is again  # past the grasp: no more turning
+    irl_goal = cost.demo_goal(z, q)
+    assert cost.turn(irl_goal, 0, now, 0.2) is irl_goal
+
+
+def test_the_controller_turns_the_goal_from_the_wrist_image_only_with_wrist_yaw():
+    """MpcConfig.wrist_yaw: the controller reads the cube's angle in the wrist image and turns the goal (before
+    the grasp); without it, or without a whole cube in view, the goal is the episode's."""
+    from visirl_planner.config import MpcConfig
+    from visirl_planner.mpc import MpcController
+    from visirl_planner.toy import LinearDynamics
+
+    def _square(deg):  # the red cube seen from above, turned by deg in the image, on grey
+        img = np.full((64, 64, 3), 140, dtype=np.uint8)
+        v, u = np.mgrid[0:64, 0:64] - 31.5
+        c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+        img[(np.abs(u * c + v * s) <= 9) & (np.abs(v * c - u * s) <= 9)] = (230, 38, 25)
+        return img
+
+    cost, z, q = _cost()
+    q0 = q[0, 0].numpy()
+    for wrist_yaw, image, turned in ((True, _square(20), True), (False, _square(20), False),
+                                     (True, np.zeros((64, 64, 3), np.uint8), False)):
+        goal = cost.episode_goal(z[:1], q[:1], z[0, 0])
+        cfg = MpcConfig(horizon=3, iterations=1, joint_rollout="commanded", wrist_yaw=wrist_yaw)
+        assert cfg.uses_wrist == wrist_yaw  # the simulator renders a wrist camera for it
+        ctrl = MpcController(LinearDynamics(K), cost, cfg, goal)
+        ctrl.act(z[0, 0].numpy(), q0, wrist=image)
+        assert ("turn" in (ctrl.goal.aim or {})) == turned
+        if turned:
+            assert abs(ctrl.goal.aim["turn"] - (q0[6] + np.radians(20))) < np.radians(2)

@@ -14,15 +14,20 @@ now:
 - **the goal**: the nearest demo's keypoints, every moving keypoint shifted by (cube seen now - demo's cube at
   its start) until the grasp, blending to no shift by the release (the target stands where the demos' did);
   static keypoints are compared with where they are seen (no cost); the finger opening follows the demo's
-  commands (the joint state, not vision);
+  commands (the joint state, not vision); the *arm posture* (a single view cannot tell how far along the
+  camera's rays the hand is; the joints can) is the demo's, moved by the change of the *grasp-posture map*
+  between its cube and the one seen now: a quadratic least-squares map from the cube keypoint's first image
+  position to the arm joints the demonstrations grasped with (`fit_posture_map`; learned against a keypoint,
+  no kinematics), blending to the demo's own by the release;
+- **the wrist camera** (MpcConfig.wrist_yaw): keypoints carry no yaw; the cube's angle in the wrist image turns
+  the last joint so that the fingers close square to it (`turn`), and the grasp gate waits for it;
 - **gates**: at the grasp and the release the controller waits until the hand keypoints seen now are within
   `hold_px` of the goal row (`Cost.hold` with the current keypoints);
 - **retries**: fingers that closed on nothing (their opening, as task_frame) send the hand back to where its
-  keypoints were at the start and a new goal is made from what is seen there.
+  keypoints and joints were at the start and a new goal is made from what is seen there.
 
 psi (learned by bi-level IRL): softplus-positive weights per keypoint and axis on the squared image distance,
-one on the finger opening and one on a posture term (the nearest demo's arm joints: a single view cannot tell
-how far along the camera's rays the hand is; the joints can); over time as RBFs (`keypoint_frame`), constant
+one on the finger opening and one on the posture term; over time as RBFs (`keypoint_frame`), constant
 (`keypoint_frame_weighted`) or per step (`keypoint_frame_time_dependent`): the paper's three parameterisations
 with goals in the object frame.
 """
@@ -132,7 +137,7 @@ class KeypointFrameCost(Cost):
     step, the last reused beyond `horizon`)."""
 
     def __init__(self, num_keypoints: int, centres: int = 5, action_weight: float = 1e-3, hold_px: float = 1.5,
-                 posture_weight: float = 0.5, horizon: int = 40):
+                 posture_weight: float = 15.0, horizon: int = 40):
         super().__init__()
         self.k = int(num_keypoints)
         self.centres = int(centres)
@@ -275,11 +280,13 @@ class KeypointFrameCost(Cost):
 
     @torch.no_grad()
     def home_goal(self, goal: Goal, q_start) -> Goal | None:
-        """The keypoints seen at the start of the episode, fingers open, as a one-row gated goal."""
+        """The keypoints seen and the arm joints measured (q_start) at the start of the episode, fingers open, as
+        a one-row gated goal (the joints pin the posture that the keypoints alone cannot)."""
         if goal.aim is None:
             return None
         grip = torch.tensor([[0.0, 0.0, 0.0, OPEN]])
-        return Goal(goal.aim["z0"][None], None, 0, goal.total, grip, (0,))
+        q = None if q_start is None else torch.as_tensor(np.asarray(q_start), dtype=torch.float32)[None, :9]
+        return Goal(goal.aim["z0"][None], q, 0, goal.total, grip, (0,))
 
     # --- the cost ------------------------------------------------------------------------------------------------
 
