@@ -50,6 +50,9 @@ class IrlConfig:
     keypoints *and* joints; with keypoints alone the inner step can match the demos by moving less."""
     rbf_centres: int = 5
     """J, radial basis functions over time (rbf and relational costs)."""
+    posture_weight: float = 15.0
+    """keypoint_frame costs: the fixed factor on the posture term's softplus weight (the learned psi scales it
+    further); stored with the cost."""
     batch_size: int = 0
     """Demos per outer iteration (0 = all of them)."""
     checkpoint_every: int = 250
@@ -64,6 +67,8 @@ class IrlConfig:
         if self.cost not in LEARNABLE_COSTS:
             learnable = sorted(LEARNABLE_COSTS)
             raise ValueError(f"IrlConfig: unknown cost {self.cost!r} (known: {', '.join(learnable)})")
+        if not self.posture_weight >= 0:
+            raise ValueError("IrlConfig: posture_weight >= 0")
         if self.iterations < 0 or self.inner_steps < 1 or self.checkpoint_every < 1 or self.rbf_centres < 1:
             raise ValueError("IrlConfig: iterations >= 0; inner_steps, checkpoint_every, rbf_centres >= 1")
         if not (self.outer_lr > 0 and self.inner_lr > 0 and self.max_joint_step > 0 and self.max_finger_step > 0):

@@ -37,6 +37,8 @@ def build_cost(cfg: IrlConfig, num_keypoints: int, horizon: int, image_size: int
         kw["centres"] = cfg.rbf_centres
     if cfg.cost == "task_frame":
         kw["image_size"] = int(image_size)
+    if cfg.cost.startswith("keypoint_frame"):
+        kw["posture_weight"] = float(cfg.posture_weight)
     return make_cost(cfg.cost, num_keypoints=num_keypoints, **kw), kw
 
 
