@@ -352,6 +352,8 @@ def cmd_bench_irl_curve(args) -> int:
         return 1
     mpc_cfg = PipelineConfig().mpc_for(policy_name)
     sim = sim_config_for(detector)
+    if mpc_cfg.uses_wrist:  # the policy's wrist camera (as ./visirl eval renders it)
+        sim = sim.replace(wrist_camera=True)
     seeds = range(args.seed, args.seed + args.episodes)
     import contextlib
 

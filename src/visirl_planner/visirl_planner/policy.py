@@ -143,7 +143,15 @@ class MpcPolicy(KeypointPolicy):
                                       self.demos_u)
 
     def decide(self, z, q, q_prev):
-        return self.ctrl.act(z, q, q_prev=q_prev, wrist=getattr(self, "wrist", None))
+        wrist = getattr(self, "wrist", None)
+        if wrist is None and self.ctrl.cfg.uses_wrist and not getattr(self, "_warned_wrist", False):
+            import warnings
+
+            self._warned_wrist = True
+            warnings.warn(f"{self.name}: the MPC reads a wrist camera (MpcConfig.uses_wrist) but the observations "
+                          "have no wrist image: render one (SimConfig.wrist_camera); planning without it",
+                          RuntimeWarning, stacklevel=2)
+        return self.ctrl.act(z, q, q_prev=q_prev, wrist=wrist)
 
     def episode_stats(self) -> dict:
         """What the episode's tracker did (MpcConfig.track; visirl_planner.tracking), {} without it."""
