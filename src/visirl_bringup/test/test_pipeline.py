@@ -189,6 +189,7 @@ def _bench_irl_curve_runs(out: Path, env: dict) -> None:
     assert res.returncode == 0, res.stderr[-2000:]
     rows = json.loads((out / "curve.json").read_text())
     assert [r["iterations"] for r in rows] == [1, 2] and all(r["episodes"] == 1 for r in rows)
+    assert all(len(r["success_by_seed"]) == 1 and sum(r["success_by_seed"]) == r["successes"] for r in rows)
     assert all(r["held_out_loss"] >= 0 for r in rows), rows
     assert (out / "curve" / "irl_curve.png").stat().st_size > 1000
     assert "resuming" in res.stdout + res.stderr  # the second point continued the first run

@@ -373,7 +373,8 @@ def cmd_bench_irl_curve(args) -> int:
                                        built=factory() if pool.local else None)
             s = summarize(results)
             row.update(successes=s["successes"], episodes=s["episodes"], ci95=s["ci95"],
-                       final_distance_cm_median=s["final_distance_cm_median"])
+                       final_distance_cm_median=s["final_distance_cm_median"],
+                       success_by_seed=[bool(r.success) for r in results])  # for paired tests between points
             rows.append(row)
             print(f"  {k:>6d} iterations: {s['successes']}/{s['episodes']} "
                   f"({100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} %)"
