@@ -379,12 +379,20 @@ def cmd_bench_irl_curve(args) -> int:
             print(f"  {k:>6d} iterations: {s['successes']}/{s['episodes']} "
                   f"({100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} %)"
                   + (f", held-out L_IRL {row['held_out_loss']:.3f}" if "held_out_loss" in row else ""), flush=True)
+    from visirl_tools.stats import mcnemar_exact
+
+    for r in rows[1:]:  # each point paired against the first (e.g. the untrained cost, --at 0) on the same scenes
+        only, first, p = mcnemar_exact(r["success_by_seed"], rows[0]["success_by_seed"])
+        r["paired_against_first"] = {"only_this": only, "only_first": first, "p_exact_mcnemar": round(p, 4)}
     png = _plot_irl_curve(rows, args.out / "irl_curve.png", policy_name)
     print(f"irl-curve ({policy_name}, {args.episodes} scenes from seed {args.seed}; {args.models}):")
     print(f"  {'iterations':>10s} {'success':>10s} {'95 % CI':>10s} {'held-out L_IRL':>15s}")
     for r in rows:
+        pair = r.get("paired_against_first")
         print(f"  {r['iterations']:>10d} {r['successes']:>4d}/{r['episodes']:<5d} "
-              f"{100 * r['ci95'][0]:>4.0f}-{100 * r['ci95'][1]:.0f} % {r.get('held_out_loss', float('nan')):>15.3f}")
+              f"{100 * r['ci95'][0]:>4.0f}-{100 * r['ci95'][1]:.0f} % {r.get('held_out_loss', float('nan')):>15.3f}"
+              + ("" if pair is None else f"   against {rows[0]['iterations']}: {pair['only_this']} only here, "
+                 f"{pair['only_first']} only there, exact McNemar p = {pair['p_exact_mcnemar']:.3f}"))
     print(f"  plot: {png}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))

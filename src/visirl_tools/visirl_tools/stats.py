@@ -17,6 +17,18 @@ def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def mcnemar_exact(a: list[bool], b: list[bool]) -> tuple[int, int, float]:
+    """Paired successes of two policies on the same scenes: (scenes only a placed, scenes only b placed, the
+    exact two-sided McNemar p-value, a binomial test of the discordant pairs)."""
+    if len(a) != len(b):
+        raise ValueError(f"mcnemar_exact: {len(a)} against {len(b)} scenes")
+    only_a = sum(bool(x) and not bool(y) for x, y in zip(a, b))
+    only_b = sum(bool(y) and not bool(x) for x, y in zip(a, b))
+    n, k = only_a + only_b, min(only_a, only_b)
+    p = 1.0 if n == 0 else min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n)
+    return only_a, only_b, p
+
+
 def current_rss_mb(pid: int | None = None) -> float:
     """Current resident set size (MiB) of this process, or of process `pid`, from /proc; NaN if unreadable."""
     try:
