@@ -43,6 +43,16 @@ def test_roles_come_from_the_demos_motion_alone():
     assert roles["cube"] == 1
     assert roles["static"] == [0]
     assert roles["hand"][0] == 2 and set(roles["hand"]) == {2, 3, 4}  # 2 meets the cube the same way every time
+    # the hand drags the cube keypoint before the grasp (as a detector's did on one pipeline chain): the cube is
+    # still the keypoint whose start varies between demos
+    dragged = z.clone()
+    for t in range(1, TG):
+        dragged[:, t, 1, :2] += 3.0 * t
+    assert keypoint_roles(dragged, q)["cube"] == 1
+    # all cubes at one spot: the motion rule
+    one_spot = z.clone()
+    one_spot[:, :TG + 1, 1, :2] = z[:1, :TG + 1, 1, :2]
+    assert keypoint_roles(one_spot, q)["cube"] == 1
 
 
 def _cost():

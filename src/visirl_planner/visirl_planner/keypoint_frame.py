@@ -7,8 +7,9 @@ the keypoint path of the demonstration whose cube was seen nearest, moved in the
 now:
 
 - **roles of the keypoints**, found once from the demonstrations without any label or kinematics: the *cube
-  keypoint* stays still while the fingers are open and moves once they have closed (the grasp and release steps
-  come from the finger opening, proprioception: `task_frame.landmarks`); *static* keypoints (background, the
+  keypoint* is the one whose first position varies most between demos (`CUBE_SPREAD_PX`; else the one that
+  stays still while the fingers are open and moves once they have closed: the grasp and release steps come
+  from the finger opening, proprioception, `task_frame.landmarks`); *static* keypoints (background, the
   target cube) hardly move in any demo; the *hand keypoints* are the moving ones whose offset to the cube
   keypoint at the grasp varies least between demos (what the gripper looks like next to the cube);
 - **the goal**: the nearest demo's keypoints, every moving keypoint shifted by (cube seen now - demo's cube at
@@ -50,6 +51,12 @@ JOINT_SCALE = 0.1
 """rad: arm-joint errors to the demo's posture in units of 0.1 rad."""
 STATIC_PX = 0.8
 """px per 5 Hz step: keypoints that move less than this on average over the demos are static."""
+CUBE_SPREAD_PX = 3.0
+"""px: the cube keypoint is the one whose first position varies most between the demos (the cube is the one
+object placed at random; the arm starts at one pose, the target stands still) when that spread is at least
+this; below it, the keypoint that is still before the grasp and moves after it. The motion rule alone chose an
+arm keypoint on one of three pipeline chains: the hand reaching the cube drags the cube keypoint before the
+grasp (2 px per step), so it looked no stiller than the arm's."""
 HAND_KEYPOINTS = 3
 """How many keypoints stand for the hand at the gates."""
 YAW_TOLERANCE = 0.1
@@ -105,7 +112,11 @@ def keypoint_roles(demos_z: torch.Tensor, demos_q: torch.Tensor, lengths=None) -
         total.append(step.mean(0))
         grasp_off.append(z[i, tg])
     pre, post, total = torch.stack(pre).mean(0), torch.stack(post).mean(0), torch.stack(total).mean(0)
-    cube = int((post - 3 * pre).argmax())
+    start_spread = z[:, 0].std(0).norm(dim=-1) if d > 1 else torch.zeros(k, dtype=z.dtype)  # (K,) px
+    if float(start_spread.max()) >= CUBE_SPREAD_PX:  # the one object placed at random: where it starts varies
+        cube = int(start_spread.argmax())
+    else:  # one demo, or cubes that all started at one spot: still until the grasp, carried after it
+        cube = int((post - 3 * pre).argmax())
     static = [j for j in range(k) if j != cube and float(total[j]) < STATIC_PX]
     moving = [j for j in range(k) if j != cube and j not in static]
     g = torch.stack(grasp_off)  # (D, K, 2)
