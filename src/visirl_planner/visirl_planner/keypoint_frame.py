@@ -192,10 +192,9 @@ class KeypointFrameCost(Cost):
     # --- goals -------------------------------------------------------------------------------------------------
 
     @torch.no_grad()
-    def path(self, demo_z: torch.Tensor, demo_q: torch.Tensor, z0: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    def path(self, demo_z: torch.Tensor, beta: torch.Tensor, z0: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
         """(T, K, 3) the demo's keypoints with the moving ones shifted by `shift` (2,) px until the grasp, blending
-        to none by the release; static ones where z0 sees them."""
-        beta = frame_blend(demo_q)
+        to none by the release (beta (T,): the demo's `frame_blend`); static ones where z0 sees them."""
         out = demo_z.clone()
         m = self.moving[None, :, None]
         own = (z0[:, :2] - demo_z[0, :, :2])[None]  # the paper's relative shift, for static keypoints
@@ -209,25 +208,26 @@ class KeypointFrameCost(Cost):
         return f @ self.posture_w
 
     @torch.no_grad()
-    def posture_path(self, demo_q: torch.Tensor, cube_xy: torch.Tensor | None) -> torch.Tensor:
+    def posture_path(self, demo_q: torch.Tensor, beta: torch.Tensor, cube_xy: torch.Tensor | None) -> torch.Tensor:
         """(T, 9) the demo's joints with the arm moved by (grasp posture for the cube seen at cube_xy - the demo's
-        own grasp posture) until the grasp, blending to no change by the release (as `path` moves the
+        own grasp posture) until the grasp, blending to no change by the release (beta, as `path` moves the
         keypoints); cube_xy None: the demo's joints."""
         if cube_xy is None or not bool(self.posture_w.abs().sum() > 0):
             return demo_q
         tg, _ = landmarks(demo_q.numpy())
         delta = self.grasp_posture(cube_xy) - demo_q[tg, :7]
         out = demo_q.clone()
-        out[:, :7] = out[:, :7] + frame_blend(demo_q)[:, None] * delta[None]
+        out[:, :7] = out[:, :7] + beta[:, None] * delta[None]
         return out
 
     def _goal(self, demo_z, demo_q, demo_u, z0, shift, aim=None, cube_xy=None) -> Goal:
-        z = self.path(demo_z, demo_q, z0, shift)
+        beta = frame_blend(demo_q)  # (T,) 1 until the grasp, 0 from the release: keypoints and joints alike
+        z = self.path(demo_z, beta, z0, shift)
         grip = torch.zeros(len(demo_z), 4)
         grip[:, 3] = opening_targets(demo_q, demo_u)
-        q = self.posture_path(demo_q, cube_xy)
+        q = self.posture_path(demo_q, beta, cube_xy)
         if aim is not None:
-            aim = {**aim, "q": q[1:], "blend": frame_blend(demo_q)[1:]}
+            aim = {**aim, "q": q[1:], "blend": beta[1:]}
         return Goal(z[1:], q[1:], 0, len(demo_z) - 1, grip[1:], gate_rows(demo_q), aim=aim)
 
     @torch.no_grad()

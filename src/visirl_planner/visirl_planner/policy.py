@@ -132,6 +132,7 @@ class MpcPolicy(KeypointPolicy):
         self.demos_u = demos_u  # (D, T, 8) the demonstrator's commands
         self.cost = cost
         self.ctrl = MpcController(dynamics, cost, mpc_cfg)
+        self._warned_wrist = False  # the missing-wrist-camera warning is given once
 
     def reset(self, obs) -> None:
         super().reset(obs)
@@ -144,7 +145,7 @@ class MpcPolicy(KeypointPolicy):
 
     def decide(self, z, q, q_prev):
         wrist = getattr(self, "wrist", None)
-        if wrist is None and self.ctrl.cfg.uses_wrist and not getattr(self, "_warned_wrist", False):
+        if wrist is None and self.ctrl.cfg.uses_wrist and not self._warned_wrist:
             import warnings
 
             self._warned_wrist = True
