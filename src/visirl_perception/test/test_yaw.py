@@ -28,6 +28,26 @@ def test_the_rectangle_angle_of_a_drawn_square(angle):
     np.testing.assert_allclose(uv, [30.0, 34.0], atol=0.3)
 
 
+def test_the_rectangle_search_on_each_rows_outer_corners_equals_the_search_on_every_pixel():
+    def every_pixel(img, cfg=YawConfig()):  # the search as first written: all four corners of every pixel
+        from visirl_perception.yaw import cube_mask
+
+        v, u = np.nonzero(cube_mask(img, cfg))
+        corners = np.concatenate([np.stack([u + a, v + b], 1) for a in (0, 1) for b in (0, 1)]).astype(np.float64)
+        corners -= corners.mean(0)
+        th = np.radians(np.arange(0.0, 90.0, cfg.step_deg))
+        x = corners[:, :1] * np.cos(th) + corners[:, 1:] * np.sin(th)
+        y = corners[:, 1:] * np.cos(th) - corners[:, :1] * np.sin(th)
+        return float(th[int(np.argmin((x.max(0) - x.min(0)) * (y.max(0) - y.min(0))))])
+
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        img = _square(rng.uniform(0, 90), half=rng.uniform(6, 14), centre=tuple(rng.uniform(26, 38, 2)))
+        img[rng.uniform(size=img.shape[:2]) < 0.05] = 140  # holes: rows with gaps, non-convex masks
+        got, n = image_angle(img)
+        assert got is not None and got == every_pixel(img), n
+
+
 def test_no_estimate_when_the_cube_is_small_cut_by_the_border_or_absent():
     assert image_angle(_square(10, half=2.0))[0] is None  # too few pixels
     assert image_angle(_square(10, centre=(3.0, 30.0)))[0] is None  # touches the border

@@ -69,8 +69,16 @@ def image_angle(rgb: np.ndarray, cfg: YawConfig = YawConfig()) -> tuple[float | 
     if mask is None:
         return None, n
     v, u = np.nonzero(mask)
-    corners = np.concatenate([np.stack([u + a, v + b], 1) for a in (0, 1) for b in (0, 1)]).astype(np.float64)
-    corners -= corners.mean(0)
+    centre = np.array([u.mean() + 0.5, v.mean() + 0.5])  # of all the pixels' corners
+    # The smallest rectangle around the pixels' corners is the one around their convex hull, whose vertices lie
+    # among each row's outermost corners: 4 per row instead of 4 per pixel (a cube close to the camera covers
+    # hundreds of pixels; this search ran on every decision before the grasp).
+    rows = np.flatnonzero(mask.any(1))
+    inside = mask[rows]
+    left = inside.argmax(1)
+    right = inside.shape[1] - inside[:, ::-1].argmax(1)  # one past the last pixel: its right edge
+    corners = np.concatenate([np.stack([x, rows + b], 1) for x in (left, right) for b in (0, 1)]).astype(np.float64)
+    corners -= centre
     th = np.radians(np.arange(0.0, 90.0, cfg.step_deg))
     c, s = np.cos(th), np.sin(th)
     x = corners[:, :1] * c + corners[:, 1:] * s

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from visirl_planner.costs import Trajectory, keypoint_space
+from visirl_planner.costs import Cost, Trajectory, keypoint_space
 from visirl_planner.keypoint_frame import keypoint_roles
 from visirl_planner.registry import COSTS, make_cost
 
@@ -147,6 +147,46 @@ def test_the_cost_reads_keypoints_and_joints_and_is_differentiable():
     with torch.no_grad():
         assert float(cost(Trajectory(hand, traj.q, traj.du, 96), goal)) > float(c)
         assert float(cost(Trajectory(traj.z, bent, traj.du, 96), goal)) > float(c)
+
+
+@pytest.mark.parametrize("name", ["keypoint_frame", "keypoint_frame_weighted", "keypoint_frame_time_dependent"])
+def test_the_closed_form_gradient_equals_autograd(name):
+    z, q = _demos()
+    cost = make_cost(name, num_keypoints=K, centres=3)
+    cost.prepare(z, q, 96)
+    with torch.no_grad():
+        cost.log_w.add_(0.5 * torch.randn(cost.log_w.shape, generator=torch.Generator().manual_seed(3)))
+    goal = cost.episode_goal(z[:1], q[:1], z[0, 0]).from_step(2)
+    g = torch.Generator().manual_seed(1)
+    traj = Trajectory(goal.z[None, :5] + torch.randn(2, 5, K, 3, generator=g),
+                      q[:1, :5] + 0.01 * torch.randn(2, 5, 9, generator=g),
+                      0.01 * torch.randn(2, 4, 8, generator=g), 96)
+    ref = Cost.trajectory_grad(cost, traj, goal)  # the base class: autograd on leaf copies
+    for a, b in zip(cost.trajectory_grad(traj, goal), ref):
+        torch.testing.assert_close(a, torch.zeros_like(a) if b is None else b, rtol=1e-5, atol=1e-6)
+
+
+def test_the_planners_reverse_pass_through_commanded_joints_equals_autograd():
+    from visirl_dynamics.config import DynamicsConfig
+    from visirl_dynamics.model import DynamicsModel
+    from visirl_planner.config import MpcConfig
+    from visirl_planner.mpc import CommandedJoints, GradientMPC, PlanState
+
+    torch.manual_seed(0)
+    dyn = DynamicsModel(DynamicsConfig(num_keypoints=K, image_size=96, hidden=16))
+    cost, z, q = _cost()
+    goal = cost.episode_goal(z[:1], q[:1], z[0, 0])
+    home = torch.tensor([[0.0, 1.6, 0.0, -2.2, 0.0, 1.9, 0.785, 0.03, 0.03]])  # joint 2 near its upper limit
+    state = PlanState(z[:1, 0], home, home)
+    du = 0.05 * torch.randn(1, 4, 8)
+    du[:, :, 1] = 0.1  # joint 2 runs into its limit: the clamp passes no gradient there
+    mpc = GradientMPC(CommandedJoints(dyn), MpcConfig(horizon=4))
+    fast = mpc.gradient(state, cost, goal, du, create_graph=False)
+    slow = mpc.gradient(state, cost, goal, du, create_graph=True)  # autograd through the whole rollout
+    torch.testing.assert_close(fast, slow, rtol=1e-4, atol=1e-5)
+    zz, qq, cache = mpc.dynamics.rollout_cached(state.z, state.q, state.q_prev, du)
+    only_joints = mpc.dynamics.rollout_vjp(cache, torch.zeros_like(zz), torch.ones_like(qq))
+    assert float(only_joints[0, -1, 1]) == 0.0 and float(only_joints[0, 0, 0]) == 4.0  # clamped; 4 later steps
 
 
 @pytest.fixture

@@ -327,6 +327,25 @@ class KeypointFrameCost(Cost):
     def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:
         return self.per_candidate(traj, goal).sum()
 
+    @torch.no_grad()
+    def trajectory_grad(self, traj: Trajectory, goal: Goal):
+        """Closed form of forward()'s gradient w.r.t. (z, q, du) (checked against autograd in the tests): what the
+        planner's hand-written reverse pass takes, without an autograd graph per Adam iteration."""
+        steps = traj.z.shape[1] - 1
+        w = self.weights(steps, goal)
+        k2 = 2 * self.k
+        gz = torch.zeros_like(traj.z)
+        diff = traj.z[:, 1:, :, :2] - goal.per_step(steps)[..., :2]
+        gz[:, 1:, :, :2] = 2 * diff * w[:, :k2].reshape(steps, self.k, 2) / PX_SCALE ** 2
+        gq = torch.zeros_like(traj.q)
+        g_open = 2 * (finger_opening(traj.q[:, 1:]) - goal.grip_per_step(steps)[..., 3]) * w[:, k2] / OPEN_SCALE ** 2
+        gq[:, 1:, 7] = g_open
+        gq[:, 1:, 8] = g_open
+        if self.posture_weight and goal.q is not None:
+            e = traj.q[:, 1:, :7] - goal.joints_per_step(steps)[..., :7]
+            gq[:, 1:, :7] = 2 * self.posture_weight * e * w[:, k2 + 1, None] / JOINT_SCALE ** 2
+        return gz, gq, 2 * self.action_weight * traj.du
+
 
 @register_cost("keypoint_frame_weighted")
 class KeypointFrameWeightedCost(KeypointFrameCost):

@@ -181,12 +181,57 @@ class CommandedJoints:
             z, _ = self.model.rollout(z0, q0, q_prev0, du)
         else:
             z = z0[:, None].expand(-1, du.shape[1] + 1, -1, -1)
+        return z, self._joints(q0, du)[0]
+
+    def _joints(self, q0, du):
+        """(q (B, H+1, 9), free (B, H, 9) or None): the joints as commanded, clamped to the limits at each step,
+        and where the clamp let the step through (its gradient); None: everywhere (no joint reached a limit:
+        one cumulative sum instead of a loop over the steps)."""
         step = torch.cat([du, du[..., 7:8]], dim=-1)
         lower, upper = self.lower.to(q0.dtype), self.upper.to(q0.dtype)
-        qs = [q0]
+        if not torch.is_grad_enabled():
+            raw = q0[:, None] + torch.cumsum(step, 1)
+            if bool(((raw >= lower) & (raw <= upper)).all()):
+                return torch.cat([q0[:, None], raw], 1), None
+        qs, free = [q0], []
         for t in range(du.shape[1]):
-            qs.append(torch.clamp(qs[-1] + step[:, t], lower, upper))
-        return z, torch.stack(qs, dim=1)
+            raw = qs[-1] + step[:, t]
+            free.append((raw >= lower) & (raw <= upper))
+            qs.append(torch.clamp(raw, lower, upper))
+        return torch.stack(qs, dim=1), torch.stack(free, dim=1)
+
+    @torch.no_grad()
+    def rollout_cached(self, z0, q0, q_prev0, du):
+        """rollout() without autograd, keeping what `rollout_vjp` needs (the model's own cache for the
+        keypoints, when they are predicted): (z, q, cache)."""
+        if self.keypoints and hasattr(self.model, "rollout_cached"):
+            z, _, model_cache = self.model.rollout_cached(z0, q0, q_prev0, du)
+        else:
+            z, model_cache = self.rollout(z0, q0, q_prev0, du)[0], None
+        q, free = self._joints(q0, du)
+        return z, q, (model_cache, free, z.shape)
+
+    @torch.no_grad()
+    def rollout_vjp(self, cache, grad_z: torch.Tensor, grad_q: torch.Tensor) -> torch.Tensor:
+        """d(scalar)/d(du) (B, H, 8) from its gradients w.r.t. the rollout's z and q: the model's reverse pass
+        for the keypoints, and for the joints q_t+1 = clamp(q_t + step_t) backwards (the finger command moves
+        both fingers)."""
+        model_cache, free, _ = cache
+        if free is None:  # no clamp: each step's command moves every later joint state
+            g = grad_q[:, 1:].flip(1).cumsum(1).flip(1)
+        else:
+            steps = free.shape[1]
+            lam = torch.zeros_like(grad_q[:, 0])
+            g_step = [None] * steps
+            for t in range(steps - 1, -1, -1):
+                lam = (lam + grad_q[:, t + 1]) * free[:, t]
+                g_step[t] = lam
+            g = torch.stack(g_step, 1)
+        out = torch.cat([g[..., :7], g[..., 7:8] + g[..., 8:9]], dim=-1)
+        if model_cache is not None:
+            b, h1 = grad_z.shape[:2]
+            out = out + self.model.rollout_vjp(model_cache, grad_z, grad_z.new_zeros(b, h1, 9))
+        return out
 
 
 def joint_rollout(dynamics, cost, choice: str = "auto", keypoints: bool = True):
