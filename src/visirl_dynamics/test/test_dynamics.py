@@ -6,6 +6,7 @@ from types import SimpleNamespace
 from pathlib import Path
 
 import numpy as np
+import yaml
 import pytest
 import torch
 
@@ -163,6 +164,22 @@ def test_sequences_cut_30hz_episodes_into_5hz_phases_with_end_of_interval_action
     np.testing.assert_allclose(w.du[0, 0], relative_action(seqs[0].u[0], seqs[0].q[0]))
 
 
+def test_held_joint_offsets_are_cut_only_where_each_step_sees_one_offset(tmp_path):
+    from visirl_dynamics.data import held_phases
+
+    def folder(name, expert):
+        d = tmp_path / name
+        d.mkdir()
+        (d / "episodes.yaml").write_text(yaml.safe_dump({"kind": name, "expert": expert, "episodes": []}))
+        return d
+
+    assert held_phases(folder("demos", None)) == (0, 1, 2, 3, 4, 5)  # smooth commands: every cut
+    assert held_phases(folder("explore", {"joint_offset_std": 0.15, "seed": 1})) == (0,)  # held 6 steps from step 0
+    assert held_phases(folder("explore12", {"joint_offset_std": 0.15, "joint_offset_hold": 12})) == (0,)
+    assert held_phases(folder("noise", {"joint_noise_std": 0.01})) == (0, 1, 2, 3, 4, 5)  # no held offsets
+    assert held_phases(folder("odd", {"joint_offset_std": 0.1, "joint_offset_hold": 4})) == (0, 1, 2, 3, 4, 5)
+
+
 def test_open_loop_errors_of_a_perfect_copy_are_zero_for_no_change_world():
     m = _model()
     with torch.no_grad():
@@ -236,18 +253,19 @@ def _sim_response(det, seed: int, delta: float):
     from visirl_sim.panda_env import PandaPickPlaceEnv
 
     response = []
-    for j in range(7):
+    for j in [None] + list(range(7)):  # None: the command unchanged, what each joint's step is compared with
         with PandaPickPlaceEnv(sim_config_for(det)) as env:
             obs = env.reset(seed)
             for _ in range(12):
                 obs, _ = env.step(env.last_command)
             z0, q0 = det(images_to_tensor(obs.rgb))[0].numpy(), obs.joint_position.copy()
             cmd = q0[:8].copy()  # 7 arm joints + the finger
-            cmd[j] += delta
+            if j is not None:
+                cmd[j] += delta
             for _ in range(6):
                 obs, _ = env.step(cmd)
-            response.append(det(images_to_tensor(obs.rgb))[0].numpy()[:, :2] - z0[:, :2])
-    return z0, q0, np.array(response)
+            response.append(det(images_to_tensor(obs.rgb))[0].numpy()[:, :2])
+    return z0, q0, np.array(response[1:]) - response[0]
 
 
 def _cosine(a, b) -> float:
@@ -268,18 +286,19 @@ def test_action_response_compares_sim_and_model_per_joint():
     # A model with exactly the simulator's response: the same magnitudes and cosine 1 for every joint; the
     # negated model: cosine -1.
     for sign in (1, -1):
-        r = action_response(_LinearModel(sign * real, delta), det, seed=seed, delta=delta)
+        r = action_response(_LinearModel(sign * real, delta), det, seeds=(seed,), poses=(0,), delta=delta)
         assert [x["joint"] for x in r["joints"]] == list(range(1, 8))
         for x, px in zip(r["joints"], real_px):
             assert x["sim_px"] == pytest.approx(px, abs=0.02), x
             assert x["model_px"] == pytest.approx(px, abs=0.02), x
             assert x["cosine"] == pytest.approx(sign, abs=0.01), x
+            assert x["gain"] == pytest.approx(sign, abs=0.01), x
 
     # A real DynamicsModel: its response is the change of its one-step prediction that the joint step makes
     # (against the prediction without it, not against z0: the model also predicts a drift).
     model = _model()
     t = lambda a: torch.as_tensor(a, dtype=torch.float32)[None]  # noqa: E731
-    r = action_response(model, det, seed=seed, delta=delta)
+    r = action_response(model, det, seeds=(seed,), poses=(0,), delta=delta)
     with torch.no_grad():
         base = model.rollout(t(z0), t(q0), t(q0), torch.zeros(1, 1, 8))[0][0, 1, :, :2].numpy()
         for j, x in enumerate(r["joints"]):

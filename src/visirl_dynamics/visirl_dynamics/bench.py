@@ -91,49 +91,96 @@ def plot_rollout(path: Path, model, seq, chunk: int = 10) -> Path:
     return path
 
 
-def action_response(model, detector, seed: int = 9003, delta: float = 0.1, image_size: int | None = None) -> dict:
-    """How the keypoints answer a 0.1 rad step of each arm joint over one 5 Hz step, in the simulator
-    (finite differences through the detector, from a settled home pose) and in the model: total |dz| over
-    the keypoints (px) and the cosine between the two responses. A planner follows the model's response."""
+RESPONSE_SEEDS = tuple(range(9003, 9009))
+"""Scenes of the action-response probe (never used for training: the pipeline's data start at seed 0)."""
+RESPONSE_POSES = (0, 24, 48)
+"""Control steps (30 Hz) the scripted expert drives the arm after it settled, before each probe: at rest at the
+home pose, and moving on the approach (0.8 s and 1.6 s in)."""
+
+
+def action_response(model, detector, seeds=RESPONSE_SEEDS, poses=RESPONSE_POSES, delta: float = 0.1,
+                    image_size: int | None = None) -> dict:
+    """How the keypoints answer a `delta` rad change of each arm joint's command, held over one 5 Hz step, in the
+    simulator (finite differences through the detector: the command stepped against the command unchanged,
+    from the same saved state) and in the model (the same two relative actions from the same keypoints, joints
+    and last joints), at several scenes and poses (`RESPONSE_SEEDS` x `RESPONSE_POSES`, the arm at rest and
+    moving). Per joint: the median over probes of the total |dz| over the keypoints (px) in each; the *gain*,
+    the model's response projected on the simulator's, pooled over probes (1 = the full size; a planner follows
+    the model's response); and the pooled cosine."""
     import torch
 
     from visirl_perception.keypoint_net import images_to_tensor
+    from visirl_perception.train import sim_config_for
+    from visirl_sim.expert import ScriptedExpert
     from visirl_sim.panda_env import PandaPickPlaceEnv
 
     def detect(rgb):
         with torch.no_grad():
             return detector(images_to_tensor(rgb))[0].numpy()
 
-    rows = []
-    from visirl_perception.train import sim_config_for
-
+    t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)[None]  # noqa: E731
     sim = sim_config_for(detector)
-    with PandaPickPlaceEnv(sim.replace(image_size=image_size) if image_size else sim) as env:
-        obs = env.reset(seed)
-        for _ in range(12):
-            obs, _ = env.step(env.last_command)
-        z0, q0 = detect(obs.rgb), obs.joint_position.copy()
-        state = env.client.saveState()
-        t = lambda a: torch.as_tensor(a, dtype=torch.float32)[None]  # noqa: E731
-        with torch.no_grad():
-            base, _ = model.rollout(t(z0), t(q0), t(q0), torch.zeros(1, 1, 8))
-        for j in range(7):
-            env.client.restoreState(state)
-            cmd = np.concatenate([q0[:7], [q0[7]]])
-            cmd[j] += delta
-            for k in range(6):
-                o, _ = env.step(cmd, render=k == 5)
-            real = detect(o.rgb)[:, :2] - z0[:, :2]
-            du = torch.zeros(1, 1, 8)
-            du[0, 0, j] = delta
-            with torch.no_grad():
-                zz, _ = model.rollout(t(z0), t(q0), t(q0), du)
-            pred = (zz[0, 1, :, :2] - base[0, 1, :, :2]).numpy()
-            cos = float((real * pred).sum() / (np.linalg.norm(real) * np.linalg.norm(pred) + 1e-9))
-            rows.append({"joint": j + 1, "sim_px": round(float(np.linalg.norm(real, axis=1).sum()), 2),
-                         "model_px": round(float(np.linalg.norm(pred, axis=1).sum()), 2), "cosine": round(cos, 2)})
-        env.client.removeState(state)
-    return {"delta_rad": delta, "seed": seed, "joints": rows}
+    sim = sim.replace(image_size=image_size) if image_size else sim
+    real_all = {j: [] for j in range(7)}
+    pred_all = {j: [] for j in range(7)}
+    with PandaPickPlaceEnv(sim) as env:
+        for seed in seeds:
+            for pose in poses:
+                obs = env.reset(int(seed))
+                for _ in range(12):
+                    obs, _ = env.step(env.last_command, render=False)
+                pv = env.privileged()
+                expert = ScriptedExpert(sim)
+                expert.reset(obs.joint_position, pv.small_cube_pose, pv.big_cube_pose, int(seed))
+                history = [obs.joint_position.copy()]
+                for _ in range(pose):
+                    obs, _ = env.step(expert.act(obs.joint_position), render=False)
+                    history.append(obs.joint_position.copy())
+                obs = env.observe()
+                z0, q0, q_prev = detect(obs.rgb), obs.joint_position.copy(), history[max(len(history) - 7, 0)]
+                state = env.client.saveState()
+
+                def run(cmds):
+                    env.client.restoreState(state)
+                    o = obs
+                    for k, c in enumerate(cmds):
+                        o, _ = env.step(np.asarray(c) if c is not None else expert.act(o.joint_position),
+                                        render=k == 5)
+                        cmds[k] = o.last_command.copy()
+                    return detect(o.rgb)[:, :2]
+
+                # the base: at rest, the measured joints held; moving, the expert's next six commands (what a
+                # recorded 5 Hz step is: its action the last of them)
+                base = [q0[:8].copy()] * 6 if pose == 0 else [None] * 6
+                z_base = run(base)
+                du0 = base[-1] - q0[:8]
+                with torch.no_grad():
+                    m_base, _ = model.rollout(t(z0), t(q0), t(q_prev), t(du0)[:, None])
+                for j in range(7):
+                    step = np.zeros(8)
+                    step[j] = delta
+                    real_all[j].append(run([c + step for c in base]) - z_base)
+                    du = du0.copy()
+                    du[j] += delta
+                    with torch.no_grad():
+                        zz, _ = model.rollout(t(z0), t(q0), t(q_prev), t(du)[:, None])
+                    pred_all[j].append((zz[0, 1, :, :2] - m_base[0, 1, :, :2]).numpy())
+                env.client.removeState(state)
+    def compare(real, pred):
+        dot, rr, pp = float((real * pred).sum()), float((real * real).sum()), float((pred * pred).sum())
+        return {"sim_px": round(float(np.median(np.linalg.norm(real, axis=-1).sum(-1))), 2),
+                "model_px": round(float(np.median(np.linalg.norm(pred, axis=-1).sum(-1))), 2),
+                "gain": round(dot / max(rr, 1e-12), 2), "cosine": round(dot / (np.sqrt(rr * pp) + 1e-9), 2)}
+
+    rest = np.tile(np.asarray(poses) == 0, len(seeds))  # probe order: seeds outer, poses inner
+    rows = []
+    for j in range(7):
+        real, pred = np.stack(real_all[j]), np.stack(pred_all[j])  # (probes, K, 2)
+        row = {"joint": j + 1, **compare(real, pred)}
+        if rest.any() and not rest.all():
+            row["at_rest"] = compare(real[rest], pred[rest])
+        rows.append(row)
+    return {"delta_rad": delta, "seeds": [int(s) for s in seeds], "poses": [int(p) for p in poses], "joints": rows}
 
 
 def prediction_latency(model, repeats: int = 300) -> dict:
@@ -204,8 +251,14 @@ def format_report(r: dict) -> str:
             lines.append(f"  {h:<3d} {name:16s} {v['windows']:>7d} {v['model_px']:>19.3f} / {v['none_px']:<12.3f}"
                          f" {v['model_rad']:>20.4f} / {v['none_rad']:<.4f}")
     a = r["action_response"]
-    lines.append(f"  keypoint response to a {a['delta_rad']} rad step of each arm joint (sum |dz| px, sim vs model, cosine):")
-    lines.append("    " + "  ".join(f"j{x['joint']} {x['sim_px']}/{x['model_px']} ({x['cosine']:+.2f})" for x in a["joints"]))
+    lines.append(f"  keypoint response to a {a['delta_rad']} rad step of each arm joint, {len(a['seeds'])} scenes x "
+                 f"{len(a['poses'])} poses (median sum |dz| px sim / model, gain = the model's share, cosine):")
+    lines.append("    all:     " + "  ".join(f"j{x['joint']} {x['sim_px']}/{x['model_px']} gain {x['gain']:.2f} ({x['cosine']:+.2f})"
+                                           for x in a["joints"]))
+    if "at_rest" in a["joints"][0]:
+        lines.append("    at rest: " + "  ".join(f"j{x['joint']} {x['at_rest']['sim_px']}/{x['at_rest']['model_px']} gain "
+                                               f"{x['at_rest']['gain']:.2f} ({x['at_rest']['cosine']:+.2f})"
+                                               for x in a["joints"]))
     lat = r["latency_1_thread"]
     lines.append(f"  one prediction (batch 1, 1 thread): p50 {lat['p50_us']} us, p95 {lat['p95_us']} us")
     lines.append(f"  plot: {r['plot']}")

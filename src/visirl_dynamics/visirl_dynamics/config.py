@@ -47,7 +47,9 @@ class TrainDynamicsConfig:
     rollout_steps: int = 4
     """Length of the open-loop rollout in the loss (1 = one-step loss only)."""
     all_phases: bool = True
-    """Use all 6 ways to cut the 30 Hz bags into 5 Hz steps (6x the transitions), not only step 0, 6, 12..."""
+    """Use all 6 ways to cut the 30 Hz bags into 5 Hz steps (6x the transitions), not only step 0, 6, 12...; for
+    exploration data with held joint offsets only the cut whose steps each see one offset
+    (`visirl_dynamics.data.held_phases`)."""
     val_fraction: float = 0.15
     """Fraction of episodes held out for the validation loss (the last ones)."""
     checkpoint_every: int = 500

@@ -142,13 +142,32 @@ def sequences_from_encoded(arrays: dict[str, np.ndarray], phases: tuple[int, ...
     return seqs
 
 
+def held_phases(folder: str | Path) -> tuple[int, ...]:
+    """The start phases whose 5 Hz steps each see ONE command hold of the folder's expert: all six for smooth
+    commands (the demonstrator's, or none recorded); only phase 0 when the expert added joint offsets held for
+    `joint_offset_hold` control steps from step 0 (exploration data, `collect`) and that hold is a multiple of
+    the 5 Hz step. Cut at another phase, an offset changes within the step and the step's action (its last
+    command) carries the next offset, which acted only over the step's last control steps: a model trained on
+    those learns a 20-30 % smaller response to the commands (a linear regression of the keypoint change on
+    the command, on one pipeline's exploration data cut both ways)."""
+    import yaml
+
+    index = Path(folder) / "episodes.yaml"
+    expert = (yaml.safe_load(index.read_text()) or {}).get("expert") or {} if index.is_file() else {}
+    if not float(expert.get("joint_offset_std", 0.0) or 0.0):
+        return tuple(range(CONTROL_PER_STEP))
+    hold = int(expert.get("joint_offset_hold", 6))
+    return (0,) if hold % CONTROL_PER_STEP == 0 else tuple(range(CONTROL_PER_STEP))
+
+
 def load_sequences(folders: list[str | Path], keypoints_ckpt: str | Path, all_phases: bool = False,
                    progress: bool = True) -> list[Sequence]:
-    """5 Hz keypoint sequences of every episode of the folders (6 per episode with all_phases)."""
+    """5 Hz keypoint sequences of every episode of the folders: with all_phases, one per start phase whose steps
+    each see one command hold (`held_phases`: 6 per episode of smooth commands, 1 of held joint offsets)."""
     seqs: list[Sequence] = []
-    phases = tuple(range(CONTROL_PER_STEP)) if all_phases else (0,)
     k = None
     for folder in folders:
+        phases = held_phases(folder) if all_phases else (0,)
         arrays = load_encoded(folder, keypoints_ckpt, progress)
         if k is not None and int(arrays["num_keypoints"]) != k:
             raise ValueError(f"{folder}: keypoints with K={int(arrays['num_keypoints'])}, others have K={k}")
