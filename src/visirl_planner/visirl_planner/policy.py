@@ -108,8 +108,9 @@ class KeypointPolicy(Policy):
     def act(self, obs):
         if self.ramp.due(self.step):
             self.wrist = getattr(obs, "wrist_rgb", None)  # the wrist camera's image, where there is one
+            rgb = obs.rgb  # read before the clock starts: a lazy observation renders the camera here (the sim's time)
             t0 = time.perf_counter()
-            cmd = self.decide(self.keypoints(obs.rgb), obs.joint_position, self.q_prev)
+            cmd = self.decide(self.keypoints(rgb), obs.joint_position, self.q_prev)
             self.plan_ms.append(1000 * (time.perf_counter() - t0))
             self.q_prev = obs.joint_position.copy()
             self.ramp.decide(cmd)
