@@ -76,7 +76,7 @@ class GradientMPC(Planner):
     def gradient(self, state: PlanState, cost: Cost, goal: Goal, du: torch.Tensor, create_graph: bool) -> torch.Tensor:
         """d cost / d du. Without create_graph, through the dynamics' hand-written reverse mode when it has one
         (rollout_cached / rollout_vjp: same numbers, no autograd graph of the rollout)."""
-        if create_graph or not hasattr(self.dynamics, "rollout_vjp"):
+        if create_graph or getattr(self.dynamics, "rollout_vjp", None) is None:
             if not du.requires_grad:
                 du = du.detach().requires_grad_(True)
             (g,) = torch.autograd.grad(cost(self.rollout(state, du), goal), du, create_graph=create_graph)
@@ -172,6 +172,8 @@ class CommandedJoints:
 
         self.keypoints = bool(keypoints)
         self.model = dynamics
+        if self.keypoints and not hasattr(dynamics, "rollout_vjp"):
+            self.rollout_vjp = None  # a model without a hand-written reverse pass: planners use autograd
         self.cfg = dynamics.cfg
         self.lower = torch.as_tensor(np.concatenate([COMMAND_LOWER, COMMAND_LOWER[7:]]))
         self.upper = torch.as_tensor(np.concatenate([COMMAND_UPPER, COMMAND_UPPER[7:]]))
@@ -204,19 +206,19 @@ class CommandedJoints:
     def rollout_cached(self, z0, q0, q_prev0, du):
         """rollout() without autograd, keeping what `rollout_vjp` needs (the model's own cache for the
         keypoints, when they are predicted): (z, q, cache)."""
-        if self.keypoints and hasattr(self.model, "rollout_cached"):
+        if self.keypoints:
             z, _, model_cache = self.model.rollout_cached(z0, q0, q_prev0, du)
         else:
-            z, model_cache = self.rollout(z0, q0, q_prev0, du)[0], None
+            z, model_cache = z0[:, None].expand(-1, du.shape[1] + 1, -1, -1), None
         q, free = self._joints(q0, du)
-        return z, q, (model_cache, free, z.shape)
+        return z, q, (model_cache, free)
 
     @torch.no_grad()
     def rollout_vjp(self, cache, grad_z: torch.Tensor, grad_q: torch.Tensor) -> torch.Tensor:
         """d(scalar)/d(du) (B, H, 8) from its gradients w.r.t. the rollout's z and q: the model's reverse pass
         for the keypoints, and for the joints q_t+1 = clamp(q_t + step_t) backwards (the finger command moves
         both fingers)."""
-        model_cache, free, _ = cache
+        model_cache, free = cache
         if free is None:  # no clamp: each step's command moves every later joint state
             g = grad_q[:, 1:].flip(1).cumsum(1).flip(1)
         else:
