@@ -166,6 +166,7 @@ def action_response(model, detector, seeds=RESPONSE_SEEDS, poses=RESPONSE_POSES,
                         zz, _ = model.rollout(t(z0), t(q0), t(q_prev), t(du)[:, None])
                     pred_all[j].append((zz[0, 1, :, :2] - m_base[0, 1, :, :2]).numpy())
                 env.client.removeState(state)
+
     def compare(real, pred):
         dot, rr, pp = float((real * pred).sum()), float((real * real).sum()), float((pred * pred).sum())
         return {"sim_px": round(float(np.median(np.linalg.norm(real, axis=-1).sum(-1))), 2),

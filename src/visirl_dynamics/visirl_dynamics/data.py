@@ -153,8 +153,14 @@ def held_phases(folder: str | Path) -> tuple[int, ...]:
     import yaml
 
     index = Path(folder) / "episodes.yaml"
-    expert = (yaml.safe_load(index.read_text()) or {}).get("expert") or {} if index.is_file() else {}
-    if not float(expert.get("joint_offset_std", 0.0) or 0.0):
+    if not index.is_file():
+        return tuple(range(CONTROL_PER_STEP))  # load_encoded names the missing index
+    try:
+        expert = (yaml.safe_load(index.read_text()) or {}).get("expert") or {}
+        offsets = float(expert.get("joint_offset_std", 0.0) or 0.0)
+    except (yaml.YAMLError, AttributeError, TypeError, ValueError) as exc:
+        raise BagError(f"{index}: unreadable: {str(exc).splitlines()[0]}") from None
+    if not offsets:
         return tuple(range(CONTROL_PER_STEP))
     hold = int(expert.get("joint_offset_hold", 6))
     return (0,) if hold % CONTROL_PER_STEP == 0 else tuple(range(CONTROL_PER_STEP))
