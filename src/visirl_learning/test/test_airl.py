@@ -246,3 +246,68 @@ def test_agent_rewards_are_standardised_and_clipped():
     raw = disc.logit(s, s2)  # = log D - log(1 - D) before the clip
     assert r.std() == pytest.approx(1.0, abs=0.25) and abs(float(r.mean())) < 0.25
     assert r.abs().max() <= 3.0 and raw.std() > 3 * r.std()
+
+
+def _synthetic_demo_seqs(n: int = 8, k: int = 4, seed: int = 0):
+    """Demonstrations whose keypoint 2 sits at a linear image of where the hand grasps (forward kinematics at the
+    step the fingers begin to close); the other keypoints are noise."""
+    from visirl_dynamics.data import Sequence
+    from visirl_learning.actions import ActionSpace
+    from visirl_sim.robot import REST_POSE
+
+    actions, rng, seqs = ActionSpace(), np.random.default_rng(seed), []
+    for i in range(n):
+        q = np.tile(np.asarray(REST_POSE, dtype=np.float64)[:9], (12, 1))
+        q[:, :7] += rng.normal(0, 0.15, 7)
+        q[:, 7:9] = 0.04
+        q[5:, 7:9] = 0.02  # closing from step 5: the grasp
+        q[9:, 7:9] = 0.04  # opening at step 9: the release
+        xy = actions.grasp_position(q[5])[:2]
+        z = rng.uniform(0, 64, (12, k, 3)).astype(np.float32)
+        z[:, 2, :2] = [20 + 60 * (xy[0] - 0.3), 32 + 60 * xy[1]]
+        seqs.append(Sequence(f"demo_{i}", z, q, q[:, :8].copy(), np.zeros((12, 3)), np.zeros((12, 3)), seed=i))
+    return seqs, actions
+
+
+def test_the_cube_locator_finds_the_keypoint_that_predicts_the_grasp():
+    from visirl_learning.agent_env import Observer, ObservationConfig, fit_locator_from_demos
+
+    seqs, actions = _synthetic_demo_seqs()
+    loc = fit_locator_from_demos(seqs + seqs[:3], actions, 64)  # repeated scenes (six cuts) count once
+    assert loc["k"] == 2 and loc["scenes"] == 8 and loc["loo_m"] < 0.01  # m
+    obs = Observer(4, 64, 1, actions, ObservationConfig(cube=True, clock=True), loc)
+    for s in seqs[:3]:
+        grasp = actions.grasp_position(s.q[5])
+        np.testing.assert_allclose(obs.locate(s.z[0]), grasp[:2], atol=3e-3)
+        obs.start(s.z[0])
+        f = obs.features(s.z[5], s.q[5], s.q[4], t=5)
+        assert f.shape == (obs.dim,) == (3 * 4 + 19 + 12 + 1,) and f.dtype == np.float32
+        # the hand minus the cube seen first, at the grasp: (0, 0, its height above the demos' mean grasp)
+        np.testing.assert_allclose(f[3 * 4 + 23: 3 * 4 + 25], 0.0, atol=0.015)  # x 5
+        assert f[-1] == pytest.approx(5 / 50)
+    assert obs.features(seqs[0].z[0], seqs[0].q[0], seqs[0].q[0], t=80)[-1] == 1.0  # the clock stops at 1
+    with pytest.raises(ValueError, match="keypoints of shape"):
+        obs.features(seqs[0].z[0, :3], seqs[0].q[0], seqs[0].q[0])
+    with pytest.raises(ValueError, match="locator"):
+        Observer(4, 64, 1, actions, ObservationConfig(cube=True))
+
+
+def test_the_observer_round_trips_through_checkpoint_metadata_and_demo_episodes_keep_the_clock():
+    from visirl_learning.agent_env import (BASIC, Observer, ObservationConfig, demo_episodes, feature_dim,
+                                           fit_locator_from_demos, observer_from_meta)
+    from visirl_sim.config import SimConfig
+
+    seqs, actions = _synthetic_demo_seqs()
+    obs = Observer(4, 64, 1, actions, ObservationConfig(cube=True, clock=True, episode_steps=20),
+                   fit_locator_from_demos(seqs, actions, 64))
+    again = observer_from_meta({"observer": obs.to_meta()}, actions, 4, 64, 1)
+    for o in (obs, again):
+        o.start(seqs[1].z[0])
+    np.testing.assert_array_equal(obs.features(seqs[1].z[3], seqs[1].q[3], seqs[1].q[2], 3),
+                                  again.features(seqs[1].z[3], seqs[1].q[3], seqs[1].q[2], 3))
+    old = observer_from_meta({}, actions, 4, 64, 1)  # a checkpoint from before the observer: the basic features
+    assert old.cfg == BASIC and old.dim == feature_dim(4) == 3 * 4 + 19
+    eps = demo_episodes(seqs[:2], actions, obs, 20, SimConfig())
+    assert eps["obs"].shape == (2, 21, obs.dim) and eps["action"].shape == (2, 20, 5)
+    np.testing.assert_allclose(eps["obs"][0, :, -1], np.minimum(np.arange(21) / 20, 1.0), atol=1e-6)
+    np.testing.assert_array_equal(eps["obs"][0, 12:, 3 * 4 + 9: 3 * 4 + 16], 0.0)  # held: no motion

@@ -1,12 +1,22 @@
 """The agent's view of the task (no rclpy): observation features, the 5 Hz environment it trains in, the
 demonstrations in the same terms, and the policy that evaluation runs.
 
-Observation features (D = 3K + 19), all from what every policy may see (detector keypoints and joint states):
+Observation features, all from what every policy may see (detector keypoints and joint states), built by an
+`Observer` (its `ObservationConfig` says which groups; D = 3K + 19 with the first four alone):
   keypoints   x, y scaled to [-1, 1] over the image, intensity            3K
   joints      panda_joint1..7 (rad), the two fingers (x 25: 0..1)          9
   motion      joints 1..7 minus those one decision ago (x 5)               7
   hand        grasp-frame position from the joints by forward kinematics,  3
               relative to (0.5, 0, 0.2) m (x 5)
+  cube        (`cube`) the cube's xy on the ground from one keypoint (a   12
+              quadratic map, task_frame's locator, fitted on the
+              demonstrations' first images against where their hands
+              grasped, by forward kinematics: no simulator state): seen
+              in the first image and now (2 + 2), the hand minus each of
+              them (3 + 3, the cube's height the demos' grasp height), the
+              hand minus where the demos released (2) (x 5)
+  clock       (`clock`) decisions since the episode began / episode_steps  1
+              (clipped to 1)
 `PandaAgentEnv` steps the simulator exactly as `KeypointPolicy` does in evaluation: a decision every 6 control
 steps (5 Hz) from the image of that step, the 30 Hz commands in between ramped (`CommandRamp`), the image
 rendered only where a decision needs it. Its `step` also reports the simulator's success and a privileged dense
@@ -25,18 +35,129 @@ from visirl_planner.policy import CONTROL_PER_STEP, CommandRamp, KeypointPolicy
 HAND_CENTRE = np.array([0.5, 0.0, 0.2])
 
 
-def feature_dim(num_keypoints: int) -> int:
-    return 3 * num_keypoints + 19
+@dataclass(frozen=True)
+class ObservationConfig:
+    """Which feature groups the agent sees beyond keypoints, joints, motion and hand (module docstring)."""
+
+    cube: bool = True
+    """The cube's ground position from the located keypoint (first image and now) and the hand relative to it
+    and to the demos' release point: the Cartesian steps the action space takes, made explicit."""
+    clock: bool = False
+    """The episode's clock (decisions / episode_steps, clipped to 1)."""
+    episode_steps: int = 50
+    """The clock's scale (the training episodes' length)."""
+
+    def __post_init__(self):
+        if self.episode_steps < 1:
+            raise ValueError("ObservationConfig.episode_steps must be >= 1")
+
+
+BASIC = ObservationConfig(cube=False, clock=False)
+"""The features of checkpoints written before ObservationConfig (keypoints, joints, motion, hand)."""
+
+
+def feature_dim(num_keypoints: int, cfg: ObservationConfig = BASIC) -> int:
+    return 3 * num_keypoints + 19 + 12 * cfg.cube + cfg.clock
+
+
+class Observer:
+    """Keypoints z (K, 3) and joints q (9,) -> the agent's features (D,) float32 (module docstring). Per episode:
+    `start(z0)` with the first image's keypoints, then `features(z, q, q_prev, t)` at decision t."""
+
+    def __init__(self, num_keypoints: int, image_size: int, views: int, actions: ActionSpace,
+                 cfg: ObservationConfig = BASIC, locator: dict | None = None):
+        self.k, self.image_size, self.views, self.actions, self.cfg = num_keypoints, image_size, views, actions, cfg
+        if cfg.cube and not locator:
+            raise ValueError("Observer: the cube features need a locator (fit_locator_from_demos)")
+        self.locator = locator or {}
+        if cfg.cube:
+            self.loc_k = int(self.locator["k"])
+            self.loc_w = np.asarray(self.locator["w"], dtype=np.float64).reshape(6, 2)
+            self.grasp_z = float(self.locator["grasp_z"])
+            self.release = np.asarray(self.locator["release_xy"], dtype=np.float64).reshape(2)
+        self.dim = feature_dim(num_keypoints, cfg)
+        self.cube0 = np.zeros(2)
+
+    def locate(self, z: np.ndarray) -> np.ndarray:
+        """(2,) m: the cube's xy on the ground from keypoints (K, 3)."""
+        u, v = np.asarray(z, dtype=np.float64)[self.loc_k, :2] / self.image_size
+        return np.array([1.0, u, v, u * u, u * v, v * v]) @ self.loc_w
+
+    def start(self, z0: np.ndarray) -> None:
+        """A new episode from the first image's keypoints."""
+        if self.cfg.cube:
+            self.cube0 = self.locate(z0)
+
+    def features(self, z: np.ndarray, q: np.ndarray, q_prev: np.ndarray, t: int = 0) -> np.ndarray:
+        z = np.asarray(z, dtype=np.float64)
+        if z.shape != (self.k, 3):
+            raise ValueError(f"keypoints of shape {z.shape}, the agent takes ({self.k}, 3)")
+        kp = np.stack([z[:, 0] / (self.image_size * self.views) * 2 - 1, z[:, 1] / self.image_size * 2 - 1, z[:, 2]],
+                      axis=1)
+        q, q_prev = np.asarray(q, dtype=np.float64), np.asarray(q_prev, dtype=np.float64)
+        hand_m = self.actions.grasp_position(q)
+        hand = (hand_m - HAND_CENTRE) * 5
+        parts = [kp.reshape(-1), q[:7], q[7:9] * 25, (q[:7] - q_prev[:7]) * 5, hand]
+        if self.cfg.cube:
+            now = self.locate(z)
+            c0 = np.array([*self.cube0, self.grasp_z])
+            cn = np.array([*now, self.grasp_z])
+            parts += [(self.cube0 - HAND_CENTRE[:2]) * 5, (now - HAND_CENTRE[:2]) * 5, (hand_m - c0) * 5,
+                      (hand_m - cn) * 5, (hand_m[:2] - self.release) * 5]
+        if self.cfg.clock:
+            parts.append([min(t / self.cfg.episode_steps, 1.0)])
+        return np.concatenate(parts).astype(np.float32)
+
+    def to_meta(self) -> dict:
+        """What a checkpoint stores to rebuild this observer (with `observer_from_meta`)."""
+        import dataclasses
+
+        return {"config": dataclasses.asdict(self.cfg), "locator": self.locator}
+
+
+def observer_from_meta(extra: dict, actions: ActionSpace, num_keypoints: int, image_size: int, views: int) -> Observer:
+    """The Observer a checkpoint's metadata describes (BASIC where it says none: older checkpoints)."""
+    from visirl_tools.configs import from_mapping
+
+    spec = extra.get("observer") or {}
+    cfg = from_mapping(ObservationConfig, spec["config"]) if "config" in spec else BASIC
+    return Observer(num_keypoints, image_size, views, actions, cfg, spec.get("locator"))
+
+
+def fit_locator_from_demos(seqs, actions: ActionSpace, image_size: int) -> dict:
+    """The cube locator (task_frame's `fit_locator`) from one sequence per demonstrated scene: the keypoint whose
+    first-image position best predicts (leave-one-out) where the hand grasped (forward kinematics at the step
+    the fingers began to close), its quadratic map, the mean grasp height, and the mean release point's xy."""
+    import torch
+
+    from visirl_planner.task_frame import fit_locator, landmarks
+
+    firsts, seen = [], set()
+    for s in seqs:
+        if s.seed in seen and s.seed >= 0:
+            continue
+        seen.add(s.seed)
+        firsts.append(s)
+    z0 = np.stack([s.z[0] for s in firsts])
+    grasps, releases = [], []
+    for s in firsts:
+        tg, tr = landmarks(s.q)
+        grasps.append(actions.grasp_position(s.q[tg]))
+        if tg < tr < len(s.q) - 1:
+            releases.append(actions.grasp_position(s.q[tr])[:2])
+    grasps = np.stack(grasps)
+    k, w, loo = fit_locator(torch.as_tensor(z0), torch.as_tensor(grasps[:, :2]), image_size)
+    release = np.mean(releases, axis=0) if releases else grasps[:, :2].mean(0)
+    return {"k": int(k), "w": w.double().numpy().reshape(-1).tolist(), "loo_m": float(loo[k]),
+            "grasp_z": float(grasps[:, 2].mean()), "release_xy": [float(x) for x in release],
+            "scenes": len(firsts)}
 
 
 def features(z: np.ndarray, q: np.ndarray, q_prev: np.ndarray, image_size: int, views: int,
              actions: ActionSpace) -> np.ndarray:
-    """(D,) float32 observation features of keypoints z (K, 3), joints q (9,) and those one decision ago."""
-    z = np.asarray(z, dtype=np.float64)
-    kp = np.stack([z[:, 0] / (image_size * views) * 2 - 1, z[:, 1] / image_size * 2 - 1, z[:, 2]], axis=1)
-    q, q_prev = np.asarray(q, dtype=np.float64), np.asarray(q_prev, dtype=np.float64)
-    hand = (actions.grasp_position(q) - HAND_CENTRE) * 5
-    return np.concatenate([kp.reshape(-1), q[:7], q[7:9] * 25, (q[:7] - q_prev[:7]) * 5, hand]).astype(np.float32)
+    """(3K + 19,) float32 BASIC features of keypoints z (K, 3), joints q (9,) and those one decision ago."""
+    z = np.asarray(z)
+    return Observer(len(z), image_size, views, actions).features(z, q, q_prev)
 
 
 def dense_reward(gripper: np.ndarray, cube: np.ndarray, finger_opening: float, sim) -> float:
@@ -67,7 +188,7 @@ class StepInfo:
 class PandaAgentEnv:
     """The pick-and-place task at 5 Hz in process, in the agent's features and actions (module docstring)."""
 
-    def __init__(self, sim_cfg, detector, actions: ActionSpace):
+    def __init__(self, sim_cfg, detector, actions: ActionSpace, observer: Observer | None = None):
         from visirl_sim.panda_env import PandaPickPlaceEnv
 
         self.sim_cfg = sim_cfg
@@ -75,7 +196,8 @@ class PandaAgentEnv:
         self.detector = detector
         self.actions = actions
         self.k = detector.cfg.num_keypoints
-        self.obs_dim = feature_dim(self.k)
+        self.observer = observer or Observer(self.k, sim_cfg.image_size, sim_cfg.camera_views, actions)
+        self.obs_dim = self.observer.dim
         self.act_dim = actions.dim
         self.ramp = CommandRamp(CONTROL_PER_STEP)
 
@@ -88,14 +210,15 @@ class PandaAgentEnv:
             return self.detector(images_to_tensor(rgb))[0].numpy()
 
     def _features(self) -> np.ndarray:
-        return features(self.z, self.q, self.q_prev, self.sim_cfg.image_size, self.sim_cfg.camera_views,
-                        self.actions)
+        return self.observer.features(self.z, self.q, self.q_prev, self.t)
 
     def reset(self, seed: int) -> np.ndarray:
         obs = self.env.reset(seed)
         self.q = obs.joint_position.copy()
         self.q_prev = self.q.copy()
         self.z = self._keypoints(obs.rgb)
+        self.observer.start(self.z)
+        self.t = 0
         self.ramp.reset(obs.last_command)
         self.success = False
         return self._features()
@@ -113,20 +236,23 @@ class PandaAgentEnv:
             done |= out.done
         self.q_prev, self.q = self.q, obs.joint_position.copy()
         self.z = self._keypoints(obs.rgb)
+        self.t += 1
         return self._features(), StepInfo(self.success, done, self.dense())
 
     def close(self) -> None:
         self.env.close()
 
 
-def demo_episodes(seqs, actions: ActionSpace, image_size: int, views: int, steps: int, sim) -> dict[str, np.ndarray]:
+def demo_episodes(seqs, actions: ActionSpace, observer: Observer, steps: int, sim) -> dict[str, np.ndarray]:
     """The demonstrations as fixed-horizon episodes: obs (E, steps + 1, D), action (E, steps, A), dense
     (E, steps). A demonstration shorter than `steps` is padded with its last state held (zero motion, the
-    gripper as it last was): the placed, released cube at rest is what the expert's episodes end in."""
+    gripper as it last was, the clock running on): the placed, released cube at rest is what the expert's
+    episodes end in."""
     obs, act, dense = [], [], []
     for s in seqs:
         n = len(s.q)
-        f = np.stack([features(s.z[t], s.q[t], s.q[max(t - 1, 0)], image_size, views, actions) for t in range(n)])
+        observer.start(s.z[0])
+        f = np.stack([observer.features(s.z[t], s.q[t], s.q[max(t - 1, 0)], t) for t in range(n)])
         a = actions.demo_actions(s.q, s.u)[: n - 1]
         opening = s.q[:, 7] + s.q[:, 8]
         d = np.array([dense_reward(s.gripper[t], s.small_cube[t], opening[t], sim) for t in range(1, n)])
@@ -134,9 +260,11 @@ def demo_episodes(seqs, actions: ActionSpace, image_size: int, views: int, steps
             f, a, d = f[: steps + 1], a[:steps], d[:steps]
         else:
             pad = steps + 1 - n
-            still = f[-1].copy()
-            still[3 * s.z.shape[1] + 9: 3 * s.z.shape[1] + 16] = 0.0  # no motion while held
-            f = np.concatenate([f, np.repeat(still[None], pad, axis=0)])
+            still = np.repeat(f[-1][None], pad, axis=0)
+            still[:, 3 * s.z.shape[1] + 9: 3 * s.z.shape[1] + 16] = 0.0  # no motion while held
+            if observer.cfg.clock:
+                still[:, -1] = np.minimum(np.arange(n, n + pad) / observer.cfg.episode_steps, 1.0)
+            f = np.concatenate([f, still])
             hold = np.zeros((pad, actions.dim))
             hold[:, 4] = a[-1, 4] if len(a) else 1.0
             a = np.concatenate([a, hold])
@@ -153,28 +281,29 @@ class AirlPolicy(KeypointPolicy):
 
     name = "airl"
 
-    def __init__(self, detector, agent, actions: ActionSpace, image_size: int, views: int, name: str = "airl",
+    def __init__(self, detector, agent, actions: ActionSpace, observer: Observer, name: str = "airl",
                  prior_only: bool = False):
         super().__init__(detector)
-        self.agent, self.actions = agent, actions
-        self.image_size, self.views = image_size, views
+        self.agent, self.actions, self.observer = agent, actions, observer
         self.name = name
         self.prior_only = prior_only
 
     def reset(self, obs) -> None:
         super().reset(obs)
         self.agent.reset()
+        self.observer.start(self.keypoints(obs.rgb))
 
     def decide(self, z, q, q_prev) -> np.ndarray:
-        f = features(z, q, q_prev, self.image_size, self.views, self.actions)
+        f = self.observer.features(z, q, q_prev, self.step // CONTROL_PER_STEP)
         a = self.agent.prior_action(f, sample=False) if self.prior_only else self.agent.plan(f, explore=False)
         return self.actions.command(a, q)
 
 
 def panda_setup(demo_folders, keypoints_ckpt, action_cfg=None, episode_steps: int = 50, sim_overrides=None,
-                progress: bool = True, all_phases: bool = True):
+                progress: bool = True, all_phases: bool = True, obs_cfg: ObservationConfig | None = None):
     """What train_airl needs for the pick-and-place task: (make_env, demo episodes, action space, meta).
-    The simulator is configured like the detector's images (image_size, camera_views) plus `sim_overrides`."""
+    The simulator is configured like the detector's images (image_size, camera_views) plus `sim_overrides`;
+    the observer (`obs_cfg`, default ObservationConfig() with episode_steps) fits its locator on the demos."""
     import dataclasses
 
     from visirl_dynamics.data import load_sequences
@@ -189,12 +318,19 @@ def panda_setup(demo_folders, keypoints_ckpt, action_cfg=None, episode_steps: in
     seqs = load_sequences(list(demo_folders), keypoints_ckpt, progress=progress, all_phases=all_phases)
     if not seqs:
         raise ValueError(f"no demonstrations in {', '.join(map(str, demo_folders))}")
-    demos = demo_episodes(seqs, actions, size, views, episode_steps, sim)
-    meta = {"keypoints": str(keypoints_ckpt), "num_keypoints": detector.cfg.num_keypoints, "image_size": size,
+    import dataclasses as _dc
+
+    obs_cfg = _dc.replace(obs_cfg or ObservationConfig(), episode_steps=episode_steps)
+    locator = fit_locator_from_demos(seqs, actions, size) if obs_cfg.cube else None
+    observer = Observer(detector.cfg.num_keypoints, size, views, actions, obs_cfg, locator)
+    demos = demo_episodes(seqs, actions, observer, episode_steps, sim)
+    meta = {"observer": observer.to_meta(), "keypoints": str(keypoints_ckpt), "num_keypoints": detector.cfg.num_keypoints, "image_size": size,
             "views": views, "demos": [str(d) for d in demo_folders], "demo_episodes": len(seqs),
             "sim": {f.name: getattr(sim, f.name) for f in dataclasses.fields(sim)
                     if getattr(sim, f.name) != getattr(SimConfig(), f.name)}}
-    return (lambda: PandaAgentEnv(sim, detector, actions)), demos, actions, meta
+    return (lambda: PandaAgentEnv(sim, detector, actions,
+                                  Observer(detector.cfg.num_keypoints, size, views, actions, obs_cfg, locator))), \
+        demos, actions, meta
 
 
 def agent_policy(checkpoint, detector, name: str = "airl", prior_only: bool = False) -> AirlPolicy:
@@ -207,10 +343,15 @@ def agent_policy(checkpoint, detector, name: str = "airl", prior_only: bool = Fa
     agent, _disc, action_cfg, meta = load_airl(checkpoint)
     extra = meta.get("extra", {})
     k, size, views = detector.cfg.num_keypoints, detector.cfg.image_size, detector.cfg.views
-    if meta["config"]["obs_dim"] != feature_dim(k):
+    actions = ActionSpace(action_cfg)
+    try:
+        observer = observer_from_meta(extra, actions, k, size, views)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{checkpoint}: its observer cannot be rebuilt ({exc})") from None
+    if meta["config"]["obs_dim"] != observer.dim:
         raise ValueError(f"{checkpoint}: an agent of {meta['config']['obs_dim']} observation features, the "
-                         f"detector's K={k} keypoints give {feature_dim(k)}")
+                         f"detector's K={k} keypoints give {observer.dim}")
     if (extra.get("image_size", size), extra.get("views", views)) != (size, views):
         raise ValueError(f"{checkpoint}: trained on {extra.get('image_size')} px x {extra.get('views')} views, the "
                          f"detector sees {size} px x {views}")
-    return AirlPolicy(detector, agent, ActionSpace(action_cfg), size, views, name=name, prior_only=prior_only)
+    return AirlPolicy(detector, agent, actions, observer, name=name, prior_only=prior_only)

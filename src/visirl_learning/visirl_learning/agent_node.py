@@ -43,17 +43,20 @@ class AgentNode(Node):
             raise ValueError("agent_node: control_per_step and threads must be >= 1")
         torch.set_num_threads(threads)
         from visirl_learning.actions import ActionSpace
-        from visirl_learning.agent_env import feature_dim, features
+        from visirl_learning.agent_env import observer_from_meta
         from visirl_learning.airl import load_airl
 
         self.agent, _disc, action_cfg, meta = load_airl(checkpoint)
         extra = meta.get("extra", {})
         self.k = int(extra.get("num_keypoints", 0))
-        if not self.k or feature_dim(self.k) != meta["config"]["obs_dim"]:
+        if not self.k:
             raise ValueError(f"agent_node: {checkpoint} does not say its keypoint count (not from ./visirl train airl?)")
         self.image_size, self.views = int(extra["image_size"]), int(extra.get("views", 1))
         self.actions = ActionSpace(action_cfg)
-        self.features = features
+        self.observer = observer_from_meta(extra, self.actions, self.k, self.image_size, self.views)
+        if self.observer.dim != meta["config"]["obs_dim"]:
+            raise ValueError(f"agent_node: {checkpoint}: {meta['config']['obs_dim']} observation features, its "
+                             f"observer gives {self.observer.dim}")
         self.ramp = CommandRamp(self.control_per_step)
         self.q_decided: np.ndarray | None = None
         self.episode: int | None = None
@@ -83,8 +86,9 @@ class AgentNode(Node):
             self.agent.reset()
             self.ramp.reset(q[:8])
             self.q_decided = q.copy()
+            self.observer.start(kp)
         if self.ramp.due(step):
-            f = self.features(kp, q, self.q_decided, self.image_size, self.views, self.actions)
+            f = self.observer.features(kp, q, self.q_decided, step // self.control_per_step)
             cmd = self.actions.command(self.agent.plan(f, explore=False), q)
             self.q_decided = q.copy()
             self.plans += 1

@@ -184,6 +184,8 @@ def add_airl_parser(train_verbs) -> None:
                    help="DiscriminatorConfig fields (form=gail grad_penalty=10 ...)")
     p.add_argument("--actions", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="ActionConfig fields (step_m=0.08 ...; see visirl_learning.actions)")
+    p.add_argument("--observation", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="ObservationConfig fields (cube=true clock=false; see visirl_learning.agent_env)")
     p.add_argument("--sim", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="SimConfig fields beyond the detector's image size and views (as the pipeline's sim list)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -195,7 +197,7 @@ def cmd_train_airl(args) -> int:
     import dataclasses
 
     from visirl_learning.actions import ActionConfig
-    from visirl_learning.agent_env import panda_setup
+    from visirl_learning.agent_env import ObservationConfig, panda_setup
     from visirl_learning.airl import AirlConfig, train_airl
     from visirl_learning.discriminator import DiscriminatorConfig
     from visirl_learning.tdmpc import TdmpcConfig
@@ -209,8 +211,10 @@ def cmd_train_airl(args) -> int:
         disc_cfg = from_mapping(DiscriminatorConfig, {"discount": agent_cfg.discount,
                                                       **parse_assignments(args.discriminator, "--discriminator")})
         action_cfg = from_mapping(ActionConfig, parse_assignments(args.actions, "--actions"))
+        obs_cfg = from_mapping(ObservationConfig, parse_assignments(args.observation, "--observation"))
         make_env, demos, actions, meta = panda_setup(args.demos, args.keypoints, action_cfg, cfg.episode_steps,
-                                                     parse_assignments(args.sim, "--sim"), progress=not args.quiet)
+                                                     parse_assignments(args.sim, "--sim"), progress=not args.quiet,
+                                                     obs_cfg=obs_cfg)
         record = train_airl(make_env, demos, args.out, cfg, agent_cfg, disc_cfg, dataclasses.asdict(action_cfg),
                             meta, resume=not args.no_resume, progress=not args.quiet, name=args.name)
     except (ValueError, BagError, CheckpointError) as exc:
