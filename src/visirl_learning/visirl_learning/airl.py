@@ -172,7 +172,8 @@ def save_airl(path: Path, agent: TdmpcAgent, disc: Discriminator, run: Run, conf
                 optimizers={"optim": agent.optim, "pi_optim": agent.pi_optim, "disc_optim": disc.optim},
                 config=configs, step=run.step,
                 extra={**meta, "episodes": run.episodes, "seconds": run.seconds, "history": run.history,
-                       "evals": run.evals, "skipped": run.skipped, "q_scale": agent.q_scale},
+                       "evals": run.evals, "skipped": run.skipped, "q_scale": agent.q_scale,
+                       "pi_updates": agent.updates},
                 extra_tensors={"planner_generator": agent.generator.get_state()})
 
 
@@ -195,6 +196,7 @@ def load_airl(path: str | Path, restore_rng: bool = False):
                        {"optim": agent.optim, "pi_optim": agent.pi_optim, "disc_optim": disc.optim}, restore_rng)
         agent.generator.set_state(tensors["extra/planner_generator"])
         agent.q_scale = float(meta["extra"].get("q_scale", 1.0))
+        agent.updates = int(meta["extra"].get("pi_updates", 0))
     except (KeyError, RuntimeError, ValueError, TypeError) as exc:
         raise CheckpointError(f"{path}: not a usable airl checkpoint ({str(exc).splitlines()[0][:120]})") from None
     agent.model.eval()

@@ -85,6 +85,10 @@ class TdmpcConfig:
     """Entropy bonus of the prior (relative to the running size of Q)."""
     bc_coef: float = 1.0
     """Behaviour-cloning weight of the prior on demonstration rows (0: plain TD-MPC)."""
+    q_warmup: int = 10000
+    """Updates over which the weight of Q in the prior's loss rises linearly from 0 to 1 (0: from the start).
+    The values start untrained: a prior that maximises them at once unlearns its behaviour cloning (measured:
+    300 updates on the demonstrations took the cloned prior from 4 to 0 of 10 development scenes)."""
     log_std_min: float = -5.0
     """Smallest log standard deviation of the prior."""
     log_std_max: float = 1.0
@@ -99,6 +103,8 @@ class TdmpcConfig:
             raise ValueError("TdmpcConfig: need 0 <= num_pi_trajs < num_samples and 1 <= num_elites <= num_samples")
         if not 0 < self.discount < 1 or not 0 < self.rho <= 1 or not 0 < self.tau <= 1:
             raise ValueError("TdmpcConfig: discount in (0, 1), rho and tau in (0, 1]")
+        if self.q_warmup < 0 or self.bc_coef < 0:
+            raise ValueError("TdmpcConfig: q_warmup and bc_coef must be >= 0")
         if self.min_std <= 0 or self.max_std < self.min_std or self.temperature <= 0 or self.lr <= 0:
             raise ValueError("TdmpcConfig: need 0 < min_std <= max_std, temperature > 0 and lr > 0")
 
@@ -199,6 +205,7 @@ class TdmpcAgent:
         ], lr=self.cfg.lr)
         self.pi_optim = torch.optim.Adam(m.pi.parameters(), lr=self.cfg.lr, eps=1e-5)
         self.q_scale = 1.0  # running size of Q, scales the prior's loss (TD-MPC2's RunningScale, simplified)
+        self.updates = 0  # prior updates so far (the Q warm-up)
         self.generator = torch.Generator().manual_seed(seed + 1)
         self._prev_mean: torch.Tensor | None = None
 
@@ -315,7 +322,9 @@ class TdmpcAgent:
         a, log_prob, mu = m.policy(zt)
         q = m.q_all(zt, a).mean(0)  # (B, H)
         self.q_scale = 0.99 * self.q_scale + 0.01 * max(float(q.detach().abs().mean()), 1.0)
-        pi_loss = ((-(cfg.entropy_coef * -log_prob + q) / self.q_scale).mean(0) * weights).sum() / H
+        q_weight = min(1.0, self.updates / cfg.q_warmup) if cfg.q_warmup else 1.0
+        self.updates += 1
+        pi_loss = ((-(cfg.entropy_coef * -log_prob + q_weight * q) / self.q_scale).mean(0) * weights).sum() / H
         bc = torch.zeros(())
         if cfg.bc_coef > 0 and demo is not None and bool(demo.any()):
             bc = (mu[demo] - demo_action[demo]).pow(2).mean()
@@ -325,7 +334,8 @@ class TdmpcAgent:
         torch.nn.utils.clip_grad_norm_(m.pi.parameters(), cfg.grad_clip)
         self.pi_optim.step()
         m.qs.requires_grad_(True)
-        return {"pi_loss": float(pi_loss.detach()), "bc_loss": float(bc.detach()), "q_mean": float(q.detach().mean())}
+        return {"pi_loss": float(pi_loss.detach()), "bc_loss": float(bc.detach()), "q_mean": float(q.detach().mean()),
+                "q_weight": q_weight}
 
     def pretrain_prior(self, obs: torch.Tensor, actions: torch.Tensor, iterations: int, batch_size: int,
                        rng: np.random.Generator) -> list[float]:
