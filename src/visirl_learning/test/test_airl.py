@@ -57,7 +57,7 @@ def point_demos(n: int, steps: int) -> dict[str, np.ndarray]:
 
 
 TINY_AGENT = TdmpcConfig(latent_dim=16, enc_dim=32, mlp_dim=64, num_samples=64, num_pi_trajs=8, num_elites=16,
-                         iterations=3, bc_coef=0.0)
+                         iterations=3, bc_coef=0.0, q_warmup=0)
 
 
 def tiny_cfg(**kw) -> AirlConfig:
@@ -162,6 +162,7 @@ def test_checkpoint_round_trip_resume_and_determinism(tmp_path):
     obs = np.array([0.1, -0.2], dtype=np.float32)
     assert np.array_equal(agent.plan(obs), again.plan(obs))  # the planner's RNG state is in the checkpoint
     assert meta["extra"]["x"] == 1 and meta["step"] == 150
+    assert agent.updates == meta["extra"]["pi_updates"] > 0  # the Q warm-up's count survives a resume
     logs: list[str] = []
     c = train_airl(PointEnv, demos, tmp_path / "a", tiny_cfg(steps=240), TINY_AGENT, disc_cfg, meta={"x": 1},
                    progress=False, log=logs.append)
@@ -311,3 +312,21 @@ def test_the_observer_round_trips_through_checkpoint_metadata_and_demo_episodes_
     assert eps["obs"].shape == (2, 21, obs.dim) and eps["action"].shape == (2, 20, 5)
     np.testing.assert_allclose(eps["obs"][0, :, -1], np.minimum(np.arange(21) / 20, 1.0), atol=1e-6)
     np.testing.assert_array_equal(eps["obs"][0, 12:, 3 * 4 + 9: 3 * 4 + 16], 0.0)  # held: no motion
+
+
+def test_the_q_warmup_keeps_the_cloned_prior_while_the_values_are_untrained():
+    rng = np.random.default_rng(0)
+    obs = torch.as_tensor(rng.normal(size=(64, 4, 2)), dtype=torch.float32)
+    action = torch.as_tensor(rng.uniform(-1, 1, (64, 3, 2)), dtype=torch.float32)
+    reward = torch.as_tensor(rng.normal(size=(64, 3)) * 10, dtype=torch.float32)
+    demo = torch.zeros(64, dtype=torch.bool)
+    agent = TdmpcAgent(2, 2, dataclasses.replace(TINY_AGENT, q_warmup=4), seed=0)
+    weights = [agent.update(obs, action, reward, demo, action)["q_weight"] for _ in range(6)]
+    assert weights == [0.0, 0.25, 0.5, 0.75, 1.0, 1.0]
+    # at weight 0, with no demonstration rows and no entropy term, the prior does not move
+    frozen = TdmpcAgent(2, 2, dataclasses.replace(TINY_AGENT, q_warmup=10, entropy_coef=0.0), seed=0)
+    before = [p.detach().clone() for p in frozen.model.pi.parameters()]
+    frozen.update(obs, action, reward, demo, action)
+    assert all(torch.equal(a, b) for a, b in zip(before, frozen.model.pi.parameters()))
+    with pytest.raises(ValueError, match="q_warmup"):
+        TdmpcConfig(q_warmup=-1)

@@ -45,7 +45,7 @@ class ObservationConfig:
     clock: bool = False
     """The episode's clock (decisions / episode_steps, clipped to 1)."""
     episode_steps: int = 50
-    """The clock's scale (the training episodes' length)."""
+    """The clock's scale: the training episodes' length (`panda_setup` sets it to AirlConfig.episode_steps)."""
 
     def __post_init__(self):
         if self.episode_steps < 1:

@@ -79,7 +79,7 @@ class TrainerNode(Node):
         import dataclasses
 
         from visirl_learning.actions import ActionConfig
-        from visirl_learning.agent_env import panda_setup
+        from visirl_learning.agent_env import ObservationConfig, panda_setup
         from visirl_learning.airl import AirlConfig
         from visirl_learning.discriminator import DiscriminatorConfig
         from visirl_learning.tdmpc import TdmpcConfig
@@ -92,7 +92,8 @@ class TrainerNode(Node):
         self.name = str(declare(self, "name", "airl", "file stem of the agent checkpoint"))
         lists = {k: [str(v) for v in declare(self, k, [""], f"{cls} fields, FIELD=VALUE") if v]
                  for k, cls in (("agent", "TdmpcConfig"), ("discriminator", "DiscriminatorConfig"),
-                                ("actions", "ActionConfig"), ("sim", "SimConfig"))}
+                                ("actions", "ActionConfig"), ("observation", "ObservationConfig"),
+                                ("sim", "SimConfig"))}
         self.exit_when_done = bool(declare(self, "exit_when_done", True, "shut the node down after training"))
         warn_unknown_overrides(self)
         freeze_parameters(self)
@@ -106,7 +107,7 @@ class TrainerNode(Node):
         action_cfg = from_mapping(ActionConfig, parse_assignments(lists["actions"], "actions"))
         self.make_env, self.demo_eps, actions, self.meta = panda_setup(
             self.demos, self.keypoints, action_cfg, self.config.episode_steps, parse_assignments(lists["sim"], "sim"),
-            progress=False)
+            progress=False, obs_cfg=from_mapping(ObservationConfig, parse_assignments(lists["observation"], "observation")))
         self.action_dict = dataclasses.asdict(actions.cfg)
         self.worker = threading.Thread(target=self._train_airl, name="airl", daemon=True)
         budget = f"{self.config.minutes:g} min" if self.config.minutes else f"{self.config.steps} decisions"
