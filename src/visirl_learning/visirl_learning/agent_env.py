@@ -153,13 +153,6 @@ def fit_locator_from_demos(seqs, actions: ActionSpace, image_size: int) -> dict:
             "scenes": len(firsts)}
 
 
-def features(z: np.ndarray, q: np.ndarray, q_prev: np.ndarray, image_size: int, views: int,
-             actions: ActionSpace) -> np.ndarray:
-    """(3K + 19,) float32 BASIC features of keypoints z (K, 3), joints q (9,) and those one decision ago."""
-    z = np.asarray(z)
-    return Observer(len(z), image_size, views, actions).features(z, q, q_prev)
-
-
 def dense_reward(gripper: np.ndarray, cube: np.ndarray, finger_opening: float, sim) -> float:
     """The privileged reference reward of one state (simulator poses, never an input): reach the cube, lift it,
     carry it over the target, leave it there released. gripper, cube: (3,) m; sim: the SimConfig."""
