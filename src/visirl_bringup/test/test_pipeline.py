@@ -17,7 +17,7 @@ TINY = dict(costs=LEARNABLE_COSTS, demos=2, heldout_demos=1, explore_episodes=2,
             dynamics_iterations=10, irl_iterations=3, fm_iterations=2, bc_iterations=10, eval_episodes=1, threads=1,
             airl_minutes=2.0, airl=("steps=24", "episode_steps=12", "seed_steps=12", "pretrain_iterations=10",
                                     "model_pretrain_iterations=2", "batch_size=16", "eval_episodes=1",
-                                    "eval_steps=6"))
+                                    "eval_steps=6"), airl_observation=("cube=false",))  # 2 demos: too few to locate
 
 
 @pytest.fixture(scope="module")

@@ -107,6 +107,9 @@ class PipelineConfig:
     within 60 min on a 2-core machine, longer runs learn more (0: no airl stage)."""
     airl: tuple[str, ...] = ()
     """Further AirlConfig fields (FIELD=VALUE) of the airl stage, e.g. eval_episodes=5 seed_steps=500."""
+    airl_observation: tuple[str, ...] = ()
+    """ObservationConfig fields (FIELD=VALUE) of the airl agent, e.g. cube=false (its cube locator needs at least
+    3 demonstrated scenes)."""
     eval_episodes: int = 30
     """Held-out scenes per policy (the README's table uses 100: `./visirl eval --episodes 100`)."""
     eval_seed: int = 20000
@@ -145,6 +148,7 @@ class PipelineConfig:
         if self.airl_minutes < 0:
             raise ValueError("PipelineConfig.airl_minutes must be >= 0 (0: no airl stage)")
         self.airl_config()  # FIELD=VALUE pairs that AirlConfig accepts
+        self.airl_observation_config()
         from visirl_tools.precision import PRECISIONS, is_device_name
 
         if self.keypoint_precision not in PRECISIONS:
@@ -154,6 +158,13 @@ class PipelineConfig:
         if min(self.keypoint_iterations, self.keypoint_batch_size, self.dynamics_iterations, self.irl_iterations,
                self.fm_iterations, self.bc_iterations, self.threads) < 1:
             raise ValueError("PipelineConfig: iteration counts and threads must be >= 1")
+
+    def airl_observation_config(self):
+        """The agent's ObservationConfig (`airl_observation` over the defaults)."""
+        from visirl_learning.agent_env import ObservationConfig
+        from visirl_tools.configs import from_mapping
+
+        return from_mapping(ObservationConfig, _assignments(self.airl_observation, "airl_observation", set()))
 
     def airl_config(self):
         """The AirlConfig of the airl stage: `airl` over the defaults, the budget and seed from this config."""
@@ -420,7 +431,8 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
             lambda: fit_replay(load_sequences([data / "demos"], kp_path), models / "replay.safetensors", rcfg))
     if cfg.airl_minutes > 0:  # after the IRL trainings: added before them it would hold a core while the 2-thread
         acfg = cfg.airl_config()  # dynamics training, which everything else waits for, could not start
-        r.stage("airl", {**asdict(acfg), "sim": cfg.sim_overrides()}, ["keypoints", "demos"],
+        r.stage("airl", {**asdict(acfg), "sim": cfg.sim_overrides(),
+                         "observation": asdict(cfg.airl_observation_config())}, ["keypoints", "demos"],
                 [models / "airl.json"], lambda: _train_airl(cfg, acfg, data / "demos", kp_path, models),
                 checkpoints=(models / "airl.safetensors", models / "airl_buffer.safetensors"))
     policies = ["expert", "bc", "replay", "fm"] + [f"irl:{c}" for c in cfg.costs] + (
@@ -459,7 +471,8 @@ def _train_airl(cfg: PipelineConfig, acfg, demos: Path, kp_path: Path, models: P
 
     agent_cfg = TdmpcConfig()
     make_env, demo_eps, actions, meta = panda_setup([demos], kp_path, ActionConfig(), acfg.episode_steps,
-                                                    cfg.sim_overrides(), progress=False)
+                                                    cfg.sim_overrides(), progress=False,
+                                                    obs_cfg=cfg.airl_observation_config())
     train_airl(make_env, demo_eps, models, acfg, agent_cfg, DiscriminatorConfig(discount=agent_cfg.discount),
                asdict(actions.cfg), meta, resume=True, progress=False)
 

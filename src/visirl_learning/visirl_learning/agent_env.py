@@ -146,6 +146,9 @@ def fit_locator_from_demos(seqs, actions: ActionSpace, image_size: int) -> dict:
         if tg < tr < len(s.q) - 1:
             releases.append(actions.grasp_position(s.q[tr])[:2])
     grasps = np.stack(grasps)
+    if len(firsts) < 3:
+        raise ValueError(f"the agent's cube features (ObservationConfig.cube) need at least 3 demonstrated scenes to "
+                         f"fit the cube locator, got {len(firsts)} (record more, or set cube=false)")
     k, w, loo = fit_locator(torch.as_tensor(z0), torch.as_tensor(grasps[:, :2]), image_size)
     release = np.mean(releases, axis=0) if releases else grasps[:, :2].mean(0)
     return {"k": int(k), "w": w.double().numpy().reshape(-1).tolist(), "loo_m": float(loo[k]),
