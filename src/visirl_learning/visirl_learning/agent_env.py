@@ -287,9 +287,10 @@ class AirlPolicy(KeypointPolicy):
     def reset(self, obs) -> None:
         super().reset(obs)
         self.agent.reset()
-        self.observer.start(self.keypoints(obs.rgb))
 
     def decide(self, z, q, q_prev) -> np.ndarray:
+        if self.step == 0:  # the first decision sees the reset's image: the episode's first keypoints
+            self.observer.start(z)
         f = self.observer.features(z, q, q_prev, self.step // CONTROL_PER_STEP)
         a = self.agent.prior_action(f, sample=False) if self.prior_only else self.agent.plan(f, explore=False)
         return self.actions.command(a, q)
@@ -314,9 +315,7 @@ def panda_setup(demo_folders, keypoints_ckpt, action_cfg=None, episode_steps: in
     seqs = load_sequences(list(demo_folders), keypoints_ckpt, progress=progress, all_phases=all_phases)
     if not seqs:
         raise ValueError(f"no demonstrations in {', '.join(map(str, demo_folders))}")
-    import dataclasses as _dc
-
-    obs_cfg = _dc.replace(obs_cfg or ObservationConfig(), episode_steps=episode_steps)
+    obs_cfg = dataclasses.replace(obs_cfg or ObservationConfig(), episode_steps=episode_steps)
     locator = fit_locator_from_demos(seqs, actions, size) if obs_cfg.cube else None
     observer = Observer(detector.cfg.num_keypoints, size, views, actions, obs_cfg, locator)
     demos = demo_episodes(seqs, actions, observer, episode_steps, sim)
