@@ -295,7 +295,7 @@ def test_the_cube_locator_finds_the_keypoint_that_predicts_the_grasp():
 
 def test_the_observer_round_trips_through_checkpoint_metadata_and_demo_episodes_keep_the_clock():
     from visirl_learning.agent_env import (BASIC, Observer, ObservationConfig, demo_episodes, feature_dim,
-                                           fit_locator_from_demos, observer_from_meta)
+                                           fit_locator_from_demos, motion_slice, observer_from_meta)
     from visirl_sim.config import SimConfig
 
     seqs, actions = _synthetic_demo_seqs()
@@ -312,6 +312,65 @@ def test_the_observer_round_trips_through_checkpoint_metadata_and_demo_episodes_
     assert eps["obs"].shape == (2, 21, obs.dim) and eps["action"].shape == (2, 20, 5)
     np.testing.assert_allclose(eps["obs"][0, :, -1], np.minimum(np.arange(21) / 20, 1.0), atol=1e-6)
     np.testing.assert_array_equal(eps["obs"][0, 12:, 3 * 4 + 9: 3 * 4 + 16], 0.0)  # held: no motion
+    assert motion_slice(4, BASIC) == slice(3 * 4 + 9, 3 * 4 + 16)
+
+
+def test_the_relative_features_leave_out_keypoints_and_joints_and_do_not_depend_on_them():
+    from visirl_learning.agent_env import (Observer, ObservationConfig, demo_episodes, feature_dim,
+                                           fit_locator_from_demos, motion_slice)
+    from visirl_sim.config import SimConfig
+
+    seqs, actions = _synthetic_demo_seqs()
+    cfg = ObservationConfig(keypoints=False, joints=False, cube=True)
+    obs = Observer(4, 64, 1, actions, cfg, fit_locator_from_demos(seqs, actions, 64))
+    assert obs.dim == feature_dim(4, cfg) == 2 + 3 + 3 + 12
+    s = seqs[1]
+    obs.start(s.z[0])
+    q = s.q[3].copy()
+    q[:7] += 0.05  # the arm moved since the last decision
+    f = obs.features(s.z[3], q, s.q[2], 3)
+    # the hand's step since one decision ago, from forward kinematics (x 25), where the joint motion was
+    step = (actions.grasp_position(q) - actions.grasp_position(s.q[2])) * 25
+    assert np.abs(step).max() > 0.1
+    np.testing.assert_allclose(f[motion_slice(4, cfg)], step, rtol=1e-5, atol=1e-5)
+    # keypoints other than the located one do not enter
+    z = s.z[3].copy()
+    z[[i for i in range(4) if i != obs.loc_k], :2] += 7.0
+    np.testing.assert_array_equal(obs.features(z, q, s.q[2], 3), f)
+    eps = demo_episodes(seqs[:2], actions, obs, 20, SimConfig())
+    np.testing.assert_array_equal(eps["obs"][0, 12:, motion_slice(4, cfg)], 0.0)  # held: no motion
+    with pytest.raises(ValueError, match="keypoints=false needs cube=true"):
+        ObservationConfig(keypoints=False, cube=False)
+
+
+@pytest.mark.parametrize("absolute", [True, False])
+def test_mirrored_demonstrations_are_the_features_of_the_mirrored_scene(absolute):
+    from visirl_learning.agent_env import ACTION_MIRROR, Observer, ObservationConfig, fit_locator_from_demos, mirrored
+
+    seqs, actions = _synthetic_demo_seqs()
+    cfg = ObservationConfig(keypoints=False, joints=False, absolute=absolute, mirror=True)
+    obs = Observer(4, 64, 1, actions, cfg, fit_locator_from_demos(seqs, actions, 64))
+    obs.release = np.array([0.5, 0.0])  # on the plane of symmetry, as the task's target is
+    rng = np.random.default_rng(1)
+    q, q_prev = seqs[0].q[3].copy(), seqs[0].q[2].copy()
+    q[:7] += rng.normal(0, 0.2, 7)
+    mirror_q = lambda v: np.where(np.isin(np.arange(9), [0, 2, 4, 6]), -v, v)  # noqa: E731  the Panda's mirror
+    cube0, now = np.array([0.4, 0.12]), np.array([0.42, 0.1])
+    obs.locate = lambda z: cube0 if z is None else now  # noqa: E731
+    obs.start(None)
+    f = obs.features(np.zeros((4, 3)), q, q_prev, 3)
+    m_cube0, m_now = cube0 * [1, -1], now * [1, -1]
+    obs.locate = lambda z: m_cube0 if z is None else m_now  # noqa: E731
+    obs.start(None)
+    fm = obs.features(np.zeros((4, 3)), mirror_q(q), mirror_q(q_prev), 3)
+    np.testing.assert_allclose(fm, obs.mirror_signs() * f, atol=1e-5)
+    demos = {"obs": f[None, None].repeat(2, 1), "action": np.ones((1, 1, 5), np.float32), "dense": np.ones((1, 1))}
+    both = mirrored(demos, obs)
+    assert both["obs"].shape == (2, 2, obs.dim)
+    np.testing.assert_allclose(both["obs"][1, 0], fm, atol=1e-5)
+    np.testing.assert_array_equal(both["action"][1, 0], ACTION_MIRROR)
+    with pytest.raises(ValueError, match="mirror=true needs keypoints=false and joints=false"):
+        ObservationConfig(mirror=True)
 
 
 def test_the_q_warmup_keeps_the_cloned_prior_while_the_values_are_untrained():

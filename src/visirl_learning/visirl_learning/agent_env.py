@@ -3,18 +3,24 @@ demonstrations in the same terms, and the policy that evaluation runs.
 
 Observation features, all from what every policy may see (detector keypoints and joint states), built by an
 `Observer` (its `ObservationConfig` says which groups; D = 3K + 19 with the first four alone):
-  keypoints   x, y scaled to [-1, 1] over the image, intensity            3K
-  joints      panda_joint1..7 (rad), the two fingers (x 25: 0..1)          9
-  motion      joints 1..7 minus those one decision ago (x 5)               7
+  keypoints   (`keypoints`) x, y scaled to [-1, 1] over the image,        3K
+              intensity
+  joints      (`joints`) panda_joint1..7 (rad)                             7
+  fingers     the two fingers (x 25: 0..1)                                 2
+  motion      (`joints`) joints 1..7 minus those one decision ago (x 5);   7
+              without `joints`: the hand's step since one decision ago     3
+              (x 25)
   hand        grasp-frame position from the joints by forward kinematics,  3
-              relative to (0.5, 0, 0.2) m (x 5)
+              relative to (0.5, 0, 0.2) m (x 5); without `absolute`: its
+              height alone                                                 1
   cube        (`cube`) the cube's xy on the ground from one keypoint (a   12
               quadratic map, task_frame's locator, fitted on the
               demonstrations' first images against where their hands
               grasped, by forward kinematics: no simulator state): seen
               in the first image and now (2 + 2), the hand minus each of
               them (3 + 3, the cube's height the demos' grasp height), the
-              hand minus where the demos released (2) (x 5)
+              hand minus where the demos released (2) (x 5); without
+              `absolute`: the three differences alone                      8
   clock       (`clock`) decisions since the episode began / episode_steps  1
               (clipped to 1)
 `PandaAgentEnv` steps the simulator exactly as `KeypointPolicy` does in evaluation: a decision every 6 control
@@ -39,17 +45,37 @@ HAND_CENTRE = np.array([0.5, 0.0, 0.2])
 class ObservationConfig:
     """Which feature groups the agent sees beyond keypoints, joints, motion and hand (module docstring)."""
 
+    keypoints: bool = True
+    """The raw keypoints (3K). Off: the image enters through the located cube alone (`cube`), and the features
+    no longer depend on where the other keypoints fall: a workspace the demonstrations cover sparsely looks
+    to the networks like the one they cover."""
+    joints: bool = True
+    """The arm's 7 joint angles and their change (14). Off: the hand's Cartesian step (3) stands in for the
+    change, and the arm's posture (which differs across the workspace for the same grasp) is not seen."""
+    absolute: bool = True
+    """Where things are in the workspace (the hand's xy, the cube's xy). Off: only where they are relative to
+    each other (hand - cube, hand - release, the hand's height), so that a reach from a scene no demonstration
+    was near looks like one from a scene a demonstration was."""
     cube: bool = True
     """The cube's ground position from the located keypoint (first image and now) and the hand relative to it
     and to the demos' release point: the Cartesian steps the action space takes, made explicit."""
     clock: bool = False
     """The episode's clock (decisions / episode_steps, clipped to 1)."""
+    mirror: bool = False
+    """Also learn from the demonstrations mirrored left-right (y -> -y; the actions' dy and dyaw negated): the
+    task is symmetric about the vertical plane through the robot's base and the target, so each demonstration
+    is also one of the mirrored scene. Needs keypoints=false and joints=false (raw keypoints and joint angles do
+    not mirror by a sign)."""
     episode_steps: int = 50
     """The clock's scale: the training episodes' length (`panda_setup` sets it to AirlConfig.episode_steps)."""
 
     def __post_init__(self):
         if self.episode_steps < 1:
             raise ValueError("ObservationConfig.episode_steps must be >= 1")
+        if not (self.keypoints or self.cube):
+            raise ValueError("ObservationConfig: keypoints=false needs cube=true (the image must enter somewhere)")
+        if self.mirror and (self.keypoints or self.joints):
+            raise ValueError("ObservationConfig: mirror=true needs keypoints=false and joints=false")
 
 
 BASIC = ObservationConfig(cube=False, clock=False)
@@ -57,7 +83,14 @@ BASIC = ObservationConfig(cube=False, clock=False)
 
 
 def feature_dim(num_keypoints: int, cfg: ObservationConfig = BASIC) -> int:
-    return 3 * num_keypoints + 19 + 12 * cfg.cube + cfg.clock
+    return (3 * num_keypoints * cfg.keypoints + (14 if cfg.joints else 3) + 2 + (3 if cfg.absolute else 1)
+            + (12 if cfg.absolute else 8) * cfg.cube + cfg.clock)
+
+
+def motion_slice(num_keypoints: int, cfg: ObservationConfig = BASIC) -> slice:
+    """Where the motion features sit (zero while a demonstration's last state is held)."""
+    start = 3 * num_keypoints * cfg.keypoints + 7 * cfg.joints + 2
+    return slice(start, start + (7 if cfg.joints else 3))
 
 
 class Observer:
@@ -92,21 +125,42 @@ class Observer:
         z = np.asarray(z, dtype=np.float64)
         if z.shape != (self.k, 3):
             raise ValueError(f"keypoints of shape {z.shape}, the agent takes ({self.k}, 3)")
-        kp = np.stack([z[:, 0] / (self.image_size * self.views) * 2 - 1, z[:, 1] / self.image_size * 2 - 1, z[:, 2]],
-                      axis=1)
         q, q_prev = np.asarray(q, dtype=np.float64), np.asarray(q_prev, dtype=np.float64)
         hand_m = self.actions.grasp_position(q)
-        hand = (hand_m - HAND_CENTRE) * 5
-        parts = [kp.reshape(-1), q[:7], q[7:9] * 25, (q[:7] - q_prev[:7]) * 5, hand]
+        hand = (hand_m - HAND_CENTRE) * 5 if self.cfg.absolute else (hand_m[2:] - HAND_CENTRE[2:]) * 5
+        parts = []
+        if self.cfg.keypoints:
+            parts.append(np.stack([z[:, 0] / (self.image_size * self.views) * 2 - 1, z[:, 1] / self.image_size * 2 - 1,
+                                   z[:, 2]], axis=1).reshape(-1))
+        if self.cfg.joints:
+            parts += [q[:7], q[7:9] * 25, (q[:7] - q_prev[:7]) * 5, hand]
+        else:
+            parts += [q[7:9] * 25, (hand_m - self.actions.grasp_position(q_prev)) * 25, hand]
         if self.cfg.cube:
             now = self.locate(z)
             c0 = np.array([*self.cube0, self.grasp_z])
             cn = np.array([*now, self.grasp_z])
-            parts += [(self.cube0 - HAND_CENTRE[:2]) * 5, (now - HAND_CENTRE[:2]) * 5, (hand_m - c0) * 5,
-                      (hand_m - cn) * 5, (hand_m[:2] - self.release) * 5]
+            if self.cfg.absolute:
+                parts += [(self.cube0 - HAND_CENTRE[:2]) * 5, (now - HAND_CENTRE[:2]) * 5]
+            parts += [(hand_m - c0) * 5, (hand_m - cn) * 5, (hand_m[:2] - self.release) * 5]
         if self.cfg.clock:
             parts.append([min(t / self.cfg.episode_steps, 1.0)])
         return np.concatenate(parts).astype(np.float32)
+
+    def mirror_signs(self) -> np.ndarray:
+        """(D,) +-1: the features of the scene mirrored left-right (y -> -y) are these times the features
+        (ObservationConfig.mirror; its restrictions make every feature an x, y or z component or a finger)."""
+        if self.cfg.keypoints or self.cfg.joints:
+            raise ValueError("Observer.mirror_signs: needs keypoints=false and joints=false")
+        xyz, xy = [1, -1, 1], [1, -1]
+        signs = [1, 1] + xyz + (xyz if self.cfg.absolute else [1])
+        if self.cfg.cube:
+            signs += (xy + xy if self.cfg.absolute else []) + xyz + xyz + xy
+        if self.cfg.clock:
+            signs.append(1)
+        out = np.asarray(signs, dtype=np.float32)
+        assert out.shape == (self.dim,)
+        return out
 
     def to_meta(self) -> dict:
         """What a checkpoint stores to rebuild this observer (with `observer_from_meta`)."""
@@ -154,6 +208,19 @@ def fit_locator_from_demos(seqs, actions: ActionSpace, image_size: int) -> dict:
     return {"k": int(k), "w": w.double().numpy().reshape(-1).tolist(), "loo_m": float(loo[k]),
             "grasp_z": float(grasps[:, 2].mean()), "release_xy": [float(x) for x in release],
             "scenes": len(firsts)}
+
+
+ACTION_MIRROR = np.array([1, -1, 1, -1, 1], dtype=np.float32)
+"""The action of the mirrored scene (y -> -y): dy and the turn about the vertical change sign."""
+
+
+def mirrored(demos: dict[str, np.ndarray], observer: Observer) -> dict[str, np.ndarray]:
+    """The demonstration episodes followed by their left-right mirror images (ObservationConfig.mirror); the
+    dense reward is the same (the target lies on the plane of symmetry)."""
+    signs = observer.mirror_signs()
+    return {"obs": np.concatenate([demos["obs"], demos["obs"] * signs]),
+            "action": np.concatenate([demos["action"], demos["action"] * ACTION_MIRROR]),
+            "dense": np.concatenate([demos["dense"], demos["dense"]])}
 
 
 def dense_reward(gripper: np.ndarray, cube: np.ndarray, finger_opening: float, sim) -> float:
@@ -257,7 +324,7 @@ def demo_episodes(seqs, actions: ActionSpace, observer: Observer, steps: int, si
         else:
             pad = steps + 1 - n
             still = np.repeat(f[-1][None], pad, axis=0)
-            still[:, 3 * s.z.shape[1] + 9: 3 * s.z.shape[1] + 16] = 0.0  # no motion while held
+            still[:, motion_slice(s.z.shape[1], observer.cfg)] = 0.0  # no motion while held
             if observer.cfg.clock:
                 still[:, -1] = np.minimum(np.arange(n, n + pad) / observer.cfg.episode_steps, 1.0)
             f = np.concatenate([f, still])
@@ -319,6 +386,8 @@ def panda_setup(demo_folders, keypoints_ckpt, action_cfg=None, episode_steps: in
     locator = fit_locator_from_demos(seqs, actions, size) if obs_cfg.cube else None
     observer = Observer(detector.cfg.num_keypoints, size, views, actions, obs_cfg, locator)
     demos = demo_episodes(seqs, actions, observer, episode_steps, sim)
+    if obs_cfg.mirror:
+        demos = mirrored(demos, observer)
     meta = {"observer": observer.to_meta(), "keypoints": str(keypoints_ckpt), "num_keypoints": detector.cfg.num_keypoints, "image_size": size,
             "views": views, "demos": [str(d) for d in demo_folders], "demo_episodes": len(seqs),
             "sim": {f.name: getattr(sim, f.name) for f in dataclasses.fields(sim)

@@ -472,7 +472,8 @@ def plot_curves(record: dict, path: Path) -> None:
         ax[0, 0].plot([h["step"] for h in rows], [h["disc_loss"] for h in rows], label="BCE loss")
         ax[0, 0].plot([h["step"] for h in rows], [h["disc_accuracy"] for h in rows], label="accuracy")
     ax[0, 0].set(title="discriminator", xlabel="environment decisions (5 Hz)")
-    ax[0, 0].legend()
+    if ax[0, 0].lines:  # nothing to label before the first discriminator update
+        ax[0, 0].legend()
     ax[0, 1].plot(steps, [h.get("reward_expert", np.nan) for h in hist], label="expert transitions")
     ax[0, 1].plot(steps, [h.get("reward_agent", np.nan) for h in hist], label="agent transitions")
     ax[0, 1].set(title="mean learned reward log D - log(1 - D)", xlabel="environment decisions")
