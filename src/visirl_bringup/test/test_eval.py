@@ -32,6 +32,16 @@ def test_success_counts_agree_with_the_sim_and_with_the_bags(policy, expected, t
     assert [e.success for e in eps] == [expected, expected] and len(eps[0]) == results[0].steps + 1  # + step 0
     s = summarize(results)
     assert s["successes"] == (2 if expected else 0) and s["episodes"] == 2
+    # the cube's start position is recorded, and success is split by its distance from the robot's base
+    from visirl_sim.panda_env import PandaPickPlaceEnv
+    env = PandaPickPlaceEnv(sim)
+    for r in results:
+        env.reset(r.seed)
+        np.testing.assert_allclose(r.cube_xy, env.privileged().small_cube_pose[:2], atol=1e-4)
+    env.close()
+    split = s["success_by_cube_distance_from_base"]
+    assert sum(int(v.split("/")[1]) for v in split.values()) == 2
+    assert sum(int(v.split("/")[0]) for v in split.values()) == s["successes"]
     if not expected:
         assert s["failures"] == {"cube on the ground": 2} and results[0].steps == 240
 

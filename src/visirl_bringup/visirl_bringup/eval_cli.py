@@ -169,6 +169,9 @@ def cmd_eval(args) -> int:
           + f" (gripper to cube {summary['min_gripper_to_cube_cm_median']} cm at closest, median); "
           + f"{summary['seconds']} s ({summary['through']})"
           + (f"; re-checked from bags: {summary['rechecked_from_bags']} successful" if args.record else ""))
+    if "success_by_cube_distance_from_base" in summary:
+        print("  by the cube's distance from the robot's base: "
+              + ", ".join(f"{k} {v}" for k, v in summary["success_by_cube_distance_from_base"].items()))
     if args.json:
         args.json.write_text(json.dumps({"summary": summary, "episodes": [r.__dict__ for r in results]}, indent=1))
     if args.record and disagree:

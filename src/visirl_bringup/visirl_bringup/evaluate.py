@@ -45,6 +45,7 @@ class EpisodeResult:
     over_target: bool = False
     longest_placed_steps: int = 0  # longest run of control steps with the cube placed (visirl_sim.success)
     cube_yaw_deg: float | None = None  # the small cube's yaw at the start (deg)
+    cube_xy: list[float] = field(default_factory=list)  # m, the small cube's start position (world frame)
     grasp_yaw_offset_deg: float | None = None  # hand yaw - cube yaw (mod 90 deg) as the fingers closed on it
     target_xy: list[float] = field(default_factory=list)  # m, where the target cube stood (moved-target scenes)
     push: list[float] = field(default_factory=list)  # (control step, dx m, dy m) of the push (pushed-cube scenes)
@@ -61,6 +62,7 @@ class StageTracker:
         self.half = cfg.big_cube_size / 2
         self.min_dist, self.max_rise, self.over = math.inf, 0.0, False
         self.cube_yaw: float | None = None
+        self.cube_xy: list[float] = []
         self.grasp_yaw: float | None = None
 
     def update(self, gripper: np.ndarray, cube: np.ndarray, finger_opening: float | None = None) -> None:
@@ -72,6 +74,8 @@ class StageTracker:
         dist = float(np.linalg.norm(gripper[:3] - cube[:3]))
         if len(cube) >= 7 and self.cube_yaw is None:
             self.cube_yaw = _yaw(cube[3:7])
+        if not self.cube_xy:
+            self.cube_xy = [round(float(cube[0]), 4), round(float(cube[1]), 4)]
         if (len(gripper) >= 7 and len(cube) >= 7 and finger_opening is not None and self.grasp_yaw is None
                 and finger_opening < 0.06 and dist <= REACH_M):
             self.grasp_yaw = float((_yaw(gripper[3:7]) - _yaw(cube[3:7]) + math.pi / 4) % (math.pi / 2) - math.pi / 4)
@@ -83,7 +87,8 @@ class StageTracker:
         deg = lambda a: None if a is None else round(math.degrees(a), 2)  # noqa: E731
         return {"min_gripper_to_cube": round(self.min_dist, 4), "reached": self.min_dist <= REACH_M,
                 "lifted": self.max_rise >= LIFT_M, "over_target": self.over,
-                "cube_yaw_deg": deg(self.cube_yaw), "grasp_yaw_offset_deg": deg(self.grasp_yaw)}
+                "cube_yaw_deg": deg(self.cube_yaw), "grasp_yaw_offset_deg": deg(self.grasp_yaw),
+                "cube_xy": list(self.cube_xy)}
 
 
 def _yaw(quat) -> float:
@@ -251,7 +256,7 @@ def summarize(results: list[EpisodeResult]) -> dict:
             "stages": {k: sum(bool(getattr(r, k)) for r in results) for k in ("reached", "lifted", "over_target")},
             "min_gripper_to_cube_cm_median": round(100 * float(np.median([r.min_gripper_to_cube for r in results])),
                                                    2),
-            "failures": reasons, **_yaw_summary(results), **_tracking_summary(results)}
+            "failures": reasons, **_yaw_summary(results), **_reach_summary(results), **_tracking_summary(results)}
 
 
 YAW_BINS_DEG = (0.0, 15.0, 30.0, 45.01)
@@ -273,6 +278,23 @@ def _yaw_summary(results: list[EpisodeResult]) -> dict:
         out["grasp_yaw_offset_deg_median"] = round(float(np.median(offsets)), 1)
         out["grasp_yaw_offset_deg_p90"] = round(float(np.percentile(offsets, 90)), 1)
     return out
+
+
+BASE_BINS_M = (0.0, 0.45, 0.6, 10.0)
+"""Bins of the cube's start distance from the robot's base (m, in the ground plane) that success is split by: the
+cubes nearest the base (a third of the scenes) are those the learned agents miss most."""
+
+
+def _reach_summary(results: list[EpisodeResult]) -> dict:
+    """Success split by the cube's start distance from the robot's base."""
+    placed = [r for r in results if len(r.cube_xy) == 2]
+    if not placed:
+        return {}
+    split = {}
+    for lo, hi in zip(BASE_BINS_M[:-1], BASE_BINS_M[1:]):
+        inside = [r for r in placed if lo <= math.hypot(*r.cube_xy) < hi]
+        split[f"{lo:.2f}-{hi:.2f} m" if hi < 10 else f">= {lo:.2f} m"] = f"{sum(r.success for r in inside)}/{len(inside)}"
+    return {"success_by_cube_distance_from_base": split}
 
 
 def _tracking_summary(results: list[EpisodeResult]) -> dict:

@@ -308,6 +308,10 @@ def test_the_observer_round_trips_through_checkpoint_metadata_and_demo_episodes_
                                   again.features(seqs[1].z[3], seqs[1].q[3], seqs[1].q[2], 3))
     old = observer_from_meta({}, actions, 4, 64, 1)  # a checkpoint from before the observer: the basic features
     assert old.cfg == BASIC and old.dim == feature_dim(4) == 3 * 4 + 19
+    s19 = {"observer": {"config": {"cube": True, "clock": False, "episode_steps": 50}, "locator": obs.locator}}
+    then = observer_from_meta(s19, actions, 4, 64, 1)  # a session-19 checkpoint: its fields named, the rest as then
+    assert then.cfg.keypoints and then.cfg.joints and then.cfg.absolute and not then.cfg.mirror
+    assert then.dim == 3 * 4 + 19 + 12
     eps = demo_episodes(seqs[:2], actions, obs, 20, SimConfig())
     assert eps["obs"].shape == (2, 21, obs.dim) and eps["action"].shape == (2, 20, 5)
     np.testing.assert_allclose(eps["obs"][0, :, -1], np.minimum(np.arange(21) / 20, 1.0), atol=1e-6)

@@ -174,7 +174,9 @@ def observer_from_meta(extra: dict, actions: ActionSpace, num_keypoints: int, im
     from visirl_tools.configs import from_mapping
 
     spec = extra.get("observer") or {}
-    cfg = from_mapping(ObservationConfig, spec["config"]) if "config" in spec else BASIC
+    # fields a checkpoint does not name take the value they had before they existed (not today's default)
+    before = {"keypoints": True, "joints": True, "absolute": True, "mirror": False}
+    cfg = from_mapping(ObservationConfig, {**before, **spec["config"]}) if "config" in spec else BASIC
     return Observer(num_keypoints, image_size, views, actions, cfg, spec.get("locator"))
 
 
