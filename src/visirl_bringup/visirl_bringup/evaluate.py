@@ -256,7 +256,7 @@ def summarize(results: list[EpisodeResult]) -> dict:
             "stages": {k: sum(bool(getattr(r, k)) for r in results) for k in ("reached", "lifted", "over_target")},
             "min_gripper_to_cube_cm_median": round(100 * float(np.median([r.min_gripper_to_cube for r in results])),
                                                    2),
-            "failures": reasons, **_yaw_summary(results), **_reach_summary(results), **_tracking_summary(results)}
+            "failures": reasons, **_yaw_summary(results), **_base_distance_summary(results), **_tracking_summary(results)}
 
 
 YAW_BINS_DEG = (0.0, 15.0, 30.0, 45.01)
@@ -280,20 +280,21 @@ def _yaw_summary(results: list[EpisodeResult]) -> dict:
     return out
 
 
-BASE_BINS_M = (0.0, 0.45, 0.6, 10.0)
+BASE_BINS_M = (0.0, 0.45, 0.6, math.inf)
 """Bins of the cube's start distance from the robot's base (m, in the ground plane) that success is split by: the
 cubes nearest the base (a third of the scenes) are those the learned agents miss most."""
 
 
-def _reach_summary(results: list[EpisodeResult]) -> dict:
+def _base_distance_summary(results: list[EpisodeResult]) -> dict:
     """Success split by the cube's start distance from the robot's base."""
-    placed = [r for r in results if len(r.cube_xy) == 2]
-    if not placed:
+    known = [r for r in results if len(r.cube_xy) == 2]
+    if not known:
         return {}
     split = {}
     for lo, hi in zip(BASE_BINS_M[:-1], BASE_BINS_M[1:]):
-        inside = [r for r in placed if lo <= math.hypot(*r.cube_xy) < hi]
-        split[f"{lo:.2f}-{hi:.2f} m" if hi < 10 else f">= {lo:.2f} m"] = f"{sum(r.success for r in inside)}/{len(inside)}"
+        inside = [r for r in known if lo <= math.hypot(*r.cube_xy) < hi]
+        label = f">= {lo:.2f} m" if math.isinf(hi) else f"{lo:.2f}-{hi:.2f} m"
+        split[label] = f"{sum(r.success for r in inside)}/{len(inside)}"
     return {"success_by_cube_distance_from_base": split}
 
 
