@@ -17,7 +17,8 @@ TINY = dict(costs=LEARNABLE_COSTS, demos=2, heldout_demos=1, explore_episodes=2,
             dynamics_iterations=10, irl_iterations=3, fm_iterations=2, bc_iterations=10, eval_episodes=1, threads=1,
             airl_minutes=2.0, airl=("steps=24", "episode_steps=12", "seed_steps=12", "pretrain_iterations=10",
                                     "model_pretrain_iterations=2", "batch_size=16", "eval_episodes=1",
-                                    "eval_steps=6"), airl_observation=("cube=false",))  # 2 demos: too few to locate
+                                    "eval_steps=6"), airl_observation=("cube=false", "keypoints=true",
+                                    "joints=true", "mirror=false"))  # 2 demos: too few to locate
 
 
 @pytest.fixture(scope="module")
@@ -166,6 +167,15 @@ def _airl_through_ros_and_bench(out: Path, env: dict) -> None:
     ros = json.loads((out / "airl_ros.json").read_text())["episodes"][0]
     local = json.loads((out / "eval" / "airl.json").read_text())["episodes"][0]
     assert (ros["seed"], ros["success"], ros["reason"]) == (local["seed"], local["success"], local["reason"])
+    res = subprocess.run(cli_command("eval", "--policy", "airl", "--episodes", "1", "--models", str(out / "models"),
+                                     "--demos", str(out / "data" / "demos"), "--airl-planner", "horizon=1",
+                                     "num_samples=32", "--json", str(out / "airl_h1.json")),
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert json.loads((out / "airl_h1.json").read_text())["planner"] == {"horizon": 1, "num_samples": 32}
+    res = subprocess.run(cli_command("eval", "--policy", "bc", "--episodes", "1", "--models", str(out / "models"),
+                                     "--airl-planner", "horizon=1"), env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 1 and "airl policies only" in res.stderr and "Traceback" not in res.stderr
     res = subprocess.run(cli_command("bench", "airl", "--run", str(out / "models" / "airl.json"), "--decisions", "20",
                                      "--json", str(out / "bench_airl.json")), env=env, capture_output=True, text=True,
                          timeout=300)

@@ -40,6 +40,10 @@ def add_parser(verbs) -> None:
     p.add_argument("--prior-only", action="store_true",
                    help="airl policies: act with the agent's prior (its mean action) instead of planning: what the "
                         "planner adds (in process only)")
+    p.add_argument("--airl-planner", nargs="+", default=[], metavar="FIELD=VALUE",
+                   help="airl policies: plan with these TdmpcConfig planner settings instead of the trained agent's "
+                        "(horizon, num_samples, num_pi_trajs, iterations, num_elites, temperature, min_std, max_std; "
+                        "e.g. --airl-planner horizon=1 max_std=0.5; in process only)")
     p.add_argument("--ros", action="store_true",
                    help="run through the ROS graph: sim_node (lockstep), keypoint_node and mpc_node, agent_node or expert_node "
                         "as processes, in a ROS domain of their own (policies expert, fm, irl:<cost>; airl with agent_node)")
@@ -105,7 +109,13 @@ def cmd_eval(args) -> int:
             sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
         if args.prior_only and (args.ros or not args.policy.startswith("airl")):
             raise ValueError("--prior-only: airl policies in process only")
-        policy = make_policy(args.policy, args.models, args.demos, mpc_cfg, sim, detector, prior_only=args.prior_only)
+        from visirl_tools.configs import parse_assignments
+
+        planner = parse_assignments(args.airl_planner, "--airl-planner")
+        if planner and (args.ros or args.prior_only):
+            raise ValueError("--airl-planner: in process only, and not with --prior-only (which does not plan)")
+        policy = make_policy(args.policy, args.models, args.demos, mpc_cfg, sim, detector, prior_only=args.prior_only,
+                             planner=planner)
     except (ValueError, BagError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -134,14 +144,17 @@ def cmd_eval(args) -> int:
             pool = pool_from_args(args, args.threads)
             results, frames, entries = evaluate(args.policy, args.models, args.demos, mpc_cfg, sim, seeds, pool,
                                                 record=args.record, frames=bool(args.figures),
-                                                prior_only=args.prior_only, built=policy)
+                                                prior_only=args.prior_only, built=policy, planner=planner)
         except (ValueError, RuntimeError, BagError, CheckpointError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
         if args.record:
             bag_names = [e["bag"] for e in entries]
     summary = summarize(results)
-    summary.update(policy=args.policy + (" (prior only)" if args.prior_only else ""), first_seed=args.seed,
+    if planner:
+        summary["planner"] = planner
+    summary.update(policy=args.policy + (" (prior only)" if args.prior_only else "")
+                   + (" (planner " + " ".join(args.airl_planner) + ")" if planner else ""), first_seed=args.seed,
                    scenes=args.scenes, seconds=round(time.monotonic() - t0, 1),
                    through="ROS graph" if args.ros else "in process")
     if not args.ros:

@@ -163,7 +163,7 @@ class EvalWorker:
     the first episode's frames when asked, and the index entry of its bag with `record`."""
 
     def __init__(self, policy, models, demos, mpc_cfg, sim: SimConfig, prior_only: bool = False,
-                 record=None, first_seed: int = 0, built=None):
+                 record=None, first_seed: int = 0, built=None, planner: dict | None = None):
         from visirl_bringup.policies import make_policy
         from visirl_sim.panda_env import PandaPickPlaceEnv
 
@@ -172,7 +172,7 @@ class EvalWorker:
         elif callable(policy):  # a factory (picklable), for policies that are not in a models folder
             self.policy = policy()
         else:
-            self.policy = make_policy(policy, models, demos, mpc_cfg, sim, prior_only=prior_only)
+            self.policy = make_policy(policy, models, demos, mpc_cfg, sim, prior_only=prior_only, planner=planner)
         policy = self.policy.name
         self.sim, self.env = sim, PandaPickPlaceEnv(sim)
         self.bags = None
@@ -203,7 +203,7 @@ class EvalWorker:
 
 def evaluate(policy, models, demos, mpc_cfg, sim: SimConfig, seeds, pool=None, record=None,
              frames: bool = False, prior_only: bool = False, built=None, progress: bool = True,
-             on_result=None):
+             on_result=None, planner: dict | None = None):
     """Closed-loop results of `policy` (a name, or a picklable factory of the policy) on `seeds`, in seed
     order, spread over the workers of `pool`
     (visirl_tools.workers.PoolConfig; default one, in this process). Returns (results, the first episode's
@@ -216,7 +216,7 @@ def evaluate(policy, models, demos, mpc_cfg, sim: SimConfig, seeds, pool=None, r
     pool = pool or PoolConfig(workers=1)
     seeds = [int(s) for s in seeds]
     first = seeds[0] if seeds else 0
-    args = (policy, models, demos, mpc_cfg, sim, prior_only, record, first, built if pool.local else None)
+    args = (policy, models, demos, mpc_cfg, sim, prior_only, record, first, built if pool.local else None, planner)
     name = getattr(policy, "name", None) or getattr(getattr(policy, "func", None), "__name__", str(policy))
     with WorkerPool(EvalWorker, args, pool, desc=f"eval {name}", progress=progress) as workers:
         seen = None if on_result is None else (lambda i, r: on_result(i, r[0], workers))

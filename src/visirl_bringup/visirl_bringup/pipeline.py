@@ -108,8 +108,9 @@ class PipelineConfig:
     airl: tuple[str, ...] = ()
     """Further AirlConfig fields (FIELD=VALUE) of the airl stage, e.g. eval_episodes=5 seed_steps=500."""
     airl_observation: tuple[str, ...] = ()
-    """ObservationConfig fields (FIELD=VALUE) of the airl agent, e.g. cube=false (its cube locator needs at least
-    3 demonstrated scenes)."""
+    """ObservationConfig fields (FIELD=VALUE) of the airl agent over its defaults (relative features, mirrored
+    demos), e.g. `cube=false keypoints=true joints=true mirror=false` (raw features: the cube locator needs at
+    least 3 demonstrated scenes)."""
     eval_episodes: int = 30
     """Held-out scenes per policy (the README's table uses 100: `./visirl eval --episodes 100`)."""
     eval_seed: int = 20000

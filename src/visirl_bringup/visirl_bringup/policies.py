@@ -72,9 +72,13 @@ class ExpertPolicy(PrivilegedPolicy):
         return None if self.expert.done else self.expert.act(obs.joint_position)
 
 
-def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=None, prior_only: bool = False):
+def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=None, prior_only: bool = False,
+                planner: dict | None = None):
     """The policy `name` from the models folder; `detector`: the keypoint detector if already loaded;
-    prior_only: an airl agent acts with its prior's mean, no planning (a diagnostic)."""
+    prior_only: an airl agent acts with its prior's mean, no planning (a diagnostic); planner: an airl agent's
+    planner settings (TdmpcConfig fields in tdmpc.PLANNER_FIELDS) instead of those it was trained with."""
+    if planner and not is_agent(name):
+        raise ValueError(f"--airl-planner: airl policies only, not {name}")
     check_policy_name(name)
     if name == "expert":
         return ExpertPolicy(sim)
@@ -90,7 +94,8 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=Non
     if is_agent(name):
         from visirl_learning.agent_env import agent_policy
 
-        return agent_policy(agent_checkpoint(name, models), detector, name=name, prior_only=prior_only)
+        return agent_policy(agent_checkpoint(name, models), detector, name=name, prior_only=prior_only,
+                            planner=planner)
     if name == "replay":
         from visirl_learning.baselines import load_replay
         from visirl_learning.policies import ReplayPolicy

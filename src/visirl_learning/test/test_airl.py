@@ -129,6 +129,22 @@ def test_mppi_improves_a_known_cost_on_toy_dynamics():
     assert six - best < 0.05 * (rand - best)
 
 
+def test_a_trained_agent_can_plan_with_other_planner_settings_and_only_those():
+    from visirl_learning.tdmpc import PLANNER_FIELDS, with_planner
+
+    cfg = TdmpcConfig(latent_dim=8, enc_dim=8, mlp_dim=8)
+    other = with_planner(cfg, {"horizon": 1, "max_std": 0.5, "num_samples": 64})
+    assert (other.horizon, other.max_std, other.num_samples, other.latent_dim) == (1, 0.5, 64, 8)
+    assert set(PLANNER_FIELDS) <= {f.name for f in dataclasses.fields(TdmpcConfig)}
+    with pytest.raises(ValueError, match="latent_dim are not planner settings"):
+        with_planner(cfg, {"latent_dim": 16})  # the networks' sizes are fixed by the checkpoint
+    with pytest.raises(ValueError, match="num_pi_trajs < num_samples"):
+        with_planner(cfg, {"num_samples": 8})  # validated as any TdmpcConfig
+    agent = TdmpcAgent(3, 2, cfg, seed=0)
+    agent.cfg = with_planner(cfg, {"horizon": 1, "num_samples": 32, "num_pi_trajs": 4, "num_elites": 8})
+    assert agent.plan(np.zeros(3)).shape == (2,)
+
+
 def test_tiny_airl_separates_expert_from_random_and_return_rises(tmp_path):
     demos = point_demos(20, 15)
     rec = train_airl(PointEnv, demos, tmp_path, tiny_cfg(steps=900, eval_every=450), TINY_AGENT,
@@ -276,7 +292,7 @@ def test_the_cube_locator_finds_the_keypoint_that_predicts_the_grasp():
     seqs, actions = _synthetic_demo_seqs()
     loc = fit_locator_from_demos(seqs + seqs[:3], actions, 64)  # repeated scenes (six cuts) count once
     assert loc["k"] == 2 and loc["scenes"] == 8 and loc["loo_m"] < 0.01  # m
-    obs = Observer(4, 64, 1, actions, ObservationConfig(cube=True, clock=True), loc)
+    obs = Observer(4, 64, 1, actions, ObservationConfig(keypoints=True, joints=True, mirror=False, cube=True, clock=True), loc)
     for s in seqs[:3]:
         grasp = actions.grasp_position(s.q[5])
         np.testing.assert_allclose(obs.locate(s.z[0]), grasp[:2], atol=3e-3)
@@ -291,6 +307,8 @@ def test_the_cube_locator_finds_the_keypoint_that_predicts_the_grasp():
         obs.features(seqs[0].z[0, :3], seqs[0].q[0], seqs[0].q[0])
     with pytest.raises(ValueError, match="locator"):
         Observer(4, 64, 1, actions, ObservationConfig(cube=True))
+    with pytest.raises(ValueError, match="locator"):  # the default features are relative to the located cube
+        Observer(4, 64, 1, actions, ObservationConfig())
 
 
 def test_the_observer_round_trips_through_checkpoint_metadata_and_demo_episodes_keep_the_clock():
@@ -299,7 +317,7 @@ def test_the_observer_round_trips_through_checkpoint_metadata_and_demo_episodes_
     from visirl_sim.config import SimConfig
 
     seqs, actions = _synthetic_demo_seqs()
-    obs = Observer(4, 64, 1, actions, ObservationConfig(cube=True, clock=True, episode_steps=20),
+    obs = Observer(4, 64, 1, actions, ObservationConfig(keypoints=True, joints=True, mirror=False, cube=True, clock=True, episode_steps=20),
                    fit_locator_from_demos(seqs, actions, 64))
     again = observer_from_meta({"observer": obs.to_meta()}, actions, 4, 64, 1)
     for o in (obs, again):
@@ -343,8 +361,10 @@ def test_the_relative_features_leave_out_keypoints_and_joints_and_do_not_depend_
     np.testing.assert_array_equal(obs.features(z, q, s.q[2], 3), f)
     eps = demo_episodes(seqs[:2], actions, obs, 20, SimConfig())
     np.testing.assert_array_equal(eps["obs"][0, 12:, motion_slice(4, cfg)], 0.0)  # held: no motion
-    with pytest.raises(ValueError, match="keypoints=false needs cube=true"):
+    with pytest.raises(ValueError, match="cube=false needs keypoints=true"):
         ObservationConfig(keypoints=False, cube=False)
+    with pytest.raises(ValueError, match="cube=false needs keypoints=true"):  # the defaults leave the keypoints out
+        ObservationConfig(cube=False)
 
 
 @pytest.mark.parametrize("absolute", [True, False])
@@ -373,8 +393,12 @@ def test_mirrored_demonstrations_are_the_features_of_the_mirrored_scene(absolute
     assert both["obs"].shape == (2, 2, obs.dim)
     np.testing.assert_allclose(both["obs"][1, 0], fm, atol=1e-5)
     np.testing.assert_array_equal(both["action"][1, 0], ACTION_MIRROR)
-    with pytest.raises(ValueError, match="mirror=true needs keypoints=false and joints=false"):
-        ObservationConfig(mirror=True)
+    with pytest.raises(ValueError, match="mirror=true .*needs keypoints=false and joints=false"):
+        ObservationConfig(keypoints=True)  # mirror is on by default
+    with pytest.raises(ValueError, match="mirror=true .*needs keypoints=false and joints=false"):
+        ObservationConfig(joints=True)
+    default = ObservationConfig()  # session 20's features: relative, mirrored
+    assert default.mirror and not default.keypoints and not default.joints and default.cube and default.absolute
 
 
 def test_the_q_warmup_keeps_the_cloned_prior_while_the_values_are_untrained():

@@ -90,7 +90,8 @@ def test_airl_mode_trains_the_agent_and_publishes_progress(make_node, spin_until
               Parameter("eval_episodes", value=0), Parameter("exit_when_done", value=False),
               Parameter("agent", value=["latent_dim=16", "enc_dim=16", "mlp_dim=16", "num_samples=16",
                                         "num_pi_trajs=4", "num_elites=4", "iterations=1"]),
-              Parameter("observation", value=["cube=false"])]  # 2 demos: too few for the cube locator
+              Parameter("observation", value=["cube=false", "keypoints=true", "joints=true",
+                                                  "mirror=false"])]  # 2 demos: too few for the cube locator
     node = make_node(cls=TrainerNode, parameter_overrides=params)
     assert spin_until(lambda: node.done.is_set() and len(got) >= 1, timeout=120)
     assert node.error is None, node.error

@@ -45,13 +45,14 @@ HAND_CENTRE = np.array([0.5, 0.0, 0.2])
 class ObservationConfig:
     """Which feature groups the agent sees beyond keypoints, joints, motion and hand (module docstring)."""
 
-    keypoints: bool = True
-    """The raw keypoints (3K). Off: the image enters through the located cube alone (`cube`), and the features
-    no longer depend on where the other keypoints fall: a workspace the demonstrations cover sparsely looks
-    to the networks like the one they cover."""
-    joints: bool = True
-    """The arm's 7 joint angles and their change (14). Off: the hand's Cartesian step (3) stands in for the
-    change, and the arm's posture (which differs across the workspace for the same grasp) is not seen."""
+    keypoints: bool = False
+    """The raw keypoints (3K). Off (the default since session 21): the image enters through the located cube
+    alone (`cube`), and the features no longer depend on where the other keypoints fall: a workspace the
+    demonstrations cover sparsely looks to the networks like the one they cover."""
+    joints: bool = False
+    """The arm's 7 joint angles and their change (14). Off (the default since session 21): the hand's Cartesian
+    step (3) stands in for the change, and the arm's posture (which differs across the workspace for the same
+    grasp) is not seen."""
     absolute: bool = True
     """Where things are in the workspace (the hand's xy, the cube's xy). Off: only where they are relative to
     each other (hand - cube, hand - release, the hand's height), so that a reach from a scene no demonstration
@@ -61,11 +62,13 @@ class ObservationConfig:
     and to the demos' release point: the Cartesian steps the action space takes, made explicit."""
     clock: bool = False
     """The episode's clock (decisions / episode_steps, clipped to 1)."""
-    mirror: bool = False
+    mirror: bool = True
     """Also learn from the demonstrations mirrored left-right (y -> -y; the actions' dy and dyaw negated): the
     task is symmetric about the vertical plane through the robot's base and the target, so each demonstration
     is also one of the mirrored scene. Needs keypoints=false and joints=false (raw keypoints and joint angles do
-    not mirror by a sign)."""
+    not mirror by a sign). The default since session 21 (with keypoints and joints off: the cloned prior placed
+    64 of 100 development scenes against 42 with session 19's features, docs/benchmarks.md#airl-session-20);
+    `keypoints=true joints=true mirror=false` gives session 19's features."""
     episode_steps: int = 50
     """The clock's scale: the training episodes' length (`panda_setup` sets it to AirlConfig.episode_steps)."""
 
@@ -73,12 +76,14 @@ class ObservationConfig:
         if self.episode_steps < 1:
             raise ValueError("ObservationConfig.episode_steps must be >= 1")
         if not (self.keypoints or self.cube):
-            raise ValueError("ObservationConfig: keypoints=false needs cube=true (the image must enter somewhere)")
+            raise ValueError("ObservationConfig: cube=false needs keypoints=true (the image must enter somewhere): "
+                             "cube=false keypoints=true joints=true mirror=false gives the raw features")
         if self.mirror and (self.keypoints or self.joints):
-            raise ValueError("ObservationConfig: mirror=true needs keypoints=false and joints=false")
+            raise ValueError("ObservationConfig: mirror=true (the default) needs keypoints=false and joints=false; "
+                             "with raw keypoints or joint angles also set mirror=false")
 
 
-BASIC = ObservationConfig(cube=False, clock=False)
+BASIC = ObservationConfig(keypoints=True, joints=True, cube=False, clock=False, mirror=False)
 """The features of checkpoints written before ObservationConfig (keypoints, joints, motion, hand)."""
 
 
@@ -399,14 +404,19 @@ def panda_setup(demo_folders, keypoints_ckpt, action_cfg=None, episode_steps: in
         demos, actions, meta
 
 
-def agent_policy(checkpoint, detector, name: str = "airl", prior_only: bool = False) -> AirlPolicy:
+def agent_policy(checkpoint, detector, name: str = "airl", prior_only: bool = False,
+                 planner: dict | None = None) -> AirlPolicy:
     """The AirlPolicy of an agent checkpoint (./visirl train airl), checked against the detector: ValueError
     (one line, naming the file) when they disagree on the keypoint count or the image. prior_only: act with
-    the prior's mean, no planning (a diagnostic)."""
+    the prior's mean, no planning (a diagnostic); planner: TdmpcConfig planner fields (tdmpc.PLANNER_FIELDS)
+    to plan with instead of the trained agent's."""
     from visirl_learning.actions import ActionSpace
     from visirl_learning.airl import load_airl
+    from visirl_learning.tdmpc import with_planner
 
     agent, _disc, action_cfg, meta = load_airl(checkpoint)
+    if planner:
+        agent.cfg = with_planner(agent.cfg, planner)
     extra = meta.get("extra", {})
     k, size, views = detector.cfg.num_keypoints, detector.cfg.image_size, detector.cfg.views
     actions = ActionSpace(action_cfg)

@@ -185,7 +185,7 @@ def add_airl_parser(train_verbs) -> None:
     p.add_argument("--actions", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="ActionConfig fields (step_m=0.08 ...; see visirl_learning.actions)")
     p.add_argument("--observation", nargs="*", default=[], metavar="FIELD=VALUE",
-                   help="ObservationConfig fields (cube=true clock=false; see visirl_learning.agent_env)")
+                   help="ObservationConfig fields (default: relative features with mirrored demos; 'keypoints=true joints=true mirror=false' gives the raw keypoints and joints as well; see visirl_learning.agent_env)")
     p.add_argument("--sim", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="SimConfig fields beyond the detector's image size and views (as the pipeline's sim list)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

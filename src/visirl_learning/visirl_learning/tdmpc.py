@@ -109,6 +109,24 @@ class TdmpcConfig:
             raise ValueError("TdmpcConfig: need 0 < min_std <= max_std, temperature > 0 and lr > 0")
 
 
+PLANNER_FIELDS = ("horizon", "num_samples", "num_pi_trajs", "iterations", "num_elites", "temperature", "min_std",
+                  "max_std")
+"""TdmpcConfig fields that only the planner reads: a trained agent can plan with other values (`./visirl eval
+--airl-planner`); the horizon also sets how far a decision looks ahead through the learned latent dynamics."""
+
+
+def with_planner(cfg: TdmpcConfig, overrides: dict) -> TdmpcConfig:
+    """`cfg` with planner fields (PLANNER_FIELDS) replaced; ValueError naming any other field or a bad value."""
+    import dataclasses
+
+    other = sorted(set(overrides) - set(PLANNER_FIELDS))
+    if other:
+        raise ValueError(f"planner: {', '.join(other)} are not planner settings (those are: {', '.join(PLANNER_FIELDS)})")
+    from visirl_tools.configs import from_mapping
+
+    return from_mapping(TdmpcConfig, {**dataclasses.asdict(cfg), **overrides})
+
+
 class SimNorm(nn.Module):
     """Softmax over consecutive groups of `dim` entries (TD-MPC2's simplicial normalisation)."""
 
