@@ -120,3 +120,35 @@ def test_task_frame_evaluates_with_its_planner_settings_unless_flags_say_otherwi
     tf = mpc_config(parser.parse_args(base + ["--policy", "irl:task_frame", "--iterations", "12"]), "irl:task_frame")
     assert (tf.iterations, tf.lr) == (12, 0.02)
     assert mpc_config(parser.parse_args(base + ["--policy", "irl:rbf"]), "irl:rbf") == MpcConfig()
+
+
+def test_reward_agreement_ranks_a_reward_that_follows_the_task_above_one_that_does_not():
+    import numpy as np
+    import torch
+
+    from visirl_bringup.bench_airl import auc, reward_agreement, spearman
+
+    assert spearman(np.arange(5.0), np.arange(5.0) ** 3) == pytest.approx(1.0)
+    assert auc(np.array([1.0, 2.0, 3.0, 4.0]), np.array([0, 0, 1, 1])) == 1.0
+    assert auc(np.array([1.0, 1.0]), np.array([0, 1])) == 0.5 and auc(np.ones(3), np.ones(3)) is None
+    rng = np.random.default_rng(0)
+    dense = rng.uniform(0, 1, (30, 6)).astype(np.float32)
+    dense[:10, 3:] = 2.0  # ten episodes lift the cube
+    dense[:5, 4:] = 6.0   # five of them put it on the target
+    obs = torch.zeros(30, 7, 1)
+    obs[:, 1:, 0] = torch.from_numpy(dense)  # the new state carries its dense reward
+
+    class Follows:  # a reward that is the task's progress
+        def reward(self, s, s2):
+            return s2[:, 0]
+
+    class Noise:
+        def reward(self, s, s2):
+            return torch.from_numpy(rng.normal(size=len(s)).astype(np.float32))
+
+    buf = {"obs": obs, "dense": torch.from_numpy(dense)}
+    good, bad = reward_agreement(Follows(), buf), reward_agreement(Noise(), buf)
+    assert good["spearman"] == pytest.approx(1.0) and good["auc_lifted"] == 1.0 and good["auc_on_target"] == 1.0
+    assert (good["lifted_episodes"], good["on_target_episodes"]) == (10, 5)
+    assert good["stages"]["on the target"] == {"transitions": 10, "mean_reward": 6.0}
+    assert abs(bad["spearman"]) < 0.2

@@ -172,7 +172,7 @@ def _airl_through_ros_and_bench(out: Path, env: dict) -> None:
                                      "num_samples=32", "--json", str(out / "airl_h1.json")),
                          env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
-    assert json.loads((out / "airl_h1.json").read_text())["planner"] == {"horizon": 1, "num_samples": 32}
+    assert json.loads((out / "airl_h1.json").read_text())["summary"]["planner"] == {"horizon": 1, "num_samples": 32}
     res = subprocess.run(cli_command("eval", "--policy", "bc", "--episodes", "1", "--models", str(out / "models"),
                                      "--airl-planner", "horizon=1"), env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 1 and "airl policies only" in res.stderr and "Traceback" not in res.stderr

@@ -4,7 +4,11 @@ From a run's record (`<out>/<name>.json`, written by `./visirl train airl` and t
 environment decisions and the wall clock at which success on the evaluation seeds first reached 50 / 80 / 90 %
 (or the best it reached). From its checkpoint and replay buffer: the planner's latency per decision (p50 / p95 of
 `plan()` over real observations of the agent's own episodes, warm-started as in an episode, on one torch thread)
-and the time of one world-model + prior update at the run's batch size.
+and the time of one world-model + prior update at the run's batch size. And whether the learned reward tells
+progress on the task (`reward_agreement`): over the replay buffer's transitions, the rank correlation of the
+discriminator's reward log D - log(1 - D) with the privileged dense reward (which the buffer stores for this
+diagnostic; never an input), its mean in each stage of the task, and how well the learned return of an episode
+separates the episodes that lifted the cube / put it on the target from the others (ROC AUC; 0.5: not at all).
 """
 
 from __future__ import annotations
@@ -67,6 +71,64 @@ def update_time(agent, buffer: dict, batch_size: int, updates: int = 40) -> dict
     return {"median_ms": round(float(np.median(times[5:])), 1), "updates": updates, "batch_size": batch_size}
 
 
+STAGES = (("far from the cube", -np.inf, 0.5), ("near it, not lifted", 0.5, 1.5), ("lifted", 1.5, 4.5),
+          ("on the target", 4.5, np.inf))
+"""Stages of a state by its privileged dense reward (agent_env.dense_reward): reach alone is at most 1, a held
+lifted cube adds at least 1 (with the reach then ~0.8), the target at least 2 more."""
+
+
+def _ranks(x: np.ndarray) -> np.ndarray:
+    """Average ranks (ties share their mean rank)."""
+    order = np.argsort(x, kind="stable")
+    ranks = np.empty(len(x))
+    ranks[order] = np.arange(len(x), dtype=np.float64)
+    _, inv, counts = np.unique(x, return_inverse=True, return_counts=True)
+    sums = np.bincount(inv, weights=ranks)
+    return (sums / counts)[inv]
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    ra, rb = _ranks(np.asarray(a, np.float64)), _ranks(np.asarray(b, np.float64))
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    den = np.sqrt((ra ** 2).sum() * (rb ** 2).sum())
+    return float((ra * rb).sum() / den) if den > 0 else float("nan")
+
+
+def auc(score: np.ndarray, label: np.ndarray) -> float | None:
+    """ROC AUC of `score` for the boolean `label` (Mann-Whitney); None without both classes."""
+    label = np.asarray(label, bool)
+    if label.all() or not label.any():
+        return None
+    r = _ranks(np.asarray(score, np.float64)) + 1
+    n1, n0 = int(label.sum()), int((~label).sum())
+    return float((r[label].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
+
+
+def reward_agreement(disc, buffer: dict, max_episodes: int = 1000) -> dict:
+    """Does the discriminator's reward follow the task? On the last `max_episodes` episodes of the buffer
+    (obs (N, T + 1, D), dense (N, T): the dense reward of each new state): Spearman's rho of the learned reward of
+    each transition with the dense reward, the learned reward's mean per stage (STAGES), and the ROC AUC of each
+    episode's learned return for 'lifted the cube' and 'put it on the target' at some step."""
+    import torch
+
+    obs = buffer["obs"][-max_episodes:]
+    dense = buffer["dense"][-max_episodes:].numpy().astype(np.float64)
+    with torch.no_grad():
+        r = disc.reward(obs[:, :-1].reshape(-1, obs.shape[2]), obs[:, 1:].reshape(-1, obs.shape[2]))
+    r = r.numpy().astype(np.float64).reshape(dense.shape)
+    stages = {}
+    for name, lo, hi in STAGES:
+        inside = (dense >= lo) & (dense < hi)
+        stages[name] = {"transitions": int(inside.sum()),
+                        "mean_reward": round(float(r[inside].mean()), 3) if inside.any() else None}
+    ret, peak = r.sum(1), dense.max(1)
+    lifted, placed = peak >= STAGES[2][1], peak >= STAGES[3][1]
+    return {"episodes": int(len(dense)), "spearman": round(spearman(r.ravel(), dense.ravel()), 3),
+            "stages": stages, "lifted_episodes": int(lifted.sum()), "on_target_episodes": int(placed.sum()),
+            "auc_lifted": None if auc(ret, lifted) is None else round(auc(ret, lifted), 3),
+            "auc_on_target": None if auc(ret, placed) is None else round(auc(ret, placed), 3)}
+
+
 def add_airl_bench_parser(bench_verbs) -> None:
     p = bench_verbs.add_parser("airl", help="AIRL / TD-MPC: steps and wall clock to 50/80/90 %% success, plan "
                                            "latency, update time", description=__doc__.split("\n\n")[0])
@@ -94,7 +156,7 @@ def cmd_bench_airl(args) -> int:
             return 1
         stem = path.with_suffix("")
         try:
-            agent, _disc, _actions, meta = load_airl(stem.with_suffix(".safetensors"))
+            agent, disc, _actions, meta = load_airl(stem.with_suffix(".safetensors"))
             tensors, _ = load_bundle(stem.parent / f"{stem.name}_buffer.safetensors", "airl_buffer")
         except CheckpointError as exc:
             print(f"error: {exc}", file=sys.stderr)
@@ -106,7 +168,8 @@ def cmd_bench_airl(args) -> int:
         row = {"run": str(path), "reward": record["config"]["airl"]["reward"], "decisions": record["step"],
                "episodes": record["episodes"], "minutes": round(record["seconds"] / 60, 1),
                "milestones": milestones(record), "plan": plan_latency(agent, buf["obs"].numpy(), args.decisions),
-               "update": update_time(agent, buf, record["config"]["airl"]["batch_size"]), "threads": args.threads}
+               "update": update_time(agent, buf, record["config"]["airl"]["batch_size"]), "threads": args.threads,
+               "reward_agreement": reward_agreement(disc, buf)}
         rows.append(row)
         m = row["milestones"]
         reached = ", ".join(f"{k} at {v['step']} decisions / {v['minutes']} min" if v else f"{k} not reached"
@@ -117,6 +180,13 @@ def cmd_bench_airl(args) -> int:
               + (f"{100 * best['success']:.0f} % at {best['step']} decisions / {best['minutes']} min" if best else "-")
               + f"; plan p50 {row['plan']['p50_ms']} ms, p95 {row['plan']['p95_ms']} ms; update "
               f"{row['update']['median_ms']} ms (batch {row['update']['batch_size']}, {args.threads} thread(s))")
+        ra = row["reward_agreement"]
+        fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+        print(f"  learned reward against the task (last {ra['episodes']} episodes of the buffer): Spearman "
+              f"{ra['spearman']:.2f} with the dense reward; mean per stage "
+              + ", ".join(f"{k} {fmt(v['mean_reward'])} ({v['transitions']})" for k, v in ra["stages"].items())
+              + f"; episode return AUC: lifted {fmt(ra['auc_lifted'])} ({ra['lifted_episodes']} episodes), "
+              f"on target {fmt(ra['auc_on_target'])} ({ra['on_target_episodes']})")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0
