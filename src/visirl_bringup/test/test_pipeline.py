@@ -177,12 +177,20 @@ def _airl_through_ros_and_bench(out: Path, env: dict) -> None:
                                      "--airl-planner", "horizon=1"), env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 1 and "airl policies only" in res.stderr and "Traceback" not in res.stderr
     res = subprocess.run(cli_command("bench", "airl", "--run", str(out / "models" / "airl.json"), "--decisions", "20",
+                                     "--reward-on", str(out / "models" / "airl.json"),
                                      "--json", str(out / "bench_airl.json")), env=env, capture_output=True, text=True,
                          timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     (row,) = json.loads((out / "bench_airl.json").read_text())
     assert row["decisions"] == 24 and row["plan"]["p95_ms"] > 0 and row["update"]["median_ms"] > 0
     assert set(row["milestones"]) == {"50%", "80%", "90%", "best"}
+    ra = row["reward_agreement"]
+    assert ra["episodes"] == 2 and sum(v["transitions"] for v in ra["stages"].values()) == 24
+    assert row["reward_agreement_on"]["spearman"] == ra["spearman"]  # the same buffer scored twice
+    res = subprocess.run(cli_command("bench", "airl", "--run", str(out / "models" / "airl.json"), "--reward-on",
+                                     str(out / "models" / "nothing.json")), env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 1 and "nothing_buffer.safetensors" in res.stderr and "Traceback" not in res.stderr
 
 
 def _bench_irl_curve_runs(out: Path, env: dict) -> None:

@@ -136,18 +136,47 @@ def add_airl_bench_parser(bench_verbs) -> None:
                    help="run records (<out>/<name>.json of ./visirl train airl); the checkpoint and buffer beside each")
     p.add_argument("--decisions", type=int, default=300, help="planner calls timed per run (default %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default %(default)s)")
+    p.add_argument("--reward-on", type=Path, metavar="RUN.json",
+                   help="also score each run's learned reward on the replay buffer of this run (e.g. the privileged "
+                        "reference's, which holds more placements)")
     p.add_argument("--json", type=Path, help="write the figures to this JSON file")
     p.set_defaults(func=cmd_bench_airl)
+
+
+def _load_buffer(stem: Path) -> dict:
+    from visirl_tools.checkpoint import CheckpointError, load_bundle
+
+    tensors, _ = load_bundle(stem.parent / f"{stem.name}_buffer.safetensors", "airl_buffer")
+    buf = {k[len("extra/"):]: v for k, v in tensors.items() if k.startswith("extra/")}
+    if not len(buf.get("obs", [])):
+        raise CheckpointError(f"{stem}_buffer.safetensors: an empty replay buffer")
+    return buf
+
+
+def _print_agreement(ra: dict, where: str) -> None:
+    fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+    print(f"  learned reward against the task ({where}, last {ra['episodes']} episodes): Spearman "
+          f"{ra['spearman']:.2f} with the dense reward; mean per stage "
+          + ", ".join(f"{k} {fmt(v['mean_reward'])} ({v['transitions']})" for k, v in ra["stages"].items())
+          + f"; episode return AUC: lifted {fmt(ra['auc_lifted'])} ({ra['lifted_episodes']} episodes), "
+          f"on target {fmt(ra['auc_on_target'])} ({ra['on_target_episodes']})")
 
 
 def cmd_bench_airl(args) -> int:
     import torch
 
     from visirl_learning.airl import load_airl
-    from visirl_tools.checkpoint import CheckpointError, load_bundle
+    from visirl_tools.checkpoint import CheckpointError
 
     torch.set_num_threads(args.threads)
     rows = []
+    other = None
+    if args.reward_on is not None:
+        try:
+            other = _load_buffer(args.reward_on.with_suffix(""))
+        except CheckpointError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
     for path in args.run:
         try:
             record = json.loads(path.read_text())
@@ -157,19 +186,21 @@ def cmd_bench_airl(args) -> int:
         stem = path.with_suffix("")
         try:
             agent, disc, _actions, meta = load_airl(stem.with_suffix(".safetensors"))
-            tensors, _ = load_bundle(stem.parent / f"{stem.name}_buffer.safetensors", "airl_buffer")
+            buf = _load_buffer(stem)
         except CheckpointError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
-        buf = {k[len("extra/"):]: v for k, v in tensors.items() if k.startswith("extra/")}
-        if not len(buf.get("obs", [])):
-            print(f"error: {stem}_buffer.safetensors: an empty replay buffer", file=sys.stderr)
+        if other is not None and other["obs"].shape[2] != buf["obs"].shape[2]:
+            print(f"error: {args.reward_on}: its buffer has {other['obs'].shape[2]} observation features, "
+                  f"{path} {buf['obs'].shape[2]}", file=sys.stderr)
             return 1
         row = {"run": str(path), "reward": record["config"]["airl"]["reward"], "decisions": record["step"],
                "episodes": record["episodes"], "minutes": round(record["seconds"] / 60, 1),
                "milestones": milestones(record), "plan": plan_latency(agent, buf["obs"].numpy(), args.decisions),
                "update": update_time(agent, buf, record["config"]["airl"]["batch_size"]), "threads": args.threads,
                "reward_agreement": reward_agreement(disc, buf)}
+        if other is not None:
+            row["reward_agreement_on"] = {"run": str(args.reward_on), **reward_agreement(disc, other)}
         rows.append(row)
         m = row["milestones"]
         reached = ", ".join(f"{k} at {v['step']} decisions / {v['minutes']} min" if v else f"{k} not reached"
@@ -180,13 +211,9 @@ def cmd_bench_airl(args) -> int:
               + (f"{100 * best['success']:.0f} % at {best['step']} decisions / {best['minutes']} min" if best else "-")
               + f"; plan p50 {row['plan']['p50_ms']} ms, p95 {row['plan']['p95_ms']} ms; update "
               f"{row['update']['median_ms']} ms (batch {row['update']['batch_size']}, {args.threads} thread(s))")
-        ra = row["reward_agreement"]
-        fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
-        print(f"  learned reward against the task (last {ra['episodes']} episodes of the buffer): Spearman "
-              f"{ra['spearman']:.2f} with the dense reward; mean per stage "
-              + ", ".join(f"{k} {fmt(v['mean_reward'])} ({v['transitions']})" for k, v in ra["stages"].items())
-              + f"; episode return AUC: lifted {fmt(ra['auc_lifted'])} ({ra['lifted_episodes']} episodes), "
-              f"on target {fmt(ra['auc_on_target'])} ({ra['on_target_episodes']})")
+        _print_agreement(row["reward_agreement"], "its own buffer")
+        if other is not None:
+            _print_agreement(row["reward_agreement_on"], f"the buffer of {args.reward_on}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0
