@@ -152,3 +152,27 @@ def test_reward_agreement_ranks_a_reward_that_follows_the_task_above_one_that_do
     assert (good["lifted_episodes"], good["on_target_episodes"]) == (10, 5)
     assert good["stages"]["on the target"] == {"transitions": 10, "mean_reward": 6.0}
     assert abs(bad["spearman"]) < 0.2
+
+
+def test_bench_paired_pairs_evaluations_on_their_shared_seeds(tmp_path, capsys):
+    import argparse
+    import json
+
+    from visirl_bringup.bench_paired import cmd_paired
+
+    def write(name, wins, first=0):
+        path = tmp_path / name
+        path.write_text(json.dumps({"episodes": [{"seed": first + i, "success": w} for i, w in enumerate(wins)]}))
+        return path
+
+    a = write("a.json", [1, 1, 0, 0, 1])
+    b = write("b.json", [1, 0, 1, 1, 1, 1], first=0)  # one more scene: not shared
+    out = tmp_path / "rows.json"
+    assert cmd_paired(argparse.Namespace(evals=[a, b], json=out)) == 0
+    (row,) = json.loads(out.read_text())
+    assert (row["scenes"], row["successes"], row["first_successes"], row["only_this"], row["only_first"]) == (5, 4, 3, 2, 1)
+    assert row["p"] == 1.0
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    assert cmd_paired(argparse.Namespace(evals=[a, bad], json=None)) == 1
+    assert "bad.json: not an eval --json file" in capsys.readouterr().err
