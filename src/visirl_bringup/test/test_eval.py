@@ -126,7 +126,8 @@ def test_reward_agreement_ranks_a_reward_that_follows_the_task_above_one_that_do
     import numpy as np
     import torch
 
-    from visirl_bringup.bench_airl import auc, reward_agreement, spearman
+    from visirl_bringup.bench_airl import reward_agreement
+    from visirl_tools.stats import auc, spearman
 
     assert spearman(np.arange(5.0), np.arange(5.0) ** 3) == pytest.approx(1.0)
     assert auc(np.array([1.0, 2.0, 3.0, 4.0]), np.array([0, 0, 1, 1])) == 1.0

@@ -77,39 +77,14 @@ STAGES = (("far from the cube", -np.inf, 0.5), ("near it, not lifted", 0.5, 1.5)
 lifted cube adds at least 1 (with the reach then ~0.8), the target at least 2 more."""
 
 
-def _ranks(x: np.ndarray) -> np.ndarray:
-    """Average ranks (ties share their mean rank)."""
-    order = np.argsort(x, kind="stable")
-    ranks = np.empty(len(x))
-    ranks[order] = np.arange(len(x), dtype=np.float64)
-    _, inv, counts = np.unique(x, return_inverse=True, return_counts=True)
-    sums = np.bincount(inv, weights=ranks)
-    return (sums / counts)[inv]
-
-
-def spearman(a: np.ndarray, b: np.ndarray) -> float:
-    ra, rb = _ranks(np.asarray(a, np.float64)), _ranks(np.asarray(b, np.float64))
-    ra, rb = ra - ra.mean(), rb - rb.mean()
-    den = np.sqrt((ra ** 2).sum() * (rb ** 2).sum())
-    return float((ra * rb).sum() / den) if den > 0 else float("nan")
-
-
-def auc(score: np.ndarray, label: np.ndarray) -> float | None:
-    """ROC AUC of `score` for the boolean `label` (Mann-Whitney); None without both classes."""
-    label = np.asarray(label, bool)
-    if label.all() or not label.any():
-        return None
-    r = _ranks(np.asarray(score, np.float64)) + 1
-    n1, n0 = int(label.sum()), int((~label).sum())
-    return float((r[label].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
-
-
 def reward_agreement(disc, buffer: dict, max_episodes: int = 1000) -> dict:
     """Does the discriminator's reward follow the task? On the last `max_episodes` episodes of the buffer
     (obs (N, T + 1, D), dense (N, T): the dense reward of each new state): Spearman's rho of the learned reward of
     each transition with the dense reward, the learned reward's mean per stage (STAGES), and the ROC AUC of each
     episode's learned return for 'lifted the cube' and 'put it on the target' at some step."""
     import torch
+
+    from visirl_tools.stats import auc, spearman
 
     obs = buffer["obs"][-max_episodes:]
     dense = buffer["dense"][-max_episodes:].numpy().astype(np.float64)
@@ -123,10 +98,10 @@ def reward_agreement(disc, buffer: dict, max_episodes: int = 1000) -> dict:
                         "mean_reward": round(float(r[inside].mean()), 3) if inside.any() else None}
     ret, peak = r.sum(1), dense.max(1)
     lifted, placed = peak >= STAGES[2][1], peak >= STAGES[3][1]
+    aucs = {k: auc(ret, label) for k, label in (("auc_lifted", lifted), ("auc_on_target", placed))}
     return {"episodes": int(len(dense)), "spearman": round(spearman(r.ravel(), dense.ravel()), 3),
             "stages": stages, "lifted_episodes": int(lifted.sum()), "on_target_episodes": int(placed.sum()),
-            "auc_lifted": None if auc(ret, lifted) is None else round(auc(ret, lifted), 3),
-            "auc_on_target": None if auc(ret, placed) is None else round(auc(ret, placed), 3)}
+            **{k: None if v is None else round(v, 3) for k, v in aucs.items()}}
 
 
 def add_airl_bench_parser(bench_verbs) -> None:

@@ -25,7 +25,7 @@ Any reward plugs in: `update(batch)` takes the batch's rewards, computed by the 
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
@@ -117,14 +117,12 @@ PLANNER_FIELDS = ("horizon", "num_samples", "num_pi_trajs", "iterations", "num_e
 
 def with_planner(cfg: TdmpcConfig, overrides: dict) -> TdmpcConfig:
     """`cfg` with planner fields (PLANNER_FIELDS) replaced; ValueError naming any other field or a bad value."""
-    import dataclasses
-
     other = sorted(set(overrides) - set(PLANNER_FIELDS))
     if other:
         raise ValueError(f"planner: {', '.join(other)} are not planner settings (those are: {', '.join(PLANNER_FIELDS)})")
     from visirl_tools.configs import from_mapping
 
-    return from_mapping(TdmpcConfig, {**dataclasses.asdict(cfg), **overrides})
+    return from_mapping(TdmpcConfig, {**asdict(cfg), **overrides})
 
 
 class SimNorm(nn.Module):

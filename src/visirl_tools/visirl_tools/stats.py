@@ -29,6 +29,31 @@ def mcnemar_exact(a: list[bool], b: list[bool]) -> tuple[int, int, float]:
     return only_a, only_b, p
 
 
+def spearman(a, b) -> float:
+    """Spearman's rank correlation of two equal-length sequences (average ranks for ties); NaN if either is
+    constant."""
+    import numpy as np
+    from scipy.stats import rankdata
+
+    ra, rb = rankdata(a), rankdata(b)
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    den = np.sqrt((ra ** 2).sum() * (rb ** 2).sum())
+    return float((ra * rb).sum() / den) if den > 0 else float("nan")
+
+
+def auc(score, label) -> float | None:
+    """ROC AUC of `score` for the boolean `label` (Mann-Whitney U over average ranks); None without both classes."""
+    import numpy as np
+    from scipy.stats import rankdata
+
+    label = np.asarray(label, bool)
+    if label.all() or not label.any():
+        return None
+    r = rankdata(score)
+    n1, n0 = int(label.sum()), int((~label).sum())
+    return float((r[label].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
+
+
 def current_rss_mb(pid: int | None = None) -> float:
     """Current resident set size (MiB) of this process, or of process `pid`, from /proc; NaN if unreadable."""
     try:
