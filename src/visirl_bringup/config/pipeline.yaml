@@ -29,5 +29,6 @@ airl: []                   # further AirlConfig fields, FIELD=VALUE (eval_episod
 airl_observation: []       # ObservationConfig fields of the agent, FIELD=VALUE (cube=false: session 11's features)
 eval_episodes: 30          # the README table uses 100 (./visirl eval --episodes 100)
 eval_seed: 20000
+eval_max_steps: 480        # episode length of the evaluations (30 Hz steps; fewer for a quick smoke run)
 eval_scenes: [moved_target, pushed_cube]   # task_frame is also evaluated on these scene families (rows of their own)
 threads: 2

@@ -18,7 +18,8 @@ TINY = dict(costs=LEARNABLE_COSTS, demos=2, heldout_demos=1, explore_episodes=2,
             airl_minutes=2.0, airl=("steps=24", "episode_steps=12", "seed_steps=12", "pretrain_iterations=10",
                                     "model_pretrain_iterations=2", "batch_size=16", "eval_episodes=1",
                                     "eval_steps=6"), airl_observation=("cube=false", "keypoints=true",
-                                    "joints=true", "mirror=false"))  # 2 demos: too few to locate
+                                    "joints=true", "mirror=false"),  # 2 demos: too few to locate
+            eval_max_steps=180)  # the expert places in 150 steps; the untrained policies' episodes end sooner
 
 
 @pytest.fixture(scope="module")
@@ -52,28 +53,57 @@ def _episodes(path: Path) -> list[dict]:
     return [{k: v for k, v in e.items() if k != "plan_ms"} for e in json.loads(path.read_text())["episodes"]]
 
 
+STEPS = ("--max-steps", str(TINY["eval_max_steps"]))  # `eval` on the pipeline's episode length
+
+
+# What the parallel test runs again on two workers: a recording, the trainings of every kind on one chain from
+# the images to a policy, and evaluations that read them (the other stages stay cached: the same hashes).
+AGAIN = ("demos", "keypoints", "dynamics", "irl_weighted", "bc", "airl", "eval_bc", "eval_irl_weighted", "eval_airl")
+
+
+def _ran(logs: list[str]) -> list[str]:
+    return [t.split("]")[0][1:] for t in logs if t.endswith("running") or t.endswith("(resuming)")]
+
+
+@pytest.mark.timeout(600)  # it holds the module's tiny run (~200 s on a slow 2-core VM) when it runs first
 def test_parallel_pipeline_gives_the_serial_models_and_table(tiny_run, tmp_path):
     """Stages on two Ray workers: the same models bit for bit (the wall-clock fields aside), the same episodes,
     the same table; then `eval` on two workers, one killed mid-run, gives the serial episodes."""
+    import shutil
+
     from visirl_bringup.evaluate import evaluate
     from visirl_perception.train import load_detector, sim_config_for
     from visirl_tools.workers import PoolConfig
 
     serial, report, _ = tiny_run
-    parallel = run_pipeline(tmp_path, PipelineConfig(**TINY), log=lambda _t: None, pool=PoolConfig(workers=2))
+    run = tmp_path / "run"
+    shutil.copytree(serial, run)
+    for name in AGAIN:  # their records and everything they wrote: the stages start from nothing
+        record = json.loads((run / "stages" / f"{name}.json").read_text())
+        for o in record["outputs"]:
+            (run / Path(o).relative_to(serial)).unlink()
+        (run / "stages" / f"{name}.json").unlink()
+    shutil.rmtree(run / "data" / "demos")
+    for stem in ("keypoints", "dynamics", "irl_weighted", "bc", "airl", "airl_buffer"):
+        (run / "models" / f"{stem}.safetensors").unlink(missing_ok=True)
+    logs: list[str] = []
+    parallel = run_pipeline(run, PipelineConfig(**TINY), log=logs.append, pool=PoolConfig(workers=2))
+    assert sorted(_ran(logs)) == sorted(AGAIN)
     assert parallel["table"] == report["table"]
     names = sorted(p.name for p in (serial / "models").glob("*.safetensors"))
-    assert len(names) >= 10 and names == sorted(p.name for p in (tmp_path / "models").glob("*.safetensors"))
-    differ = [n for n in names if not _same_checkpoint(serial / "models" / n, tmp_path / "models" / n)]
+    assert len(names) >= 10 and names == sorted(p.name for p in (run / "models").glob("*.safetensors"))
+    assert {"keypoints.safetensors", "dynamics.safetensors", "irl_weighted.safetensors", "bc.safetensors",
+            "airl.safetensors"} <= set(names)
+    differ = [n for n in names if not _same_checkpoint(serial / "models" / n, run / "models" / n)]
     assert not differ, differ
     for f in sorted((serial / "eval").glob("*.json")):
-        assert _episodes(f) == _episodes(tmp_path / "eval" / f.name), f.name
-    assert (tmp_path / "logs" / "keypoints.log").stat().st_size > 0  # each stage's output has a file
-    stages = json.loads((tmp_path / "stages" / "irl_weighted.json").read_text())
+        assert _episodes(f) == _episodes(run / "eval" / f.name), f.name
+    assert (run / "logs" / "keypoints.log").stat().st_size > 0  # each stage's output has a file
+    stages = json.loads((run / "stages" / "irl_weighted.json").read_text())
     assert stages["cpus"] == 1 and "dynamics" in stages["deps"]
 
     models, demos = serial / "models", serial / "data" / "demos"
-    sim = sim_config_for(load_detector(models / "keypoints.safetensors"))
+    sim = sim_config_for(load_detector(models / "keypoints.safetensors")).replace(max_steps=60)
     mpc = PipelineConfig().mpc_for("irl:weighted")
     seeds = range(20000, 20004)
     one, _, _ = evaluate("irl:weighted", models, demos, mpc, sim, seeds, PoolConfig(workers=1), progress=False)
@@ -87,14 +117,14 @@ def test_parallel_pipeline_gives_the_serial_models_and_table(tiny_run, tmp_path)
 
     two, _, _ = evaluate("irl:weighted", models, demos, mpc, sim, seeds, PoolConfig(workers=2), progress=False,
                          on_result=kill_first)
-    assert killed and [r.seed for r in two] == list(seeds)
+    assert killed and [r.seed for r in two] == list(seeds) and {r.steps for r in one} == {60}
     strip = lambda rs: [{k: v for k, v in r.__dict__.items() if k != "plan_ms"} for r in rs]  # noqa: E731
     assert strip(two) == strip(one)
 
 
-def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run, ros_subprocess_env):
+@pytest.mark.timeout(600)  # it holds the module's tiny run when it runs alone (-k)
+def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run):
     tmp_path, report, logs = tiny_run
-    logs = list(logs)
     table = report["table"]
     for policy in ("expert", "bc", "replay", "fm", *(f"irl:{c}" for c in LEARNABLE_COSTS), "airl",
                    "irl:task_frame@moved_target", "irl:task_frame@pushed_cube"):
@@ -103,29 +133,52 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run, ros_subprocess_env
     assert (tmp_path / "report" / "README.md").read_text().count("|") > 20
     assert (tmp_path / "report" / "irl_loss.png").stat().st_size > 1000
     assert (tmp_path / "report" / "expert_rollout.gif").stat().st_size > 1000
-    ran = [t for t in logs if t.endswith("running")]
+    ran = _ran(logs)
     costs = len(LEARNABLE_COSTS)  # TINY learns every cost
     # 3 data + keypoints + dynamics + the irl costs + fm + bc + replay + airl + evaluations (expert, bc, replay, fm,
     # each cost, airl, task_frame on 2 more scene families) + live
     assert len(ran) == 3 + 2 + costs + 4 + (4 + costs + 1 + 2) + 1
     moved = json.loads((tmp_path / "eval" / "irl_task_frame_moved_target.json").read_text())["episodes"][0]
     assert moved["target_xy"] != [0.5, 0.0]  # the moved-target row ran on moved-target scenes
+    episodes = [json.loads(f.read_text())["episodes"][0] for f in (tmp_path / "eval").glob("*.json")]
+    assert max(e["steps"] for e in episodes) == TINY["eval_max_steps"]  # the pipeline's episode length
     assert (tmp_path / "report" / "airl_curves.png").stat().st_size > 1000
-    _eval_ros_agrees(tmp_path, ros_subprocess_env)
-    _bench_irl_curve_runs(tmp_path, ros_subprocess_env)
-    _airl_through_ros_and_bench(tmp_path, ros_subprocess_env)
-    _launch_runs_the_live_graph(tmp_path, ros_subprocess_env)
-    # Nothing changed: everything is cached. One eval setting changed: only the evaluations run again.
-    logs.clear()
+    # Nothing changed: everything is cached. One eval setting changed: only the evaluations would run again
+    # (a dry run: it says so and writes nothing).
+    logs = []
     run_pipeline(tmp_path, PipelineConfig(**TINY), log=logs.append)
-    assert not [t for t in logs if t.endswith("running")]
-    logs.clear()
-    run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_seed": 20001}), log=logs.append)
-    assert sorted(t.split("]")[0][1:] for t in logs if t.endswith("running")) == sorted(
+    assert not _ran(logs)
+    records = {f.name: f.read_bytes() for f in (tmp_path / "stages").iterdir()}
+    plan = run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_seed": 20001}), dry_run=True, log=lambda _t: None)
+    assert sorted(plan["would_run"]) == sorted(
         ["eval_expert", "eval_bc", "eval_replay", "eval_fm", *(f"eval_irl_{c}" for c in LEARNABLE_COSTS), "eval_airl",
          "eval_irl_task_frame_moved_target", "eval_irl_task_frame_pushed_cube"])
+    assert len(plan["cached"]) == len(ran) - len(plan["would_run"])
+    assert {f.name: f.read_bytes() for f in (tmp_path / "stages").iterdir()} == records
+    plan = run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_max_steps": 200}), dry_run=True, log=lambda _t: None)
+    assert len(plan["would_run"]) == 4 + costs + 1 + 2 and all(n.startswith("eval_") for n in plan["would_run"])
     summary = json.loads((tmp_path / "eval" / "expert.json").read_text())["summary"]
     assert summary["episodes"] == 1
+
+
+@pytest.mark.timeout(600)
+def test_eval_through_ros_agrees_with_the_pipeline(tiny_run, ros_subprocess_env):
+    _eval_ros_agrees(tiny_run[0], ros_subprocess_env)
+
+
+@pytest.mark.timeout(600)
+def test_bench_irl_curve_on_the_pipeline_models(tiny_run, ros_subprocess_env):
+    _bench_irl_curve_runs(tiny_run[0], ros_subprocess_env)
+
+
+@pytest.mark.timeout(600)
+def test_airl_through_ros_and_bench(tiny_run, ros_subprocess_env):
+    _airl_through_ros_and_bench(tiny_run[0], ros_subprocess_env)
+
+
+@pytest.mark.timeout(600)
+def test_launch_runs_the_live_graph(tiny_run, ros_subprocess_env):
+    _launch_runs_the_live_graph(tiny_run[0], ros_subprocess_env)
 
 
 def test_the_yaml_file_holds_the_defaults():
@@ -160,14 +213,14 @@ def _airl_through_ros_and_bench(out: Path, env: dict) -> None:
 
     from visirl_tools.testing import cli_command
 
-    res = subprocess.run(cli_command("eval", "--policy", "airl", "--ros", "--episodes", "1", "--models",
+    res = subprocess.run(cli_command("eval", "--policy", "airl", "--ros", "--episodes", "1", *STEPS, "--models",
                                      str(out / "models"), "--demos", str(out / "data" / "demos"), "--json",
                                      str(out / "airl_ros.json")), env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     ros = json.loads((out / "airl_ros.json").read_text())["episodes"][0]
     local = json.loads((out / "eval" / "airl.json").read_text())["episodes"][0]
     assert (ros["seed"], ros["success"], ros["reason"]) == (local["seed"], local["success"], local["reason"])
-    res = subprocess.run(cli_command("eval", "--policy", "airl", "--episodes", "1", "--models", str(out / "models"),
+    res = subprocess.run(cli_command("eval", "--policy", "airl", "--episodes", "1", *STEPS, "--models", str(out / "models"),
                                      "--demos", str(out / "data" / "demos"), "--airl-planner", "horizon=1",
                                      "num_samples=32", "--json", str(out / "airl_h1.json")),
                          env=env, capture_output=True, text=True, timeout=300)
@@ -220,7 +273,7 @@ def _eval_ros_agrees(out: Path, env: dict) -> None:
 
     from visirl_tools.testing import cli_command
 
-    res = subprocess.run(cli_command("eval", "--policy", "irl:rbf", "--ros", "--episodes", "1", "--models",
+    res = subprocess.run(cli_command("eval", "--policy", "irl:rbf", "--ros", "--episodes", "1", *STEPS, "--models",
                                      str(out / "models"), "--demos", str(out / "data" / "demos"), "--json",
                                      str(out / "ros.json")), env=env, capture_output=True, text=True,
                          timeout=300)
@@ -241,7 +294,7 @@ def _eval_ros_agrees(out: Path, env: dict) -> None:
     # task_frame seeing at every step through the graph on a moved-target scene: sim_node renders the wrist
     # camera, mpc_node reads it with the keypoints, the target stands where the in-process episode had it
     res = subprocess.run(cli_command("eval", "--policy", "irl:task_frame", "--ros", "--scenes", "moved_target",
-                                     "--episodes", "1", "--models", str(out / "models"), "--demos",
+                                     "--episodes", "1", *STEPS, "--models", str(out / "models"), "--demos",
                                      str(out / "data" / "demos"), "--json", str(out / "ros_tf.json")), env=env,
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]

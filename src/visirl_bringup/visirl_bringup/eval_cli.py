@@ -31,6 +31,9 @@ def add_parser(verbs) -> None:
                    help="scene family (visirl_sim.config.SCENES): default; moved_target (the target cube within "
                         "+-8 cm of (0.5, 0) per episode); pushed_cube (the cube shifted 4-6 cm once the gripper comes "
                         "within 10 cm). Default %(default)s")
+    p.add_argument("--max-steps", type=int,
+                   help="episode length in control steps at 30 Hz (default the simulator's 480 = 16 s; the pipeline's "
+                        "eval_max_steps)")
     p.add_argument("--json", type=Path, help="write the figures to this JSON file")
     p.add_argument("--record", type=Path, help="write every rollout as a bag into this (new) folder")
     p.add_argument("--figures", type=Path, help="write a frame strip PNG and a rollout GIF of the first episode here")
@@ -80,8 +83,8 @@ def cmd_eval(args) -> int:
     if args.ros and args.policy in ("bc", "replay"):
         print(f"error: --ros: {args.policy} has no node; --ros runs expert, fm, irl:<cost> and airl", file=sys.stderr)
         return 1
-    if args.episodes < 1 or args.threads < 1:
-        print("error: --episodes and --threads must be >= 1", file=sys.stderr)
+    if args.episodes < 1 or args.threads < 1 or (args.max_steps is not None and args.max_steps < 1):
+        print("error: --episodes, --threads and --max-steps must be >= 1", file=sys.stderr)
         return 1
     import torch
 
@@ -105,6 +108,8 @@ def cmd_eval(args) -> int:
         # The scenes are rendered as the detector was trained: its image size, views and cameras.
         sim = SimConfig(image_size=64) if detector is None else sim_config_for(detector)
         sim = sim.with_scenes(args.scenes)
+        if args.max_steps is not None:
+            sim = sim.replace(max_steps=args.max_steps)
         if mpc_cfg.uses_wrist:
             sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
         if args.prior_only and (args.ros or not args.policy.startswith("airl")):

@@ -115,6 +115,9 @@ class PipelineConfig:
     """Held-out scenes per policy (the README's table uses 100: `./visirl eval --episodes 100`)."""
     eval_seed: int = 20000
     """First evaluation scene."""
+    eval_max_steps: int = 480
+    """Episode length of the evaluations (control steps at 30 Hz; the simulator's 480 = 16 s, in which the expert
+    places the cube in ~5 s): fewer make a smoke run quicker (`./visirl eval --max-steps`)."""
     eval_scenes: tuple[str, ...] = ("moved_target", "pushed_cube")
     """Further scene families (visirl_sim.config.SCENES) the task_frame policy is also evaluated on, each a row
     of its own (`irl:task_frame@moved_target`); () for the default scenes only."""
@@ -129,8 +132,9 @@ class PipelineConfig:
         if unknown:
             raise ValueError(f"PipelineConfig: eval_scenes: unknown or default {', '.join(unknown)} "
                              f"(one of {', '.join(k for k in SCENES if k != 'default')})")
-        if min(self.demos, self.explore_episodes, self.eval_episodes) < 1 or self.heldout_demos < 0:
-            raise ValueError("PipelineConfig: demos, explore_episodes, eval_episodes >= 1, heldout_demos >= 0")
+        if min(self.demos, self.explore_episodes, self.eval_episodes, self.eval_max_steps) < 1 or self.heldout_demos < 0:
+            raise ValueError("PipelineConfig: demos, explore_episodes, eval_episodes, eval_max_steps >= 1, "
+                             "heldout_demos >= 0")
         unknown = [c for c in self.costs if c not in LEARNABLE_COSTS]
         if unknown:
             raise ValueError(f"PipelineConfig: unknown cost(s) {', '.join(unknown)} (known: {', '.join(LEARNABLE_COSTS)})")
@@ -240,9 +244,10 @@ def _hash(data) -> str:
 
 
 class Runner:
-    def __init__(self, out: Path, cfg: PipelineConfig, log=print):
-        self.out, self.cfg, self.log = out, cfg, log
-        (out / "stages").mkdir(parents=True, exist_ok=True)
+    def __init__(self, out: Path, cfg: PipelineConfig, log=print, dry_run: bool = False):
+        self.out, self.cfg, self.log, self.dry_run = out, cfg, log, dry_run
+        if not dry_run:
+            (out / "stages").mkdir(parents=True, exist_ok=True)
         self.hashes: dict[str, str] = {}
         self.timings: dict[str, float] = {}
         self._code: dict[str, str] = {}
@@ -289,6 +294,11 @@ class Runner:
             self.log(f"[{name}] cached ({prev.get('seconds', 0):.0f} s when it ran)")
             self.timings[name] = 0.0
             return False
+        if self.dry_run:  # nothing is deleted or run
+            self.log(f"[{name}] would run" + (" (resuming)" if prev.get("hash") == h and any(
+                c.exists() for c in checkpoints) else ""))
+            self.pending.append((name, h, outputs, run, [], cpus, False))
+            return True
         if prev.get("hash") != h:
             for c in checkpoints:
                 c.unlink(missing_ok=True)
@@ -332,11 +342,12 @@ class Runner:
         self.wall = time.monotonic() - t0
 
 
-def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
+def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None, dry_run: bool = False) -> dict:
     """Every stage; `pool` (visirl_tools.workers.PoolConfig): run independent stages at once on worker
     processes (default: one after the other in this process). The results are the same either way: each stage
     has its own fixed thread budget (IRL and the evaluations 1 thread, the keypoint and dynamics trainings
-    PipelineConfig.threads, the recordings 2 cores for their node processes)."""
+    PipelineConfig.threads, the recordings 2 cores for their node processes). `dry_run`: run nothing, write
+    nothing; the answer is {"would_run": [stages that are not cached, in order], "cached": [the others]}."""
     from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
     from visirl_dynamics.data import load_sequences
     from visirl_dynamics.train import load_dynamics, train_dynamics
@@ -350,9 +361,10 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
     from visirl_tools.workers import PoolConfig
 
     out = Path(out)
-    r = Runner(out, cfg, log)
+    r = Runner(out, cfg, log, dry_run=dry_run)
     data, models, ev = out / "data", out / "models", out / "eval"
-    models.mkdir(parents=True, exist_ok=True)
+    if not dry_run:
+        models.mkdir(parents=True, exist_ok=True)
     rec_cpus = 2  # sim_node, expert_node and the recorder keep two cores busy
 
     # A parallel run records each folder with two workers (the same bags, visirl_sim.record): ~1.1x on 2 cores.
@@ -442,12 +454,15 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
         policies += [f"irl:task_frame@{scenes}" for scenes in cfg.eval_scenes]
     deps = {"expert": [], "bc": ["bc"], "replay": ["replay"], "fm": ["fm"], "airl": ["airl"],
             **{f"irl:{c}": [f"irl_{c}"] for c in cfg.costs}}
-    ev.mkdir(exist_ok=True)
+    if not dry_run:
+        ev.mkdir(exist_ok=True)
     for pol in policies:
         tag = _tag(pol)
         mpc = cfg.mpc_for(pol)
         name, _, scenes = pol.partition("@")
         extra = {"scenes": scenes} if scenes else {}
+        if cfg.eval_max_steps != 480:  # in the key only when set, so that default runs keep their caches
+            extra["max_steps"] = cfg.eval_max_steps
         r.stage(f"eval_{tag}", {"episodes": cfg.eval_episodes, "seed": cfg.eval_seed, "mpc": asdict(mpc), **extra},
                 deps[name] + ["demos"], [ev / f"{tag}.json"],
                 lambda pol=pol, tag=tag, mpc=mpc: _evaluate(pol, tag, models, data / "demos", ev, cfg, mpc), episodes=cfg.eval_episodes)
@@ -457,6 +472,9 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None) -> dict:
         r.stage("live", {"mpc": asdict(cfg.mpc_for("irl:task_frame"))}, ["irl_task_frame", "demos"],
                 [out / "live" / "params.yaml", out / "live" / "goal.npz"],
                 lambda: write_live_files(out, "irl:task_frame", cfg.mpc_for("irl:task_frame"), log=log))
+    if dry_run:
+        would = r.pending_names()
+        return {"would_run": [n for n in r.order if n in would], "cached": [n for n in r.order if n not in would]}
     r.execute(pool)
     report = write_report(out, cfg, policies, r.timings, r.wall)
     return report
@@ -489,7 +507,7 @@ def _evaluate(policy: str, tag: str, models: Path, demos: Path, ev: Path, cfg: P
     from visirl_bringup.policies import make_policy
     from visirl_bringup.evaluate import frame_strip, run_episodes, summarize, write_gif
     name, _, scenes = policy.partition("@")
-    sim = cfg.sim_config().with_scenes(scenes or "default")
+    sim = cfg.sim_config().with_scenes(scenes or "default").replace(max_steps=cfg.eval_max_steps)
     if mpc.uses_wrist:
         sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
     pol = make_policy(name, models, demos, mpc, sim)
@@ -555,6 +573,8 @@ def add_parser(verbs) -> None:
                          description=__doc__.split("\n\n")[0] + " Re-runs skip finished stages.")
     p.add_argument("--out", type=Path, default=Path("runs/pipeline"), help="output folder (default %(default)s)")
     p.add_argument("--config", type=Path, help="YAML file with PipelineConfig fields (flags override it)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="list the stages that would run and those that are cached, then stop (nothing is written)")
     from visirl_tools.workers import add_pool_flags
 
     add_pool_flags(p)
@@ -583,6 +603,13 @@ def cmd_pipeline(args) -> int:
 
         from tqdm import tqdm
 
+        if args.dry_run:
+            plan = run_pipeline(args.out, cfg, log=lambda _t: None, dry_run=True)
+            for name in plan["would_run"]:
+                print(f"would run  {name}")
+            print(f"pipeline --dry-run: {len(plan['would_run'])} stages would run, {len(plan['cached'])} are cached "
+                  f"in {args.out}")
+            return 0
         # tqdm.write: the lines go above the stage bar of a parallel run instead of through it
         report = run_pipeline(args.out, cfg, log=lambda t: tqdm.write(t, file=sys.stderr), pool=pool_from_args(args))
     except (ValueError, BagError, CheckpointError, FileExistsError, RuntimeError, OSError) as exc:
