@@ -181,6 +181,15 @@ def test_launch_runs_the_live_graph(tiny_run, ros_subprocess_env):
     _launch_runs_the_live_graph(tiny_run[0], ros_subprocess_env)
 
 
+def test_a_dry_run_of_a_new_folder_would_run_every_stage_and_writes_nothing(tmp_path):
+    plan = run_pipeline(tmp_path / "new", PipelineConfig(), dry_run=True, log=lambda _t: None)
+    assert plan["cached"] == [] and plan["would_run"][:4] == ["demos", "heldout_demos", "explore", "keypoints"]
+    assert "eval_irl_task_frame_pushed_cube" in plan["would_run"] and "live" in plan["would_run"]
+    assert not (tmp_path / "new").exists()
+    with pytest.raises(ValueError, match="eval_max_steps"):
+        PipelineConfig(eval_max_steps=0)
+
+
 def test_the_yaml_file_holds_the_defaults():
     path = Path(__file__).resolve().parents[1] / "config" / "pipeline.yaml"
     values = yaml.safe_load(path.read_text())
@@ -240,6 +249,8 @@ def _airl_through_ros_and_bench(out: Path, env: dict) -> None:
     ra = row["reward_agreement"]
     assert ra["episodes"] == 2 and sum(v["transitions"] for v in ra["stages"].values()) == 24
     assert row["reward_agreement_on"]["spearman"] == ra["spearman"]  # the same buffer scored twice
+    va = row["value_agreement"]
+    assert va["episodes"] == 2 and va["decisions"] == 12 and 0 <= va["perturbed_higher"] <= 1
     res = subprocess.run(cli_command("bench", "airl", "--run", str(out / "models" / "airl.json"), "--reward-on",
                                      str(out / "models" / "nothing.json")), env=env, capture_output=True, text=True,
                          timeout=300)

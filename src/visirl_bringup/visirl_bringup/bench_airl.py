@@ -104,6 +104,59 @@ def reward_agreement(disc, buffer: dict, max_episodes: int = 1000) -> dict:
             **{k: None if v is None else round(v, 3) for k, v in aucs.items()}}
 
 
+def value_agreement(agent, disc, buffer: dict, reward: str, max_episodes: int = 300, upto: int = 20) -> dict:
+    """Does the agent's Q follow what its own episodes then got? On the last `max_episodes` episodes of the
+    buffer, for each decision t < `upto`: Q(s_t, a_t) (the ensemble's mean) against the return that followed,
+    G_t = sum_k gamma^k r_(t+k) over the rest of the episode + gamma^(T - t) Q(s_T, prior(s_T)) (its own
+    bootstrap at the last state, weight <= gamma^(T - upto)), r the reward the agent learns from (the dense
+    reward, or the discriminator's standardised, clipped reward at its current statistics). Spearman's rho and
+    the mean absolute error relative to the spread of G; the same for the reward head against r (one step);
+    the ROC AUC of Q at t = 0 and t = upto // 2 for 'the episode puts the cube on the target later'; and how Q
+    rates actions off the data (the executed ones plus noise of std 0.5, as the planner samples): the fraction
+    rated above the executed action and the mean change of Q."""
+    import torch
+
+    from visirl_tools.stats import auc, spearman
+
+    obs, act = buffer["obs"][-max_episodes:], buffer["action"][-max_episodes:]
+    dense = buffer["dense"][-max_episodes:]
+    N, T = dense.shape
+    upto = min(upto, T)
+    m, gamma = agent.model, agent.cfg.discount
+    with torch.no_grad():
+        if reward == "privileged":
+            r = dense.double()
+        else:
+            r = disc.agent_reward(obs[:, :-1].reshape(N * T, -1), obs[:, 1:].reshape(N * T, -1),
+                                  update_stats=False).reshape(N, T).double()
+        z = m.encoder(obs.reshape(N * (T + 1), -1)).reshape(N, T + 1, -1)
+        q = m.q_all(z[:, :-1], act).mean(0).double()  # (N, T)
+        r_hat = m.r(z[:, :-1], act).double()
+        _a, _lp, mu = m.policy(z[:, -1], sample=False)
+        g = m.q_all(z[:, -1], mu).mean(0).double()  # (N,) the bootstrap at s_T
+        # Off the data: the executed actions moved by Gaussian noise (std 0.5 of the [-1, 1] range), as the
+        # planner's samples are; a Q that rates most of them above what was done invites the planner to exploit it.
+        noise = torch.randn(act[:, :upto].shape, generator=torch.Generator().manual_seed(0))
+        moved = (act[:, :upto] + 0.5 * noise).clamp(-1, 1)
+        gain = (m.q_all(z[:, :upto], moved).mean(0) - m.q_all(z[:, :upto], act[:, :upto]).mean(0)).double()
+        ret = torch.empty(N, T, dtype=torch.float64)
+        for t in range(T - 1, -1, -1):
+            g = r[:, t] + gamma * g
+            ret[:, t] = g
+    qs, gs = q[:, :upto].numpy().ravel(), ret[:, :upto].numpy().ravel()
+    spread = float(np.std(gs)) or 1.0
+    placed_later = [(dense[:, t:].max(1).values >= STAGES[3][1]).numpy() for t in (0, upto // 2)]
+    aucs = [auc(q[:, t].numpy(), lab) for t, lab in zip((0, upto // 2), placed_later)]
+    rnd = lambda v: None if v is None or not np.isfinite(v) else round(float(v), 3)  # noqa: E731
+    return {"episodes": int(N), "decisions": int(upto), "spearman": rnd(spearman(qs, gs)),
+            "relative_error": rnd(np.mean(np.abs(qs - gs)) / spread), "q_mean": rnd(qs.mean()),
+            "return_mean": rnd(gs.mean()), "reward_head_spearman": rnd(spearman(r_hat.numpy().ravel(),
+                                                                                r.numpy().ravel())),
+            "perturbed_higher": rnd((gain > 0).double().mean()), "perturbed_gain": rnd(gain.mean()),
+            "auc_on_target_t0": rnd(aucs[0]), f"auc_on_target_t{upto // 2}": rnd(aucs[1]),
+            "on_target_episodes": int(placed_later[0].sum())}
+
+
 def add_airl_bench_parser(bench_verbs) -> None:
     p = bench_verbs.add_parser("airl", help="AIRL / TD-MPC: steps and wall clock to 50/80/90 %% success, plan "
                                            "latency, update time", description=__doc__.split("\n\n")[0])
@@ -173,7 +226,8 @@ def cmd_bench_airl(args) -> int:
                "episodes": record["episodes"], "minutes": round(record["seconds"] / 60, 1),
                "milestones": milestones(record), "plan": plan_latency(agent, buf["obs"].numpy(), args.decisions),
                "update": update_time(agent, buf, record["config"]["airl"]["batch_size"]), "threads": args.threads,
-               "reward_agreement": reward_agreement(disc, buf)}
+               "reward_agreement": reward_agreement(disc, buf),
+               "value_agreement": value_agreement(agent, disc, buf, record["config"]["airl"]["reward"])}
         if other is not None:
             row["reward_agreement_on"] = {"run": str(args.reward_on), **reward_agreement(disc, other)}
         rows.append(row)
@@ -187,6 +241,16 @@ def cmd_bench_airl(args) -> int:
               + f"; plan p50 {row['plan']['p50_ms']} ms, p95 {row['plan']['p95_ms']} ms; update "
               f"{row['update']['median_ms']} ms (batch {row['update']['batch_size']}, {args.threads} thread(s))")
         _print_agreement(row["reward_agreement"], "its own buffer")
+        va = row["value_agreement"]
+        fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+        half = [k for k in va if k.startswith("auc_on_target_t") and k != "auc_on_target_t0"][0]
+        print(f"  its Q against the returns that followed (first {va['decisions']} decisions of the last "
+              f"{va['episodes']} episodes): Spearman {fmt(va['spearman'])}, mean error {fmt(va['relative_error'])} "
+              f"of the returns' spread (Q {fmt(va['q_mean'])}, return {fmt(va['return_mean'])}); reward head "
+              f"Spearman {fmt(va['reward_head_spearman'])}; actions + noise 0.5 rated higher {fmt(va['perturbed_higher'])} "
+              f"(mean change of Q {fmt(va['perturbed_gain'])}); AUC of Q for 'on target later': at t=0 "
+              f"{fmt(va['auc_on_target_t0'])}, at t={half[len('auc_on_target_t'):]} {fmt(va[half])} "
+              f"({va['on_target_episodes']} episodes)")
         if other is not None:
             _print_agreement(row["reward_agreement_on"], f"the buffer of {args.reward_on}")
     if args.json:

@@ -45,7 +45,8 @@ def add_parser(verbs) -> None:
                         "planner adds (in process only)")
     p.add_argument("--airl-planner", nargs="+", default=[], metavar="FIELD=VALUE",
                    help="airl policies: plan with these TdmpcConfig planner settings instead of the trained agent's "
-                        "(horizon, num_samples, num_pi_trajs, iterations, num_elites, temperature, min_std, max_std; "
+                        "(horizon, num_samples, num_pi_trajs, iterations, num_elites, temperature, min_std, max_std, "
+                        "plan_q; "
                         "e.g. --airl-planner horizon=1 max_std=0.5; in process only)")
     p.add_argument("--ros", action="store_true",
                    help="run through the ROS graph: sim_node (lockstep), keypoint_node and mpc_node, agent_node or expert_node "

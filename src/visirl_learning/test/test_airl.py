@@ -252,6 +252,44 @@ def test_evaluate_agent_counts_successes():
     assert res["successes"] == 5 and res["success"] == 1.0
 
 
+def test_the_pessimistic_planner_values_a_sequence_by_the_smallest_q():
+    """plan_q=min: the last latent is valued by the ensemble's min, mean otherwise; anything else is refused."""
+    agent = TdmpcAgent(2, 2, TdmpcConfig(latent_dim=8, enc_dim=8, mlp_dim=8), seed=0)
+    m = agent.model
+    m.encoder = nn.Identity()
+    m.next = lambda z, a: z
+    m.r = lambda z, a: torch.zeros(z.shape[0])
+    m.q_all = lambda z, a, target=False: torch.stack([z[:, 0], z[:, 0] + 2 * z[:, 1]])  # disagree by 2 z_1
+    m.policy = lambda z, sample=True, generator=None: (torch.zeros(*z.shape[:-1], 2),) * 3
+    z = torch.tensor([[1.0, 0.0], [1.0, 1.0], [1.0, -1.0]])
+    actions = torch.zeros(2, 3, 2)
+    g2 = agent.cfg.discount ** 2
+    assert torch.allclose(agent.estimate_value(z, actions), g2 * torch.tensor([1.0, 2.0, 0.0]))
+    agent.cfg = dataclasses.replace(agent.cfg, plan_q="min")
+    assert torch.allclose(agent.estimate_value(z, actions), g2 * torch.tensor([1.0, 1.0, -1.0]))
+    with pytest.raises(ValueError, match="plan_q is mean or min"):
+        TdmpcConfig(plan_q="max")
+
+
+def test_value_agreement_compares_q_with_the_discounted_returns_that_followed():
+    """On an untrained agent (Q heads start at 0) and a hand-made buffer with the privileged reward: the returns
+    are the rewards discounted to the episode's end, Q is 0 everywhere, and noise on the actions changes nothing."""
+    from visirl_bringup.bench_airl import value_agreement
+
+    agent = TdmpcAgent(3, 2, TdmpcConfig(latent_dim=8, enc_dim=8, mlp_dim=8, discount=0.5), seed=0)
+    N, T = 4, 3
+    dense = torch.tensor([[1.0, 0.0, 2.0]] * 2 + [[0.0, 0.0, 5.0]] * 2)  # the last two reach the target
+    buf = {"obs": torch.randn(N, T + 1, 3), "action": torch.zeros(N, T, 2), "dense": dense}
+    va = value_agreement(agent, None, buf, "privileged", upto=2)
+    # returns at t = 0, 1: 1 + 0.5 * 0 + 0.25 * 2 = 1.5, 0 + 0.5 * 2 = 1; and 1.25, 2.5
+    assert va["return_mean"] == pytest.approx((1.5 + 1.0 + 1.25 + 2.5) / 4, abs=1e-3)  # rounded to 3 places
+    assert (va["q_mean"], va["perturbed_gain"], va["perturbed_higher"]) == (0.0, 0.0, 0.0)
+    assert va["relative_error"] == pytest.approx(np.mean([1.5, 1.0, 1.25, 2.5]) / np.std([1.5, 1.0, 1.25, 2.5]),
+                                                 abs=1e-3)
+    assert (va["episodes"], va["decisions"], va["on_target_episodes"]) == (4, 2, 2)
+    assert va["spearman"] is None  # a constant Q ranks nothing
+
+
 def test_agent_rewards_are_standardised_and_clipped():
     torch.manual_seed(0)
     disc = Discriminator(3, DiscriminatorConfig(reward_clip=3.0))
@@ -263,6 +301,9 @@ def test_agent_rewards_are_standardised_and_clipped():
     raw = disc.logit(s, s2)  # = log D - log(1 - D) before the clip
     assert r.std() == pytest.approx(1.0, abs=0.25) and abs(float(r.mean())) < 0.25
     assert r.abs().max() <= 3.0 and raw.std() > 3 * r.std()
+    stats = (disc.r_mean.clone(), disc.r_var.clone())
+    assert torch.equal(disc.agent_reward(s * 2, s2, update_stats=False), disc.agent_reward(s * 2, s2, update_stats=False))
+    assert torch.equal(disc.r_mean, stats[0]) and torch.equal(disc.r_var, stats[1])  # a diagnostic leaves them
 
 
 def _synthetic_demo_seqs(n: int = 8, k: int = 4, seed: int = 0):

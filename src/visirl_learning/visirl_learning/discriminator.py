@@ -92,14 +92,15 @@ class Discriminator(nn.Module):
         return r.clamp(-self.cfg.reward_clip, self.cfg.reward_clip)
 
     @torch.no_grad()
-    def agent_reward(self, s: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
+    def agent_reward(self, s: torch.Tensor, s2: torch.Tensor, update_stats: bool = True) -> torch.Tensor:
         """The reward the agent learns from: log D - log(1 - D), standardised by its running statistics (which
-        this batch updates) when `normalize`, then clipped."""
+        this batch updates unless `update_stats` is False: a diagnostic) when `normalize`, then clipped."""
         f = self.logit(s, s2)
         r = F.logsigmoid(f) - F.logsigmoid(-f)
         if self.cfg.normalize and torch.isfinite(r).all():
-            self.r_mean.lerp_(r.mean(), 0.01)
-            self.r_var.lerp_(((r - self.r_mean) ** 2).mean(), 0.01)
+            if update_stats:
+                self.r_mean.lerp_(r.mean(), 0.01)
+                self.r_var.lerp_(((r - self.r_mean) ** 2).mean(), 0.01)
             r = (r - self.r_mean) / self.r_var.clamp_min(1e-6).sqrt()
         return r.clamp(-self.cfg.reward_clip, self.cfg.reward_clip)
 

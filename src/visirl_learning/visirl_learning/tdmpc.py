@@ -63,6 +63,9 @@ class TdmpcConfig:
     """Smallest MPPI standard deviation."""
     max_std: float = 2.0
     """MPPI standard deviation at the start of each decision."""
+    plan_q: str = "mean"
+    """How the planner values a sequence's last latent: the Q ensemble's mean (TD-MPC2) or its min (pessimistic:
+    actions on which the Q functions disagree, off the data, count less)."""
     discount: float = 0.95
     """Per-decision discount gamma."""
     rho: float = 0.5
@@ -105,12 +108,14 @@ class TdmpcConfig:
             raise ValueError("TdmpcConfig: discount in (0, 1), rho and tau in (0, 1]")
         if self.q_warmup < 0 or self.bc_coef < 0:
             raise ValueError("TdmpcConfig: q_warmup and bc_coef must be >= 0")
+        if self.plan_q not in ("mean", "min"):
+            raise ValueError(f"TdmpcConfig: plan_q is mean or min, not {self.plan_q!r}")
         if self.min_std <= 0 or self.max_std < self.min_std or self.temperature <= 0 or self.lr <= 0:
             raise ValueError("TdmpcConfig: need 0 < min_std <= max_std, temperature > 0 and lr > 0")
 
 
 PLANNER_FIELDS = ("horizon", "num_samples", "num_pi_trajs", "iterations", "num_elites", "temperature", "min_std",
-                  "max_std")
+                  "max_std", "plan_q")
 """TdmpcConfig fields that only the planner reads: a trained agent can plan with other values (`./visirl eval
 --airl-planner`); the horizon also sets how far a decision looks ahead through the learned latent dynamics."""
 
@@ -234,7 +239,7 @@ class TdmpcAgent:
     @torch.no_grad()
     def estimate_value(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """(N,) discounted predicted return of action sequences (H, N, A) from latents z (N, L), with the
-        average Q of the prior's action at the end."""
+        Q of the prior's action at the end (the ensemble's mean, or its min: `plan_q`)."""
         m, gamma = self.model, self.cfg.discount
         total, disc = torch.zeros(z.shape[0]), 1.0
         for t in range(actions.shape[0]):
@@ -242,7 +247,8 @@ class TdmpcAgent:
             z = m.next(z, actions[t])
             disc *= gamma
         a, _, _ = m.policy(z, generator=self.generator)
-        return total + disc * m.q_all(z, a).mean(0)
+        q = m.q_all(z, a)
+        return total + disc * (q.min(0).values if self.cfg.plan_q == "min" else q.mean(0))
 
     @torch.no_grad()
     def plan(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
