@@ -34,6 +34,16 @@ def test_every_verb_has_help(verb):
     assert "usage" in (res.stdout + res.stderr).lower()
 
 
+def test_the_verbs_parsers_import_no_torch():
+    """Every verb's --help and every argument error answers without importing torch (~3 s of a 2-core VM's
+    start-up, once per command): the parsers read config dataclasses from torch-free modules only."""
+    code = ("import sys; from visirl_bringup.cli import build_parser; build_parser(); "
+            "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip() == "[]", res.stdout[:500]
+
+
 @pytest.mark.parametrize("args,names", [
     (["run", "no_such_pkg", "x"], "no_such_pkg"),
     (["run", "visirl_tools", "no_such_exe"], "no_such_exe"),

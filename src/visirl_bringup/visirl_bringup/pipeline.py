@@ -173,7 +173,7 @@ class PipelineConfig:
 
     def airl_config(self):
         """The AirlConfig of the airl stage: `airl` over the defaults, the budget and seed from this config."""
-        from visirl_learning.airl import AirlConfig
+        from visirl_learning.config import AirlConfig
         from visirl_tools.configs import from_mapping
 
         extra = _assignments(self.airl, "airl", {"minutes", "seed", "threads"})

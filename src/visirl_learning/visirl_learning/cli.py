@@ -160,7 +160,7 @@ def cmd_train_fm(args) -> int:
 
 
 def add_airl_parser(train_verbs) -> None:
-    from visirl_learning.airl import AirlConfig
+    from visirl_learning.config import AirlConfig
 
     p = train_verbs.add_parser(
         "airl", help="AIRL with TD-MPC: a reward learned adversarially, a TD-MPC agent trained in the simulator",

@@ -1,4 +1,4 @@
-"""Configs of the learners: bi-level IRL and the baselines (no torch import: CLI flags and ROS parameters are
+"""Configs of the learners: bi-level IRL, the baselines and AIRL's training (no torch import: CLI flags and ROS parameters are
 built from them)."""
 
 from __future__ import annotations
@@ -131,3 +131,70 @@ class ReplayConfig:
     def __post_init__(self) -> None:
         if not self.ridges or min(self.ridges) <= 0:
             raise ValueError("ReplayConfig: ridges must be a non-empty list of positive values")
+
+
+REWARDS = ("airl", "privileged")
+
+
+@dataclass(frozen=True)
+class AirlConfig:
+    """Training of the AIRL / TD-MPC agent in the simulator (the agent, discriminator and action space have
+    their own configs: TdmpcConfig, DiscriminatorConfig, ActionConfig)."""
+
+    reward: str = "airl"
+    """'airl' (the discriminator's reward) or 'privileged' (the reference: a dense reward from the simulator's
+    poses; the agent's inputs stay keypoints and joints)."""
+    minutes: float = 6.0
+    """Wall-clock budget (min) of the whole training, over all resumed runs; 0: no limit (then `steps`)."""
+    steps: int = 0
+    """Environment decisions to train for (0: until the time budget)."""
+    episode_steps: int = 50
+    """Decisions (5 Hz) per training episode: 10 s, the demonstrations take 5.4-6.4 s."""
+    seed_steps: int = 1000
+    """First decisions that act with the sampled prior instead of planning (exploration seeded by BC); when
+    they are done, as many world-model updates run at once (TD-MPC2's seeding)."""
+    pretrain_iterations: int = 3000
+    """Behaviour-cloning steps of the prior on the demonstrations before interaction."""
+    model_pretrain_iterations: int = 300
+    """World-model updates on the demonstrations alone before interaction."""
+    demo_fraction: float = 0.25
+    """Share of each world-model batch drawn from the demonstrations."""
+    batch_size: int = 128
+    """Sub-trajectories per world-model update."""
+    updates_per_step: int = 1
+    """World-model updates after each decision (once the seed steps are done)."""
+    disc_every: int = 2
+    """A discriminator update every this many decisions."""
+    buffer_episodes: int = 4000
+    """Agent episodes the replay buffer keeps (oldest dropped)."""
+    eval_every: int = 2500
+    """Decisions between evaluations of true success."""
+    eval_episodes: int = 10
+    """Scenes per evaluation (seeds eval_seed, eval_seed + 1, ...: development seeds, never the held-out ones)."""
+    eval_seed: int = 30000
+    """First evaluation seed."""
+    eval_steps: int = 80
+    """Decisions per evaluation episode (80: the simulator's 16 s episode)."""
+    train_seed: int = 100000
+    """Scene seed of the first training episode (then + 1 per episode)."""
+    checkpoint_every: int = 2500
+    """Decisions between checkpoints."""
+    threads: int = 1
+    """torch CPU threads."""
+    seed: int = 0
+    """Seed of the networks, the planner and the batches."""
+
+    def __post_init__(self):
+        if self.reward not in REWARDS:
+            raise ValueError(f"AirlConfig.reward must be one of {', '.join(REWARDS)}, got {self.reward!r}")
+        if self.minutes < 0 or self.steps < 0 or (self.minutes == 0 and self.steps == 0):
+            raise ValueError("AirlConfig: minutes and steps must be >= 0 and one of them > 0")
+        if min(self.episode_steps, self.batch_size, self.disc_every, self.buffer_episodes, self.eval_every,
+               self.checkpoint_every, self.threads, self.eval_steps) < 1:
+            raise ValueError("AirlConfig: episode_steps, batch_size, disc_every, buffer_episodes, eval_every, "
+                             "eval_steps, checkpoint_every and threads must be >= 1")
+        if min(self.seed_steps, self.pretrain_iterations, self.model_pretrain_iterations, self.updates_per_step,
+               self.eval_episodes) < 0:
+            raise ValueError("AirlConfig: seed_steps, pretrain iterations, updates_per_step, eval_episodes >= 0")
+        if not 0 <= self.demo_fraction <= 1:
+            raise ValueError("AirlConfig.demo_fraction must be in [0, 1]")
