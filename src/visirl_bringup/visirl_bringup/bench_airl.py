@@ -53,10 +53,15 @@ def plan_latency(agent, buffer_obs: np.ndarray, decisions: int = 300) -> dict:
 
 
 def update_time(agent, buffer: dict, batch_size: int, updates: int = 40) -> dict:
-    """Median time (ms) of one world-model + prior update on batches of the stored episodes."""
+    """Median time (ms) of one world-model + prior update on batches of the stored episodes (on a copy of the
+    agent: the updates use the stored dense reward, and the figures measured after this one are the agent's)."""
+    import copy
+
     import torch
 
     from visirl_learning.airl import Buffer
+
+    agent = copy.deepcopy(agent)
 
     obs = buffer["obs"].numpy()
     b = Buffer(len(obs), obs.shape[1] - 1, obs.shape[2], buffer["action"].shape[2])
