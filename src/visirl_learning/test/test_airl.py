@@ -160,6 +160,26 @@ def test_tiny_airl_separates_expert_from_random_and_return_rises(tmp_path):
     assert expert_r > random_r + 0.2
     returns = [ev["dense_return"] for ev in rec["evals"]]  # -(sum of distances to the goal) over 15 steps
     assert len(returns) == 3 and returns[-1] > returns[0] + 4.0, returns
+    # Each evaluation after the first episodes logs Q against the returns that followed and the reward's ranks.
+    assert "q_mean" not in rec["evals"][0]  # before any episode: nothing to compare with
+    last = rec["evals"][-1]
+    assert {"q_mean", "return_mean", "q_spearman", "q_relative_error", "reward_spearman"} <= set(last)
+    assert last["reward_spearman"] > 0.3  # the learned reward ranks transitions by closeness to the goal
+    assert (tmp_path / "airl_curves.png").stat().st_size > 10_000
+
+
+def test_the_replay_buffer_hands_out_its_episodes_oldest_first_after_wrapping():
+    from visirl_learning.airl import Buffer
+
+    b = Buffer(3, 1, 1, 1)
+    for i in range(5):  # 0 and 1 are overwritten by 3 and 4
+        b.add(np.full((2, 1), i), np.full((1, 1), i), np.full(1, i))
+    assert b.tensors()["dense"][:, 0].tolist() == [2, 3, 4]
+    assert b.tensors(last=2)["obs"][:, 0, 0].tolist() == [3, 4]
+    again = Buffer(3, 1, 1, 1)
+    again.load(b.tensors())
+    again.add(np.full((2, 1), 5), np.full((1, 1), 5), np.full(1, 5))  # a resumed run overwrites the oldest
+    assert again.tensors()["dense"][:, 0].tolist() == [3, 4, 5]
 
 
 def test_checkpoint_round_trip_resume_and_determinism(tmp_path):

@@ -13,7 +13,9 @@ Loop (`train_airl`, any environment with `reset(seed) -> obs`, `step(a) -> (obs,
   3. every `disc_every` decisions one discriminator step, demonstration transitions against the agent's.
 Every `eval_every` decisions the agent (no exploration) runs `eval_episodes` scenes on fixed development seeds
 and the simulator's success is logged: the curves (PNG) show discriminator loss and accuracy, the mean learned
-reward on expert and agent transitions, and success, against environment steps and wall clock.
+reward on expert and agent transitions, and success, against environment steps and wall clock; each evaluation
+also logs how the agent's Q compares with the returns that followed in its latest episodes (it overestimates:
+docs/experiments/2026-12-18-airl-q-overestimation.md) and how the learned reward ranks against the dense one.
 
 Checkpoints (`<out>/<name>.safetensors`, default airl, atomic, every `checkpoint_every` decisions and at the end) hold the world
 model, prior, discriminator, their optimisers, configs, step, wall clock, history and RNG states; the replay buffer
@@ -74,10 +76,13 @@ class Buffer:
         idx = t[:, None] + np.arange(horizon + 1)
         return self.obs[e[:, None], idx], self.action[e[:, None], idx[:, :-1]], self.dense[e[:, None], idx[:, :-1]]
 
-    def tensors(self) -> dict[str, torch.Tensor]:
-        return {"obs": torch.from_numpy(self.obs[: self.size].copy()),
-                "action": torch.from_numpy(self.action[: self.size].copy()),
-                "dense": torch.from_numpy(self.dense[: self.size].copy())}
+    def tensors(self, last: int | None = None) -> dict[str, torch.Tensor]:
+        """The stored episodes, oldest first (what `load` expects), or only the `last` ones."""
+        order = np.arange(self.size) if self.size < len(self.obs) else np.roll(np.arange(self.size), -self.next)
+        if last is not None:
+            order = order[-last:]
+        return {"obs": torch.from_numpy(self.obs[order]), "action": torch.from_numpy(self.action[order]),
+                "dense": torch.from_numpy(self.dense[order])}
 
     def load(self, t: dict[str, torch.Tensor]) -> None:
         n = min(len(t["obs"]), len(self.obs))
@@ -298,11 +303,31 @@ def train_airl(make_env: Callable, demos: dict[str, np.ndarray], out: str | Path
         t0 = time.perf_counter()
         res = evaluate_agent(make_env, agent, seeds, cfg.eval_steps)
         pri = evaluate_agent(make_env, agent, seeds, cfg.eval_steps, prior=True)
+        learned = learned_parts()
         run.evals.append({"step": run.step, "episodes": run.episodes, "seconds": round(elapsed(), 1), **res,
-                          "prior_success": pri["success"], "eval_seconds": round(time.perf_counter() - t0, 1)})
+                          "prior_success": pri["success"], **learned,
+                          "eval_seconds": round(time.perf_counter() - t0, 1)})
+        q = (f"; Q {learned['q_mean']:.1f} against the returns that followed {learned['return_mean']:.1f} "
+             f"(Spearman {learned['q_spearman'] if learned['q_spearman'] is not None else '-'})"
+             if "q_mean" in learned else "")
         log(f"decision {run.step} ({run.episodes} episodes, {elapsed() / 60:.1f} min): success "
             f"{res['successes']}/{res['episodes']} on seeds {cfg.eval_seed}-{cfg.eval_seed + cfg.eval_episodes - 1}, "
-            f"(the prior alone {pri['successes']}/{pri['episodes']}), plan p95 {res['plan_ms_p95']:.0f} ms")
+            f"(the prior alone {pri['successes']}/{pri['episodes']}), plan p95 {res['plan_ms_p95']:.0f} ms{q}")
+
+    def learned_parts() -> dict:
+        """The agent's Q against the returns that followed in its latest episodes, and the learned reward against
+        the dense one (diagnostics.value_agreement / reward_agreement; they change no state, use no shared RNG)."""
+        if buffer.size < 5 or reward_fn is not None:  # too few episodes, or a reward the diagnostic cannot recompute
+            return {}
+        from visirl_learning.diagnostics import reward_agreement, value_agreement
+
+        recent = buffer.tensors(last=100)
+        va = value_agreement(agent, disc, recent, cfg.reward, max_episodes=100, upto=min(20, cfg.episode_steps))
+        out = {"q_mean": va["q_mean"], "return_mean": va["return_mean"], "q_spearman": va["spearman"],
+               "q_relative_error": va["relative_error"], "q_perturbed_higher": va["perturbed_higher"]}
+        if cfg.reward != "privileged":
+            out["reward_spearman"] = reward_agreement(disc, recent)["spearman"]
+        return out
 
     if not resumed:
         d_obs = torch.from_numpy(demos["obs"][:, :-1].reshape(-1, obs_dim))
@@ -394,7 +419,8 @@ def train_airl(make_env: Callable, demos: dict[str, np.ndarray], out: str | Path
 
 def plot_curves(record: dict, path: Path) -> None:
     """The PNG of a run: discriminator loss / accuracy, mean learned reward (expert vs agent), success against
-    decisions and against wall clock."""
+    decisions and against wall clock, and (from each evaluation) the agent's Q against the returns that followed
+    and the rank agreement of Q and of the learned reward with what they should predict."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -402,7 +428,7 @@ def plot_curves(record: dict, path: Path) -> None:
 
     hist = [h for h in record["history"] if "train_success" in h]
     evals = record["evals"]
-    fig, ax = plt.subplots(2, 2, figsize=(11, 7.5))
+    fig, ax = plt.subplots(2, 3, figsize=(16, 7.5))
     steps = [h["step"] for h in hist]
     if hist and "disc_loss" in hist[-1]:
         rows = [h for h in hist if "disc_loss" in h]
@@ -423,6 +449,20 @@ def plot_curves(record: dict, path: Path) -> None:
     ax[1, 0].legend()
     ax[1, 1].plot([e["seconds"] / 60 for e in evals], [100 * e["success"] for e in evals], "o-")
     ax[1, 1].set(title="true success (%) vs wall clock", xlabel="minutes (this machine)", ylim=(-2, 102))
+    learned = [e for e in evals if "q_mean" in e]
+    x = [e["step"] for e in learned]
+    ax[0, 2].plot(x, [e["q_mean"] for e in learned], "o-", label="its Q(s_t, a_t)")
+    ax[0, 2].plot(x, [e["return_mean"] for e in learned], "s-", label="the discounted return that followed")
+    ax[0, 2].set(title="value: Q against what followed (latest 100 episodes)", xlabel="environment decisions")
+    ax[1, 2].plot(x, [np.nan if e["q_spearman"] is None else e["q_spearman"] for e in learned], "o-",
+                  label="Q vs the returns that followed")
+    if any("reward_spearman" in e for e in learned):
+        ax[1, 2].plot(x, [np.nan if e.get("reward_spearman") is None else e["reward_spearman"] for e in learned],
+                      "s-", label="learned reward vs the dense reward")
+    ax[1, 2].set(title="rank agreement (Spearman)", xlabel="environment decisions", ylim=(-1.05, 1.05))
+    for a in (ax[0, 2], ax[1, 2]):
+        if a.lines:
+            a.legend()
     reward = record["config"]["airl"]["reward"]
     fig.suptitle(f"AIRL / TD-MPC, reward {reward}: {record['step']} decisions, {record['episodes']} episodes, "
                  f"{record['seconds'] / 60:.0f} min")
