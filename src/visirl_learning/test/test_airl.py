@@ -294,7 +294,7 @@ def test_the_pessimistic_planner_values_a_sequence_by_the_smallest_q():
 def test_value_agreement_compares_q_with_the_discounted_returns_that_followed():
     """On an untrained agent (Q heads start at 0) and a hand-made buffer with the privileged reward: the returns
     are the rewards discounted to the episode's end, Q is 0 everywhere, and noise on the actions changes nothing."""
-    from visirl_bringup.bench_airl import value_agreement
+    from visirl_learning.diagnostics import value_agreement
 
     agent = TdmpcAgent(3, 2, TdmpcConfig(latent_dim=8, enc_dim=8, mlp_dim=8, discount=0.5), seed=0)
     N, T = 4, 3
