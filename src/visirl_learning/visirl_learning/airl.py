@@ -322,7 +322,7 @@ def train_airl(make_env: Callable, demos: dict[str, np.ndarray], out: str | Path
         from visirl_learning.diagnostics import reward_agreement, value_agreement
 
         recent = buffer.tensors(last=100)
-        va = value_agreement(agent, disc, recent, cfg.reward, max_episodes=100, upto=min(20, cfg.episode_steps))
+        va = value_agreement(agent, disc, recent, cfg.reward, upto=min(20, cfg.episode_steps))
         out = {"q_mean": va["q_mean"], "return_mean": va["return_mean"], "q_spearman": va["spearman"],
                "q_relative_error": va["relative_error"], "q_perturbed_higher": va["perturbed_higher"]}
         if cfg.reward != "privileged":

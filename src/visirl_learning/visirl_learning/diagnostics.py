@@ -78,7 +78,7 @@ def value_agreement(agent, disc, buffer: dict, reward: str, max_episodes: int = 
         # planner's samples are; a Q that rates most of them above what was done invites the planner to exploit it.
         noise = torch.randn(act[:, :upto].shape, generator=torch.Generator().manual_seed(0))
         moved = (act[:, :upto] + 0.5 * noise).clamp(-1, 1)
-        gain = (m.q_all(z[:, :upto], moved).mean(0) - m.q_all(z[:, :upto], act[:, :upto]).mean(0)).double()
+        gain = m.q_all(z[:, :upto], moved).mean(0).double() - q[:, :upto]
         ret = torch.empty(N, T, dtype=torch.float64)
         for t in range(T - 1, -1, -1):
             g = r[:, t] + gamma * g
