@@ -1,6 +1,6 @@
 """Fixtures for the cross-package and whole-graph tests (and, via the root conftest.py, every package's).
 
-They live in visirl_tools.testing, registered as a pytest plugin by the root conftest.py, so that each
+They live in visirl_testing.fixtures, registered as a pytest plugin by the root conftest.py, so that each
 package's test/ folder uses the same ones:
 
 - a ROS_DOMAIN_ID per test session, with LOCALHOST discovery, set before any context exists;

@@ -22,9 +22,10 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from visirl_msgs.msg import EpisodeStatus, Keypoints, PlanStatus, PrivilegedState
-from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
-from visirl_tools.convert import arrays_to_joint_state, keypoints_to_msg, rgb_to_image_msg
-from visirl_tools.testing import FoxgloveClient, wait_for
+from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
+from visirl_ros.convert import arrays_to_joint_state, keypoints_to_msg, rgb_to_image_msg
+from visirl_testing.foxglove_client import FoxgloveClient
+from visirl_testing.processes import wait_for
 
 K = 6
 RATE_REPEATS = 20  # each case is published this many times back to back
@@ -40,7 +41,7 @@ def models(tmp_path_factory):
     from visirl_perception.keypoint_net import KeypointConfig, Transporter
     from visirl_perception.train import CHECKPOINT_KIND as KP
     from visirl_planner.goals import save_goal
-    from visirl_tools.checkpoint import save_checkpoint
+    from visirl_compute.checkpoint import save_checkpoint
 
     d = tmp_path_factory.mktemp("fuzz")
     torch.manual_seed(0)
@@ -132,7 +133,7 @@ def test_every_subscriber_survives_malformed_input_and_the_graph_still_works(mod
     from visirl_perception.keypoint_node import KeypointNode
     from visirl_sim.expert_node import ExpertNode
     from visirl_sim.sim_node import SimNode
-    from visirl_tools.foxglove_bridge import FoxgloveBridge
+    from visirl_ros2cli.foxglove_bridge import FoxgloveBridge
 
     sim = make_node(cls=SimNode, parameter_overrides=[Parameter("mode", value="fast"),
                                                       Parameter("image_size", value=64)])

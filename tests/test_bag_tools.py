@@ -13,8 +13,8 @@ from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import JointState
 from visirl_msgs.msg import Keypoints
 
-from visirl_tools.convert import keypoints_to_msg
-from visirl_tools.testing import cli_command
+from visirl_ros.convert import keypoints_to_msg
+from visirl_testing.processes import cli_command
 
 N_KEYPOINTS = 300
 N_JOINTS = N_KEYPOINTS // 5

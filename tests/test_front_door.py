@@ -46,7 +46,7 @@ def test_the_verbs_parsers_import_no_torch():
 
 @pytest.mark.parametrize("args,names", [
     (["run", "no_such_pkg", "x"], "no_such_pkg"),
-    (["run", "visirl_tools", "no_such_exe"], "no_such_exe"),
+    (["run", "visirl_ros2cli", "no_such_exe"], "no_such_exe"),
     (["no_such_verb"], "no_such_verb"),
     (["topic", "pub", "/x", "no_pkg/msg/Nope", "{}"], "no_pkg/msg/Nope"),
     (["topic", "pub", "/x", "std_msgs/msg/String", "{data: [unclosed"], "YAML"),
@@ -81,7 +81,7 @@ def test_the_verbs_parsers_import_no_torch():
     (["service", "call", "/x", "no_pkg/srv/Nope", "{}"], "no_pkg/srv/Nope"),
     (["param", "get", "/no_such_node", "x", "--timeout", "0.5"], "/no_such_node"),
     (["run", "visirl_sim", "sim_node", "--ros-args", "-p", "camera_from:=/no/kp.safetensors"], "/no/kp.safetensors"),
-    (["run", "visirl_tools", "foxglove_bridge", "--ros-args", "-p", "host:=0.0.0.0"], "0.0.0.0"),
+    (["run", "visirl_ros2cli", "foxglove_bridge", "--ros-args", "-p", "host:=0.0.0.0"], "0.0.0.0"),
 ])
 def test_bad_input_is_one_line_naming_it(args, names, ros_subprocess_env):
     res = visirl(*args, env=ros_subprocess_env)
@@ -110,11 +110,11 @@ def test_env_gives_a_sourced_workspace_shell(tmp_path):
 
 def test_unchanged_workspace_adds_little_time():
     """A ./visirl call when nothing changed must add <= 3 s (it checks hashes, no rebuild)."""
-    visirl("run", "visirl_tools")  # make sure any pending build is done
+    visirl("run", "visirl_ros2cli")  # make sure any pending build is done
     times = []
     for _ in range(3):
         t0 = time.monotonic()
-        res = visirl("run", "visirl_tools")
+        res = visirl("run", "visirl_ros2cli")
         times.append(time.monotonic() - t0)
         assert res.returncode == 0 and "synthetic_keypoints" in res.stdout
     assert sorted(times)[1] <= 3.0, times
@@ -337,7 +337,7 @@ def test_corrupt_goal_file_for_mpc_node_is_one_line(tmp_path, ros_subprocess_env
     from visirl_dynamics.config import DynamicsConfig
     from visirl_dynamics.model import DynamicsModel
     from visirl_dynamics.train import CHECKPOINT_KIND
-    from visirl_tools.checkpoint import save_checkpoint
+    from visirl_compute.checkpoint import save_checkpoint
     from dataclasses import asdict
 
     torch.manual_seed(0)
@@ -354,8 +354,8 @@ def test_ctrl_c_and_sigterm_stop_verbs_quietly_with_a_nonzero_status(tmp_path, r
     """topic echo waiting for a message, bag play --loop: SIGINT -> 130, SIGTERM -> 143, no traceback."""
     import signal
 
-    from visirl_tools.bag import BagWriter
-    from visirl_tools.testing import cli_command
+    from visirl_ros.bag import BagWriter
+    from visirl_testing.processes import cli_command
 
     bag = tmp_path / "loop"
     from rclpy.serialization import serialize_message

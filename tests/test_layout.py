@@ -2,7 +2,7 @@
 imports go round in a circle, between packages or between modules.
 
 Every import counts, also the ones inside functions (a lazy import is still a dependency: it fails at run time
-instead of at import time). The checker reads the sources (ast, visirl_tools.code_version.imports_of), so it
+instead of at import time). The checker reads the sources (ast, visirl_compute.code_version.imports_of), so it
 imports none of the packages it checks. Each check is also run on
 a small planted workspace, to show that it fails for the bug it names.
 """
@@ -15,9 +15,14 @@ from pathlib import Path
 
 import pytest
 
-from visirl_tools.code_version import imports_of  # the one import scanner (also: stage keys)
+from visirl_compute.code_version import imports_of  # the one import scanner (also: stage keys)
 
 SRC = Path(__file__).resolve().parents[1] / "src"
+
+#: The packages in the order of docs/architecture.md: each may import only packages before it. The ground floor
+#: (up to the robot's description) holds no stage of the pipeline.
+LAYERS = ["visirl_msgs", "visirl_compute", "visirl_ros", "visirl_ros2cli", "visirl_testing", "visirl_description",
+          "visirl_sim", "visirl_perception", "visirl_dynamics", "visirl_planner", "visirl_learning", "visirl_bringup"]
 
 
 @dataclass
@@ -129,7 +134,7 @@ def module_graph(packages: dict[str, Package]) -> dict[str, set[str]]:
 
 def test_every_package_xml_declares_exactly_what_its_code_imports():
     packages = read_workspace(SRC)
-    assert {"visirl_planner", "visirl_learning", "visirl_bringup", "visirl_tools"} <= set(packages)
+    assert {"visirl_planner", "visirl_learning", "visirl_bringup", "visirl_ros", "visirl_compute"} <= set(packages)
     assert declaration_errors(packages) == []
 
 
@@ -141,14 +146,15 @@ def test_no_import_cycles_between_packages_or_modules():
 
 def test_dependencies_point_down_the_stack():
     """The order of docs/architecture.md: a package imports only packages above it in this list."""
-    order = ["visirl_msgs", "visirl_tools", "visirl_sim", "visirl_perception", "visirl_dynamics", "visirl_planner",
-             "visirl_learning", "visirl_bringup"]
+    order = LAYERS
     graph = package_graph(read_workspace(SRC))
     assert sorted(graph) == sorted(order)
     for name, deps in graph.items():
         above = set(order[: order.index(name)])
         assert deps <= above, f"{name} imports {sorted(deps - above)}, which sit below it"
-    assert graph["visirl_tools"] <= {"visirl_msgs"}  # the shared helpers import no stage package
+    ground = set(order[: order.index("visirl_description") + 1])
+    for name in ground:  # the ground floor (messages, helpers, tools, the robot's description) imports no stage
+        assert graph.get(name, set()) <= ground, f"{name} imports {sorted(graph[name] - ground)}"
 
 
 # --- planted workspaces: the checks fail for the bugs they name -------------------------------------------

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from visirl_bringup.bench_live import held_after
-from visirl_tools.launch_file import LaunchFileError, load_launch_file, node_ros_args
-from visirl_tools.launcher import Launcher
+from visirl_ros2cli.launch_file import LaunchFileError, load_launch_file
+from visirl_ros2cli.launcher import Launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -124,11 +124,6 @@ def test_show_args_needs_no_files(tmp_path):
     assert {"run", "seed", "record", "recording", "foxglove"} <= {a.name for a in desc.args} and not desc.processes
 
 
-def test_node_ros_args_quote_strings_that_would_parse_as_yaml():
-    args = node_ros_args("n", "", {"empty": "", "colon": "a:b", "list": ["x", "y"]}, [], [])
-    assert "empty:=''" in args and "colon:='a:b'" in args and "list:=[x,y]" in args
-
-
 # --- the launcher ----------------------------------------------------------------------------
 
 def _exec_desc(tmp_path, entries: str):
@@ -180,8 +175,8 @@ def test_no_process_outlives_a_killed_launcher(tmp_path):
     """)
     code = textwrap.dedent(f"""
         import os, sys
-        from visirl_tools.launch_file import load_launch_file
-        from visirl_tools.launcher import Launcher
+        from visirl_ros2cli.launch_file import load_launch_file
+        from visirl_ros2cli.launcher import Launcher
         desc = load_launch_file({str(launch)!r}, executable=lambda p, e: sys.executable)
         Launcher(desc, os.environ).run()
     """)
@@ -272,7 +267,7 @@ def mpc_files(tmp_path_factory):
     from visirl_dynamics.model import DynamicsModel
     from visirl_dynamics.train import CHECKPOINT_KIND
     from visirl_planner.goals import save_goal
-    from visirl_tools.checkpoint import save_checkpoint
+    from visirl_compute.checkpoint import save_checkpoint
 
     d = tmp_path_factory.mktemp("live_mpc")
     torch.manual_seed(0)
@@ -293,7 +288,7 @@ def test_killed_detector_the_planner_holds_and_a_respawned_one_takes_over(tmp_pa
             exec: sim_node
             param: [{{name: mode, value: realtime}}, {{name: command_timeout, value: 0.25}}]
         - node:
-            pkg: visirl_tools
+            pkg: visirl_perception
             exec: synthetic_keypoints
             respawn: true
             respawn_delay: 0.5
@@ -333,8 +328,8 @@ def test_a_recorder_killed_with_sigkill_leaves_a_bag_that_reindex_recovers_up_to
     (completed at least every 0.5 s), in order and without gaps."""
     from std_msgs.msg import String
 
-    from visirl_tools.bag import BagError, BagReader
-    from visirl_tools.testing import cli_command
+    from visirl_ros.bag import BagError, BagReader
+    from visirl_testing.processes import cli_command
 
     probe = make_node("rec_probe")
     pub = probe.create_publisher(String, "/rec_test", QoS_RELIABLE())

@@ -10,8 +10,8 @@ import yaml
 from std_msgs.msg import String
 from visirl_msgs.msg import Keypoints
 
-from visirl_tools.convert import keypoints_to_msg
-from visirl_tools.testing import cli_command
+from visirl_ros.convert import keypoints_to_msg
+from visirl_testing.processes import cli_command
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -89,7 +89,7 @@ def test_pub_once_reaches_a_subscriber(make_node, spin_until, ros_subprocess_env
 
 def test_run_and_hz_of_a_30hz_node(ros_subprocess_env):
     """`./visirl run` starts a node; `topic hz` measures its 30 Hz within 10 %; SIGINT stops it cleanly."""
-    node = subprocess.Popen([str(ROOT / "visirl"), "run", "visirl_tools", "synthetic_keypoints",
+    node = subprocess.Popen([str(ROOT / "visirl"), "run", "visirl_perception", "synthetic_keypoints",
                              "--ros-args", "-p", "rate_hz:=30.0"],
                             env=ros_subprocess_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

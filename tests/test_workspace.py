@@ -2,6 +2,7 @@
 
 import configparser
 import os
+import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -9,7 +10,13 @@ import pytest
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 
 ROOT = Path(__file__).resolve().parents[1]
-PYTHON_PACKAGES = ["visirl_tools", "visirl_sim", "visirl_perception", "visirl_dynamics", "visirl_planner"]
+PYTHON_PACKAGES = sorted(x.parent.name for x in (ROOT / "src").glob("*/package.xml")
+                         if ET.parse(x).getroot().findtext("export/build_type") == "ament_python")
+
+
+def console_scripts(pkg: str) -> list[str]:
+    """The executables a package's setup.py declares (`name = module:function` entry points)."""
+    return re.findall(r'"(\w+) = [\w.]+:\w+"', (ROOT / "src" / pkg / "setup.py").read_text())
 
 
 @pytest.mark.parametrize("pkg", PYTHON_PACKAGES)
@@ -39,9 +46,16 @@ def test_messages_are_installed_with_their_definitions():
     assert {"stage", "iteration", "total", "loss", "metrics"} <= set(TrainingProgress.get_fields_and_field_types())
 
 
-def test_executables_installed_where_ros2_run_looks():
-    exe = Path(get_package_prefix("visirl_tools")) / "lib" / "visirl_tools" / "synthetic_keypoints"
-    assert exe.is_file() and os.access(exe, os.X_OK)
+def test_every_ament_python_package_is_checked():
+    assert {"visirl_compute", "visirl_ros", "visirl_ros2cli", "visirl_testing", "visirl_sim",
+            "visirl_bringup"} <= set(PYTHON_PACKAGES)
+
+
+@pytest.mark.parametrize("pkg", [p for p in PYTHON_PACKAGES if console_scripts(p)])
+def test_executables_installed_where_ros2_run_looks(pkg):
+    for name in console_scripts(pkg):
+        exe = Path(get_package_prefix(pkg)) / "lib" / pkg / name
+        assert exe.is_file() and os.access(exe, os.X_OK), exe
 
 
 def test_network_rule_in_test_environment():
@@ -50,7 +64,7 @@ def test_network_rule_in_test_environment():
 
 
 def test_network_rule_overrides_subnet():
-    from visirl_tools.ros_env import apply_network_defaults
+    from visirl_ros.ros_env import apply_network_defaults
 
     env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "VISIRL_ROOT": "/x"}
     apply_network_defaults(env)
@@ -63,7 +77,7 @@ def test_network_rule_overrides_subnet():
 def test_checkout_domain_id_agrees_with_the_script():
     import subprocess
 
-    from visirl_tools.ros_env import checkout_domain_id
+    from visirl_ros.ros_env import checkout_domain_id
 
     env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
     out = subprocess.run(["bash", "-c", 'eval "$(./visirl env)" && echo $ROS_DOMAIN_ID'], cwd=ROOT, env=env,

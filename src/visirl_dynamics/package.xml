@@ -7,10 +7,14 @@
   <maintainer email="dev@visirl.invalid">visirl developers</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>visirl_perception</exec_depend>
-  <exec_depend>visirl_sim</exec_depend>
-  <exec_depend>visirl_tools</exec_depend>
 
+
+  <exec_depend>visirl_compute</exec_depend>
+  <exec_depend>visirl_ros</exec_depend>
+  <exec_depend>visirl_sim</exec_depend>
+  <exec_depend>visirl_perception</exec_depend>
+
+  <test_depend>visirl_testing</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -8,14 +8,19 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
 
-  <exec_depend>visirl_dynamics</exec_depend>
   <exec_depend>visirl_msgs</exec_depend>
-  <exec_depend>visirl_perception</exec_depend>
-  <exec_depend>visirl_planner</exec_depend>
+  <exec_depend>visirl_compute</exec_depend>
+  <exec_depend>visirl_ros</exec_depend>
+  <exec_depend>visirl_description</exec_depend>
   <exec_depend>visirl_sim</exec_depend>
-  <exec_depend>visirl_tools</exec_depend>
+  <exec_depend>visirl_perception</exec_depend>
+  <exec_depend>visirl_dynamics</exec_depend>
+  <exec_depend>visirl_planner</exec_depend>
 
+  <test_depend>visirl_testing</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -24,6 +24,7 @@ setup(
     entry_points={
         "console_scripts": [
             "keypoint_node = visirl_perception.keypoint_node:main",
+            "synthetic_keypoints = visirl_perception.synthetic_keypoints_node:main",
         ],
     },
 )

@@ -3,19 +3,21 @@
 <package format="3">
   <name>visirl_planner</name>
   <version>0.1.0</version>
-  <description>What runs on the robot to choose actions: costs (the registry, the paper's three, relational, task_frame), kinematics, goals, gradient MPC / CEM, the MPC controller, the policy interface, mpc_node.</description>
+  <description>What runs on the robot to choose actions: costs (the registry, the paper's three, relational, task_frame), goals, gradient MPC / CEM, the MPC controller, the policy interface, mpc_node.</description>
   <maintainer email="dev@visirl.invalid">visirl developers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
 
-  <exec_depend>visirl_dynamics</exec_depend>
   <exec_depend>visirl_msgs</exec_depend>
-  <exec_depend>visirl_perception</exec_depend>
+  <exec_depend>visirl_compute</exec_depend>
+  <exec_depend>visirl_ros</exec_depend>
+  <exec_depend>visirl_description</exec_depend>
   <exec_depend>visirl_sim</exec_depend>
-  <exec_depend>visirl_tools</exec_depend>
+  <exec_depend>visirl_perception</exec_depend>
+  <exec_depend>visirl_dynamics</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

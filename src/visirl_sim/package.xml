@@ -8,12 +8,15 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
 
   <exec_depend>visirl_msgs</exec_depend>
-  <exec_depend>visirl_tools</exec_depend>
+  <exec_depend>visirl_compute</exec_depend>
+  <exec_depend>visirl_ros</exec_depend>
+  <exec_depend>visirl_description</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

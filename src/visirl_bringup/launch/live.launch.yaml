@@ -52,14 +52,14 @@ launch:
     - {name: stale_after, value: 0.3}
 
 - node:
-    pkg: visirl_tools
+    pkg: visirl_ros2cli
     exec: bag_record
     name: recorder
     if: $(var recording)
     args: "-a -x ^/keypoints/image$ -o $(var record)"
 
 - node:
-    pkg: visirl_tools
+    pkg: visirl_ros2cli
     exec: foxglove_bridge
     name: foxglove_bridge
     if: $(var foxglove)

@@ -52,7 +52,7 @@ def test_eval_through_the_ros_graph_agrees_with_in_process_and_with_its_bags(tmp
     import json
     import subprocess
 
-    from visirl_tools.testing import cli_command
+    from visirl_testing.processes import cli_command
 
     out = {}
     for mode in ("in_process", "ros"):
@@ -76,7 +76,7 @@ def test_eval_through_the_ros_graph_agrees_with_in_process_and_with_its_bags(tmp
 def test_eval_ros_refuses_bc(ros_subprocess_env):
     import subprocess
 
-    from visirl_tools.testing import cli_command
+    from visirl_testing.processes import cli_command
 
     res = subprocess.run(cli_command("eval", "--policy", "bc", "--ros"), env=ros_subprocess_env, capture_output=True,
                          text=True, timeout=60)
@@ -127,7 +127,7 @@ def test_reward_agreement_ranks_a_reward_that_follows_the_task_above_one_that_do
     import torch
 
     from visirl_bringup.bench_airl import reward_agreement
-    from visirl_tools.stats import auc, spearman
+    from visirl_compute.stats import auc, spearman
 
     assert spearman(np.arange(5.0), np.arange(5.0) ** 3) == pytest.approx(1.0)
     assert auc(np.array([1.0, 2.0, 3.0, 4.0]), np.array([0, 0, 1, 1])) == 1.0

@@ -73,7 +73,7 @@ def test_parallel_pipeline_gives_the_serial_models_and_table(tiny_run, tmp_path)
 
     from visirl_bringup.evaluate import evaluate
     from visirl_perception.train import load_detector, sim_config_for
-    from visirl_tools.workers import PoolConfig
+    from visirl_compute.workers import PoolConfig
 
     serial, report, _ = tiny_run
     run = tmp_path / "run"
@@ -198,7 +198,7 @@ def test_the_yaml_file_holds_the_defaults():
 
 
 def test_the_two_camera_yaml_file_is_a_valid_config():
-    from visirl_tools.configs import from_mapping
+    from visirl_compute.configs import from_mapping
 
     path = Path(__file__).resolve().parents[1] / "config" / "pipeline_two_views.yaml"
     cfg = from_mapping(PipelineConfig, yaml.safe_load(path.read_text()))
@@ -220,7 +220,7 @@ def _airl_through_ros_and_bench(out: Path, env: dict) -> None:
     """The airl agent in agent_node through the graph gives the in-process episode; bench airl reads the run."""
     import subprocess
 
-    from visirl_tools.testing import cli_command
+    from visirl_testing.processes import cli_command
 
     res = subprocess.run(cli_command("eval", "--policy", "airl", "--ros", "--episodes", "1", *STEPS, "--models",
                                      str(out / "models"), "--demos", str(out / "data" / "demos"), "--json",
@@ -261,7 +261,7 @@ def _bench_irl_curve_runs(out: Path, env: dict) -> None:
     """`bench irl-curve` on the pipeline's models: one IRL run resumed from 1 to 2 iterations, evaluated at each."""
     import subprocess
 
-    from visirl_tools.testing import cli_command
+    from visirl_testing.processes import cli_command
 
     res = subprocess.run(cli_command("bench", "irl-curve", "--models", str(out / "models"), "--demos",
                                      str(out / "data" / "demos"), "--held-out", str(out / "data" / "heldout_demos"),
@@ -282,7 +282,7 @@ def _eval_ros_agrees(out: Path, env: dict) -> None:
     episode as the pipeline's in-process evaluation, up to float rounding of a different thread count."""
     import subprocess
 
-    from visirl_tools.testing import cli_command
+    from visirl_testing.processes import cli_command
 
     res = subprocess.run(cli_command("eval", "--policy", "irl:rbf", "--ros", "--episodes", "1", *STEPS, "--models",
                                      str(out / "models"), "--demos", str(out / "data" / "demos"), "--json",
@@ -364,7 +364,7 @@ def test_two_camera_pipeline_runs_through_to_the_evaluations(tmp_path):
 def test_stage_keys_follow_the_code_the_stage_runs(tmp_path, monkeypatch):
     """A change to a module a stage runs (or imports, directly or not) changes its key; other stages keep theirs."""
     import visirl_bringup.pipeline as pipeline
-    from visirl_tools import code_version as cv
+    from visirl_compute import code_version as cv
 
     base = {kind: cv.code_version(*mods) for kind, mods in pipeline.STAGE_CODE.items()}
     closure = cv.module_closure(*pipeline.STAGE_CODE["eval"])
@@ -541,7 +541,7 @@ def _launch_runs_the_live_graph(run: Path, env) -> None:
     everything with status 0 and no process left."""
     import subprocess
 
-    from visirl_tools.testing import cli_command
+    from visirl_testing.processes import cli_command
 
     assert (run / "live" / "params.yaml").is_file() and (run / "live" / "goal.npz").is_file()
     res = subprocess.run(cli_command("launch", f"run:={run}", "mode:=fast", "foxglove:=false", "--duration", "25"),

@@ -21,8 +21,8 @@ class EpisodeBags:
 
         from visirl_msgs.msg import EpisodeStatus
         from visirl_sim.messages import joint_state_msg, privileged_msg
-        from visirl_tools.bag import BagWriter
-        from visirl_tools.convert import ns_to_stamp, rgb_to_image_msg
+        from visirl_ros.bag import BagWriter
+        from visirl_ros.convert import ns_to_stamp, rgb_to_image_msg
 
         self.serialize = serialize_message
         self._types = (Float64MultiArray, EpisodeStatus, joint_state_msg, privileged_msg, BagWriter, ns_to_stamp,

@@ -73,7 +73,7 @@ REACH_COSTS = {"keypoints": {}, "keypoints+joints": {"joint_weight": 10.0}}
 def reach(dynamics, detector, cfg, episodes: int, seed: int, cost: str = "keypoints", progress: bool = True) -> dict:
     from visirl_planner.registry import make_cost
     from visirl_bringup.reach import run_reach
-    from visirl_tools.stats import wilson_interval
+    from visirl_compute.stats import wilson_interval
 
     kw = REACH_COSTS[cost]
     results = run_reach(dynamics, detector, lambda: make_cost("keypoint_goal",
@@ -94,7 +94,7 @@ def reach(dynamics, detector, cfg, episodes: int, seed: int, cost: str = "keypoi
 
 def add_bench_parser(bench_verbs) -> None:
     from visirl_planner.config import MpcConfig
-    from visirl_tools.cli.flags import add_config_flags
+    from visirl_compute.flags import add_config_flags
 
     p = bench_verbs.add_parser("mpc", help="MPC replanning latency and closed-loop reach success",
                                description=__doc__.split("\n\n")[0])
@@ -119,8 +119,8 @@ def cmd_bench_mpc(args) -> int:
     from visirl_dynamics.train import load_dynamics
     from visirl_perception.train import load_detector
     from visirl_planner.config import MpcConfig
-    from visirl_tools.checkpoint import CheckpointError
-    from visirl_tools.cli.flags import config_from_args
+    from visirl_compute.checkpoint import CheckpointError
+    from visirl_compute.flags import config_from_args
 
     try:
         dynamics = load_dynamics(args.dynamics)
@@ -194,8 +194,8 @@ def cmd_bench_irl(args) -> int:
     from visirl_learning.irl import BilevelIrl, IrlConfig, plot_curves, train_irl
     from visirl_planner.registry import load_cost
     from visirl_dynamics.data import make_demo_batch
-    from visirl_tools.bag import BagError
-    from visirl_tools.checkpoint import CheckpointError
+    from visirl_ros.bag import BagError
+    from visirl_compute.checkpoint import CheckpointError
 
     try:
         dynamics = load_dynamics(args.dynamics)
@@ -279,7 +279,7 @@ def add_irl_curve_bench_parser(bench_verbs) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/bench_irl_curve"),
                    help="folder for the cost checkpoint and the plot (replaced)")
     p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
-    from visirl_tools.workers import add_pool_flags
+    from visirl_compute.workers import add_pool_flags
 
     add_pool_flags(p)
     p.set_defaults(func=cmd_bench_irl_curve)
@@ -311,10 +311,10 @@ def cmd_bench_irl_curve(args) -> int:
     from visirl_bringup.evaluate import evaluate, summarize
     from visirl_learning.irl import IrlConfig, train_irl
     from visirl_dynamics.data import make_demo_batch
-    from visirl_tools.workers import pool_from_args
+    from visirl_compute.workers import pool_from_args
     from visirl_bringup.pipeline import PipelineConfig
-    from visirl_tools.bag import BagError
-    from visirl_tools.checkpoint import CheckpointError
+    from visirl_ros.bag import BagError
+    from visirl_compute.checkpoint import CheckpointError
 
     if args.cost not in LEARNABLE_COSTS:
         print(f"error: unknown cost {args.cost!r} (one of {', '.join(sorted(LEARNABLE_COSTS))})", file=sys.stderr)
@@ -343,7 +343,7 @@ def cmd_bench_irl_curve(args) -> int:
     ckpt = args.out / f"irl_{args.cost}.safetensors"
     policy_name = f"irl:{args.cost}"
     try:
-        from visirl_tools.configs import parse_assignments
+        from visirl_compute.configs import parse_assignments
 
         extra = parse_assignments(args.irl, "--irl")
         cfg = IrlConfig(**{**extra, "cost": args.cost, "iterations": max(args.at), "threads": args.threads})
@@ -357,7 +357,7 @@ def cmd_bench_irl_curve(args) -> int:
     seeds = range(args.seed, args.seed + args.episodes)
     import contextlib
 
-    from visirl_tools.workers import machine_cores, ray_session
+    from visirl_compute.workers import machine_cores, ray_session
 
     rows = []
     # One Ray for every evaluation of the curve (each builds its workers for the checkpoint of its point).
@@ -379,7 +379,7 @@ def cmd_bench_irl_curve(args) -> int:
             print(f"  {k:>6d} iterations: {s['successes']}/{s['episodes']} "
                   f"({100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} %)"
                   + (f", held-out L_IRL {row['held_out_loss']:.3f}" if "held_out_loss" in row else ""), flush=True)
-    from visirl_tools.stats import mcnemar_exact
+    from visirl_compute.stats import mcnemar_exact
 
     for r in rows[1:]:  # each point paired against the first (e.g. the untrained cost, --at 0) on the same scenes
         only, first, p = mcnemar_exact(r["success_by_seed"], rows[0]["success_by_seed"])

@@ -94,7 +94,7 @@ def add_airl_bench_parser(bench_verbs) -> None:
 
 
 def _load_buffer(stem: Path) -> dict:
-    from visirl_tools.checkpoint import CheckpointError, load_bundle
+    from visirl_compute.checkpoint import CheckpointError, load_bundle
 
     tensors, _ = load_bundle(stem.parent / f"{stem.name}_buffer.safetensors", "airl_buffer")
     buf = {k[len("extra/"):]: v for k, v in tensors.items() if k.startswith("extra/")}
@@ -116,7 +116,7 @@ def cmd_bench_airl(args) -> int:
     import torch
 
     from visirl_learning.airl import load_airl
-    from visirl_tools.checkpoint import CheckpointError
+    from visirl_compute.checkpoint import CheckpointError
 
     torch.set_num_threads(args.threads)
     rows = []

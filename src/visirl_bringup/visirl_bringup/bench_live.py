@@ -27,7 +27,7 @@ import numpy as np
 
 def _rss_mb(pid: int | None) -> float | None:
     """Resident memory (MiB) of a launched process; None while it is not running."""
-    from visirl_tools.stats import current_rss_mb
+    from visirl_compute.memory import current_rss_mb
 
     mb = None if pid is None else current_rss_mb(pid)
     return None if mb is None or mb != mb else mb
@@ -140,9 +140,9 @@ def held_after(speed, t_kill, still: float = 0.02, settle=0.3):
 
 def cmd_bench_live(args) -> int:
     from visirl_bringup.live import LiveMonitor, default_launch_file, prepare_live
-    from visirl_tools.launch_file import LaunchFileError, load_launch_file
-    from visirl_tools.launcher import Launcher
-    from visirl_tools.rosnode import private_node
+    from visirl_ros2cli.launch_file import LaunchFileError, load_launch_file
+    from visirl_ros2cli.launcher import Launcher
+    from visirl_ros.node import private_node
 
     run = args.run
     try:

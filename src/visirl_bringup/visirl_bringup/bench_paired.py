@@ -16,7 +16,7 @@ from pathlib import Path
 def paired_rows(evals: dict[str, dict]) -> list[dict]:
     """evals: name -> eval JSON ({'episodes': [{'seed', 'success'}, ...]}); the rows of the comparison with the
     first, on the seeds both ran."""
-    from visirl_tools.stats import mcnemar_exact
+    from visirl_compute.stats import mcnemar_exact
 
     by_seed = {name: {int(e["seed"]): bool(e["success"]) for e in ev["episodes"]} for name, ev in evals.items()}
     names = list(by_seed)

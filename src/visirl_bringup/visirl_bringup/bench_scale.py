@@ -8,7 +8,7 @@ evaluation on bigger machines (a model, printed as one).
 
 threads: a keypoint-training step and an IRL-sized step, alone and two copies side by side: with 2 threads
 each (libgomp's default spin wait, or other GOMP_SPINCOUNT values with --spin), with the thread policy (2
-wanted, shared through visirl_tools.threads' ledger), and with 1 thread each: the slowdown of each job when
+wanted, shared through visirl_compute.threads' ledger), and with 1 thread each: the slowdown of each job when
 another runs beside it.
 """
 
@@ -121,7 +121,7 @@ def _measure_eval(args, workers: int) -> dict:
     from visirl_bringup.evaluate import evaluate
     from visirl_bringup.pipeline import PipelineConfig
     from visirl_perception.train import load_detector, sim_config_for
-    from visirl_tools.workers import PoolConfig
+    from visirl_compute.workers import PoolConfig
 
     detector = load_detector(args.models / "keypoints.safetensors")
     mpc = PipelineConfig().mpc_for(args.policy)
@@ -139,7 +139,7 @@ def _measure_eval(args, workers: int) -> dict:
 
 def _measure_collect(args, workers: int) -> dict:
     from visirl_sim.record import COLLECT_EXPERT, record_episodes
-    from visirl_tools.workers import PoolConfig
+    from visirl_compute.workers import PoolConfig
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.monotonic()
@@ -152,9 +152,9 @@ def _measure_collect(args, workers: int) -> dict:
 
 
 def cmd_bench_scale(args) -> int:
-    from visirl_tools.bag import BagError
-    from visirl_tools.checkpoint import CheckpointError
-    from visirl_tools.workers import machine_cores
+    from visirl_ros.bag import BagError
+    from visirl_compute.checkpoint import CheckpointError
+    from visirl_compute.workers import machine_cores
 
     cores = machine_cores()
     counts = args.workers or sorted({1, cores, *[2 ** k for k in range(1, 8) if 2 ** k < cores]})
@@ -224,7 +224,7 @@ kind, threads, iters, ledger = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), 
 torch.set_num_threads(threads)
 budget = None
 if ledger:  # the thread policy: its share of the cores, re-read every 2 s
-    from visirl_tools.threads import ThreadBudget
+    from visirl_compute.threads import ThreadBudget
     budget = ThreadBudget(threads)
     budget.refresh(force=True)
 torch.manual_seed(0)
@@ -279,7 +279,7 @@ def _probe(kind: str, threads: int, iters: int, spin: str | None, pair: bool) ->
 
 
 def cmd_bench_threads(args) -> int:
-    from visirl_tools.workers import machine_cores
+    from visirl_compute.workers import machine_cores
 
     cores = machine_cores()
     print(f"bench threads on {cores} cores: seconds per step alone and with a second copy beside it "

@@ -1,4 +1,4 @@
-"""`./visirl bench wrist`: how well the wrist camera sees the cube (visirl_perception.yaw): its yaw (mod 90 deg) and
+"""`./visirl bench wrist`: how well the wrist camera sees the cube (visirl_perception.wrist_cube): its yaw (mod 90 deg) and
 its position, on held-out frames, against the simulator's poses (labels to measure only).
 
 Frames: in each scene (seeds from --seed) the scripted expert drives the hand towards the cube for a random
@@ -25,8 +25,9 @@ def measure(seeds, turns_per_scene: int = 2, image_size: int = 32, rng_seed: int
     import torch
     from tqdm import tqdm
 
-    from visirl_perception.yaw import WristCamera, centroid, image_angle, world_yaw, wrap_quarter
-    from visirl_planner.kinematics import PandaFK, frame_yaw
+    from visirl_description.cameras import WristCamera, world_yaw, wrap_quarter
+    from visirl_perception.wrist_cube import centroid, image_angle
+    from visirl_description.kinematics import PandaFK, frame_yaw
     from visirl_sim.config import SimConfig
     from visirl_sim.expert import ScriptedExpert
     from visirl_sim.panda_env import PandaPickPlaceEnv

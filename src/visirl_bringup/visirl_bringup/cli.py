@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from visirl_tools.cli import bag, service, topic
+from visirl_ros2cli import bag, service, topic
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="./visirl", description="visirl command-line tools")
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             args.launch_args = list(args.launch_args) + extra
         else:
             parser.error(f"unrecognized arguments: {' '.join(extra)}")
-    from visirl_tools.cli.common import install_sigterm, interrupted_status
+    from visirl_ros2cli.common import install_sigterm, interrupted_status
 
     install_sigterm()  # SIGTERM unwinds like Ctrl-C: checkpoints and bags are closed by their `finally`
     try:

@@ -11,7 +11,7 @@ from visirl_learning.config import LEARNABLE_COSTS
 
 def add_parser(verbs) -> None:
     from visirl_planner.config import MpcConfig
-    from visirl_tools.cli.flags import add_config_flags
+    from visirl_compute.flags import add_config_flags
 
     p = verbs.add_parser("eval", help="closed-loop success of a policy on held-out scenes",
                          description=__doc__.split("\n\n")[0] + " Policies: expert, bc, replay, fm, irl:<cost>, airl, airl:<checkpoint>.")
@@ -51,7 +51,7 @@ def add_parser(verbs) -> None:
     p.add_argument("--ros", action="store_true",
                    help="run through the ROS graph: sim_node (lockstep), keypoint_node and mpc_node, agent_node or expert_node "
                         "as processes, in a ROS domain of their own (policies expert, fm, irl:<cost>; airl with agent_node)")
-    from visirl_tools.workers import add_pool_flags
+    from visirl_compute.workers import add_pool_flags
 
     add_pool_flags(p)
     add_config_flags(p, MpcConfig, exclude=("seed",))
@@ -65,7 +65,7 @@ def mpc_config(args, policy: str):
     from dataclasses import asdict
 
     from visirl_bringup.pipeline import PipelineConfig
-    from visirl_tools.configs import from_mapping
+    from visirl_compute.configs import from_mapping
 
     base = PipelineConfig().mpc_for(policy)
     given = {k.split(".", 1)[1]: v for k, v in vars(args).items() if k.startswith("MpcConfig.") and v is not None}
@@ -76,10 +76,10 @@ def cmd_eval(args) -> int:
     from visirl_bringup.policies import check_policy_name, make_policy
     from visirl_sim.success import success_from_bag
     from visirl_bringup.evaluate import evaluate, frame_strip, summarize, write_gif
-    from visirl_tools.workers import pool_from_args
+    from visirl_compute.workers import pool_from_args
     from visirl_sim.config import SimConfig
-    from visirl_tools.bag import BagError
-    from visirl_tools.checkpoint import CheckpointError
+    from visirl_ros.bag import BagError
+    from visirl_compute.checkpoint import CheckpointError
 
     if args.ros and args.policy in ("bc", "replay"):
         print(f"error: --ros: {args.policy} has no node; --ros runs expert, fm, irl:<cost> and airl", file=sys.stderr)
@@ -115,7 +115,7 @@ def cmd_eval(args) -> int:
             sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
         if args.prior_only and (args.ros or not args.policy.startswith("airl")):
             raise ValueError("--prior-only: airl policies in process only")
-        from visirl_tools.configs import parse_assignments
+        from visirl_compute.configs import parse_assignments
 
         planner = parse_assignments(args.airl_planner, "--airl-planner")
         if planner and (args.ros or args.prior_only):

@@ -158,7 +158,7 @@ def run_episodes(policy, seeds, sim: SimConfig, recorder=None, frames_of_first: 
 
 
 class EvalWorker:
-    """One worker of an evaluation (visirl_tools.workers.WorkerPool): the policy and the simulator are built
+    """One worker of an evaluation (visirl_compute.workers.WorkerPool): the policy and the simulator are built
     once, `episode(index, seed)` runs one closed-loop episode (as `run_episodes` does) and returns its result,
     the first episode's frames when asked, and the index entry of its bag with `record`."""
 
@@ -206,12 +206,12 @@ def evaluate(policy, models, demos, mpc_cfg, sim: SimConfig, seeds, pool=None, r
              on_result=None, planner: dict | None = None):
     """Closed-loop results of `policy` (a name, or a picklable factory of the policy) on `seeds`, in seed
     order, spread over the workers of `pool`
-    (visirl_tools.workers.PoolConfig; default one, in this process). Returns (results, the first episode's
+    (visirl_compute.workers.PoolConfig; default one, in this process). Returns (results, the first episode's
     frames or None, bag index entries or None); with `record` the bags and DIR/episodes.yaml are written.
     Every episode is the same whichever worker runs it: the scene comes from its seed alone and the policy is
     reset per episode. `built`: the policy already made (used when the pool runs in this process).
     `on_result(index, result, pool)`: sees each episode as it arrives (with the WorkerPool)."""
-    from visirl_tools.workers import PoolConfig, WorkerPool
+    from visirl_compute.workers import PoolConfig, WorkerPool
 
     pool = pool or PoolConfig(workers=1)
     seeds = [int(s) for s in seeds]
@@ -233,7 +233,7 @@ def evaluate(policy, models, demos, mpc_cfg, sim: SimConfig, seeds, pool=None, r
 
 
 def summarize(results: list[EpisodeResult]) -> dict:
-    from visirl_tools.stats import wilson_interval
+    from visirl_compute.stats import wilson_interval
 
     n, ok = len(results), sum(r.success for r in results)
     lo, hi = wilson_interval(ok, n)

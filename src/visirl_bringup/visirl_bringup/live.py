@@ -49,7 +49,7 @@ class LiveMonitor:
 
     def __init__(self, node_names: list[str], out=sys.stdout, discovery_timeout: float = 30.0):
         from visirl_msgs.msg import EpisodeStatus
-        from visirl_tools.rosnode import private_node
+        from visirl_ros.node import private_node
 
         self.out = out
         self._ctx = private_node(f"_visirl_launch_{os.getpid()}", enable_rosout=False,
@@ -144,8 +144,8 @@ def add_parser(verbs) -> None:
 
 
 def cmd_launch(args) -> int:
-    from visirl_tools.launch_file import LaunchFileError, load_launch_file
-    from visirl_tools.launcher import Launcher
+    from visirl_ros2cli.launch_file import LaunchFileError, load_launch_file
+    from visirl_ros2cli.launcher import Launcher
 
     file = args.file
     extra = list(args.launch_args)

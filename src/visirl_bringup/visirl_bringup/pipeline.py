@@ -154,7 +154,7 @@ class PipelineConfig:
             raise ValueError("PipelineConfig.airl_minutes must be >= 0 (0: no airl stage)")
         self.airl_config()  # FIELD=VALUE pairs that AirlConfig accepts
         self.airl_observation_config()
-        from visirl_tools.precision import PRECISIONS, is_device_name
+        from visirl_compute.precision import PRECISIONS, is_device_name
 
         if self.keypoint_precision not in PRECISIONS:
             raise ValueError(f"PipelineConfig: keypoint_precision must be auto, fp32 or bf16, got {self.keypoint_precision!r}")
@@ -167,14 +167,14 @@ class PipelineConfig:
     def airl_observation_config(self):
         """The agent's ObservationConfig (`airl_observation` over the defaults)."""
         from visirl_learning.agent_env import ObservationConfig
-        from visirl_tools.configs import from_mapping
+        from visirl_compute.configs import from_mapping
 
         return from_mapping(ObservationConfig, _assignments(self.airl_observation, "airl_observation", set()))
 
     def airl_config(self):
         """The AirlConfig of the airl stage: `airl` over the defaults, the budget and seed from this config."""
         from visirl_learning.config import AirlConfig
-        from visirl_tools.configs import from_mapping
+        from visirl_compute.configs import from_mapping
 
         extra = _assignments(self.airl, "airl", {"minutes", "seed", "threads"})
         return from_mapping(AirlConfig, {**extra, "minutes": self.airl_minutes or 1.0, "seed": self.seed,
@@ -194,7 +194,7 @@ class PipelineConfig:
     def keypoint_config(self):
         """The detector's KeypointConfig: K, image size and views from their fields, `keypoint_model` for the rest."""
         from visirl_perception.config import KeypointConfig
-        from visirl_tools.configs import from_mapping
+        from visirl_compute.configs import from_mapping
 
         extra = _assignments(self.keypoint_model, "keypoint_model", {"num_keypoints", "image_size", "views"})
         return from_mapping(KeypointConfig, {**extra, "num_keypoints": self.num_keypoints,
@@ -203,7 +203,7 @@ class PipelineConfig:
     def mpc_for(self, policy: str):
         """The MpcConfig a policy is evaluated with."""
         from visirl_planner.config import MpcConfig
-        from visirl_tools.configs import from_mapping, parse_assignments
+        from visirl_compute.configs import from_mapping, parse_assignments
 
         name = policy.partition("@")[0]
         if name.startswith("irl:keypoint_frame"):  # and its weighted / time_dependent parameterisations
@@ -216,7 +216,7 @@ class PipelineConfig:
 
 def _assignments(items, field: str, own: set[str]) -> dict:
     """A PipelineConfig FIELD=VALUE list as a dict; ValueError for fields that PipelineConfig sets itself."""
-    from visirl_tools.configs import parse_assignments
+    from visirl_compute.configs import parse_assignments
 
     extra = parse_assignments(items, f"PipelineConfig.{field}")
     bad = sorted(own & set(extra))
@@ -236,7 +236,7 @@ STAGE_CODE = {
     "live": ("visirl_bringup.live_files",),
 }
 """The modules each kind of stage runs: their source, and that of every workspace module they import, is part of
-the stage's key (visirl_tools.code_version), so a change to the code a stage runs re-runs it."""
+the stage's key (visirl_compute.code_version), so a change to the code a stage runs re-runs it."""
 
 
 def _hash(data) -> str:
@@ -264,7 +264,7 @@ class Runner:
 
     def code(self, stage: str) -> str:
         """The code version of a stage (STAGE_CODE by the stage's kind: its name's prefix)."""
-        from visirl_tools.code_version import code_version
+        from visirl_compute.code_version import code_version
 
         kind = self.code_kind(stage)
         if kind not in STAGE_CODE:
@@ -312,8 +312,8 @@ class Runner:
 
     def execute(self, pool=None) -> None:
         """Run the added stages: in order in this process (pool None or local), or on Ray workers as many
-        at once as the cores allow, each as soon as the stages it reads are done (visirl_tools.workers)."""
-        from visirl_tools.workers import GraphTask, PoolConfig, run_graph
+        at once as the cores allow, each as soon as the stages it reads are done (visirl_compute.workers)."""
+        from visirl_compute.workers import GraphTask, PoolConfig, run_graph
 
         pool = pool or PoolConfig(workers=1)
         (self.out / "logs").mkdir(exist_ok=True)
@@ -343,7 +343,7 @@ class Runner:
 
 
 def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None, dry_run: bool = False) -> dict:
-    """Every stage; `pool` (visirl_tools.workers.PoolConfig): run independent stages at once on worker
+    """Every stage; `pool` (visirl_compute.workers.PoolConfig): run independent stages at once on worker
     processes (default: one after the other in this process). The results are the same either way: each stage
     has its own fixed thread budget (IRL and the evaluations 1 thread, the keypoint and dynamics trainings
     PipelineConfig.threads, the recordings 2 cores for their node processes). `dry_run`: run nothing, write
@@ -358,7 +358,7 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None, dry_run: 
     from visirl_dynamics.data import make_demo_batch
     from visirl_learning.irl import train_irl
     from visirl_sim.record import COLLECT_EXPERT, record_episodes, recorded_cameras, typed_sim_fields
-    from visirl_tools.workers import PoolConfig
+    from visirl_compute.workers import PoolConfig
 
     out = Path(out)
     r = Runner(out, cfg, log, dry_run=dry_run)
@@ -567,7 +567,7 @@ def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: d
 
 
 def add_parser(verbs) -> None:
-    from visirl_tools.cli.flags import add_config_flags
+    from visirl_compute.flags import add_config_flags
 
     p = verbs.add_parser("pipeline", help="the main job: demos -> keypoints -> dynamics -> IRL -> evaluation report",
                          description=__doc__.split("\n\n")[0] + " Re-runs skip finished stages.")
@@ -575,7 +575,7 @@ def add_parser(verbs) -> None:
     p.add_argument("--config", type=Path, help="YAML file with PipelineConfig fields (flags override it)")
     p.add_argument("--dry-run", action="store_true",
                    help="list the stages that would run and those that are cached, then stop (nothing is written)")
-    from visirl_tools.workers import add_pool_flags
+    from visirl_compute.workers import add_pool_flags
 
     add_pool_flags(p)
     add_config_flags(p, PipelineConfig)
@@ -585,10 +585,10 @@ def add_parser(verbs) -> None:
 def cmd_pipeline(args) -> int:
     import yaml
 
-    from visirl_tools.bag import BagError
-    from visirl_tools.checkpoint import CheckpointError
-    from visirl_tools.cli.flags import config_from_args
-    from visirl_tools.configs import from_mapping
+    from visirl_ros.bag import BagError
+    from visirl_compute.checkpoint import CheckpointError
+    from visirl_compute.flags import config_from_args
+    from visirl_compute.configs import from_mapping
 
     try:
         base = {}
@@ -599,7 +599,7 @@ def cmd_pipeline(args) -> int:
                  if getattr(args, f"PipelineConfig.{f.name}", None) is not None}
         cfg = from_mapping(PipelineConfig, {**base, **given})
         t0 = time.monotonic()
-        from visirl_tools.workers import pool_from_args
+        from visirl_compute.workers import pool_from_args
 
         from tqdm import tqdm
 

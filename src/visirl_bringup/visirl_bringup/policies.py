@@ -114,7 +114,7 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=Non
                             log=lambda _t: None)
     policy = MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg, batch.q, batch.u)
     if sim is not None:
-        from visirl_perception.yaw import WristCamera
+        from visirl_description.cameras import WristCamera
 
         policy.ctrl.wrist_camera = WristCamera.from_sim(sim)  # the calibration of the wrist camera it reads
     return policy

@@ -45,9 +45,10 @@ def run_episodes_ros(policy: str, models: Path, demos_z, mpc_cfg, sim, seeds, re
     from visirl_msgs.msg import EpisodeStatus, PrivilegedState
     from visirl_msgs.srv import ResetEpisode
     from visirl_sim.record import TOPICS, Recorder
-    from visirl_tools.launch import check_alive, executable, launched, ros_args
-    from visirl_tools.ros_env import session_domain_id
-    from visirl_tools.rosnode import private_node, spin_until, synced_subscriptions
+    from visirl_ros.processes import check_alive, executable, launched
+    from visirl_ros.ros_args import ros_args
+    from visirl_ros.ros_env import session_domain_id
+    from visirl_ros.node import private_node, spin_until, synced_subscriptions
 
     seeds = [int(s) for s in seeds]
     domain = session_domain_id(os.getpid() + 53)
@@ -180,7 +181,7 @@ def write_index(record: Path, policy: str, sim, first_seed: int, results: list[E
 def _non_default_fields(sim) -> dict:
     """The SimConfig fields of `sim` that differ from the defaults (cameras, views, ...), as ROS parameters."""
     from visirl_sim.config import SimConfig
-    from visirl_tools.configs import to_dict
+    from visirl_compute.configs import to_dict
 
     mine, default = to_dict(sim), to_dict(SimConfig())
     return {k: v for k, v in mine.items() if v != default[k] and k not in ("image_size", "max_steps")}

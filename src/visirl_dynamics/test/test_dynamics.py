@@ -14,7 +14,7 @@ from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
 from visirl_dynamics.data import Sequence, make_windows, relative_action, sequences_from_encoded
 from visirl_dynamics.model import DynamicsModel
 from visirl_dynamics.train import CHECKPOINT_KIND, load_dynamics, open_loop_errors, train_dynamics
-from visirl_tools.checkpoint import CheckpointError, save_checkpoint
+from visirl_compute.checkpoint import CheckpointError, save_checkpoint
 
 K = 4
 
@@ -119,7 +119,7 @@ def _train_for_kill(path) -> None:
 
 
 def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path):
-    from visirl_tools.testing import sigkill_during
+    from visirl_testing.processes import sigkill_during
 
     sigkill_during(__file__, "_train_for_kill", tmp_path / "killed.safetensors")
     killed_at = load_dynamics(tmp_path / "killed.safetensors")  # the last checkpoint is whole (atomic writes)

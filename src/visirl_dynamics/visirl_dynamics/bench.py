@@ -215,7 +215,7 @@ def add_bench_parser(bench_verbs) -> None:
 def cmd_bench_dynamics(args) -> int:
     from visirl_dynamics.data import load_sequences
     from visirl_dynamics.train import load_dynamics
-    from visirl_tools.bag import BagError
+    from visirl_ros.bag import BagError
 
     try:
         model = load_dynamics(args.checkpoint)

@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
-from visirl_tools.cli.flags import add_config_flags, config_from_args
+from visirl_compute.flags import add_config_flags, config_from_args
 
 
 def add_train_parser(train_verbs) -> None:
@@ -27,8 +27,8 @@ def cmd_train_dynamics(args) -> int:
     from visirl_dynamics.data import load_sequences
     from visirl_dynamics.train import train_dynamics
     from visirl_perception.train import load_detector
-    from visirl_tools.bag import BagError
-    from visirl_tools.checkpoint import CheckpointError
+    from visirl_ros.bag import BagError
+    from visirl_compute.checkpoint import CheckpointError
 
     try:
         detector = load_detector(args.keypoints)

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from visirl_tools.bag import BagError
+from visirl_ros.bag import BagError
 
 if TYPE_CHECKING:
     import torch

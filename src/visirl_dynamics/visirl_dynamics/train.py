@@ -21,7 +21,8 @@ import torch
 from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
 from visirl_dynamics.data import Sequence, Windows, make_windows
 from visirl_dynamics.model import DynamicsModel
-from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint, write_json_atomic
+from visirl_compute.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
+from visirl_compute.files import write_json_atomic
 
 CHECKPOINT_KIND = "dynamics"
 
@@ -79,7 +80,7 @@ def train_dynamics(seqs: list[Sequence], out: str | Path, model_cfg: DynamicsCon
     from tqdm import tqdm
 
     out = Path(out)
-    from visirl_tools.threads import process_budget
+    from visirl_compute.threads import process_budget
 
     budget = process_budget(cfg.threads)  # the thread policy: its share of the cores, re-read while it trains
     k = int(seqs[0].z.shape[1])
@@ -95,7 +96,7 @@ def train_dynamics(seqs: list[Sequence], out: str | Path, model_cfg: DynamicsCon
     flat = lambda a: torch.from_numpy(a)  # noqa: E731
     model.set_normalization(flat(train_w.z[:, 0]), flat(train_w.q[:, 1]), flat(train_w.q[:, 0]),
                             flat(train_w.du[:, 0]), flat(train_w.z[:, 1]), flat(train_w.q[:, 2]))
-    from visirl_tools.precision import resolve_device
+    from visirl_compute.precision import resolve_device
 
     device = resolve_device(cfg.device)
     model.to(device)

@@ -14,7 +14,7 @@ from visirl_learning.agent_env import StepInfo
 from visirl_learning.airl import AirlConfig, evaluate_agent, load_airl, train_airl
 from visirl_learning.discriminator import Discriminator, DiscriminatorConfig
 from visirl_learning.tdmpc import TdmpcAgent, TdmpcConfig, td_target
-from visirl_tools.checkpoint import CheckpointError
+from visirl_compute.checkpoint import CheckpointError
 
 GOAL = np.array([0.5, 0.5])
 
@@ -331,7 +331,7 @@ def _synthetic_demo_seqs(n: int = 8, k: int = 4, seed: int = 0):
     step the fingers begin to close); the other keypoints are noise."""
     from visirl_dynamics.data import Sequence
     from visirl_learning.actions import ActionSpace
-    from visirl_sim.robot import REST_POSE
+    from visirl_description.panda import REST_POSE
 
     actions, rng, seqs = ActionSpace(), np.random.default_rng(seed), []
     for i in range(n):

@@ -184,7 +184,7 @@ def _train_for_kill(path) -> None:
 
 
 def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path):
-    from visirl_tools.testing import sigkill_during
+    from visirl_testing.processes import sigkill_during
 
     sigkill_during(__file__, "_train_for_kill", tmp_path / "killed.safetensors")
     _train_for_kill(tmp_path / "killed.safetensors")

@@ -14,7 +14,7 @@ from visirl_perception.keypoint_net import KeypointConfig, Transporter
 from visirl_perception.train import CHECKPOINT_KIND as KP_KIND
 from visirl_learning.trainer_node import TrainerNode
 from visirl_sim.record import record_episodes
-from visirl_tools.checkpoint import load_checkpoint, save_checkpoint
+from visirl_compute.checkpoint import load_checkpoint, save_checkpoint
 
 K = 4
 

@@ -5,7 +5,7 @@ An action a in [-1, 1]^5 is (dx, dy, dz, dyaw, grip): move the grasp frame (betw
 a[:3] x `step_m` from where the joints say it is now, turn it about the vertical by a[3] x `yaw_step`, and set
 each finger to (a[4] + 1) / 2 x 0.04 m (-1 closed, +1 open). The hand is kept pointing down. A damped
 least-squares IK over the 7 arm joints (the redundancy pulled to the expert's rest pose) turns that into the
-absolute 8-value joint command the simulator takes; it uses the URDF's kinematic chain (visirl_planner.kinematics.panda_chain), i.e. what
+absolute 8-value joint command the simulator takes; it uses the URDF's kinematic chain (visirl_description.kinematics.panda_chain), i.e. what
 a real robot knows about itself, never the simulator. This is the end-effector action space of panda-gym and
 Meta-World; the joint-space alternative leaves a learner 8 coupled dimensions for the same motion.
 
@@ -20,11 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
-
-FINGER_OPEN = 0.04
-"""m per finger, fully open."""
-
+from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER, FINGER_OPEN, REST_POSE
 
 @dataclass(frozen=True)
 class ActionConfig:
@@ -59,7 +55,7 @@ class ActionSpace:
     dim = 5
 
     def __init__(self, cfg: ActionConfig | None = None):
-        from visirl_planner.kinematics import panda_chain
+        from visirl_description.kinematics import panda_chain  # torch: only when the space is built
 
         self.cfg = cfg or ActionConfig()
         origins, tip = panda_chain()
@@ -91,9 +87,7 @@ class ActionSpace:
     def ik(self, q: np.ndarray, target: np.ndarray, yaw: float) -> np.ndarray:
         """Joints (7,) near q with the grasp frame at `target`, pointing down, its x axis at `yaw`: damped least
         squares on position and orientation over the 7 arm joints, the redundancy pulled towards the expert's
-        rest pose (visirl_sim.robot.REST_POSE) in the null space."""
-        from visirl_sim.robot import REST_POSE
-
+        rest pose (visirl_description.panda.REST_POSE) in the null space."""
         q = np.asarray(q[:7], dtype=np.float64).copy()
         c, s = np.cos(yaw), np.sin(yaw)
         # grasp frame pointing down (z = -world z) with x at yaw: columns x, y, z

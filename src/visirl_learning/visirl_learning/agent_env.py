@@ -176,7 +176,7 @@ class Observer:
 
 def observer_from_meta(extra: dict, actions: ActionSpace, num_keypoints: int, image_size: int, views: int) -> Observer:
     """The Observer a checkpoint's metadata describes (BASIC where it says none: older checkpoints)."""
-    from visirl_tools.configs import from_mapping
+    from visirl_compute.configs import from_mapping
 
     spec = extra.get("observer") or {}
     # fields a checkpoint does not name take the value they had before they existed (not today's default)
@@ -380,7 +380,7 @@ def panda_setup(demo_folders, keypoints_ckpt, action_cfg=None, episode_steps: in
     from visirl_dynamics.data import load_sequences
     from visirl_perception.train import load_detector
     from visirl_sim.config import SimConfig
-    from visirl_tools.configs import from_mapping
+    from visirl_compute.configs import from_mapping
 
     detector = load_detector(keypoints_ckpt)
     size, views = detector.cfg.image_size, detector.cfg.views

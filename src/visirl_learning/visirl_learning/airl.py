@@ -107,7 +107,7 @@ class Run:
 
 def save_airl(path: Path, agent: TdmpcAgent, disc: Discriminator, run: Run, configs: dict, meta: dict) -> None:
     """The checkpoint (see the module docstring), atomically."""
-    from visirl_tools.checkpoint import save_bundle
+    from visirl_compute.checkpoint import save_bundle
 
     save_bundle(path, CHECKPOINT_KIND,
                 modules={"model": agent.model, "disc": disc},
@@ -123,8 +123,8 @@ def load_airl(path: str | Path, restore_rng: bool = False):
     """(agent, discriminator, action config, checkpoint metadata) of an airl checkpoint; CheckpointError (one
     line naming the file) when missing, corrupt, or not an airl checkpoint."""
     from visirl_learning.actions import ActionConfig
-    from visirl_tools.checkpoint import CheckpointError, load_bundle
-    from visirl_tools.configs import from_mapping
+    from visirl_compute.checkpoint import CheckpointError, load_bundle
+    from visirl_compute.configs import from_mapping
 
     tensors, meta = load_bundle(path, CHECKPOINT_KIND)
     try:
@@ -132,7 +132,7 @@ def load_airl(path: str | Path, restore_rng: bool = False):
         agent = TdmpcAgent(cfgs["obs_dim"], cfgs["act_dim"], from_mapping(TdmpcConfig, cfgs["agent"]))
         disc = Discriminator(cfgs["obs_dim"], from_mapping(DiscriminatorConfig, cfgs["discriminator"]))
         actions = from_mapping(ActionConfig, cfgs["actions"])
-        from visirl_tools.checkpoint import restore_bundle
+        from visirl_compute.checkpoint import restore_bundle
 
         restore_bundle(tensors, meta, {"model": agent.model, "disc": disc},
                        {"optim": agent.optim, "pi_optim": agent.pi_optim, "disc_optim": disc.optim}, restore_rng)
@@ -198,8 +198,9 @@ def train_airl(make_env: Callable, demos: dict[str, np.ndarray], out: str | Path
     run checkpoints and returns (a restart resumes)."""
     from tqdm import tqdm
 
-    from visirl_tools.checkpoint import CheckpointError, write_json_atomic
-    from visirl_tools.configs import to_dict
+    from visirl_compute.checkpoint import CheckpointError
+    from visirl_compute.files import write_json_atomic
+    from visirl_compute.configs import to_dict
 
     log = log or (lambda text: print(f"note: {text}", file=sys.stderr))
     once = LogOnce(log)
@@ -239,7 +240,7 @@ def train_airl(make_env: Callable, demos: dict[str, np.ndarray], out: str | Path
         run = Run(old["step"], ex["episodes"], ex["seconds"], ex["history"], ex["evals"], ex.get("skipped", {}))
         once.counts.update(run.skipped)
         if buf_path.exists():
-            from visirl_tools.checkpoint import load_bundle
+            from visirl_compute.checkpoint import load_bundle
 
             bt, bmeta = load_bundle(buf_path, "airl_buffer")
             buffer.load({k[len("extra/"):]: v for k, v in bt.items() if k.startswith("extra/")})
@@ -258,7 +259,7 @@ def train_airl(make_env: Callable, demos: dict[str, np.ndarray], out: str | Path
         run.seconds = elapsed()
         run.skipped = dict(once.counts)
         save_airl(ckpt, agent, disc, run, configs, meta or {})
-        from visirl_tools.checkpoint import save_bundle
+        from visirl_compute.checkpoint import save_bundle
 
         save_bundle(buf_path, "airl_buffer", {}, {}, {}, run.step, extra_tensors=buffer.tensors())
 

@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from visirl_learning.config import BcConfig, FmConfig, ReplayConfig  # noqa: F401  (re-exported)
-from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
+from visirl_compute.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
 
 BC_KIND = "bc"
 REPLAY_KIND = "replay"

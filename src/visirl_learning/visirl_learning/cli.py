@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from visirl_learning.config import IrlConfig
-from visirl_tools.cli.flags import add_config_flags, config_from_args
+from visirl_compute.flags import add_config_flags, config_from_args
 
 
 def add_train_parser(train_verbs) -> None:
@@ -33,8 +33,8 @@ def cmd_train_irl(args) -> int:
     from visirl_dynamics.train import load_dynamics
     from visirl_dynamics.data import make_demo_batch
     from visirl_learning.irl import train_irl
-    from visirl_tools.bag import BagError
-    from visirl_tools.checkpoint import CheckpointError
+    from visirl_ros.bag import BagError
+    from visirl_compute.checkpoint import CheckpointError
 
     log = lambda text: print(f"note: {text}", file=sys.stderr)  # noqa: E731
     try:
@@ -101,8 +101,8 @@ def cmd_train_bc(args) -> int:
     from visirl_perception.train import load_detector
     from visirl_learning.baselines import train_bc
     from visirl_learning.config import BcConfig
-    from visirl_tools.bag import BagError
-    from visirl_tools.checkpoint import CheckpointError
+    from visirl_ros.bag import BagError
+    from visirl_compute.checkpoint import CheckpointError
 
     try:
         cfg = config_from_args(args, BcConfig)
@@ -120,8 +120,8 @@ def cmd_train_replay(args) -> int:
     from visirl_dynamics.data import load_sequences
     from visirl_learning.baselines import fit_replay
     from visirl_learning.config import ReplayConfig
-    from visirl_tools.bag import BagError
-    from visirl_tools.checkpoint import CheckpointError
+    from visirl_ros.bag import BagError
+    from visirl_compute.checkpoint import CheckpointError
 
     try:
         cfg = config_from_args(args, ReplayConfig)
@@ -142,8 +142,8 @@ def cmd_train_fm(args) -> int:
     from visirl_learning.baselines import train_fm
     from visirl_learning.config import FmConfig
     from visirl_dynamics.data import make_demo_batch
-    from visirl_tools.bag import BagError
-    from visirl_tools.checkpoint import CheckpointError
+    from visirl_ros.bag import BagError
+    from visirl_compute.checkpoint import CheckpointError
 
     try:
         cfg = config_from_args(args, FmConfig)
@@ -201,9 +201,9 @@ def cmd_train_airl(args) -> int:
     from visirl_learning.airl import AirlConfig, train_airl
     from visirl_learning.discriminator import DiscriminatorConfig
     from visirl_learning.tdmpc import TdmpcConfig
-    from visirl_tools.bag import BagError
-    from visirl_tools.checkpoint import CheckpointError
-    from visirl_tools.configs import from_mapping, parse_assignments
+    from visirl_ros.bag import BagError
+    from visirl_compute.checkpoint import CheckpointError
+    from visirl_compute.configs import from_mapping, parse_assignments
 
     try:
         cfg = config_from_args(args, AirlConfig)

@@ -24,7 +24,7 @@ def reward_agreement(disc, buffer: dict, max_episodes: int = 1000) -> dict:
     episode's learned return for 'lifted the cube' and 'put it on the target' at some step."""
     import torch
 
-    from visirl_tools.stats import auc, spearman
+    from visirl_compute.stats import auc, spearman
 
     obs = buffer["obs"][-max_episodes:]
     dense = buffer["dense"][-max_episodes:].numpy().astype(np.float64)
@@ -56,7 +56,7 @@ def value_agreement(agent, disc, buffer: dict, reward: str, max_episodes: int = 
     rated above the executed action and the mean change of Q."""
     import torch
 
-    from visirl_tools.stats import auc, spearman
+    from visirl_compute.stats import auc, spearman
 
     obs, act = buffer["obs"][-max_episodes:], buffer["action"][-max_episodes:]
     dense = buffer["dense"][-max_episodes:]

@@ -25,7 +25,8 @@ from visirl_planner.config import MpcConfig
 from visirl_dynamics.data import DemoBatch
 from visirl_planner.registry import CHECKPOINT_KIND, make_cost
 from visirl_planner.mpc import GradientMPC, PlanState, joint_rollout
-from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint, write_json_atomic
+from visirl_compute.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
+from visirl_compute.files import write_json_atomic
 
 
 
@@ -130,10 +131,10 @@ def train_irl(dynamics, demos: DemoBatch, out: str | Path, cfg: IrlConfig, held_
     """
     from tqdm import tqdm
 
-    from visirl_tools.threads import process_budget
+    from visirl_compute.threads import process_budget
 
     out = Path(out)
-    process_budget(cfg.threads)  # the thread policy (visirl_tools.threads)
+    process_budget(cfg.threads)  # the thread policy (visirl_compute.threads)
     k, horizon = demos.z.shape[2], demos.z.shape[1] - 1
     if k != dynamics.cfg.num_keypoints:
         raise ValueError(f"demonstrations have K={k} keypoints, the dynamics model expects K={dynamics.cfg.num_keypoints}")

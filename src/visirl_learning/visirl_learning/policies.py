@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from visirl_planner.policy import KeypointPolicy
-from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
+from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER
 
 
 class BcPolicyRunner(KeypointPolicy):

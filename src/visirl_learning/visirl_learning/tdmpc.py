@@ -125,7 +125,7 @@ def with_planner(cfg: TdmpcConfig, overrides: dict) -> TdmpcConfig:
     other = sorted(set(overrides) - set(PLANNER_FIELDS))
     if other:
         raise ValueError(f"planner: {', '.join(other)} are not planner settings (those are: {', '.join(PLANNER_FIELDS)})")
-    from visirl_tools.configs import from_mapping
+    from visirl_compute.configs import from_mapping
 
     return from_mapping(TdmpcConfig, {**asdict(cfg), **overrides})
 

@@ -25,8 +25,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from visirl_msgs.msg import Metric, TrainingProgress
 from visirl_learning.config import IrlConfig
-from visirl_tools.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
-from visirl_tools.rosnode import main_for
+from visirl_ros.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
+from visirl_ros.node import main_for
 
 
 class TrainerNode(Node):
@@ -83,7 +83,7 @@ class TrainerNode(Node):
         from visirl_learning.airl import AirlConfig
         from visirl_learning.discriminator import DiscriminatorConfig
         from visirl_learning.tdmpc import TdmpcConfig
-        from visirl_tools.configs import from_mapping, parse_assignments
+        from visirl_compute.configs import from_mapping, parse_assignments
 
         self.config = declare_config(self, AirlConfig)
         self.demos = [str(d) for d in declare(self, "demos", [""], "demonstration folders (./visirl demos)") if d]

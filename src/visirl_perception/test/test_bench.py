@@ -41,7 +41,8 @@ def episodes():
 
 def test_arm_links_are_projected_from_the_recorded_joints(episodes):
     from visirl_perception.bench import link_pixels
-    from visirl_sim.robot import ARM_LINK_NAMES, PandaKinematics
+    from visirl_description.panda import ARM_LINK_NAMES
+    from visirl_sim.robot import PandaKinematics
 
     kin = PandaKinematics()
     try:

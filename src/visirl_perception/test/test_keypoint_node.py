@@ -12,8 +12,8 @@ from visirl_perception.keypoint_net import KeypointConfig, Transporter
 from visirl_perception.keypoint_node import KeypointNode
 from visirl_perception.train import CHECKPOINT_KIND
 from visirl_sim.panda_env import PandaPickPlaceEnv
-from visirl_tools.checkpoint import save_checkpoint
-from visirl_tools.convert import rgb_to_image_msg
+from visirl_compute.checkpoint import save_checkpoint
+from visirl_ros.convert import rgb_to_image_msg
 
 
 @pytest.fixture(scope="module")

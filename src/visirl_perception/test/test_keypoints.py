@@ -8,7 +8,7 @@ import torch
 
 from visirl_perception.keypoint_net import KeypointConfig, KeypointDetector, Transporter, images_to_tensor
 from visirl_perception.train import PairSampler, TrainKeypointsConfig, load_detector, train_keypoints
-from visirl_tools.checkpoint import CheckpointError
+from visirl_compute.checkpoint import CheckpointError
 
 SMALL = KeypointConfig(num_keypoints=4, image_size=32, channels=16, feature_channels=16, gaussian_std=0.15)
 FINE = KeypointConfig(num_keypoints=4, image_size=32, channels=16, feature_channels=16, gaussian_std=0.15,
@@ -111,7 +111,7 @@ def _train_for_kill(path) -> None:
 
 
 def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path):
-    from visirl_tools.testing import sigkill_during
+    from visirl_testing.processes import sigkill_during
 
     sigkill_during(__file__, "_train_for_kill", tmp_path / "killed.safetensors")
     _train_for_kill(tmp_path / "killed.safetensors")
@@ -122,7 +122,7 @@ def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path):
 
 
 def test_checkpoint_round_trip_is_exact(tmp_path):
-    from visirl_tools.checkpoint import load_checkpoint, restore, save_checkpoint
+    from visirl_compute.checkpoint import load_checkpoint, restore, save_checkpoint
 
     model = Transporter(SMALL)
     opt = torch.optim.Adam(model.parameters())

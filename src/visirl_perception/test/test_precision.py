@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from visirl_tools import precision as prec
+from visirl_compute import precision as prec
 
 
 def test_a_bf16_keypoint_step_keeps_float32_weights_and_is_close_to_fp32():

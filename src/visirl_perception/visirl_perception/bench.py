@@ -146,7 +146,8 @@ def quality(detector, train_eps, test_eps, sim=None) -> dict:
     out["true_pixel_probe"] = ceiling
     # Which keypoint follows which object: mean pixel distance to each object's projection in the keypoint's
     # own view; the arm's objects are its links (from the recorded joints by forward kinematics).
-    from visirl_sim.robot import ARM_LINK_NAMES, PandaKinematics
+    from visirl_description.panda import ARM_LINK_NAMES
+    from visirl_sim.robot import PandaKinematics
 
     kin = PandaKinematics()
     try:
@@ -216,10 +217,11 @@ def node_latency(checkpoint: Path, sim, count: int = 300, threads: int = 1) -> d
 
     from visirl_msgs.msg import Keypoints
     from visirl_sim.panda_env import PandaPickPlaceEnv
-    from visirl_tools.convert import rgb_to_image_msg, stamp_to_ns
-    from visirl_tools.launch import check_alive, executable, launched, ros_args
-    from visirl_tools.ros_env import session_domain_id
-    from visirl_tools.rosnode import private_node, spin_until
+    from visirl_ros.convert import rgb_to_image_msg, stamp_to_ns
+    from visirl_ros.processes import check_alive, executable, launched
+    from visirl_ros.ros_args import ros_args
+    from visirl_ros.ros_env import session_domain_id
+    from visirl_ros.node import private_node, spin_until
 
     with PandaPickPlaceEnv(sim) as env:
         frames = [env.reset(s).rgb for s in range(10)]
@@ -266,7 +268,7 @@ def train_step_speed(model_cfg, batch_size: int = 16, threads: int = 2, steps: i
     import torch
 
     from visirl_perception.keypoint_net import Transporter
-    from visirl_tools import precision as prec
+    from visirl_compute import precision as prec
 
     torch.set_num_threads(threads)
     cases = [("fp32", "contiguous"), ("fp32", "channels_last"), ("bf16", "channels_last")]
@@ -331,7 +333,7 @@ def add_bench_parser(bench_verbs) -> None:
 def cmd_bench_keypoints(args) -> int:
     from visirl_perception.train import load_detector
     from visirl_sim.dataset import load_dataset
-    from visirl_tools.bag import BagError
+    from visirl_ros.bag import BagError
 
     try:
         detector = load_detector(args.checkpoint)
@@ -357,7 +359,7 @@ def cmd_bench_keypoints(args) -> int:
 
 def cmd_bench_precision(args) -> int:
     from visirl_perception.config import KeypointConfig
-    from visirl_tools import precision as prec
+    from visirl_compute import precision as prec
 
     cfg = KeypointConfig(num_keypoints=10, image_size=args.image_size)
     rows = train_step_speed(cfg, threads=args.threads, steps=args.steps, rounds=args.rounds)

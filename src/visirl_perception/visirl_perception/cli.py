@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from visirl_perception.config import KeypointConfig, TrainKeypointsConfig
-from visirl_tools.cli.flags import add_config_flags, config_from_args
+from visirl_compute.flags import add_config_flags, config_from_args
 
 
 def add_train_parser(train_verbs) -> None:
@@ -24,8 +24,8 @@ def add_train_parser(train_verbs) -> None:
 def cmd_train_keypoints(args) -> int:
     from visirl_perception.train import load_frames, train_keypoints  # torch: only when training
     from visirl_sim.record import recorded_cameras
-    from visirl_tools.bag import BagError
-    from visirl_tools.checkpoint import CheckpointError
+    from visirl_ros.bag import BagError
+    from visirl_compute.checkpoint import CheckpointError
 
     try:
         model_cfg = config_from_args(args, KeypointConfig)

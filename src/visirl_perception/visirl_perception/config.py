@@ -84,7 +84,7 @@ class TrainKeypointsConfig:
     """Seed of the initial weights and of every batch."""
     precision: str = "auto"
     """fp32, bf16 (the forward pass under bfloat16 autocast, channels-last; weights stay float32) or auto: bf16
-    where the CPU has AMX / AVX512-BF16 (~2.5x faster here), else fp32 (visirl_tools.precision)."""
+    where the CPU has AMX / AVX512-BF16 (~2.5x faster here), else fp32 (visirl_compute.precision)."""
     device: str = "cpu"
     """cpu, cuda or cuda:N: where the training runs (a GPU is never needed; the checkpoint is the same)."""
 
@@ -95,7 +95,7 @@ class TrainKeypointsConfig:
             raise ValueError("TrainKeypointsConfig: lr in (0, 1), fractions in [0, 1]")
         if self.foreground_weight < 0:
             raise ValueError("TrainKeypointsConfig: foreground_weight must be >= 0")
-        from visirl_tools.precision import PRECISIONS, is_device_name
+        from visirl_compute.precision import PRECISIONS, is_device_name
 
         if not is_device_name(self.device):
             raise ValueError(f"TrainKeypointsConfig: device must be cpu, cuda or cuda:N, got {self.device!r}")

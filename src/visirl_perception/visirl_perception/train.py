@@ -20,7 +20,8 @@ import torch
 
 from visirl_perception.config import KeypointConfig, TrainKeypointsConfig
 from visirl_perception.keypoint_net import Transporter, images_to_tensor
-from visirl_tools.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint, write_json_atomic
+from visirl_compute.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
+from visirl_compute.files import write_json_atomic
 
 CHECKPOINT_KIND = "keypoints"
 
@@ -74,7 +75,7 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
     from tqdm import tqdm
 
     out = Path(out)
-    from visirl_tools.threads import process_budget
+    from visirl_compute.threads import process_budget
 
     budget = process_budget(cfg.threads)  # the thread policy: its share of the cores, re-read while it trains
     if len(episodes) < 2:
@@ -86,7 +87,7 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
                          f"{sorted({e.shape[1:] for e in episodes})}")
     n_val = max(1, int(round(cfg.val_fraction * len(episodes)))) if cfg.val_fraction else 0
     train_eps, val_eps = episodes[: len(episodes) - n_val], episodes[len(episodes) - n_val:]
-    from visirl_tools import precision as prec
+    from visirl_compute import precision as prec
 
     device = prec.resolve_device(cfg.device)
     precision = prec.resolve_for(cfg.precision, device)

@@ -192,7 +192,7 @@ def test_the_planners_reverse_pass_through_commanded_joints_equals_autograd():
 @pytest.fixture
 def no_kinematics(monkeypatch):
     """The robot's kinematic model disabled: any use raises."""
-    from visirl_planner import kinematics
+    from visirl_description import kinematics
 
     def refuse(*_a, **_k):
         raise AssertionError("forward kinematics used")

@@ -100,7 +100,7 @@ def test_gradient_through_inner_steps_matches_finite_differences():
 
 
 def test_controller_commands_stay_within_joint_limits_and_warm_start():
-    from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
+    from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER
 
     dyn, state, goal = _problem()
     ctrl = MpcController(dyn, make_cost("keypoint_goal", num_keypoints=K),

@@ -15,9 +15,9 @@ from visirl_dynamics.train import CHECKPOINT_KIND
 from visirl_msgs.msg import Keypoints
 from visirl_planner.goals import save_goal
 from visirl_planner.mpc_node import MpcNode
-from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
-from visirl_tools.checkpoint import save_checkpoint
-from visirl_tools.convert import arrays_to_joint_state, keypoints_to_msg
+from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
+from visirl_compute.checkpoint import save_checkpoint
+from visirl_ros.convert import arrays_to_joint_state, keypoints_to_msg
 
 K = 5
 HOME = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785, 0.04, 0.04])

@@ -7,7 +7,7 @@ import torch
 from visirl_planner.config import MpcConfig
 from visirl_planner.costs import Goal
 from visirl_planner.registry import make_cost
-from visirl_planner.kinematics import PandaFK
+from visirl_description.kinematics import PandaFK
 from visirl_planner.mpc import CommandedJoints, GradientMPC, PlanState, joint_rollout
 from visirl_planner.task_frame import fit_locator, landmarks
 from visirl_planner.toy import LinearDynamics
@@ -16,7 +16,8 @@ from visirl_planner.toy import LinearDynamics
 def test_forward_kinematics_matches_pybullet():
     import pybullet as pb
 
-    from visirl_sim.robot import ARM_LOWER, ARM_UPPER, PandaKinematics
+    from visirl_description.panda import ARM_LOWER, ARM_UPPER
+    from visirl_sim.robot import PandaKinematics
 
     fk, pk = PandaFK(), PandaKinematics()
     try:
@@ -115,7 +116,7 @@ def test_planning_with_commanded_joints_reaches_a_grasp_target():
 
 
 def test_commanded_joints_stop_at_the_joint_limits_and_may_skip_the_model():
-    from visirl_sim.robot import COMMAND_UPPER
+    from visirl_description.panda import COMMAND_UPPER
 
     k = 3
     dyn = LinearDynamics(k)

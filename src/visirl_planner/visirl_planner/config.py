@@ -85,7 +85,7 @@ class MpcConfig:
     """Weight of a new measurement in the estimate (exponential smoothing, (0, 1])."""
     wrist_position: bool = False
     """With track and a wrist camera: the cube's position from the wrist image (its pixels' centroid through the
-    camera's calibration, visirl_perception.yaw.WristCamera) whenever the whole cube is in view, instead of
+    camera's calibration, visirl_description.cameras.WristCamera) whenever the whole cube is in view, instead of
     the scene camera's keypoint, which the hand hides near the grasp."""
     reapproach_height: float = 0.08
     """m: with track, when the cube is seen to have moved before the grasp while the hand is less than this
@@ -93,12 +93,12 @@ class MpcConfig:
     the cube's new place from above). 0: never."""
     grasp_yaw_weight: float = 0.0
     """With track and a wrist camera (SimConfig.wrist_camera): weight of the term that turns the hand to the
-    cube's yaw seen in the wrist image (visirl_perception.yaw), mod 90 deg, until the grasp; the grasp gate
+    cube's yaw seen in the wrist image (visirl_perception.wrist_cube), mod 90 deg, until the grasp; the grasp gate
     also waits for it. 0: the hand's yaw is left to the demonstration's path."""
     wrist_yaw: bool = False
     """With a wrist camera, for costs that turn the hand without kinematics (keypoint_frame's `turn`): at
     every decision until the grasp, joint 7's goal squares the fingers with the cube's angle seen in the wrist
-    image (visirl_perception.yaw.image_angle, mod 90 deg), and the grasp gate waits for it. Needs no `track`."""
+    image (visirl_perception.wrist_cube.image_angle, mod 90 deg), and the grasp gate waits for it. Needs no `track`."""
     population: int = 64
     """CEM: action sequences sampled per generation."""
     elites: int = 8

@@ -109,8 +109,8 @@ def cmd_goal(args) -> int:
     import sys
 
     from visirl_perception.train import load_detector
-    from visirl_tools.bag import BagError
-    from visirl_tools.checkpoint import CheckpointError
+    from visirl_ros.bag import BagError
+    from visirl_compute.checkpoint import CheckpointError
 
     try:
         size = load_detector(args.keypoints).cfg.image_size

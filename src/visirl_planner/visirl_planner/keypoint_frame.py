@@ -65,7 +65,7 @@ squares the fingers with the cube seen in the wrist image."""
 WRIST_TURN = 1.0
 """rad of joint 7 per rad of the cube's angle in the wrist image: the wrist camera sits on the hand, so turning
 the last joint by a turns the image by a (the mount's calibration: hand pointing down, image angle measured as
-visirl_perception.yaw.image_angle; not a kinematic model of the arm)."""
+visirl_perception.wrist_cube.image_angle; not a kinematic model of the arm)."""
 POSTURE_FEATURES = 6
 """The grasp-posture map's features of the cube keypoint's image position (normalised): 1, x, y, x^2, y^2, xy."""
 

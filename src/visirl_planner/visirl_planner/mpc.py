@@ -168,7 +168,7 @@ class CommandedJoints:
     score joints only, `Cost.uses_keypoints`; a third less time per replan)."""
 
     def __init__(self, dynamics, keypoints: bool = True):
-        from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
+        from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER
 
         self.keypoints = bool(keypoints)
         self.model = dynamics
@@ -270,11 +270,11 @@ class MpcController:
     episode."""
 
     def __init__(self, dynamics, cost: Cost, config: MpcConfig, goal: Goal | None = None):
-        from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
+        from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER
 
         from visirl_planner.costs import EnsembleDisagreement, WithinData
 
-        from visirl_perception.yaw import WristCamera
+        from visirl_description.cameras import WristCamera
 
         self.cfg = config
         self.wrist_camera = WristCamera()  # the wrist camera's calibration (assign another for other mounts)
@@ -338,8 +338,9 @@ class MpcController:
         grasping = not self.goal.gates or self.goal_step <= self.goal.gates[0]
         yaw = wrist_xy = None
         if wrist is not None and grasping:
-            from visirl_perception.yaw import centroid, image_angle, world_yaw
-            from visirl_planner.kinematics import frame_yaw
+            from visirl_description.cameras import world_yaw
+            from visirl_perception.wrist_cube import centroid, image_angle
+            from visirl_description.kinematics import frame_yaw
 
             angle, _pixels = image_angle(wrist)
             if angle is not None:
@@ -380,7 +381,7 @@ class MpcController:
     def _turn(self, q: np.ndarray, wrist: np.ndarray) -> None:
         """MpcConfig.wrist_yaw: the cube's angle in the wrist image, when the whole cube is in view, turns the
         goal's last joint (the cost's `turn`, until the grasp)."""
-        from visirl_perception.yaw import image_angle
+        from visirl_perception.wrist_cube import image_angle
 
         angle, _pixels = image_angle(wrist)
         if angle is not None:

@@ -46,10 +46,10 @@ from visirl_planner.costs import Goal
 from visirl_planner.goals import load_goal_demos
 from visirl_planner.mpc import MpcController
 from visirl_planner.policy import CommandRamp
-from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
-from visirl_tools.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_keypoints, stamp_to_ns
-from visirl_tools.params import declare, declare_config, tunable_parameters, warn_unknown_overrides
-from visirl_tools.rosnode import LogOnce, main_for, synced_subscriptions
+from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
+from visirl_ros.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_keypoints, stamp_to_ns
+from visirl_ros.params import declare, declare_config, tunable_parameters, warn_unknown_overrides
+from visirl_ros.node import LogOnce, main_for, synced_subscriptions
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LEARNING_DT = 0.2  # s, one step of the dynamics model (5 Hz)
@@ -117,7 +117,7 @@ class MpcNode(Node):
                              "./visirl goal writes them)")
         self.cost = cost
         self.controller = MpcController(self.dynamics, cost, self.config)
-        from visirl_perception.yaw import WristCamera
+        from visirl_description.cameras import WristCamera
 
         self.controller.wrist_camera = WristCamera(wrist_fov, tuple(wrist_offset))
         self.wrist: np.ndarray | None = None  # the newest wrist image (timer mode)

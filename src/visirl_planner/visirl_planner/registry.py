@@ -8,7 +8,7 @@ from pathlib import Path
 
 from visirl_planner import keypoint_frame, task_frame  # noqa: F401  (register the keypoint_frame and task_frame costs)
 from visirl_planner.costs import COSTS, Cost
-from visirl_tools.checkpoint import CheckpointError, load_checkpoint
+from visirl_compute.checkpoint import CheckpointError, load_checkpoint
 
 CHECKPOINT_KIND = "cost"
 """The checkpoint kind of a learned cost (bi-level IRL, feature matching)."""

@@ -3,7 +3,7 @@
 Why: the paper's goal-distance costs compare keypoints with a demonstration shifted by each keypoint's own
 start, which sends the gripper to where the *demo's* cube was; in image space a gripper 15 cm above the cube
 also looks close to it. This cost scores the plan's *joints* through the robot's forward kinematics
-(`visirl_planner.kinematics`, from the URDF: what a real robot knows about itself) against a grasp-frame
+(`visirl_description.kinematics`, from the URDF: what a real robot knows about itself) against a grasp-frame
 path taken from the demonstration nearest in cube position and moved onto the cube seen in this episode:
 
 - a **cube locator**, fitted once from the demonstrations without any privileged label: where the gripper
@@ -162,7 +162,7 @@ class TaskFrameCost(Cost):
 
     def __init__(self, num_keypoints: int, centres: int = 5, action_weight: float = 1e-3, image_size: int = 64):
         super().__init__()
-        from visirl_planner.kinematics import PandaFK
+        from visirl_description.kinematics import PandaFK
 
         self.k = num_keypoints
         self.centres = int(centres)
@@ -397,7 +397,7 @@ class TaskFrameCost(Cost):
             target = goal.yaw_per_step(steps).to(q.dtype)
             on = torch.isfinite(target)
             if bool(on.any()):
-                from visirl_planner.kinematics import frame_yaw
+                from visirl_description.kinematics import frame_yaw
 
                 hand = frame_yaw(frame)
                 err = 0.5 * (1 - torch.cos(4 * (hand - torch.where(on, target, torch.zeros_like(target)))))

@@ -22,7 +22,7 @@ default as an object that stays put (MpcConfig.track_target_moves): its keypoint
 as the hand, and on the development scenes two agreeing wrong frames moved its estimate in 8 of 50 episodes.
 
 With a wrist camera (SimConfig.wrist_camera) the cube's **yaw** (mod 90 deg) is tracked too, until the grasp:
-each wrist image that shows the whole cube (visirl_perception.yaw) gives a measurement, smoothed on the circle
+each wrist image that shows the whole cube (visirl_perception.wrist_cube) gives a measurement, smoothed on the circle
 of 4 x yaw (a square's yaw is defined mod 90 deg); the hand does not hide the cube from its own camera.
 """
 

@@ -8,7 +8,7 @@ import pytest
 from visirl_sim.config import SimConfig
 from visirl_sim.expert import ScriptedExpert
 from visirl_sim.panda_env import PandaPickPlaceEnv
-from visirl_sim.robot import COMMAND_LOWER, COMMAND_UPPER
+from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER
 
 
 @pytest.fixture(scope="module")

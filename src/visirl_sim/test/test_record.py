@@ -9,7 +9,7 @@ from ament_index_python.packages import get_package_share_directory
 
 from visirl_sim.dataset import load_dataset, load_episode
 from visirl_sim.record import record_episodes
-from visirl_tools.bag import BagError
+from visirl_ros.bag import BagError
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +90,7 @@ def test_every_bag_has_one_message_per_step_on_every_per_step_topic(demos):
     import collections
 
     from visirl_sim.record import PER_STEP_TOPICS
-    from visirl_tools.bag import BagReader
+    from visirl_ros.bag import BagReader
 
     out, records = demos
     for r in records:

@@ -7,9 +7,9 @@ from std_msgs.msg import Float64MultiArray
 
 from visirl_msgs.msg import EpisodeStatus, PrivilegedState
 from visirl_msgs.srv import ResetEpisode
-from visirl_sim.robot import COMMAND_UPPER, JOINT_NAMES
+from visirl_description.panda import COMMAND_UPPER, JOINT_NAMES
 from visirl_sim.sim_node import SimNode
-from visirl_tools.convert import image_msg_to_rgb, stamp_to_ns
+from visirl_ros.convert import image_msg_to_rgb, stamp_to_ns
 
 
 def _sim(make_node, mode="fast", **params):
@@ -136,7 +136,7 @@ def test_runtime_parameter_change_refused_and_sim_keeps_running(make_node, spin_
 
 
 def test_unknown_parameter_override_is_reported(make_node):
-    from visirl_tools.params import warn_unknown_overrides
+    from visirl_ros.params import warn_unknown_overrides
 
     sim = _sim(make_node, image_sise=96)
     assert warn_unknown_overrides(sim) == ["image_sise"]

@@ -38,7 +38,8 @@ def bench_ours(image_size: int, seeds: int, episodes: int) -> dict:
     from visirl_sim.config import SimConfig
     from visirl_sim.expert import ScriptedExpert
     from visirl_sim.panda_env import PandaPickPlaceEnv
-    from visirl_tools.stats import current_rss_mb, wilson_interval
+    from visirl_compute.memory import current_rss_mb
+    from visirl_compute.stats import wilson_interval
 
     out: dict = {}
     cfg = SimConfig(image_size=image_size)
@@ -109,7 +110,7 @@ def bench_panda_gym(image_size: int, episodes: int) -> dict:
     import panda_gym  # noqa: F401  (registers the environments)
 
     from visirl_sim._quiet import quiet_c_output
-    from visirl_tools.stats import current_rss_mb
+    from visirl_compute.memory import current_rss_mb
 
     with quiet_c_output():
         env = gym.make("PandaPickAndPlace-v3", render_mode="rgb_array", render_width=image_size,

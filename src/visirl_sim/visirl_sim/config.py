@@ -10,7 +10,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from visirl_tools.configs import from_mapping
+from visirl_compute.configs import from_mapping
+from visirl_description.panda import HOME_JOINTS
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,7 @@ class SimConfig:
     """A camera on the hand (eye in hand, as a RealSense on a Panda's hand): looking along the grasp frame's z
     axis from wrist_offset, rendered every control step into Observation.wrist_rgb (wrist_image_size square)
     and published on /wrist_camera/image_raw. It sees the cube from above before the grasp (its yaw:
-    visirl_perception.yaw)."""
+    visirl_perception.wrist_cube)."""
     wrist_image_size: int = 64
     """Wrist camera image width = height (px)."""
     wrist_fov_deg: float = 70.0
@@ -100,7 +101,7 @@ class SimConfig:
     """Lateral friction of the cubes and the fingers (PyBullet multiplies the two; < 0.5 lets cubes slip)."""
     finger_force: float = 40.0
     """Maximum finger force (N)."""
-    home_joints: tuple[float, ...] = (0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785)
+    home_joints: tuple[float, ...] = HOME_JOINTS
     """Arm joint positions at reset (rad), gripper above the workspace pointing down."""
 
     def __post_init__(self) -> None:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from visirl_tools.bag import BagError, BagReader, ensure_type, workspace_typestore
+from visirl_ros.bag import BagError, BagReader, ensure_type, workspace_typestore
 
 _STAMPED = {
     "/camera/image_raw": "image",

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from visirl_sim.config import SimConfig
-from visirl_sim.robot import FINGER_UPPER, PandaKinematics
+from visirl_description.panda import FINGER_UPPER
+from visirl_sim.robot import PandaKinematics
 
 PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "release", "retreat", "settle", "done")
 

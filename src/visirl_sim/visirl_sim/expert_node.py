@@ -18,10 +18,10 @@ from std_msgs.msg import Float64MultiArray, String
 from visirl_msgs.msg import EpisodeStatus, PrivilegedState
 from visirl_sim.expert import ExpertConfig, ScriptedExpert
 from visirl_sim.messages import pose_array
-from visirl_sim.robot import JOINT_NAMES
-from visirl_tools.convert import MessageError, joint_state_to_arrays
-from visirl_tools.params import declare_config, freeze_parameters, warn_unknown_overrides
-from visirl_tools.rosnode import LogOnce, main_for, synced_subscriptions
+from visirl_description.panda import JOINT_NAMES
+from visirl_ros.convert import MessageError, joint_state_to_arrays
+from visirl_ros.params import declare_config, freeze_parameters, warn_unknown_overrides
+from visirl_ros.node import LogOnce, main_for, synced_subscriptions
 
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 

@@ -9,7 +9,7 @@ from sensor_msgs.msg import CameraInfo, JointState
 from visirl_msgs.msg import PrivilegedState
 from visirl_sim.config import SimConfig
 from visirl_sim.panda_env import Privileged
-from visirl_sim.robot import JOINT_NAMES
+from visirl_description.panda import JOINT_NAMES
 
 PRIVILEGED_BODIES = ("small_cube", "big_cube", "gripper")
 

@@ -18,8 +18,8 @@ import pybullet as pb
 import pybullet_data
 from visirl_sim.config import SimConfig
 from visirl_sim.success import SuccessMonitor, placed
-from visirl_sim.robot import (ARM_EFFORT, ARM_INDICES, COMMAND_VEL_LIMIT, FINGER_INDICES, GRASP_LINK, HAND_LINK,
-                              clamp_command, connect, load_panda, normalize_command)
+from visirl_description.panda import ARM_EFFORT, COMMAND_VEL_LIMIT, clamp_command, normalize_command
+from visirl_sim.robot import ARM_INDICES, FINGER_INDICES, GRASP_LINK, HAND_LINK, connect, load_panda
 
 
 @dataclass

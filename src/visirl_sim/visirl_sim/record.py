@@ -61,7 +61,7 @@ class Recorder:
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
 
         from visirl_msgs.srv import ResetEpisode
-        from visirl_tools.msgtypes import get_message_class
+        from visirl_ros.msgtypes import get_message_class
 
         self.node, self.storage = node, storage
         self.bag = None
@@ -113,7 +113,7 @@ class Recorder:
             self.bag.write(topic, info["received_timestamp"], data)
 
     def open(self, path: Path) -> None:
-        from visirl_tools.bag import BagWriter, make_qos
+        from visirl_ros.bag import BagWriter, make_qos
 
         self.bag = BagWriter(path, self.storage)
         for topic, type_name in TOPICS.items():
@@ -142,9 +142,10 @@ class RecordSession:
         self._stack = contextlib.ExitStack()
 
     def __enter__(self) -> "RecordSession":
-        from visirl_tools.launch import check_alive, executable, launched, ros_args
-        from visirl_tools.ros_env import session_domain_id
-        from visirl_tools.rosnode import private_node, spin_until
+        from visirl_ros.processes import check_alive, executable, launched
+        from visirl_ros.ros_args import ros_args
+        from visirl_ros.ros_env import session_domain_id
+        from visirl_ros.node import private_node, spin_until
 
         # A domain of our own: a live graph in the user's domain, or another worker, cannot mix in.
         domain = session_domain_id(os.getpid() + 37)
@@ -191,8 +192,8 @@ class RecordSession:
 
     def _record_once(self, path: Path, seed: int):
         from visirl_msgs.srv import ResetEpisode
-        from visirl_tools.launch import check_alive
-        from visirl_tools.rosnode import spin_until
+        from visirl_ros.processes import check_alive
+        from visirl_ros.node import spin_until
 
         rec, ex, procs, max_steps = self.rec, self.ex, self.procs, self.max_steps
         shutil.rmtree(path, ignore_errors=True)  # what a worker that died, or a short attempt, left of it
@@ -235,7 +236,7 @@ class RecordSession:
 
 
 class RecordWorker:
-    """A RecordSession as a worker of visirl_tools.workers.WorkerPool (its nodes start once)."""
+    """A RecordSession as a worker of visirl_compute.workers.WorkerPool (its nodes start once)."""
 
     def __init__(self, *session_args):
         self.session = RecordSession(*session_args).__enter__()
@@ -258,14 +259,14 @@ def record_episodes(out: Path, count: int, seed: int, image_size: int, kind: str
                     progress: bool = True, sim: dict | None = None, pool=None) -> list[EpisodeRecord]:
     """Record `count` episodes (kind 'demo': successful ones only) into `out`; returns their records.
     sim: SimConfig fields for sim_node beyond the image size, e.g. {"camera_views": 2} for side-by-side
-    images of two cameras; they are written to the index. pool: a visirl_tools.workers.PoolConfig to spread
+    images of two cameras; they are written to the index. pool: a visirl_compute.workers.PoolConfig to spread
     the episodes over workers (each with its own nodes and domain); default one, in this process.
 
     Episode k is the k-th seed from `seed` on (for demos: the k-th whose expert succeeds; failed seeds are
     logged and skipped); its bag is `<out>/<prefix>_<k:03d>`. Seeds go out in waves (as many as episodes are
     still missing), so any number of workers records the same seeds into the same bags."""
-    from visirl_tools.bag import rename_bag
-    from visirl_tools.workers import PoolConfig, WorkerPool
+    from visirl_ros.bag import rename_bag
+    from visirl_compute.workers import PoolConfig, WorkerPool
 
     out = Path(out)
     if out.exists() and any(out.iterdir()):
@@ -345,7 +346,7 @@ def _add_common(p: argparse.ArgumentParser, default_seed: int) -> None:
                    help="override other SimConfig fields of sim_node, e.g. camera_fov_deg=15 "
                         "camera_eye=[2.4,2.3,2.0] (written to episodes.yaml, where readers of the data find them)")
     p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap", help="bag storage (default mcap)")
-    from visirl_tools.workers import add_pool_flags
+    from visirl_compute.workers import add_pool_flags
 
     add_pool_flags(p)
 
@@ -372,14 +373,14 @@ def add_parsers(verbs) -> None:
 
 
 def _run(args, kind: str, count: int, expert: dict) -> int:
-    from visirl_tools.bag import BagError
+    from visirl_ros.bag import BagError
 
     if count < 1:
         print("error: the number of episodes must be >= 1", file=sys.stderr)
         return 1
     t0 = time.monotonic()
     try:
-        from visirl_tools.configs import parse_assignments
+        from visirl_compute.configs import parse_assignments
 
         sim = parse_assignments(args.sim, "--sim")
         if args.camera_views != 1:
@@ -387,7 +388,7 @@ def _run(args, kind: str, count: int, expert: dict) -> int:
         if getattr(args, "big_cube_jitter", 0.0):
             sim["big_cube_jitter"] = args.big_cube_jitter
         sim = typed_sim_fields(sim, args.image_size)  # validated before any node starts
-        from visirl_tools.workers import pool_from_args
+        from visirl_compute.workers import pool_from_args
 
         records = record_episodes(args.out, count, args.seed, args.image_size, kind, args.storage, expert, sim=sim,
                                   pool=pool_from_args(args))
@@ -408,7 +409,7 @@ def _cmd_demos(args) -> int:
 
 
 def _cmd_collect(args) -> int:
-    from visirl_tools.configs import parse_assignments
+    from visirl_compute.configs import parse_assignments
 
     try:
         given = parse_assignments(args.expert, "--expert")

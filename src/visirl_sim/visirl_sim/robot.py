@@ -1,8 +1,7 @@
-"""The Franka Panda as PyBullet loads it: joint layout, limits, the low-poly URDF, and kinematics.
+"""The Franka Panda as PyBullet loads it: its joint and link indices, the low-poly URDF, and PyBullet's own IK / FK.
 
-Joint command convention (what /joint_commands carries, ros2_control forward position controller style):
-8 values = 7 arm joint positions (rad, panda_joint1..7) + 1 finger position (m, 0 = closed .. 0.04 = open,
-each finger; both move together). A 9-value command (both fingers) is accepted; the fingers are averaged.
+The robot's description (joint names, the command convention, limits, home and rest poses) is
+visirl_description.panda, which needs no simulator.
 """
 
 from __future__ import annotations
@@ -15,38 +14,17 @@ from pathlib import Path
 
 import numpy as np
 import pybullet as pb
-import pybullet_data
 from pybullet_utils.bullet_client import BulletClient
 
+from visirl_description.panda import ARM_LOWER, ARM_UPPER, REST_POSE, urdf_path
 from visirl_sim._quiet import quiet_c_output
 
-ARM_JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
-FINGER_JOINTS = ["panda_finger_joint1", "panda_finger_joint2"]
-#: Names of the joint-state vector (9 values: arm + both fingers), as published on /joint_states.
-JOINT_NAMES = ARM_JOINTS + FINGER_JOINTS
-#: Names of the command vector (8 values: arm + one finger position for both).
-COMMAND_NAMES = ARM_JOINTS + ["panda_finger_joint1"]
 ARM_INDICES = list(range(7))
 FINGER_INDICES = [9, 10]
 GRASP_LINK = 11  # panda_grasptarget: between the fingertips, 0.105 m below the hand
 HAND_LINK = 8  # panda_hand: the wrist camera's mount
-# The Panda's visible links (panda_link1..7, panda_hand, both fingers) and their names.
+# The Panda's visible links (panda_link1..7, panda_hand, both fingers; visirl_description.panda.ARM_LINK_NAMES).
 ARM_LINKS = (0, 1, 2, 3, 4, 5, 6, 8, 9, 10)
-ARM_LINK_NAMES = ("link1", "link2", "link3", "link4", "link5", "link6", "link7", "hand", "left_finger",
-                  "right_finger")
-
-# From panda.urdf (radians, rad/s; fingers in m, m/s).
-ARM_LOWER = np.array([-2.9671, -1.8326, -2.9671, -3.1416, -2.9671, -0.0873, -2.9671])
-ARM_UPPER = np.array([2.9671, 1.8326, 2.9671, 0.0, 2.9671, 3.8223, 2.9671])
-ARM_VEL_LIMIT = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
-ARM_EFFORT = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
-FINGER_LOWER, FINGER_UPPER, FINGER_VEL_LIMIT = 0.0, 0.04, 0.2
-COMMAND_LOWER = np.concatenate([ARM_LOWER, [FINGER_LOWER]])
-COMMAND_UPPER = np.concatenate([ARM_UPPER, [FINGER_UPPER]])
-COMMAND_VEL_LIMIT = np.concatenate([ARM_VEL_LIMIT, [FINGER_VEL_LIMIT]])
-
-#: IK null-space rest pose: elbow up, hand pointing down.
-REST_POSE = [0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785, 0.02, 0.02]
 
 _LINK_COLORS = {  # visual colours of the low-poly model, by link name
     "panda_hand": (0.25, 0.25, 0.28, 1.0),
@@ -61,8 +39,8 @@ def panda_urdf(low_poly: bool) -> str:
 
     The copy is written once per content into the temp folder (atomically), with absolute mesh paths.
     """
-    data = Path(pybullet_data.getDataPath()) / "franka_panda"
-    original = data / "panda.urdf"
+    original = urdf_path()
+    data = original.parent
     if not low_poly:
         return str(original)
     text = original.read_text()
@@ -99,24 +77,6 @@ def connect() -> BulletClient:
     """A new PyBullet client in DIRECT mode (no GUI), without the banner PyBullet prints."""
     with quiet_c_output():
         return BulletClient(connection_mode=pb.DIRECT)
-
-
-def clamp_command(cmd: np.ndarray) -> tuple[np.ndarray, bool]:
-    """Clamp an 8-value command to the joint position limits; returns (clamped, whether anything changed)."""
-    clamped = np.clip(cmd, COMMAND_LOWER, COMMAND_UPPER)
-    return clamped, bool(np.any(clamped != cmd))
-
-
-def normalize_command(cmd) -> np.ndarray:
-    """An 8- or 9-value joint command as an 8-value float array; ValueError for anything else."""
-    arr = np.asarray(cmd, dtype=np.float64).reshape(-1)
-    if arr.size == 9:
-        arr = np.concatenate([arr[:7], [0.5 * (arr[7] + arr[8])]])
-    if arr.size != 8:
-        raise ValueError(f"a joint command needs 8 values (7 arm + finger) or 9 (7 arm + 2 fingers), got {arr.size}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("joint command contains NaN or inf")
-    return arr
 
 
 def top_down_quaternion(yaw: float) -> list[float]:

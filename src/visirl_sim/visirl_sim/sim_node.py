@@ -44,18 +44,18 @@ from visirl_msgs.srv import ResetEpisode
 from visirl_sim.config import SimConfig
 from visirl_sim.messages import camera_info_msg, joint_state_msg, privileged_msg
 from visirl_sim.panda_env import Outcome, PandaPickPlaceEnv
-from visirl_sim.robot import clamp_command, normalize_command
-from visirl_tools.convert import ns_to_stamp, rgb_to_image_msg
-from visirl_tools.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
-from visirl_tools.rosnode import LogOnce, main_for
+from visirl_description.panda import clamp_command, normalize_command
+from visirl_ros.convert import ns_to_stamp, rgb_to_image_msg
+from visirl_ros.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
+from visirl_ros.node import LogOnce, main_for
 
 
 def camera_config(config: SimConfig, checkpoint: str) -> SimConfig:
     """`config` with the camera a keypoint checkpoint was trained for: its image size and views (the model config
     in the checkpoint) and the camera_* fields it was trained with (its `cameras`). Read from the checkpoint's
     metadata alone (visirl_perception sits above this package); CheckpointError (one line) if unusable."""
-    from visirl_tools.checkpoint import CheckpointError, load_checkpoint
-    from visirl_tools.configs import to_dict
+    from visirl_compute.checkpoint import CheckpointError, load_checkpoint
+    from visirl_compute.configs import to_dict
 
     _tensors, meta = load_checkpoint(checkpoint, "keypoints")
     try:

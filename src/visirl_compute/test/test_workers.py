@@ -1,0 +1,163 @@
+"""Worker pools and task graphs (visirl_compute.workers): ordered results, a killed worker's tasks run again,
+errors keep their type, the graph keeps its order, Ray listens on loopback only and stops with the job."""
+
+import os
+import random
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from visirl_compute.workers import GraphTask, PoolConfig, WorkerPool, machine_cores, run_graph
+
+
+class Square:
+    """A toy worker: built once per process, many tasks."""
+
+    def __init__(self, k: int):
+        self.k, self.built = k, time.monotonic()
+
+    def run(self, x: int, delay: float = 0.0):
+        time.sleep(delay)
+        return x * self.k, os.getpid()
+
+    def fail(self, x: int):
+        raise ValueError(f"task {x} is bad")
+
+
+def _ray_pids() -> list[int]:
+    """Processes of a Ray instance (its servers and workers) that descend from this test process."""
+    parent, cmds = {}, {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmds[int(d.name)] = (d / "cmdline").read_bytes().replace(b"\0", b" ")
+            parent[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+
+    def mine(pid: int) -> bool:
+        while pid > 1:
+            pid = parent.get(pid, 0)
+            if pid == os.getpid():
+                return True
+        return False
+
+    return [p for p, cmd in cmds.items() if mine(p) and (b"/ray/core/src/ray/" in cmd or b"ray::" in cmd
+                                                         or b"/ray/_private/workers/" in cmd)]
+
+
+def _listening(pids: list[int]) -> list[str]:
+    """Local addresses (hex, as /proc/net/tcp* writes them) of the TCP sockets these processes listen on."""
+    inodes = set()
+    for pid in pids:
+        with_fd = Path(f"/proc/{pid}/fd")
+        try:
+            for fd in with_fd.iterdir():
+                link = os.readlink(fd)
+                if link.startswith("socket:["):
+                    inodes.add(link[8:-1])
+        except OSError:
+            continue
+    addrs = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            f = line.split()
+            if f[3] == "0A" and f[9] in inodes:  # LISTEN
+                addrs.append(f[1].split(":")[0])
+    return addrs
+
+
+def _wait_gone(timeout: float = 15.0) -> list[int]:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and _ray_pids():
+        time.sleep(0.2)
+    return _ray_pids()
+
+
+def test_local_pool_runs_in_process_in_order():
+    with WorkerPool(Square, (3,), PoolConfig(workers=1), progress=False) as pool:
+        assert pool.pids() == [os.getpid()]
+        out = pool.map("run", [(i,) for i in range(5)])
+    assert [r for r, _ in out] == [0, 3, 6, 9, 12]
+
+
+def test_two_workers_same_results_a_killed_worker_is_replaced_and_ray_stops():
+    tasks = [(i, 0.15) for i in range(12)]
+    with WorkerPool(Square, (3,), PoolConfig(workers=2), progress=False) as pool:
+        pids = pool.pids()
+        assert len(set(pids)) == 2 and os.getpid() not in pids
+        # Every server of the local Ray listens on 127.0.0.1 only (hex 0100007F; in tcp6 ::1 or ::ffff:127.0.0.1).
+        addrs = _listening(_ray_pids())
+        loopback = ("0100007F", "00000000000000000000000001000000", "0000000000000000FFFF00000100007F")
+        assert addrs and all(a in loopback for a in addrs), addrs
+        killed = []
+
+        def kill_one(i, _result):
+            if i == 2 and not killed:
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+
+        out = pool.map("run", tasks, on_result=kill_one)
+        assert pool.restarts >= 1
+        with pytest.raises(ValueError, match="task 4 is bad"):  # a task's own error keeps its type
+            pool.map("fail", [(4,)])
+    assert [r for r, _ in out] == [3 * i for i in range(12)]  # complete, in task order
+    # Tasks handed out after the kill ran on the live and the new worker (task 3 may have finished on the
+    # killed one before its result was read).
+    assert killed[0] not in {p for _, p in out[4:]}
+    assert not _wait_gone(), "a Ray process outlived the pool"
+
+
+def test_graph_respects_dependencies_and_seeds_each_task_alike():
+    def draw():
+        return random.random(), float(np.random.random())
+
+    order = []
+    tasks = [GraphTask("a", draw), GraphTask("b", draw, cpus=2), GraphTask("c", lambda: "c", deps=("a", "b"))]
+    local = run_graph(tasks, PoolConfig(workers=1), on_start=order.append, progress=False)
+    assert order == ["a", "b", "c"] and local["c"] == "c"
+    ray = run_graph(tasks, PoolConfig(workers=min(2, machine_cores()) if machine_cores() > 1 else 2), progress=False)
+    # Each task starts from generators seeded by its name, in this process or a worker.
+    assert ray["a"] == local["a"] and ray["b"] == local["b"] and local["a"] != local["b"]
+    assert not _wait_gone()
+
+
+def test_graph_errors_name_the_task_and_bad_graphs_are_refused():
+    def boom():
+        raise ValueError("bad input")
+
+    with pytest.raises(ValueError, match="stage x: bad input"):
+        run_graph([GraphTask("x", boom)], PoolConfig(workers=2), progress=False)
+    with pytest.raises(ValueError, match="not listed before"):
+        run_graph([GraphTask("b", boom, deps=("a",)), GraphTask("a", boom)], progress=False)
+    with pytest.raises(ValueError):
+        PoolConfig(workers=-1)
+
+
+def test_nothing_of_ray_outlives_a_killed_driver():
+    """A job SIGKILLed with its local Ray up: the watchdog kills what Ray leaves behind (its agents)."""
+    import subprocess
+    import sys
+
+    code = ("import time\nfrom visirl_compute.workers import WorkerPool, PoolConfig\n"
+            "with WorkerPool(dict, (), PoolConfig(workers=2), progress=False) as p:\n"
+            "    print(p.pids(), flush=True)\n    time.sleep(120)\n")
+    driver = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert driver.stdout.readline().startswith("[")
+        procs = [p for p in _ray_pids() if p != driver.pid]
+        assert len(procs) >= 4  # gcs_server, raylet, agents, the two workers
+        driver.kill()
+        driver.wait()
+        end = time.monotonic() + 15
+        while time.monotonic() < end and any(Path(f"/proc/{p}").exists() for p in procs):
+            time.sleep(0.3)
+        alive = [p for p in procs if Path(f"/proc/{p}").exists()
+                 and "Z" not in Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[0]]
+        assert not alive, alive
+    finally:
+        driver.kill()

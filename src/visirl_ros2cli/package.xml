@@ -1,0 +1,25 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>visirl_ros2cli</name>
+  <version>0.1.0</version>
+  <description>The ros2-like verbs of ./visirl (topic, service, param, bag) with the launch-file parser and runner, and the Foxglove bridge node that lets a user watch the graph.</description>
+  <maintainer email="dev@visirl.invalid">visirl developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+
+  <exec_depend>visirl_msgs</exec_depend>
+  <exec_depend>visirl_ros</exec_depend>
+
+  <test_depend>visirl_testing</test_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

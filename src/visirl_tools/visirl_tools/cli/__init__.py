@@ -1,1 +1,0 @@
-"""Command-line verbs behind `./visirl` (topic, bag and the job verbs)."""
