@@ -14,6 +14,7 @@
   <exec_depend>ament_index_python</exec_depend>
 
   <exec_depend>visirl_msgs</exec_depend>
+  <exec_depend>visirl_compute</exec_depend>
   <exec_depend>visirl_ros</exec_depend>
 
   <test_depend>visirl_testing</test_depend>

@@ -9,5 +9,6 @@
 - workers:      worker pools and task graphs on a local (or joined) Ray, or in process
 - stats:        Wilson intervals, exact McNemar, Spearman, AUC
 - memory:       a process's resident memory
+- log_once:     log each kind of problem once, count the rest
 - code_version: a hash of the workspace modules a job runs (pipeline stage keys)
 """

@@ -23,7 +23,8 @@ from visirl_planner.policy import CommandRamp
 from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
 from visirl_ros.convert import MessageError, joint_state_to_arrays, msg_to_keypoints
 from visirl_ros.params import declare, freeze_parameters, warn_unknown_overrides
-from visirl_ros.node import LogOnce, main_for, synced_subscriptions
+from visirl_compute.log_once import LogOnce
+from visirl_ros.node import main_for, synced_subscriptions
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 

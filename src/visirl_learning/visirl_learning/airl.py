@@ -34,24 +34,13 @@ from typing import Callable
 import numpy as np
 import torch
 
+from visirl_compute.log_once import LogOnce
 from visirl_learning.discriminator import Discriminator, DiscriminatorConfig
 from visirl_learning.tdmpc import TdmpcAgent, TdmpcConfig
 # AirlConfig lives in the torch-free config module (the CLI builds its flags from it without importing torch).
 from visirl_learning.config import REWARDS, AirlConfig  # noqa: F401  (re-exported)
 
 CHECKPOINT_KIND = "airl"
-
-
-class LogOnce:
-    """Print a message of each kind once (with a count at the end): skipped updates must not flood the log."""
-
-    def __init__(self, log: Callable[[str], None]):
-        self.log, self.counts = log, {}
-
-    def __call__(self, kind: str, text: str) -> None:
-        self.counts[kind] = self.counts.get(kind, 0) + 1
-        if self.counts[kind] == 1:
-            self.log(f"{text} (logged once; counted in the history as skipped_{kind})")
 
 
 class Buffer:
@@ -203,7 +192,7 @@ def train_airl(make_env: Callable, demos: dict[str, np.ndarray], out: str | Path
     from visirl_compute.configs import to_dict
 
     log = log or (lambda text: print(f"note: {text}", file=sys.stderr))
-    once = LogOnce(log)
+    once = LogOnce(log, note="logged once; counted in the history as skipped_{kind}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt, buf_path = out / f"{name}.safetensors", out / f"{name}_buffer.safetensors"

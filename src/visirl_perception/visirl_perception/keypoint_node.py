@@ -20,7 +20,8 @@ from visirl_perception.keypoint_net import images_to_tensor
 from visirl_perception.train import load_detector
 from visirl_ros.convert import MessageError, image_msg_to_rgb, keypoints_to_msg, rgb_to_image_msg
 from visirl_ros.params import declare, freeze_parameters, warn_unknown_overrides
-from visirl_ros.node import LogOnce, main_for
+from visirl_compute.log_once import LogOnce
+from visirl_ros.node import main_for
 
 
 def draw_keypoints(rgb: np.ndarray, kp: np.ndarray, scale: int = 4) -> np.ndarray:

@@ -4,7 +4,7 @@
 - msgtypes:  message types by name, messages <-> dicts / YAML
 - convert:   Keypoints / Image / JointState <-> numpy arrays (the one converter)
 - bag:       rosbag2 bags (MCAP / SQLite 3) via rosbags, schemas from the workspace's .msg files; no rclpy
-- node:      the nodes' main() pattern, private nodes, QoS matched to publishers, graph waits, LogOnce
+- node:      the nodes' main() pattern, private nodes, QoS matched to publishers, graph waits
 - params:    config dataclasses <-> declared ROS parameters
 - sync:      exact-time synchronisation of several topics; no rclpy
 - ros_args:  the one `--ros-args` encoder (node name, namespace, parameters, files, remaps)

@@ -164,25 +164,3 @@ def _own_executor(node: Node) -> SingleThreadedExecutor:
     executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
     return executor
-
-
-class LogOnce:
-    """Logs each kind of problem once (then counts silently), so a stream of bad messages cannot flood
-    the log while every drop stays visible in `counts`."""
-
-    def __init__(self, logger):
-        self._logger = logger
-        self.counts: dict[str, int] = {}
-
-    def __call__(self, kind: str, text: str, level: str = "warning") -> None:
-        n = self.counts.get(kind, 0) + 1
-        self.counts[kind] = n
-        if n == 1:
-            text = f"{text} (further '{kind}' problems are counted, not logged)"
-            # One call site per severity: rclpy refuses one site logging at several severities.
-            if level == "info":
-                self._logger.info(text)
-            elif level == "error":
-                self._logger.error(text)
-            else:
-                self._logger.warning(text)

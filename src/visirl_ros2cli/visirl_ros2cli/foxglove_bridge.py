@@ -35,7 +35,8 @@ from sensor_msgs.msg import Image, JointState
 from visirl_msgs.msg import EpisodeStatus, Keypoints, PlanStatus, PrivilegedState
 from visirl_ros.convert import MessageError, image_msg_to_rgb, stamp_to_ns
 from visirl_ros.params import declare, freeze_parameters, warn_unknown_overrides
-from visirl_ros.node import LogOnce, main_for
+from visirl_compute.log_once import LogOnce
+from visirl_ros.node import main_for
 
 COLORS = [(1, 1, 0), (0, 1, 1), (1, 0, 1), (0, 1, 0), (1, 0.5, 0), (0, 0.5, 1), (1, 1, 1), (0.5, 1, 0.5)]
 

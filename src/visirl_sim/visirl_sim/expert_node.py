@@ -21,7 +21,8 @@ from visirl_sim.messages import pose_array
 from visirl_description.panda import JOINT_NAMES
 from visirl_ros.convert import MessageError, joint_state_to_arrays
 from visirl_ros.params import declare_config, freeze_parameters, warn_unknown_overrides
-from visirl_ros.node import LogOnce, main_for, synced_subscriptions
+from visirl_compute.log_once import LogOnce
+from visirl_ros.node import main_for, synced_subscriptions
 
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 

@@ -47,7 +47,8 @@ from visirl_sim.panda_env import Outcome, PandaPickPlaceEnv
 from visirl_description.panda import clamp_command, normalize_command
 from visirl_ros.convert import ns_to_stamp, rgb_to_image_msg
 from visirl_ros.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
-from visirl_ros.node import LogOnce, main_for
+from visirl_compute.log_once import LogOnce
+from visirl_ros.node import main_for
 
 
 def camera_config(config: SimConfig, checkpoint: str) -> SimConfig:
