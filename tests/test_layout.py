@@ -129,6 +129,36 @@ def module_graph(packages: dict[str, Package]) -> dict[str, set[str]]:
     return graph
 
 
+def modules_loaded_by(packages: dict[str, Package], module: str) -> dict[str, set[str]]:
+    """What importing `module` runs: every workspace module it loads (its packages' __init__ modules included,
+    imports inside functions left out, as they run only when called), each with the third-party top-level
+    packages it imports at load time."""
+    modules = {m: f for pkg in packages.values() for m, f in pkg.modules.items()}
+    loaded: dict[str, set[str]] = {}
+    todo = [module]
+    while todo:
+        name = todo.pop()
+        parts = name.split(".")
+        for chain in (".".join(parts[:i]) for i in range(1, len(parts) + 1)):  # a.b.c runs a, a.b, a.b.c
+            if chain in modules and chain not in loaded:
+                found = imports_of(modules[chain], chain, at_import=True)
+                loaded[chain] = {i.split(".")[0] for i in found if i.split(".")[0] not in packages}
+                todo.extend(i for i in found if i in modules)
+    return loaded
+
+
+def simulator_loaded_by_nodes(packages: dict[str, Package], simulator: str = "visirl_sim") -> list[str]:
+    """The node modules (`*_node.py`) outside the simulator's package whose import loads pybullet, each with the
+    module that imports it: the robot's nodes must run without the simulator."""
+    errors = []
+    for name, pkg in sorted(packages.items()):
+        for module in sorted(m for m in pkg.modules if m.endswith("_node") and name != simulator):
+            culprits = sorted(m for m, third in modules_loaded_by(packages, module).items() if "pybullet" in third)
+            if culprits:
+                errors.append(f"{module} loads pybullet (through {', '.join(culprits)})")
+    return errors
+
+
 # --- the workspace itself ------------------------------------------------------------------------------------
 
 
@@ -142,6 +172,25 @@ def test_no_import_cycles_between_packages_or_modules():
     packages = read_workspace(SRC)
     assert cycles(package_graph(packages)) == []
     assert cycles(module_graph(packages)) == []
+
+
+def test_no_node_outside_the_simulator_loads_pybullet():
+    packages = read_workspace(SRC)
+    nodes = [m for name, pkg in packages.items() if name != "visirl_sim" for m in pkg.modules if m.endswith("_node")]
+    assert {"visirl_planner.mpc_node", "visirl_learning.agent_node", "visirl_perception.keypoint_node"} <= set(nodes)
+    assert simulator_loaded_by_nodes(packages) == []
+
+
+def test_importing_the_robot_side_nodes_does_not_import_pybullet():
+    """The same, measured: a fresh interpreter imports the nodes' modules and pybullet is not among its modules."""
+    import subprocess
+    import sys
+
+    code = ("import sys, visirl_planner.mpc_node, visirl_learning.agent_node, visirl_perception.keypoint_node; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('pybullet', 'visirl_sim')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
 
 
 def test_dependencies_point_down_the_stack():
@@ -203,6 +252,25 @@ def test_a_planted_cycle_is_found(tmp_path):
     # relative imports resolve to the same modules
     (tmp_path / "p" / "p" / "costs.py").write_text("from . import task_frame\n")
     assert ["p.costs", "p.task_frame"] in cycles(module_graph(read_workspace(tmp_path)))
+
+
+def test_a_planted_pybullet_import_in_a_node_module_is_found(tmp_path):
+    _plant(tmp_path, "sim", [], {"__init__.py": "import pybullet\n", "robot.py": "", "sim_node.py": "import pybullet\n"})
+    _plant(tmp_path, "desc", [], {"__init__.py": "", "panda.py": "import numpy\n"})
+    _plant(tmp_path, "planner", ["desc", "sim"], {
+        "__init__.py": "", "mpc_node.py": "from planner import mpc\n",
+        "mpc.py": "from desc.panda import X\n\ndef later():\n    import sim.robot  # runs only when called\n"})
+    packages = read_workspace(tmp_path)
+    assert simulator_loaded_by_nodes(packages, simulator="sim") == []  # the simulator's own node may
+    # a module-level import of the simulator's package runs its __init__, which loads pybullet
+    (tmp_path / "planner" / "planner" / "mpc.py").write_text("from desc.panda import X\nfrom sim.robot import Y\n")
+    assert simulator_loaded_by_nodes(read_workspace(tmp_path), simulator="sim") == [
+        "planner.mpc_node loads pybullet (through sim)"]
+    # ... and so does a plain `import pybullet` under `if` in the node module itself
+    (tmp_path / "planner" / "planner" / "mpc.py").write_text("")
+    (tmp_path / "planner" / "planner" / "mpc_node.py").write_text("import os\nif os.name:\n    import pybullet\n")
+    assert simulator_loaded_by_nodes(read_workspace(tmp_path), simulator="sim") == [
+        "planner.mpc_node loads pybullet (through planner.mpc_node)"]
 
 
 @pytest.mark.parametrize("graph,expected", [({"a": {"b"}, "b": {"c"}, "c": set()}, []),

@@ -24,13 +24,30 @@ def _file_of(name: str) -> Path | None:
     return Path(spec.origin)
 
 
-def imports_of(path: Path, module: str | None = None) -> set[str]:
-    """Dotted names that the file `path` imports anywhere in it (top level or inside functions); relative
-    imports are resolved against `module`, the file's own dotted name (skipped without it). `from a.b import c`
-    gives a.b and a.b.c (c may be a module or a name: the caller keeps what exists)."""
+def _import_time_nodes(body: list) -> list:
+    """The statements of `body` that run when the module is imported: not those inside functions (nor lambdas);
+    class bodies and if / try / with / for blocks do run."""
+    out = []
+    for node in body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        out.append(node)
+        for field in ("body", "orelse", "finalbody", "handlers"):
+            out.extend(_import_time_nodes(getattr(node, field, []) or []))
+        if isinstance(node, ast.ExceptHandler):
+            out.extend(_import_time_nodes(node.body))
+    return out
+
+
+def imports_of(path: Path, module: str | None = None, at_import: bool = False) -> set[str]:
+    """Dotted names that the file `path` imports anywhere in it (top level or inside functions; with `at_import`,
+    only the imports that run when the module itself is imported); relative imports are resolved against `module`,
+    the file's own dotted name (skipped without it). `from a.b import c` gives a.b and a.b.c (c may be a module or
+    a name: the caller keeps what exists)."""
     tree = ast.parse(path.read_text(), str(path))
+    nodes = _import_time_nodes(tree.body) if at_import else ast.walk(tree)
     found: set[str] = set()
-    for node in ast.walk(tree):
+    for node in nodes:
         if isinstance(node, ast.Import):
             found.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
