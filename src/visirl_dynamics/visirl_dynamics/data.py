@@ -52,10 +52,6 @@ def relative_action(u: np.ndarray, q: np.ndarray) -> np.ndarray:
     return u - q[..., :8]
 
 
-def absolute_action(du: np.ndarray, q: np.ndarray) -> np.ndarray:
-    return du + q[..., :8]
-
-
 def _file_hash(path: Path) -> str:
     h = hashlib.sha1()
     with open(path, "rb") as f:

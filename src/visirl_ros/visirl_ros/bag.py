@@ -145,9 +145,6 @@ class BagWriter:
         )
         self.counts[topic] = 0
 
-    def has_topic(self, topic: str) -> bool:
-        return topic in self._connections
-
     def write(self, topic: str, timestamp_ns: int, data: bytes | memoryview) -> None:
         """Append one message: `data` is the CDR bytes rclpy serialises; `timestamp_ns` is receive time."""
         self._writer.write(self._connections[topic], int(timestamp_ns), data)
