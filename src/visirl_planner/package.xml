@@ -20,6 +20,7 @@
   <exec_depend>visirl_dynamics</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>visirl_testing</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -5,8 +5,8 @@ import pytest
 
 from visirl_bringup.bags import EpisodeBags
 from visirl_bringup.evaluate import run_episodes, summarize
-from visirl_bringup.policies import ExpertPolicy
-from visirl_planner.policy import Policy
+from visirl_bringup.policy_registry import ExpertPolicy
+from visirl_planner.policy_interface import Policy
 from visirl_sim.success import success_from_bag
 from visirl_sim.config import SimConfig
 from visirl_sim.dataset import load_dataset

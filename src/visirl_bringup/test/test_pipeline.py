@@ -478,9 +478,9 @@ def _sealed_run(policy, sim, steps: int = 14):
 def test_every_learned_policy_runs_on_the_observation_alone(tiny_run):
     """bc, replay, fm and every irl:<cost> for a few steps with the simulator sealed while they decide; the
     registry holds all of them, and the expert is the only privileged policy."""
-    from visirl_bringup.policies import ExpertPolicy, learned_policies, make_policy
+    from visirl_bringup.policy_registry import ExpertPolicy, learned_policies, make_policy
     from visirl_planner.config import MpcConfig
-    from visirl_planner.policy import PrivilegedPolicy
+    from visirl_planner.policy_interface import PrivilegedPolicy
 
     out, _report, _logs = tiny_run
     sim = PipelineConfig(**TINY).sim_config().replace(max_steps=14)
@@ -496,9 +496,9 @@ def test_every_learned_policy_runs_on_the_observation_alone(tiny_run):
 
 
 def test_a_planted_policy_that_reads_the_simulator_fails(tiny_run):
-    from visirl_bringup.policies import make_policy
+    from visirl_bringup.policy_registry import make_policy
     from visirl_planner.config import MpcConfig
-    from visirl_planner.policy import Policy
+    from visirl_planner.policy_interface import Policy
 
     out, _report, _logs = tiny_run
     sim = PipelineConfig(**TINY).sim_config().replace(max_steps=14)

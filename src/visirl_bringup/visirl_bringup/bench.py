@@ -289,7 +289,7 @@ def _curve_policy(name: str, models: Path, ckpt: Path, demos, mpc_cfg):
     """The MPC policy of a cost checkpoint outside the models folder (bench irl-curve's workers build it)."""
     from visirl_dynamics.train import load_dynamics
     from visirl_perception.train import load_detector
-    from visirl_planner.policy import MpcPolicy
+    from visirl_planner.mpc_policy import MpcPolicy
     from visirl_planner.registry import load_cost
 
     return MpcPolicy(name, load_detector(models / "keypoints.safetensors"),

@@ -73,7 +73,7 @@ def mpc_config(args, policy: str):
 
 
 def cmd_eval(args) -> int:
-    from visirl_bringup.policies import check_policy_name, make_policy
+    from visirl_bringup.policy_registry import check_policy_name, make_policy
     from visirl_sim.success import success_from_bag
     from visirl_bringup.evaluate import evaluate, frame_strip, summarize, write_gif
     from visirl_compute.workers import pool_from_args

@@ -1,10 +1,10 @@
 """Closed-loop evaluation of policies on held-out scenes, in process (no rclpy): `./visirl eval`.
 
-Policies see what a real robot has (visirl_planner.policy): camera images (through the keypoint detector),
+Policies see what a real robot has (visirl_planner.policy_interface): camera images (through the keypoint detector),
 joint states, the step and the command in force; the privileged poses are used only to score, and by the
 scripted expert (the demonstrator) through its own interface (`PrivilegedPolicy`). Learned policies act at
 5 Hz and stream a 30 Hz ramp to each new command (as the expert's moving target does). The policies are
-built by name in visirl_bringup.policies.
+built by name in visirl_bringup.policy_registry.
 
   expert        the scripted expert (phase machine over IK; sees the cube poses)
   bc            behaviour cloning: keypoints + joints -> relative command
@@ -110,13 +110,13 @@ def run_episodes(policy, seeds, sim: SimConfig, recorder=None, frames_of_first: 
     """One closed-loop episode per seed; `recorder(env, obs, outcome, command, episode_index)` sees every
     control step (for bags): first the initial observation (command None), then each step's observation with the
     command that produced it (the answer to the step before); `frames_of_first` collects the first episode's
-    camera frames (figures, GIF). The policy sees the observations only (visirl_planner.policy); `env`: an
+    camera frames (figures, GIF). The policy sees the observations only (visirl_planner.policy_interface); `env`: an
     environment to use instead of a new PandaPickPlaceEnv(sim) (left open)."""
     import contextlib
 
     from tqdm import tqdm
 
-    from visirl_planner.policy import PrivilegedPolicy
+    from visirl_planner.policy_interface import PrivilegedPolicy
     from visirl_sim.panda_env import Outcome, PandaPickPlaceEnv
 
     results = []
@@ -164,7 +164,7 @@ class EvalWorker:
 
     def __init__(self, policy, models, demos, mpc_cfg, sim: SimConfig, prior_only: bool = False,
                  record=None, first_seed: int = 0, built=None, planner: dict | None = None):
-        from visirl_bringup.policies import make_policy
+        from visirl_bringup.policy_registry import make_policy
         from visirl_sim.panda_env import PandaPickPlaceEnv
 
         if built is not None:

@@ -15,7 +15,7 @@ def write_live_files(run: Path, policy: str, mpc_cfg, log=print) -> Path:
     returns the live folder. mpc_cfg: the policy's MpcConfig."""
     import yaml
 
-    from visirl_bringup.policies import make_policy
+    from visirl_bringup.policy_registry import make_policy
     from visirl_perception.train import load_detector, sim_config_for
     from visirl_planner.goals import save_goal
 

@@ -232,7 +232,7 @@ STAGE_CODE = {
     "irl": ("visirl_learning.irl", "visirl_dynamics.data"),
     "baselines": ("visirl_learning.baselines", "visirl_dynamics.data"),
     "airl": ("visirl_learning.airl", "visirl_learning.agent_env"),
-    "eval": ("visirl_bringup.evaluate", "visirl_bringup.policies"),
+    "eval": ("visirl_bringup.evaluate", "visirl_bringup.policy_registry"),
     "live": ("visirl_bringup.live_files",),
 }
 """The modules each kind of stage runs: their source, and that of every workspace module they import, is part of
@@ -504,7 +504,7 @@ def _tag(policy: str) -> str:
 
 def _evaluate(policy: str, tag: str, models: Path, demos: Path, ev: Path, cfg: PipelineConfig, mpc) -> None:
     """One evaluation row: `policy` is a policy name, or NAME@SCENES for another scene family."""
-    from visirl_bringup.policies import make_policy
+    from visirl_bringup.policy_registry import make_policy
     from visirl_bringup.evaluate import frame_strip, run_episodes, summarize, write_gif
     name, _, scenes = policy.partition("@")
     sim = cfg.sim_config().with_scenes(scenes or "default").replace(max_steps=cfg.eval_max_steps)

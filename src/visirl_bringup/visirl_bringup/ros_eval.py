@@ -41,7 +41,7 @@ def run_episodes_ros(policy: str, models: Path, demos_z, mpc_cfg, sim, seeds, re
     from std_msgs.msg import Float64MultiArray
     from tqdm import tqdm
 
-    from visirl_bringup.policies import agent_checkpoint, is_agent
+    from visirl_bringup.policy_registry import agent_checkpoint, is_agent
     from visirl_msgs.msg import EpisodeStatus, PrivilegedState
     from visirl_msgs.srv import ResetEpisode
     from visirl_sim.record import TOPICS, Recorder

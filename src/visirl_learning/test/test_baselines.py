@@ -8,7 +8,7 @@ import torch
 from visirl_dynamics.data import DemoBatch
 from visirl_learning.baselines import BcConfig, FmConfig, load_bc, train_bc, train_fm
 from visirl_planner.registry import load_cost
-from visirl_planner.toy import LinearDynamics
+from visirl_testing.linear_dynamics import LinearDynamics
 
 
 def test_bc_learns_the_demonstrated_commands(tmp_path):

@@ -12,7 +12,7 @@ from visirl_planner.registry import make_cost
 from visirl_learning.irl import BilevelIrl, IrlConfig, train_irl
 from visirl_dynamics.data import DemoBatch, make_demo_batch
 from visirl_planner.registry import load_cost
-from visirl_planner.toy import LinearDynamics
+from visirl_testing.linear_dynamics import LinearDynamics
 
 K = 3
 LEARNABLE = ["weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame", "keypoint_frame_weighted",

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from visirl_learning.actions import ActionSpace
-from visirl_planner.policy import CONTROL_PER_STEP, CommandRamp, KeypointPolicy
+from visirl_planner.policy_interface import CONTROL_PER_STEP, CommandRamp, KeypointPolicy
 
 HAND_CENTRE = np.array([0.5, 0.0, 0.2])
 

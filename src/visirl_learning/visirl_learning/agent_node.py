@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from visirl_msgs.msg import EpisodeStatus, Keypoints
-from visirl_planner.policy import CommandRamp
+from visirl_planner.policy_interface import CommandRamp
 from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
 from visirl_ros.convert import MessageError, joint_state_to_arrays, msg_to_keypoints
 from visirl_ros.params import declare, freeze_parameters, warn_unknown_overrides

@@ -282,7 +282,7 @@ def test_the_controller_turns_the_goal_from_the_wrist_image_only_with_wrist_yaw(
     the grasp); without it, or without a whole cube in view, the goal is the episode's."""
     from visirl_planner.config import MpcConfig
     from visirl_planner.mpc import MpcController
-    from visirl_planner.toy import LinearDynamics
+    from visirl_testing.linear_dynamics import LinearDynamics
 
     def _square(deg):  # the red cube seen from above, turned by deg in the image, on grey
         img = np.full((64, 64, 3), 140, dtype=np.uint8)

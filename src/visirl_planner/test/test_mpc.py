@@ -8,7 +8,7 @@ from visirl_planner.config import MpcConfig
 from visirl_planner.registry import COSTS, make_cost
 from visirl_planner.costs import Cost, Goal, Trajectory
 from visirl_planner.mpc import GradientMPC, MpcController, PlanState, make_planner
-from visirl_planner.toy import LinearDynamics
+from visirl_testing.linear_dynamics import LinearDynamics
 
 K = 3
 

@@ -10,7 +10,7 @@ from visirl_planner.registry import make_cost
 from visirl_description.kinematics import PandaFK
 from visirl_planner.mpc import CommandedJoints, GradientMPC, PlanState, joint_rollout
 from visirl_planner.task_frame import fit_locator, landmarks
-from visirl_planner.toy import LinearDynamics
+from visirl_testing.linear_dynamics import LinearDynamics
 
 
 def test_forward_kinematics_matches_pybullet():

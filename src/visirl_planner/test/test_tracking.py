@@ -7,7 +7,7 @@ from visirl_planner.config import MpcConfig
 from visirl_planner.registry import make_cost
 from visirl_planner.task_frame import landmarks
 from visirl_planner.tracking import ObjectTrack, SceneTracker
-from visirl_planner.toy import LinearDynamics
+from visirl_testing.linear_dynamics import LinearDynamics
 
 FAR = np.array([0.0, 0.0, 1.0])  # a hand 1 m away: nothing hidden
 

@@ -45,7 +45,7 @@ from visirl_planner.registry import COSTS, make_cost
 from visirl_planner.costs import Goal
 from visirl_planner.goals import load_goal_demos
 from visirl_planner.mpc import MpcController
-from visirl_planner.policy import CommandRamp
+from visirl_planner.policy_interface import CommandRamp
 from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
 from visirl_ros.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_keypoints, stamp_to_ns
 from visirl_ros.params import declare, declare_config, tunable_parameters, warn_unknown_overrides

@@ -4,4 +4,5 @@
                    `make_node`, `spin_until`, the child processes' environment
 - foxglove_client: a minimal Foxglove WebSocket client (and protobuf reader) for the bridge's tests
 - processes:       process helpers: the `./visirl` command line, SIGKILL in the middle of a run, waits
+- linear_dynamics: a known, linear stand-in for the learned dynamics (the planner's and IRL's tests)
 """

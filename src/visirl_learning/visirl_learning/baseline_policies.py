@@ -1,11 +1,11 @@
-"""The learned baselines as policies (visirl_planner.policy interface): behaviour cloning and demo replay."""
+"""The learned baselines as policies (visirl_planner.policy_interface interface): behaviour cloning and demo replay."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from visirl_planner.policy import KeypointPolicy
+from visirl_planner.policy_interface import KeypointPolicy
 from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER
 
 

@@ -11,7 +11,7 @@ import torch
 
 
 @dataclass
-class ToyConfig:
+class LinearDynamicsConfig:
     num_keypoints: int = 3
     image_size: int = 64
 
@@ -19,7 +19,7 @@ class ToyConfig:
 class LinearDynamics:
     def __init__(self, num_keypoints: int = 3, seed: int = 0, scale: float = 20.0, dtype=torch.float32):
         g = torch.Generator().manual_seed(seed)
-        self.cfg = ToyConfig(num_keypoints)
+        self.cfg = LinearDynamicsConfig(num_keypoints)
         self.B = (torch.randn(8, num_keypoints * 3, generator=g) * scale).to(dtype)
         self.B[:, 2::3] = 0
 

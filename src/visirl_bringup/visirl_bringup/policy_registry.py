@@ -9,7 +9,7 @@
   airl:<name>   another agent checkpoint in the models folder, models/<name>.safetensors (e.g. airl:privileged,
                 the privileged-reward reference)
 
-All but the expert see only the observation (visirl_planner.policy); tests run each against an environment
+All but the expert see only the observation (visirl_planner.policy_interface); tests run each against an environment
 that raises on any other access.
 """
 
@@ -18,7 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from visirl_learning.config import LEARNABLE_COSTS
-from visirl_planner.policy import PrivilegedPolicy
+from visirl_planner.policy_interface import PrivilegedPolicy
 
 
 def learned_policies() -> list[str]:
@@ -88,7 +88,7 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=Non
         detector = load_detector(models / "keypoints.safetensors")
     if name == "bc":
         from visirl_learning.baselines import load_bc
-        from visirl_learning.policies import BcPolicyRunner
+        from visirl_learning.baseline_policies import BcPolicyRunner
 
         return BcPolicyRunner(detector, load_bc(models / "bc.safetensors"))
     if is_agent(name):
@@ -98,13 +98,13 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=Non
                             planner=planner)
     if name == "replay":
         from visirl_learning.baselines import load_replay
-        from visirl_learning.policies import ReplayPolicy
+        from visirl_learning.baseline_policies import ReplayPolicy
 
         return ReplayPolicy(detector, load_replay(models / "replay.safetensors"))
     # fm or irl:<cost>: check_policy_name admitted nothing else
     from visirl_dynamics.data import load_sequences, make_demo_batch
     from visirl_dynamics.train import load_dynamics
-    from visirl_planner.policy import MpcPolicy
+    from visirl_planner.mpc_policy import MpcPolicy
     from visirl_planner.registry import load_cost
 
     path = models / ("fm.safetensors" if name == "fm" else f"irl_{name[4:]}.safetensors")
