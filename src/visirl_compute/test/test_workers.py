@@ -161,3 +161,93 @@ def test_nothing_of_ray_outlives_a_killed_driver():
         assert not alive, alive
     finally:
         driver.kill()
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _drivers(session: Path) -> list[str]:
+    """The drivers that have connected to a Ray instance (each leaves a core-driver log in its session)."""
+    return sorted(p.name for p in (session / "logs").glob("python-core-driver-*"))
+
+
+def _kill_head(temp: Path) -> None:
+    """Stop the head started below by its processes (`ray stop` would stop every Ray on the machine)."""
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and str(temp).encode() in (d / "cmdline").read_bytes():
+                os.kill(int(d.name), signal.SIGKILL)
+        except OSError:
+            continue
+
+
+@pytest.mark.slow
+def test_without_an_address_the_job_starts_its_own_ray_beside_a_machine_cluster(monkeypatch):
+    """A `ray start --head` on the machine (RAY_TMPDIR holds its record; RAY_ADDRESS names it too): a pool without
+    an address runs on a Ray of its own and the head sees no driver; with the address it joins the head; with
+    the head gone and only its stale record left, a pool without an address still runs."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    from visirl_compute.workers import RAY_LOCAL_ENV, local_ray_dir
+
+    tmp_path = Path(tempfile.mkdtemp(prefix="vray"))  # short: Ray's socket paths must fit in 107 bytes
+    monkeypatch.setenv("RAY_TMPDIR", str(tmp_path))
+    address = f"127.0.0.1:{_free_port()}"
+    env = {**os.environ, **RAY_LOCAL_ENV}
+    subprocess.run(["ray", "start", "--head", "--node-ip-address=127.0.0.1", f"--port={address.split(':')[1]}",
+                    "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"], env=env, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=120)
+    try:
+        record = tmp_path / "ray" / "ray_current_cluster"
+        assert record.read_text().strip() == address
+        head = next(p for p in (tmp_path / "ray").glob("session_2*"))
+        monkeypatch.setenv("RAY_ADDRESS", address)
+        with WorkerPool(Square, (2,), PoolConfig(workers=2), progress=False) as pool:
+            out = pool.map("run", [(i,) for i in range(4)])
+            import ray
+
+            session = Path(ray._private.worker._global_node.get_session_dir_path())
+        assert [r for r, _ in out] == [0, 2, 4, 6]
+        assert session.parent == local_ray_dir() and _drivers(head) == []
+        monkeypatch.delenv("RAY_ADDRESS")
+        with WorkerPool(Square, (2,), PoolConfig(workers=2, address=address), progress=False) as pool:
+            assert [r for r, _ in pool.map("run", [(1,), (2,)])] == [2, 4]
+        assert len(_drivers(head)) == 1
+    finally:
+        _kill_head(tmp_path)
+    try:
+        assert record.exists()  # the stale record of a cluster that is gone
+        with WorkerPool(Square, (3,), PoolConfig(workers=2), progress=False) as pool:
+            assert [r for r, _ in pool.map("run", [(1,), (2,)])] == [3, 6]
+    finally:
+        shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+def test_ended_ray_sessions_are_pruned_to_the_newest_few(tmp_path):
+    from visirl_compute.workers import _OWNER_FILE, _process_start, prune_ray_sessions
+
+    def session(name: str, owner: str | None, age_s: float = 0.0) -> Path:
+        d = tmp_path / f"session_2026-01-01_00-00-{name}"
+        d.mkdir()
+        if owner is not None:
+            (d / _OWNER_FILE).write_text(owner)
+        os.utime(d, (time.time() - age_s,) * 2)
+        return d
+
+    dead = [session(f"0{i}", "999999999 12") for i in range(4)]  # no such process
+    live = session("10", f"{os.getpid()} {_process_start(os.getpid())}")
+    reused = session("11", f"{os.getpid()} 1")  # this pid, another start time: an ended driver
+    young, old = session("12", None), session("13", None, age_s=2 * 86400)
+    (tmp_path / "session_latest").symlink_to(live)
+    removed = prune_ray_sessions(tmp_path, keep=2)
+    # Ended, newest first: old (13), reused (11), dead 03..00; the newest two are kept.
+    assert sorted(removed) == sorted(dead)
+    assert all(p.exists() for p in (live, young, old, reused)) and not any(p.exists() for p in dead)
+    assert (tmp_path / "session_latest").is_symlink()

@@ -9,7 +9,10 @@ as soon as their dependencies are done.
 
 Ray is started for the job and stopped with it (`ray.init` with this machine's cores, every server on the
 loopback interface, no dashboard, no usage reports), or joined at `--ray-address` (a cluster whose nodes run
-the same checkout at the same path). Threads: see `apply_thread_policy`.
+the same checkout at the same path). Without an address the job's Ray is always a new instance of its own,
+whatever runs on the machine: a cluster started with `ray start`, its stale record, or RAY_ADDRESS in the
+environment are never joined. Its session folders live in a folder of visirl's (`local_ray_dir`), where those
+of finished jobs are pruned to the newest few. Threads: see `apply_thread_policy`.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import sys
 import time
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 # Environment of a local Ray instance: servers on 127.0.0.1 only (Ray otherwise binds every interface and
@@ -119,7 +123,11 @@ def ray_session(address: str | None, num_cpus: int):
     kwargs = dict(include_dashboard=False, log_to_driver=False, configure_logging=True, logging_level="ERROR")
     watchdog = None
     if address is None:
-        ray.init(num_cpus=num_cpus, _node_ip_address="127.0.0.1", **kwargs)
+        temp = local_ray_dir()
+        prune_ray_sessions(temp)
+        # "local": a new instance even where `ray start` left a cluster (or its record) or RAY_ADDRESS is set
+        ray.init(address="local", num_cpus=num_cpus, _node_ip_address="127.0.0.1", _temp_dir=str(temp), **kwargs)
+        _claim_session(ray)
         watchdog = _start_watchdog()
     else:
         ray.init(address=address, **kwargs)
@@ -130,6 +138,62 @@ def ray_session(address: str | None, num_cpus: int):
         if watchdog is not None:
             watchdog.terminate()
             watchdog.wait()
+
+
+KEEP_RAY_SESSIONS = 3
+"""Session folders of finished local Ray instances kept (their logs) in `local_ray_dir`; older ones are removed."""
+
+_OWNER_FILE = "visirl_driver"
+
+
+def local_ray_dir() -> Path:
+    """The temp folder of the local Ray instances visirl starts (`_temp_dir`): one per user, apart from Ray's
+    default (/tmp/ray), where a `ray start` cluster keeps its sessions and its address record."""
+    import tempfile
+
+    path = Path(tempfile.gettempdir()) / f"visirl_ray_{os.getuid()}"
+    path.mkdir(mode=0o700, exist_ok=True)
+    return path
+
+
+def _process_start(pid: int) -> str | None:
+    """A process's start time (clock ticks since boot), None if it is not running: a pid and its start time
+    name one process, even after the pid is reused."""
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
+def _claim_session(ray) -> None:
+    """Write this driver's pid and start time into its Ray session folder (what `prune_ray_sessions` reads)."""
+    try:
+        session = Path(ray._private.worker._global_node.get_session_dir_path())
+    except AttributeError:  # another Ray layout: the folder is pruned by age instead
+        return
+    (session / _OWNER_FILE).write_text(f"{os.getpid()} {_process_start(os.getpid())}\n")
+
+
+def _session_alive(session: Path, max_age_s: float) -> bool:
+    try:
+        pid, start = (session / _OWNER_FILE).read_text().split()
+    except (OSError, ValueError):  # not claimed (yet): alive while young
+        return time.time() - session.stat().st_mtime < max_age_s
+    return _process_start(int(pid)) == start
+
+
+def prune_ray_sessions(temp: Path, keep: int = KEEP_RAY_SESSIONS, max_age_s: float = 86400.0) -> list:
+    """Remove the session folders in `temp` whose driver has ended, all but the newest `keep` of them; a
+    folder no driver claimed counts as running for `max_age_s`. Returns the removed folders."""
+    import shutil
+
+    sessions = sorted((p for p in temp.glob("session_*") if p.is_dir() and not p.is_symlink()),
+                      key=lambda p: p.name, reverse=True)
+    ended = [p for p in sessions if not _session_alive(p, max_age_s)]
+    removed = ended[keep:]
+    for p in removed:
+        shutil.rmtree(p, ignore_errors=True)
+    return removed
 
 
 # Ray's servers are this process's descendants, but its agents outlive a driver that is SIGKILLed (they are
