@@ -10,5 +10,7 @@
 - stats:        Wilson intervals, exact McNemar, Spearman, AUC
 - memory:       a process's resident memory
 - log_once:     log each kind of problem once, count the rest
+- training:     a resumable trainer's loop bookkeeping (curve, progress bar, checkpoint steps, seconds), its
+                JSON record and loss plot
 - code_version: a hash of the workspace modules a job runs (pipeline stage keys)
 """

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 from dataclasses import asdict
 from pathlib import Path
 
@@ -22,7 +21,7 @@ from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
 from visirl_dynamics.data import Sequence, Windows, make_windows
 from visirl_dynamics.model import DynamicsModel
 from visirl_compute.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
-from visirl_compute.files import write_json_atomic
+from visirl_compute.training import TrainingLoop, plot_loss, write_record
 
 CHECKPOINT_KIND = "dynamics"
 
@@ -77,8 +76,6 @@ def train_dynamics(seqs: list[Sequence], out: str | Path, model_cfg: DynamicsCon
                    resume: bool = True, progress: bool = True, stop_after: int | None = None,
                    data_info: dict | None = None) -> dict:
     """Train (or resume) and write the checkpoint, its JSON record and the loss PNG; returns the record."""
-    from tqdm import tqdm
-
     out = Path(out)
     from visirl_compute.threads import process_budget
 
@@ -112,13 +109,10 @@ def train_dynamics(seqs: list[Sequence], out: str | Path, model_cfg: DynamicsCon
         step = restore(tensors, meta, model, optim)
         record = meta["extra"]["record"]
         print(f"resuming {out} at step {step}/{cfg.iterations}", file=sys.stderr)
-    bar = tqdm(total=cfg.iterations, initial=step, desc="train dynamics", unit="it", disable=not progress,
-               file=sys.stderr)
-    t0 = time.monotonic()
-    end = cfg.iterations if stop_after is None else min(cfg.iterations, stop_after)
+    loop = TrainingLoop(record, budget, step, cfg.iterations, cfg.checkpoint_every, stop_after, "train dynamics",
+                        progress, postfix_every=50, postfix_format=".4f")
     n, e = len(train_w), model_cfg.ensemble
-    while step < end:
-        budget.refresh()
+    for step in loop.steps():
         for g in optim.param_groups:
             g["lr"] = _lr_at(cfg, step)
         idx = np.stack([np.random.default_rng([cfg.seed, step, m]).integers(0, n, cfg.batch_size) for m in range(e)])
@@ -129,64 +123,23 @@ def train_dynamics(seqs: list[Sequence], out: str | Path, model_cfg: DynamicsCon
         optim.zero_grad(set_to_none=True)
         loss.backward()
         optim.step()
-        step += 1
-        if step % 10 == 0 or step == cfg.iterations:
-            record["curve"].append([step, loss.item()])
-        bar.update(1)
-        if step % 50 == 0:
-            bar.set_postfix(loss=f"{loss.item():.4f}")
-        if step % cfg.checkpoint_every == 0 or step == end:
+        if loop.finish(loss.item()):
             if val_w is not None:
                 err = open_loop_errors(model, val_w)
-                record["val_curve"].append([step, err["keypoints_px"][0], err["keypoints_px"][-1],
+                record["val_curve"].append([loop.step, err["keypoints_px"][0], err["keypoints_px"][-1],
                                             err["joints_rad"][0], err["joints_rad"][-1]])
                 record["val_errors"] = err
-            record["seconds"] = record.get("seconds", 0.0) + time.monotonic() - t0
-            if budget.changes:  # another job shared the machine: when the threads changed
-                record["thread_changes"] = record.get("thread_changes", []) + budget.changes
-                budget.changes = []
-            t0 = time.monotonic()
-            save_checkpoint(out, CHECKPOINT_KIND, model, {"model": asdict(model_cfg), "train": asdict(cfg)}, step,
-                            optim, extra={"record": record})
-    bar.close()
-    if step < cfg.iterations:
+            loop.account()
+            save_checkpoint(out, CHECKPOINT_KIND, model, {"model": asdict(model_cfg), "train": asdict(cfg)},
+                            loop.step, optim, extra={"record": record})
+    if not loop.close():
         return record
     write_record(out, record)
-    plot_loss(out, record)
+    ylabel = f"{record['train']['rollout_steps']}-step rollout loss (standardised)"
+    plot_loss(out, record, "dynamics training", ylabel,
+              [(1, "o-", "keypoints, 1 step (px)"), (2, "s-", "keypoints, last step (px)")],
+              val_panel=("held-out episodes", "held-out open-loop error (px)"))
     return record
-
-
-def write_record(out: Path, record: dict) -> None:
-    write_json_atomic(out.with_suffix(".json"), record)
-
-
-def plot_loss(out: Path, record: dict) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.5), dpi=120)
-    curve = np.asarray(record["curve"])
-    if len(curve):
-        ax.plot(curve[:, 0], curve[:, 1], lw=0.8)
-    ax.set_xlabel("iteration")
-    ax.set_ylabel(f"{record['train']['rollout_steps']}-step rollout loss (standardised)")
-    ax.set_yscale("log")
-    ax.set_title("dynamics training")
-    val = np.asarray(record["val_curve"])
-    if len(val):
-        bx.plot(val[:, 0], val[:, 1], "o-", label="keypoints, 1 step (px)")
-        bx.plot(val[:, 0], val[:, 2], "s-", label="keypoints, last step (px)")
-        bx.set_xlabel("iteration")
-        bx.set_ylabel("held-out open-loop error (px)")
-        bx.legend(fontsize=8)
-    bx.set_title("held-out episodes")
-    fig.tight_layout()
-    path = out.with_name(out.stem + "_loss.png")
-    fig.savefig(path)
-    plt.close(fig)
-    return path
 
 
 def load_dynamics(path: str | Path) -> DynamicsModel:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 from dataclasses import asdict
 from pathlib import Path
 
@@ -21,7 +20,7 @@ import torch
 from visirl_perception.config import KeypointConfig, TrainKeypointsConfig
 from visirl_perception.keypoint_net import Transporter, images_to_tensor
 from visirl_compute.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
-from visirl_compute.files import write_json_atomic
+from visirl_compute.training import TrainingLoop, plot_loss, write_record
 
 CHECKPOINT_KIND = "keypoints"
 
@@ -72,8 +71,6 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
     (`visirl_sim.record.recorded_cameras`); kept in the checkpoint, so that whoever runs the detector
     renders what it was trained on (`sim_config_for`).
     """
-    from tqdm import tqdm
-
     out = Path(out)
     from visirl_compute.threads import process_budget
 
@@ -117,13 +114,10 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
     background = (images_to_tensor(np.median(sample, axis=0).astype(np.uint8))[0].to(device)
                   if cfg.foreground_weight else None)
     val_sampler = PairSampler(val_eps, cfg.cross_episode_fraction, cfg.seed + 1) if val_eps else None
-    bar = tqdm(total=cfg.iterations, initial=step, desc="train keypoints", unit="it", disable=not progress,
-               file=sys.stderr)
-    t0 = time.monotonic()
+    loop = TrainingLoop(record, budget, step, cfg.iterations, cfg.checkpoint_every, stop_after, "train keypoints",
+                        progress)
     model.train()
-    end = cfg.iterations if stop_after is None else min(cfg.iterations, stop_after)
-    while step < end:
-        budget.refresh()
+    for step in loop.steps():
         for g in optim.param_groups:
             g["lr"] = _lr_at(cfg, step)
         src, tgt = sampler.batch(step, cfg.batch_size)
@@ -135,26 +129,16 @@ def train_keypoints(episodes: list[np.ndarray], out: str | Path, model_cfg: Keyp
         optim.zero_grad(set_to_none=True)
         loss.backward()
         optim.step()
-        step += 1
-        if step % 10 == 0 or step == cfg.iterations:
-            record["curve"].append([step, info["loss_recon"]])
-        bar.update(1)
-        bar.set_postfix(loss=f"{info['loss_recon']:.5f}")
-        if step % cfg.checkpoint_every == 0 or step == end:
+        if loop.finish(info["loss_recon"]):
             if val_sampler is not None:
-                record["val_curve"].append([step, validation_loss(model, val_sampler, cfg.batch_size)])
-            record["seconds"] = record.get("seconds", 0.0) + time.monotonic() - t0
-            if budget.changes:  # another job shared the machine: when the threads changed
-                record["thread_changes"] = record.get("thread_changes", []) + budget.changes
-                budget.changes = []
-            t0 = time.monotonic()
-            save_checkpoint(out, CHECKPOINT_KIND, model, saved, step,
-                            optim, extra={"record": record})
-    bar.close()
-    if step < cfg.iterations:
+                record["val_curve"].append([loop.step, validation_loss(model, val_sampler, cfg.batch_size)])
+            loop.account()
+            save_checkpoint(out, CHECKPOINT_KIND, model, saved, loop.step, optim, extra={"record": record})
+    if not loop.close():
         return record
     write_record(out, record)
-    plot_loss(out, record)
+    plot_loss(out, record, "keypoint autoencoder", "reconstruction MSE", [(1, "o-", "held-out episodes")],
+              train_label="train (batch)")
     plot_keypoint_grid(out, model.cpu(), val_eps or train_eps)
     return record
 
@@ -171,35 +155,6 @@ def validation_loss(model: Transporter, sampler: PairSampler, batch_size: int, b
               for s, t in (sampler.batch(10_000_000 + i, batch_size) for i in range(batches))]
     model.train()
     return float(np.mean(losses))
-
-
-def write_record(out: Path, record: dict) -> None:
-    write_json_atomic(out.with_suffix(".json"), record)
-
-
-def plot_loss(out: Path, record: dict) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=120)
-    curve = np.asarray(record["curve"])
-    if len(curve):
-        ax.plot(curve[:, 0], curve[:, 1], lw=0.8, label="train (batch)")
-    val = np.asarray(record["val_curve"])
-    if len(val):
-        ax.plot(val[:, 0], val[:, 1], "o-", label="held-out episodes")
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("reconstruction MSE")
-    ax.set_yscale("log")
-    ax.set_title("keypoint autoencoder")
-    ax.legend()
-    fig.tight_layout()
-    path = out.with_name(out.stem + "_loss.png")
-    fig.savefig(path)
-    plt.close(fig)
-    return path
 
 
 @torch.no_grad()
