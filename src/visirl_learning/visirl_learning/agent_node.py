@@ -19,9 +19,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from visirl_msgs.msg import EpisodeStatus, Keypoints
-from visirl_planner.policy_interface import CommandRamp
-from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
-from visirl_ros.convert import MessageError, joint_state_to_arrays, msg_to_keypoints
+from visirl_planner.step_pairing import StepPairing, send_command
 from visirl_ros.params import declare, freeze_parameters, warn_unknown_overrides
 from visirl_compute.log_once import LogOnce
 from visirl_ros.node import main_for, synced_subscriptions
@@ -58,11 +56,9 @@ class AgentNode(Node):
         if self.observer.dim != meta["config"]["obs_dim"]:
             raise ValueError(f"agent_node: {checkpoint}: {meta['config']['obs_dim']} observation features, its "
                              f"observer gives {self.observer.dim}")
-        self.ramp = CommandRamp(self.control_per_step)
-        self.q_decided: np.ndarray | None = None
-        self.episode: int | None = None
         self.plans = 0
         self.bad = LogOnce(self.get_logger())
+        self.pairing = StepPairing(self.control_per_step, self.k, self.bad, self.start_episode, self.decide)
         self.pub = self.create_publisher(Float64MultiArray, "/joint_commands", RELIABLE)
         self.sync = synced_subscriptions(
             self, [(Keypoints, "/keypoints"), (JointState, "/joint_states"), (EpisodeStatus, "/visirl/episode")],
@@ -75,33 +71,19 @@ class AgentNode(Node):
 
     def on_step(self, kp_msg: Keypoints, js_msg: JointState, status: EpisodeStatus) -> None:
         """One simulator step's inputs (same stamp) in, that step's command out."""
-        try:
-            kp = msg_to_keypoints(kp_msg, expected_k=self.k)
-            q = joint_state_to_arrays(js_msg, JOINT_NAMES).position
-        except MessageError as exc:
-            self.bad(exc.kind, f"dropped a step: {exc}")
-            return
-        step = int(status.step)
-        if status.episode != self.episode or step == 0:
-            self.episode = status.episode
-            self.agent.reset()
-            self.ramp.reset(q[:8])
-            self.q_decided = q.copy()
-            self.observer.start(kp)
-        if self.ramp.due(step):
-            f = self.observer.features(kp, q, self.q_decided, step // self.control_per_step)
-            cmd = self.actions.command(self.agent.plan(f, explore=False), q)
-            self.q_decided = q.copy()
-            self.plans += 1
-            self.ramp.decide(cmd)
-        self.publish(self.ramp.command(step))
+        cmd = self.pairing(kp_msg, js_msg, status)
+        if cmd is not None:
+            send_command(self.pub, cmd, self.bad, "the agent")
 
-    def publish(self, cmd: np.ndarray) -> None:
-        cmd = np.clip(np.asarray(cmd, dtype=np.float64), COMMAND_LOWER, COMMAND_UPPER)
-        if not np.all(np.isfinite(cmd)):
-            self.bad("command", "the agent produced a non-finite command: not sent", level="error")
-            return
-        self.pub.publish(Float64MultiArray(data=cmd.tolist()))
+    def start_episode(self, kp: np.ndarray, q: np.ndarray) -> None:
+        self.agent.reset()
+        self.observer.start(kp)
+
+    def decide(self, kp: np.ndarray, q: np.ndarray, q_prev: np.ndarray, decision: int, _wrist=None) -> np.ndarray:
+        features = self.observer.features(kp, q, q_prev, decision)
+        cmd = self.actions.command(self.agent.plan(features, explore=False), q)
+        self.plans += 1
+        return cmd
 
 
 main = main_for(AgentNode)

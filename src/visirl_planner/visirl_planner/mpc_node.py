@@ -46,7 +46,8 @@ from visirl_planner.costs import Goal
 from visirl_planner.goals import load_goal_demos
 from visirl_planner.mpc import MpcController
 from visirl_planner.policy_interface import CommandRamp
-from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
+from visirl_planner.step_pairing import StepPairing, send_command
+from visirl_description.panda import JOINT_NAMES
 from visirl_ros.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_keypoints, stamp_to_ns
 from visirl_ros.params import declare, declare_config, tunable_parameters, warn_unknown_overrides
 from visirl_compute.log_once import LogOnce
@@ -137,8 +138,8 @@ class MpcNode(Node):
         self.pub = self.create_publisher(Float64MultiArray, "/joint_commands", RELIABLE)
         self.pub_plan = self.create_publisher(PlanStatus, "/mpc/plan", RELIABLE)
         self.uses_wrist = self.config.uses_wrist
-        self.ramp = CommandRamp(self.control_per_step)  # both modes stream a decision over the frames after it
         if self.step_mode == "timer":
+            self.ramp = CommandRamp(self.control_per_step)  # a decision is streamed over the frames after it
             self.create_subscription(Keypoints, "/keypoints", self.on_keypoints, RELIABLE)
             self.create_subscription(JointState, "/joint_states", self.on_joints, RELIABLE)
             self.create_subscription(EpisodeStatus, "/visirl/episode", self.on_episode, RELIABLE)
@@ -150,7 +151,7 @@ class MpcNode(Node):
             clock = "sim time (/clock)" if self.get_parameter("use_sim_time").value else "wall time"
             pace = f"deciding at {self.rate_hz:g} Hz on fresh keypoints, {clock}"
         else:
-            self.q_decided: np.ndarray | None = None
+            self.pairing = StepPairing(self.control_per_step, self.k, self.bad, self.start_episode, self.decide_step)
             topics = [(Keypoints, "/keypoints"), (JointState, "/joint_states"), (EpisodeStatus, "/visirl/episode")]
             self.sync = synced_subscriptions(
                 self, topics + ([(Image, "/wrist_camera/image_raw")] if self.uses_wrist else []), self.on_step,
@@ -287,33 +288,23 @@ class MpcNode(Node):
     def on_step(self, kp_msg: Keypoints, js_msg: JointState, status: EpisodeStatus, wrist_msg: Image | None = None
                 ) -> None:
         """sim_steps mode: one simulator step's inputs (same stamp) in, that step's command out."""
-        try:
-            kp = msg_to_keypoints(kp_msg, expected_k=self.k)
-            q = joint_state_to_arrays(js_msg, JOINT_NAMES).position
-            wrist = None if wrist_msg is None else image_msg_to_rgb(wrist_msg)
-        except MessageError as exc:
-            self.bad(exc.kind, f"dropped a step: {exc}")
-            return
-        step = int(status.step)
-        if status.episode != self.episode or step == 0:
-            self.episode = status.episode
-            self.controller.reset(self.make_goal(kp), regoal=self.make_goal)
-            self.ramp.reset(q[:8])
-            self.q_decided = q.copy()
-        if self.ramp.due(step):
-            cmd = self.controller.act(kp, q, q_prev=self.q_decided, t=step // self.control_per_step, wrist=wrist)
-            self.q_decided = q.copy()
-            self.plans += 1
-            self.ramp.decide(cmd)
-        self.publish(self.ramp.command(step))
+        cmd = self.pairing(kp_msg, js_msg, status, wrist_msg)
+        if cmd is not None:
+            self.publish(cmd)
+
+    def start_episode(self, kp: np.ndarray, q: np.ndarray) -> None:
+        """sim_steps mode: a new episode re-anchors the goal at its first keypoints."""
+        self.controller.reset(self.make_goal(kp), regoal=self.make_goal)
+
+    def decide_step(self, kp: np.ndarray, q: np.ndarray, q_prev: np.ndarray, decision: int, wrist) -> np.ndarray:
+        """sim_steps mode: one decision, from this step's inputs and the joints of the last decision."""
+        cmd = self.controller.act(kp, q, q_prev=q_prev, t=decision, wrist=wrist)
+        self.plans += 1
+        return cmd
 
     def publish(self, cmd: np.ndarray, mode: str = "plan", header=None, plan_ms: float = 0.0) -> None:
-        cmd = np.clip(np.asarray(cmd, dtype=np.float64), COMMAND_LOWER, COMMAND_UPPER)
-        if not np.all(np.isfinite(cmd)):
-            self.bad("command", "planner produced a non-finite command: not sent", level="error")
-            return
-        self.pub.publish(Float64MultiArray(data=cmd.tolist()))
-        if self.step_mode == "timer":
+        cmd = send_command(self.pub, cmd, self.bad, "planner")
+        if cmd is not None and self.step_mode == "timer":
             status = PlanStatus(mode=mode, episode=int(self.episode or 0), decision=int(self.decision),
                                 plan_ms=float(plan_ms), command=cmd.tolist())
             if header is not None:

@@ -50,8 +50,8 @@ class PrivilegedPolicy(Policy):
 class CommandRamp:
     """A 5 Hz decision streamed at the 30 Hz control rate: every `per_step` control steps a new command is
     decided, and the steps in between move linearly from the previous command to it (like the expert's moving
-    target), so the arm is not jerked to each new command. Shared by the in-process policies, mpc_node and the
-    reach benchmark."""
+    target), so the arm is not jerked to each new command. Shared by the in-process policies, the nodes
+    (visirl_planner.step_pairing.StepPairing, mpc_node's timer mode) and the reach benchmark."""
 
     def __init__(self, per_step: int = CONTROL_PER_STEP):
         if per_step < 1:
