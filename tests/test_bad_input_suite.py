@@ -128,7 +128,7 @@ COMMAND_CASES = [[], [math.nan] * 8, [math.inf] * 8, [0.0] * 3, [0.0] * 20, [1e6
 
 
 def test_every_subscriber_survives_malformed_input_and_the_graph_still_works(models, make_node, spin_until,
-                                                                           capfd):
+                                                                           spin_for, capfd):
     from visirl_planner.mpc_node import MpcNode
     from visirl_perception.keypoint_node import KeypointNode
     from visirl_sim.expert_node import ExpertNode
@@ -168,7 +168,7 @@ def test_every_subscriber_survives_malformed_input_and_the_graph_still_works(mod
             for _ in range(RATE_REPEATS):
                 pubs[topic].publish(msg)
                 tried += 1
-            spin_until(lambda: False, timeout=0.05)  # let every node take them
+            spin_for(0.05)  # pacing: every node takes them
     # Every command a node published so far was within the joint limits (ours come next, in their own phase).
     assert commands, "no node published a command"
     own = np.array([np.all(c >= COMMAND_LOWER - 1e-9) and np.all(c <= COMMAND_UPPER + 1e-9) for c in commands
@@ -179,7 +179,7 @@ def test_every_subscriber_survives_malformed_input_and_the_graph_still_works(mod
         for _ in range(RATE_REPEATS):
             cmd_pub.publish(Float64MultiArray(data=data))
             tried += 1
-        spin_until(lambda: False, timeout=0.05)
+        spin_for(0.05)  # pacing
     # The graph still works: the simulator steps, the detector answers a good image, the planner plans.
     n_js, n_kp, n_plans = len(joints), len(kps), mpc.plans
     assert spin_until(lambda: len(joints) > n_js + 10 and len(kps) > n_kp + 5, timeout=30)

@@ -58,9 +58,20 @@ def test_executables_installed_where_ros2_run_looks(pkg):
         assert exe.is_file() and os.access(exe, os.X_OK), exe
 
 
-def test_network_rule_in_test_environment():
-    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    assert 1 <= int(os.environ["ROS_DOMAIN_ID"]) <= 101
+def test_the_test_session_runs_on_a_domain_of_its_own(ros_context):
+    """The contexts the fixtures make use this session's domain, never the checkout's (the user's live graph),
+    with LOCALHOST discovery; child processes get the same."""
+    import subprocess
+    import sys
+
+    from visirl_ros.ros_env import checkout_domain_id
+
+    domain = ros_context.get_domain_id()
+    assert domain == int(os.environ["ROS_DOMAIN_ID"]) and domain != checkout_domain_id(str(ROOT))
+    code = ("import os, rclpy; c = rclpy.Context(); rclpy.init(context=c); "
+            "print(c.get_domain_id(), os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']); rclpy.shutdown(context=c)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.split() == [str(domain), "LOCALHOST"]
 
 
 def test_network_rule_overrides_subnet():

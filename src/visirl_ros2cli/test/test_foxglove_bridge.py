@@ -62,13 +62,14 @@ def test_a_foxglove_client_gets_camera_frames_of_the_right_size_and_episode_stat
         client.close()
 
 
-def test_the_overlay_is_subscribed_only_while_a_client_watches_it(bridge, make_node, spin_until):
+def test_the_overlay_is_subscribed_only_while_a_client_watches_it(bridge, make_node, spin_until, spin_for):
     probe = make_node("fox_overlay_probe")
     pub = probe.create_publisher(Image, "/keypoints/image", 10)
     client = FoxgloveClient(bridge.port)
     try:
         assert wait_for(lambda: "/keypoints/image" in client.channels)
-        assert spin_until(lambda: False, timeout=0.8) is False and bridge.sub_overlay is None  # nobody watches
+        spin_for(0.8)  # a window in which nobody watches the overlay
+        assert bridge.sub_overlay is None
         client.subscribe(5, "/keypoints/image")
         assert spin_until(lambda: bridge.sub_overlay is not None, timeout=5)
         overlay = rgb_to_image_msg(np.full((256, 256, 3), 7, np.uint8))

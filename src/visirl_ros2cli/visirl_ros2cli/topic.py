@@ -30,7 +30,7 @@ def add_parser(verbs) -> None:
 
     q = sub.add_parser("info", help="type, publishers and subscriptions of a topic",
                        description="Print a topic's type and its publisher and subscription counts.")
-    q.add_argument("topic")
+    q.add_argument("topic", help="topic name, e.g. /joint_states")
     q.add_argument("-v", "--verbose", action="store_true", help="list each endpoint with node name and QoS")
     q.add_argument("--spin-time", type=float, default=DEFAULT_DISCOVERY_S, help="discovery wait (s)")
     q.set_defaults(func=lambda a: run_guarded(cmd_info, a))
@@ -38,7 +38,7 @@ def add_parser(verbs) -> None:
     q = sub.add_parser("echo", help="print messages of a topic as YAML",
                        description="Print the messages of a topic as YAML documents separated by '---'. "
                                    "The type is resolved from the graph unless given.")
-    q.add_argument("topic")
+    q.add_argument("topic", help="topic name, e.g. /joint_states")
     q.add_argument("type", nargs="?", help="message type (e.g. sensor_msgs/msg/Image); default: from the graph")
     q.add_argument("--once", action="store_true", help="print one message and exit")
     q.add_argument("-n", "--count", type=int, default=0, help="exit after this many messages")
@@ -55,7 +55,7 @@ def add_parser(verbs) -> None:
 
     q = sub.add_parser("hz", help="measure the publishing rate of a topic",
                        description="Print the rate at which messages arrive, with min/max/std of the periods.")
-    q.add_argument("topic")
+    q.add_argument("topic", help="topic name, e.g. /joint_states")
     q.add_argument("-w", "--window", type=int, default=10000, help="number of periods in the window")
     q.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (default: run)")
     q.add_argument("--spin-time", type=float, default=DEFAULT_DISCOVERY_S, help="discovery wait (s)")
@@ -65,7 +65,7 @@ def add_parser(verbs) -> None:
                        description="Publish a message given as YAML, e.g. "
                                    "`./visirl topic pub /chatter std_msgs/msg/String \"{data: hi}\" --once`. "
                                    "A Header given as 'auto' or a Time given as 'now' gets the current time.")
-    q.add_argument("topic")
+    q.add_argument("topic", help="topic name, e.g. /joint_states")
     q.add_argument("type", help="message type, e.g. std_msgs/msg/String")
     q.add_argument("values", nargs="?", default="{}", help="field values as YAML (default: all defaults)")
     q.add_argument("-r", "--rate", type=float, default=1.0, help="publishing rate in Hz (default %(default)s)")
@@ -75,8 +75,10 @@ def add_parser(verbs) -> None:
                    help="wait for this many subscriptions before publishing (default 1 with --once/--times, else 0)")
     q.add_argument("--wait-timeout", type=float, default=10.0,
                    help="give up waiting for subscriptions after this many seconds (default %(default)s)")
-    q.add_argument("--qos-reliability", choices=["reliable", "best_effort"], default="reliable")
-    q.add_argument("--qos-durability", choices=["volatile", "transient_local"], default="volatile")
+    q.add_argument("--qos-reliability", choices=["reliable", "best_effort"], default="reliable",
+                   help="the publisher's reliability QoS (default %(default)s)")
+    q.add_argument("--qos-durability", choices=["volatile", "transient_local"], default="volatile",
+                   help="the publisher's durability QoS (default %(default)s; transient_local: late joiners get it)")
     q.set_defaults(func=lambda a: run_guarded(cmd_pub, a))
 
 

@@ -6,6 +6,8 @@
 - `executor`: a SingleThreadedExecutor bound to that context; `make_node` builds nodes in it.
 - `spin_until(predicate, timeout)`: spins that executor until the predicate holds or the deadline
   passes; never a fixed sleep.
+- `spin_for(seconds)`: spins it for a fixed time: pacing a publisher, or a window in which nothing may
+  arrive; not a wait for something to be ready (that is `spin_until`).
 - `ros_subprocess_env`: the environment for child processes (same domain, so they see the test's nodes).
 """
 
@@ -87,6 +89,16 @@ def spin_until_fixture(executor):
 
     def spin(predicate: Callable[[], bool], timeout: float = DEFAULT_TIMEOUT_S) -> bool:
         return spin_until(executor, predicate, timeout)
+
+    return spin
+
+
+@pytest.fixture(name="spin_for")
+def spin_for_fixture(executor):
+    """spin_for(seconds) on the test's executor: callbacks run, nothing is awaited."""
+
+    def spin(seconds: float) -> None:
+        spin_until(executor, lambda: False, seconds)
 
     return spin
 
