@@ -26,7 +26,7 @@ fm_iterations: 20
 bc_iterations: 3000
 airl_minutes: 4.0          # AIRL / TD-MPC training budget; 4 keeps the pipeline within 60 min here (0: no airl stage)
 airl: []                   # further AirlConfig fields, FIELD=VALUE (eval_episodes=5 ...; ./visirl train airl --help)
-airl_observation: []       # ObservationConfig fields of the agent, FIELD=VALUE (cube=false: session 11's features)
+airl_observation: []       # ObservationConfig fields of the agent, FIELD=VALUE (cube=false: without the located cube)
 eval_episodes: 30          # the README table uses 100 (./visirl eval --episodes 100)
 eval_seed: 20000
 eval_max_steps: 480        # episode length of the evaluations (30 Hz steps; fewer for a quick smoke run)

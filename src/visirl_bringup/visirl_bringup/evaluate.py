@@ -242,11 +242,11 @@ def summarize(results: list[EpisodeResult]) -> dict:
     for r in results:
         if not r.success:
             reasons[r.reason] = reasons.get(r.reason, 0) + 1
-    from visirl_sim.success import OLD_HOLD_STEPS
+    from visirl_sim.success import LOOSE_HOLD_STEPS
 
-    old = sum(r.longest_placed_steps >= OLD_HOLD_STEPS for r in results)
+    loose = sum(r.longest_placed_steps >= LOOSE_HOLD_STEPS for r in results)
     return {"episodes": n, "successes": ok, "success_rate": ok / n if n else math.nan,
-            "successes_5_step_predicate": old,
+            "successes_5_step_predicate": loose,
             "ci95": [round(lo, 3), round(hi, 3)],
             "final_distance_cm_mean": round(100 * float(np.mean([r.final_distance for r in results])), 2),
             "final_distance_cm_median": round(100 * float(np.median([r.final_distance for r in results])), 2),

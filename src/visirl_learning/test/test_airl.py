@@ -207,6 +207,22 @@ def test_checkpoint_round_trip_resume_and_determinism(tmp_path):
     assert len(c["history"]) > len(a["history"])
 
 
+def test_the_trainer_stops_after_an_episode_when_asked_and_reports_each_history_row(tmp_path):
+    from visirl_learning.airl import AirlTrainer
+
+    demos, disc_cfg, rows = point_demos(6, 15), DiscriminatorConfig(hidden=16, batch_size=32), []
+    trainer = AirlTrainer(PointEnv, demos, tmp_path, tiny_cfg(steps=150, eval_episodes=2), TINY_AGENT, disc_cfg,
+                          log=lambda _t: None)
+    rec = trainer.run(should_stop=lambda: bool(rows), on_progress=lambda *row: rows.append(row), progress=False)
+    assert rec["stopped"] and (rec["step"], rec["episodes"]) == (75, 5)  # a row every 5 episodes
+    step, total, loss, metrics = rows[0]
+    assert (step, total) == (75, 150) and loss == metrics["disc_loss"] and "reward_expert" in metrics
+    assert [e["step"] for e in rec["evals"]] == [0]  # stopped: no last evaluation
+    again = train_airl(PointEnv, demos, tmp_path, tiny_cfg(steps=150, eval_episodes=2), TINY_AGENT, disc_cfg,
+                       progress=False, log=lambda _t: None)
+    assert again["step"] == 150 and not again["stopped"] and [e["step"] for e in again["evals"]] == [0, 150]
+
+
 def test_bad_input_is_an_error_or_a_skipped_update(tmp_path):
     demos = point_demos(4, 15)
     # demos of another size (another keypoint count): one-line ValueError
@@ -388,7 +404,7 @@ def test_the_observer_round_trips_through_checkpoint_metadata_and_demo_episodes_
     old = observer_from_meta({}, actions, 4, 64, 1)  # a checkpoint from before the observer: the basic features
     assert old.cfg == BASIC and old.dim == feature_dim(4) == 3 * 4 + 19
     s19 = {"observer": {"config": {"cube": True, "clock": False, "episode_steps": 50}, "locator": obs.locator}}
-    then = observer_from_meta(s19, actions, 4, 64, 1)  # a session-19 checkpoint: its fields named, the rest as then
+    then = observer_from_meta(s19, actions, 4, 64, 1)  # an older checkpoint: its fields named, the rest as then
     assert then.cfg.keypoints and then.cfg.joints and then.cfg.absolute and not then.cfg.mirror
     assert then.dim == 3 * 4 + 19 + 12
     eps = demo_episodes(seqs[:2], actions, obs, 20, SimConfig())
@@ -458,7 +474,7 @@ def test_mirrored_demonstrations_are_the_features_of_the_mirrored_scene(absolute
         ObservationConfig(keypoints=True)  # mirror is on by default
     with pytest.raises(ValueError, match="mirror=true .*needs keypoints=false and joints=false"):
         ObservationConfig(joints=True)
-    default = ObservationConfig()  # session 20's features: relative, mirrored
+    default = ObservationConfig()  # the default features: relative, mirrored
     assert default.mirror and not default.keypoints and not default.joints and default.cube and default.absolute
 
 

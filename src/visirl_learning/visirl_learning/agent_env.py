@@ -46,12 +46,10 @@ class ObservationConfig:
     """Which feature groups the agent sees beyond keypoints, joints, motion and hand (module docstring)."""
 
     keypoints: bool = False
-    """The raw keypoints (3K). Off (the default since session 21): the image enters through the located cube
-    alone (`cube`), and the features no longer depend on where the other keypoints fall: a workspace the
+    """The raw keypoints (3K). Off (the default): the image enters through the located cube alone (`cube`), and the features no longer depend on where the other keypoints fall: a workspace the
     demonstrations cover sparsely looks to the networks like the one they cover."""
     joints: bool = False
-    """The arm's 7 joint angles and their change (14). Off (the default since session 21): the hand's Cartesian
-    step (3) stands in for the change, and the arm's posture (which differs across the workspace for the same
+    """The arm's 7 joint angles and their change (14). Off (the default): the hand's Cartesian step (3) stands in for the change, and the arm's posture (which differs across the workspace for the same
     grasp) is not seen."""
     absolute: bool = True
     """Where things are in the workspace (the hand's xy, the cube's xy). Off: only where they are relative to
@@ -66,9 +64,8 @@ class ObservationConfig:
     """Also learn from the demonstrations mirrored left-right (y -> -y; the actions' dy and dyaw negated): the
     task is symmetric about the vertical plane through the robot's base and the target, so each demonstration
     is also one of the mirrored scene. Needs keypoints=false and joints=false (raw keypoints and joint angles do
-    not mirror by a sign). The default since session 21 (with keypoints and joints off: the cloned prior placed
-    64 of 100 development scenes against 42 with session 19's features, docs/benchmarks.md#airl-session-20);
-    `keypoints=true joints=true mirror=false` gives session 19's features."""
+    not mirror by a sign). `keypoints=true joints=true mirror=false` gives the raw keypoints and joints instead
+    (how the feature sets compare: docs/benchmarks.md#airl-session-20)."""
     episode_steps: int = 50
     """The clock's scale: the training episodes' length (`panda_setup` sets it to AirlConfig.episode_steps)."""
 

@@ -84,9 +84,9 @@ class SuccessMonitor:
         return self.streak >= self.needed
 
 
-OLD_HOLD_STEPS = 5
-"""The predicate before 2026-12-16 counted a success after 5 placed steps (0.17 s) and ended the episode there;
-kept only to show both counts side by side (EpisodeResult.longest_placed_steps)."""
+LOOSE_HOLD_STEPS = 5
+"""A looser count of a success: 5 placed steps (0.17 s), shown beside the predicate's own
+(EpisodeResult.longest_placed_steps)."""
 
 
 def placed_steps(small_cube, big_cube, gripper, finger_opening, cfg: SimConfig, at_rest: bool = True) -> np.ndarray:
