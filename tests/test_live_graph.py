@@ -161,6 +161,20 @@ def test_launcher_prefixes_output_reports_exits_respawns_and_stops_everything(tm
     assert not launcher.alive()
 
 
+def test_a_launch_with_a_duration_stops_everything_after_it_with_status_0(tmp_path):
+    import io
+
+    desc = _exec_desc(tmp_path, f"""
+    - executable: {{name: steady, cmd: "{sys.executable} -c 'import time; time.sleep(60)'"}}
+    """)
+    out = io.StringIO()
+    launcher = Launcher(desc, os.environ, out=out, stop_timeout=5.0)
+    t0 = time.monotonic()
+    assert launcher.run(duration=0.5, install_signals=False) == 0
+    assert time.monotonic() - t0 < 30 and not launcher.alive()
+    assert "[launch] stopping 1 process(es)" in out.getvalue()
+
+
 def test_a_launch_whose_processes_all_failed_exits_nonzero(tmp_path):
     import io
 
