@@ -2,11 +2,30 @@
 
 from __future__ import annotations
 
+import functools
 import sys
 from pathlib import Path
 
 from visirl_learning.config import IrlConfig
 from visirl_compute.flags import add_config_flags, config_from_args
+
+
+def _guarded(cmd):
+    """A training command whose bad input (ValueError, and the library's BagError and CheckpointError) is one
+    line `error: ...` on stderr and exit status 1, no traceback."""
+
+    @functools.wraps(cmd)
+    def guarded(args) -> int:
+        from visirl_compute.checkpoint import CheckpointError
+        from visirl_ros.bag import BagError
+
+        try:
+            return cmd(args)
+        except (ValueError, BagError, CheckpointError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+
+    return guarded
 
 
 def add_train_parser(train_verbs) -> None:
@@ -28,31 +47,26 @@ def add_train_parser(train_verbs) -> None:
     p.set_defaults(func=cmd_train_irl)
 
 
+@_guarded
 def cmd_train_irl(args) -> int:
     from visirl_dynamics.data import load_sequences
     from visirl_dynamics.train import load_dynamics
     from visirl_dynamics.data import make_demo_batch
     from visirl_learning.irl import train_irl
-    from visirl_ros.bag import BagError
-    from visirl_compute.checkpoint import CheckpointError
 
     log = lambda text: print(f"note: {text}", file=sys.stderr)  # noqa: E731
-    try:
-        cfg = config_from_args(args, IrlConfig)
-        dynamics = load_dynamics(args.dynamics)
-        demos = make_demo_batch(load_sequences(args.demos, args.keypoints), log=log)
-        held = make_demo_batch(load_sequences(args.held_out, args.keypoints), log=log) if args.held_out else None
-        calib = (make_demo_batch(load_sequences(args.calibration, args.keypoints), log=lambda _t: None)
-                 if args.calibration else None)
-        if args.no_resume and args.out.exists():
-            args.out.unlink()
-        record = train_irl(dynamics, demos, args.out, cfg, held_out=held, calibration=calib,
-                           data_info={"demos": [str(d) for d in args.demos], "keypoints": str(args.keypoints),
-                                      "dynamics": str(args.dynamics),
-                                      "calibration": [str(d) for d in args.calibration]})
-    except (ValueError, BagError, CheckpointError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    cfg = config_from_args(args, IrlConfig)
+    dynamics = load_dynamics(args.dynamics)
+    demos = make_demo_batch(load_sequences(args.demos, args.keypoints), log=log)
+    held = make_demo_batch(load_sequences(args.held_out, args.keypoints), log=log) if args.held_out else None
+    calib = (make_demo_batch(load_sequences(args.calibration, args.keypoints), log=lambda _t: None)
+             if args.calibration else None)
+    if args.no_resume and args.out.exists():
+        args.out.unlink()
+    record = train_irl(dynamics, demos, args.out, cfg, held_out=held, calibration=calib,
+                       data_info={"demos": [str(d) for d in args.demos], "keypoints": str(args.keypoints),
+                                  "dynamics": str(args.dynamics),
+                                  "calibration": [str(d) for d in args.calibration]})
     val = f", held-out {record['val_curve'][-1][1]:.4f}" if record["val_curve"] else ""
     print(f"irl ({cfg.cost}): {cfg.iterations} outer iterations on {len(demos.names)} demos in "
           f"{record.get('seconds', 0):.0f} s; IRL loss {record['initial_loss']:.4f} -> {record['final_loss']:.4f}"
@@ -96,39 +110,29 @@ def add_baseline_parsers(train_verbs) -> None:
     p.set_defaults(func=cmd_train_fm)
 
 
+@_guarded
 def cmd_train_bc(args) -> int:
     from visirl_dynamics.data import load_sequences
     from visirl_perception.train import load_detector
     from visirl_learning.baselines import train_bc
     from visirl_learning.config import BcConfig
-    from visirl_ros.bag import BagError
-    from visirl_compute.checkpoint import CheckpointError
 
-    try:
-        cfg = config_from_args(args, BcConfig)
-        size = load_detector(args.keypoints).cfg.image_size
-        record = train_bc(load_sequences(args.demos, args.keypoints, all_phases=True), args.out, cfg, size)
-    except (ValueError, BagError, CheckpointError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    cfg = config_from_args(args, BcConfig)
+    size = load_detector(args.keypoints).cfg.image_size
+    record = train_bc(load_sequences(args.demos, args.keypoints, all_phases=True), args.out, cfg, size)
     print(f"bc: {cfg.iterations} steps on {record['samples']} samples in {record['seconds']:.0f} s, loss "
           f"{record['curve'][0][1]:.3f} -> {record['curve'][-1][1]:.3f} -> {args.out}")
     return 0
 
 
+@_guarded
 def cmd_train_replay(args) -> int:
     from visirl_dynamics.data import load_sequences
     from visirl_learning.baselines import fit_replay
     from visirl_learning.config import ReplayConfig
-    from visirl_ros.bag import BagError
-    from visirl_compute.checkpoint import CheckpointError
 
-    try:
-        cfg = config_from_args(args, ReplayConfig)
-        record = fit_replay(load_sequences(args.demos, args.keypoints), args.out, cfg)
-    except (ValueError, BagError, CheckpointError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    cfg = config_from_args(args, ReplayConfig)
+    record = fit_replay(load_sequences(args.demos, args.keypoints), args.out, cfg)
     lam = str(record["ridge"])
     print(f"replay: {record['demos']} demos x {record['steps']} steps, ridge {record['ridge']:g} (leave-one-out "
           f"arm command error {record['loo_grasp_command_error_rad'][lam]:.3f} rad at the grasp, "
@@ -136,24 +140,19 @@ def cmd_train_replay(args) -> int:
     return 0
 
 
+@_guarded
 def cmd_train_fm(args) -> int:
     from visirl_dynamics.data import load_sequences
     from visirl_dynamics.train import load_dynamics
     from visirl_learning.baselines import train_fm
     from visirl_learning.config import FmConfig
     from visirl_dynamics.data import make_demo_batch
-    from visirl_ros.bag import BagError
-    from visirl_compute.checkpoint import CheckpointError
 
-    try:
-        cfg = config_from_args(args, FmConfig)
-        dynamics = load_dynamics(args.dynamics)
-        demos = make_demo_batch(load_sequences(args.demos, args.keypoints),
-                                log=lambda t: print(f"note: {t}", file=sys.stderr))
-        record = train_fm(dynamics, demos, args.out, cfg)
-    except (ValueError, BagError, CheckpointError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    cfg = config_from_args(args, FmConfig)
+    dynamics = load_dynamics(args.dynamics)
+    demos = make_demo_batch(load_sequences(args.demos, args.keypoints),
+                            log=lambda t: print(f"note: {t}", file=sys.stderr))
+    record = train_fm(dynamics, demos, args.out, cfg)
     print(f"fm: {cfg.iterations} iterations in {record['seconds']:.0f} s; IRL loss of its cost "
           f"{record['curve'][0][1]:.4f} -> {record['curve'][-1][1]:.4f} -> {args.out}")
     return 0
@@ -193,37 +192,48 @@ def add_airl_parser(train_verbs) -> None:
     p.set_defaults(func=cmd_train_airl)
 
 
+@_guarded
 def cmd_train_airl(args) -> int:
     import dataclasses
 
+    from visirl_compute.configs import parse_assignments
+    from visirl_learning.agent_env import panda_setup
+    from visirl_learning.airl import train_airl
+
+    cfg, agent_cfg, disc_cfg, action_cfg, obs_cfg = _airl_configs(args)
+    make_env, demos, _, meta = panda_setup(args.demos, args.keypoints, action_cfg, cfg.episode_steps,
+                                           parse_assignments(args.sim, "--sim"), progress=not args.quiet,
+                                           obs_cfg=obs_cfg)
+    record = train_airl(make_env, demos, args.out, cfg, agent_cfg, disc_cfg, dataclasses.asdict(action_cfg), meta,
+                        resume=not args.no_resume, progress=not args.quiet, name=args.name)
+    print(_airl_summary(record, cfg.reward, args.out, args.name))
+    return 0
+
+
+def _airl_configs(args):
+    """The configs of `train airl` from its flags: AirlConfig, TdmpcConfig, DiscriminatorConfig (the agent's
+    discount unless given), ActionConfig, ObservationConfig."""
+    from visirl_compute.configs import from_mapping, parse_assignments
     from visirl_learning.actions import ActionConfig
-    from visirl_learning.agent_env import ObservationConfig, panda_setup
-    from visirl_learning.airl import AirlConfig, train_airl
+    from visirl_learning.agent_env import ObservationConfig
+    from visirl_learning.airl import AirlConfig
     from visirl_learning.discriminator import DiscriminatorConfig
     from visirl_learning.tdmpc import TdmpcConfig
-    from visirl_ros.bag import BagError
-    from visirl_compute.checkpoint import CheckpointError
-    from visirl_compute.configs import from_mapping, parse_assignments
 
-    try:
-        cfg = config_from_args(args, AirlConfig)
-        agent_cfg = from_mapping(TdmpcConfig, parse_assignments(args.agent, "--agent"))
-        disc_cfg = from_mapping(DiscriminatorConfig, {"discount": agent_cfg.discount,
-                                                      **parse_assignments(args.discriminator, "--discriminator")})
-        action_cfg = from_mapping(ActionConfig, parse_assignments(args.actions, "--actions"))
-        obs_cfg = from_mapping(ObservationConfig, parse_assignments(args.observation, "--observation"))
-        make_env, demos, actions, meta = panda_setup(args.demos, args.keypoints, action_cfg, cfg.episode_steps,
-                                                     parse_assignments(args.sim, "--sim"), progress=not args.quiet,
-                                                     obs_cfg=obs_cfg)
-        record = train_airl(make_env, demos, args.out, cfg, agent_cfg, disc_cfg, dataclasses.asdict(action_cfg),
-                            meta, resume=not args.no_resume, progress=not args.quiet, name=args.name)
-    except (ValueError, BagError, CheckpointError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    cfg = config_from_args(args, AirlConfig)
+    agent_cfg = from_mapping(TdmpcConfig, parse_assignments(args.agent, "--agent"))
+    disc_cfg = from_mapping(DiscriminatorConfig, {"discount": agent_cfg.discount,
+                                                  **parse_assignments(args.discriminator, "--discriminator")})
+    action_cfg = from_mapping(ActionConfig, parse_assignments(args.actions, "--actions"))
+    obs_cfg = from_mapping(ObservationConfig, parse_assignments(args.observation, "--observation"))
+    return cfg, agent_cfg, disc_cfg, action_cfg, obs_cfg
+
+
+def _airl_summary(record: dict, reward: str, out: Path, name: str) -> str:
+    """The line `train airl` ends with: decisions, episodes, time, the last evaluation, the files written."""
     last = record["evals"][-1] if record["evals"] else None
     score = (f"; success {last['successes']}/{last['episodes']} on the evaluation seeds, plan p95 "
              f"{last['plan_ms_p95']:.0f} ms" if last else "")
-    print(f"airl ({cfg.reward}): {record['step']} decisions, {record['episodes']} episodes in "
-          f"{record['seconds'] / 60:.1f} min{score} -> {args.out}/{args.name}.safetensors (+ {args.name}_curves.png, "
-          f"{args.name}.json)")
-    return 0
+    return (f"airl ({reward}): {record['step']} decisions, {record['episodes']} episodes in "
+            f"{record['seconds'] / 60:.1f} min{score} -> {out}/{name}.safetensors (+ {name}_curves.png, "
+            f"{name}.json)")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import threading
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 
 import rclpy
@@ -70,7 +71,8 @@ class TrainerNode(Node):
                      if self.held_out else None)
         self.calib = (make_demo_batch(load_sequences(self.calibration, self.keypoints, progress=False),
                                       log=lambda _t: None) if self.calibration else None)
-        self.worker = threading.Thread(target=self._train, name="irl", daemon=True)
+        self.worker = threading.Thread(target=self._run_training, args=(self._train, _irl_outcome), name="irl",
+                                       daemon=True)
         self.get_logger().info(f"trainer_node: irl:{self.config.cost}, {self.config.iterations} iterations on "
                                f"{len(self.batch.names)} demos -> {self.output}")
         self.worker.start()
@@ -109,46 +111,34 @@ class TrainerNode(Node):
             self.demos, self.keypoints, action_cfg, self.config.episode_steps, parse_assignments(lists["sim"], "sim"),
             progress=False, obs_cfg=from_mapping(ObservationConfig, parse_assignments(lists["observation"], "observation")))
         self.action_dict = dataclasses.asdict(actions.cfg)
-        self.worker = threading.Thread(target=self._train_airl, name="airl", daemon=True)
+        self.worker = threading.Thread(target=self._run_training, args=(self._train_airl, _airl_outcome),
+                                       name="airl", daemon=True)
         budget = f"{self.config.minutes:g} min" if self.config.minutes else f"{self.config.steps} decisions"
         self.get_logger().info(f"trainer_node: airl (reward {self.config.reward}), {budget}, "
                                f"{len(self.demo_eps['obs'])} demonstration episodes -> {self.output}/{self.name}.safetensors")
         self.worker.start()
 
-    def _train_airl(self) -> None:
+    def _train_airl(self) -> dict:
         from visirl_learning.airl import train_airl
 
-        try:
-            self.result = train_airl(self.make_env, self.demo_eps, Path(self.output), self.config, self.agent_cfg,
-                                     self.disc_cfg, self.action_dict, self.meta, progress=False, name=self.name,
-                                     log=lambda t: self.get_logger().info(t), on_progress=self.publish,
-                                     should_stop=self.stop.is_set)
-            if self.result.get("stopped"):
-                self.get_logger().info("trainer_node: stopped; checkpoint written, a restart resumes")
-            else:
-                last = self.result["evals"][-1] if self.result["evals"] else {}
-                self.get_logger().info(f"trainer_node: done, {self.result['step']} decisions, success "
-                                       f"{last.get('successes', '-')}/{last.get('episodes', '-')} on the evaluation seeds")
-        except Exception as exc:  # a bad file or data: one error line, the node ends
-            self.error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            self.get_logger().error(f"trainer_node: training failed: {self.error}")
-            self.get_logger().debug(traceback.format_exc())
-        finally:
-            self.done.set()
-            if self.exit_when_done and not self.stop.is_set():
-                rclpy.try_shutdown(context=self.context)
+        return train_airl(self.make_env, self.demo_eps, Path(self.output), self.config, self.agent_cfg, self.disc_cfg,
+                          self.action_dict, self.meta, progress=False, name=self.name,
+                          log=lambda t: self.get_logger().info(t), on_progress=self.publish,
+                          should_stop=self.stop.is_set)
 
-    def _train(self) -> None:
+    def _train(self) -> dict:
         from visirl_learning.irl import train_irl
 
+        return train_irl(self.dynamics, self.batch, Path(self.output), self.config, held_out=self.held,
+                         calibration=self.calib, progress=False, on_progress=self.publish,
+                         should_stop=self.stop.is_set)
+
+    def _run_training(self, train: Callable[[], dict], outcome: Callable[[dict, bool], str]) -> None:
+        """The worker: train() into self.result and the line outcome(result, stopped) logged; a bad file or data
+        is one error line (self.error); then done, and the node shuts down (exit_when_done) unless stopped."""
         try:
-            self.result = train_irl(self.dynamics, self.batch, Path(self.output), self.config, held_out=self.held,
-                                    calibration=self.calib, progress=False, on_progress=self.publish, should_stop=self.stop.is_set)
-            if self.stop.is_set() and self.result.get("final_loss") is None:
-                self.get_logger().info("trainer_node: stopped; checkpoint written, a restart resumes")
-            else:
-                self.get_logger().info(f"trainer_node: done, IRL loss {self.result['initial_loss']:.4f} -> "
-                                       f"{self.result['final_loss']:.4f}")
+            self.result = train()
+            self.get_logger().info(outcome(self.result, self.stop.is_set()))
         except Exception as exc:  # a bad file or data: one error line, the node ends
             self.error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             self.get_logger().error(f"trainer_node: training failed: {self.error}")
@@ -171,6 +161,23 @@ class TrainerNode(Node):
         self.stop.set()  # the worker checkpoints at its current iteration and returns
         self.worker.join(timeout=60)
         return super().destroy_node()
+
+
+_STOPPED = "trainer_node: stopped; checkpoint written, a restart resumes"
+
+
+def _irl_outcome(result: dict, stopped: bool) -> str:
+    if stopped and result.get("final_loss") is None:
+        return _STOPPED
+    return f"trainer_node: done, IRL loss {result['initial_loss']:.4f} -> {result['final_loss']:.4f}"
+
+
+def _airl_outcome(result: dict, stopped: bool) -> str:
+    if result.get("stopped"):
+        return _STOPPED
+    last = result["evals"][-1] if result["evals"] else {}
+    return (f"trainer_node: done, {result['step']} decisions, success {last.get('successes', '-')}/"
+            f"{last.get('episodes', '-')} on the evaluation seeds")
 
 
 main = main_for(TrainerNode)
