@@ -110,22 +110,22 @@ def test_trained_tiny_model_beats_no_change_and_resumes_exactly(tmp_path):
         torch.testing.assert_close(pa, pb, rtol=0, atol=0)
 
 
-KILL_CFG = dict(iterations=600, batch_size=64, lr=3e-3, rollout_steps=3, checkpoint_every=50, threads=1)
+KILL_CFG = dict(iterations=5000, batch_size=64, lr=3e-3, rollout_steps=3, checkpoint_every=50, threads=1)
 
 
-def _train_for_kill(path) -> None:
+def _train_for_kill(path, stop_after: int | None = None) -> None:
     train_dynamics(_toy_sequences(), Path(path), DynamicsConfig(num_keypoints=K, hidden=32, ensemble=2),
-                   TrainDynamicsConfig(**KILL_CFG), progress=False)
+                   TrainDynamicsConfig(**KILL_CFG), progress=False, stop_after=stop_after)
 
 
-def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path):
+def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path, capsys):
+    """Killed early in a long run; resumed to two checkpoints past the kill = the same run uninterrupted."""
     from visirl_testing.processes import sigkill_during
 
-    sigkill_during(__file__, "_train_for_kill", tmp_path / "killed.safetensors")
-    killed_at = load_dynamics(tmp_path / "killed.safetensors")  # the last checkpoint is whole (atomic writes)
-    assert killed_at is not None
-    _train_for_kill(tmp_path / "killed.safetensors")  # resumes from the last checkpoint
-    _train_for_kill(tmp_path / "whole.safetensors")
+    at = sigkill_during(__file__, "_train_for_kill", tmp_path / "killed.safetensors")  # a whole checkpoint
+    _train_for_kill(tmp_path / "killed.safetensors", stop_after=at + 100)  # resumes from it
+    assert f"at step {at}/" in capsys.readouterr().err  # it resumed there (not from scratch)
+    _train_for_kill(tmp_path / "whole.safetensors", stop_after=at + 100)
     a, b = load_dynamics(tmp_path / "whole.safetensors"), load_dynamics(tmp_path / "killed.safetensors")
     for pa, pb in zip(a.state_dict().values(), b.state_dict().values()):
         torch.testing.assert_close(pa, pb, rtol=0, atol=0)

@@ -176,19 +176,21 @@ def test_tiny_irl_run_lowers_the_loss_and_resumes_exactly(name, tmp_path):
     assert (tmp_path / "a_loss.png").stat().st_size > 1000
 
 
-def _train_for_kill(path) -> None:
+def _train_for_kill(path, stop_after: int | None = None) -> None:
     dyn = LinearDynamics(K)
-    cfg = IrlConfig(cost="weighted", iterations=1000, outer_lr=0.05, inner_steps=2, inner_lr=0.05,
+    cfg = IrlConfig(cost="weighted", iterations=20000, outer_lr=0.05, inner_steps=2, inner_lr=0.05,
                     checkpoint_every=20, threads=1)
-    train_irl(dyn, _demos(dyn, n=5), Path(path), cfg, progress=False)
+    train_irl(dyn, _demos(dyn, n=5), Path(path), cfg, progress=False, stop_after=stop_after)
 
 
-def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path):
+def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path, capsys):
+    """Killed early in a long run; resumed to two checkpoints past the kill = the same run uninterrupted."""
     from visirl_testing.processes import sigkill_during
 
-    sigkill_during(__file__, "_train_for_kill", tmp_path / "killed.safetensors")
-    _train_for_kill(tmp_path / "killed.safetensors")
-    _train_for_kill(tmp_path / "whole.safetensors")
+    at = sigkill_during(__file__, "_train_for_kill", tmp_path / "killed.safetensors")
+    _train_for_kill(tmp_path / "killed.safetensors", stop_after=at + 40)
+    assert f"at step {at}/" in capsys.readouterr().err  # it resumed there (not from scratch)
+    _train_for_kill(tmp_path / "whole.safetensors", stop_after=at + 40)
     a, b = load_cost(tmp_path / "whole.safetensors"), load_cost(tmp_path / "killed.safetensors")
     for pa, pb in zip(a.state_dict().values(), b.state_dict().values()):
         torch.testing.assert_close(pa, pb, rtol=0, atol=0)

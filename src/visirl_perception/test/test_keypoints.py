@@ -104,18 +104,20 @@ def test_resume_gives_the_same_weights(tmp_path):
         torch.testing.assert_close(pa, pb, rtol=0, atol=0, msg=na)
 
 
-def _train_for_kill(path) -> None:
+def _train_for_kill(path, stop_after: int | None = None) -> None:
     episodes, _ = squares(4, seed=5)
-    cfg = TrainKeypointsConfig(iterations=150, batch_size=4, checkpoint_every=10, val_fraction=0.25, threads=1)
-    train_keypoints(episodes, Path(path), SMALL, cfg, progress=False)
+    cfg = TrainKeypointsConfig(iterations=1000, batch_size=4, checkpoint_every=10, val_fraction=0.25, threads=1)
+    train_keypoints(episodes, Path(path), SMALL, cfg, progress=False, stop_after=stop_after)
 
 
-def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path):
+def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path, capsys):
+    """Killed early in a long run; resumed to two checkpoints past the kill = the same run uninterrupted."""
     from visirl_testing.processes import sigkill_during
 
-    sigkill_during(__file__, "_train_for_kill", tmp_path / "killed.safetensors")
-    _train_for_kill(tmp_path / "killed.safetensors")
-    _train_for_kill(tmp_path / "whole.safetensors")
+    at = sigkill_during(__file__, "_train_for_kill", tmp_path / "killed.safetensors")
+    _train_for_kill(tmp_path / "killed.safetensors", stop_after=at + 20)
+    assert f"at step {at}/" in capsys.readouterr().err  # it resumed there (not from scratch)
+    _train_for_kill(tmp_path / "whole.safetensors", stop_after=at + 20)
     a, b = load_detector(tmp_path / "whole.safetensors"), load_detector(tmp_path / "killed.safetensors")
     for (na, pa), (nb, pb) in zip(a.state_dict().items(), b.state_dict().items()):
         torch.testing.assert_close(pa, pb, rtol=0, atol=0, msg=na)

@@ -16,10 +16,12 @@ def cli_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "visirl_bringup.cli", *args]
 
 
-def sigkill_during(test_file: str, function: str, checkpoint, settle: float = 0.3, timeout: float = 120.0) -> None:
+def sigkill_during(test_file: str, function: str, checkpoint, settle: float = 0.3, timeout: float = 120.0) -> int:
     """Run `function(checkpoint)` of the test module `test_file` in a child process and SIGKILL it once it has
     written `checkpoint` (and `settle` s more, so that the kill lands between or during later checkpoint writes).
-    AssertionError if the child finished or failed before it could be killed (the test would prove nothing)."""
+    AssertionError if the child finished or failed before it could be killed (the test would prove nothing).
+    Returns the step of the checkpoint the kill left (it is whole: checkpoints are written atomically), so the
+    test can resume to a step a little past it and compare with an uninterrupted run to that step."""
     checkpoint = Path(checkpoint)
     code = (f"import importlib.util, sys\n"
             f"spec = importlib.util.spec_from_file_location('_killed', {str(test_file)!r})\n"
@@ -38,6 +40,9 @@ def sigkill_during(test_file: str, function: str, checkpoint, settle: float = 0.
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    from visirl_compute.checkpoint import load_checkpoint
+
+    return int(load_checkpoint(checkpoint)[1]["step"])
 
 
 def wait_for(predicate: Callable[[], bool], timeout: float = 10.0, step: float = 0.02) -> bool:
