@@ -106,10 +106,16 @@ def test_controller_commands_stay_within_joint_limits_and_warm_start():
     ctrl = MpcController(dyn, make_cost("keypoint_goal", num_keypoints=K),
                          MpcConfig(horizon=4, iterations=5, max_joint_step=5.0), goal)
     q = COMMAND_UPPER.copy().tolist() + [0.04]  # at the upper limits: any step up must be clamped
+    plan, seen = ctrl.planner.plan, []
+    ctrl.planner.plan = lambda st, cost, g, warm: seen.append(warm) or plan(st, cost, g, warm)
+    plans = []
     for _ in range(3):
         cmd = ctrl.act(np.full((K, 3), 32.0), np.asarray(q))
+        plans.append(ctrl.last.du.clone())
         assert cmd.shape == (8,) and np.all(cmd <= COMMAND_UPPER + 1e-9) and np.all(cmd >= COMMAND_LOWER - 1e-9)
-    assert ctrl.t == 3 and ctrl.last is not None
+    assert ctrl.t == 3
+    # The first plan starts cold; each later one from the previous plan (contents: the next test).
+    assert seen[0] is None and all(w is not None and w.shape == p.shape for w, p in zip(seen[1:], plans))
 
 
 @pytest.mark.parametrize("commands", [True, False])
