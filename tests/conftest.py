@@ -8,5 +8,7 @@ package's test/ folder uses the same ones:
 - `executor`: a SingleThreadedExecutor bound to that context; `make_node(name)` builds nodes in it;
 - `spin_until(predicate, timeout=10)`: spin until the predicate holds or the deadline passes (never a
   fixed sleep); returns whether it held;
-- `ros_subprocess_env`: the environment for child processes (same domain, so they see the test's nodes).
+- `spin_for(seconds)`: spin for a fixed time (pacing a publisher, a window in which nothing may arrive);
+- `ros_subprocess_env`: the environment for child processes (same domain, so they see the test's nodes);
+- `recorded_demos` (root conftest.py): two demonstrations recorded once per session through the graph.
 """

@@ -13,16 +13,15 @@ from visirl_msgs.msg import TrainingProgress
 from visirl_perception.keypoint_net import KeypointConfig, Transporter
 from visirl_perception.train import CHECKPOINT_KIND as KP_KIND
 from visirl_learning.trainer_node import TrainerNode
-from visirl_sim.record import record_episodes
 from visirl_compute.checkpoint import load_checkpoint, save_checkpoint
 
 K = 4
 
 
 @pytest.fixture(scope="module")
-def files(tmp_path_factory):
+def files(tmp_path_factory, recorded_demos):
     d = tmp_path_factory.mktemp("trainer")
-    record_episodes(d / "demos", 2, seed=60, image_size=64, kind="demo", progress=False)
+    (d / "demos").symlink_to(recorded_demos[0])  # the session's two demonstrations (root conftest.py)
     torch.manual_seed(0)
     kcfg = KeypointConfig(num_keypoints=K, image_size=64, channels=8, feature_channels=8)
     save_checkpoint(d / "kp.safetensors", KP_KIND, Transporter(kcfg), {"model": asdict(kcfg), "train": {}}, 0)

@@ -12,11 +12,10 @@ from visirl_sim.record import record_episodes
 from visirl_ros.bag import BagError
 
 
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    out = tmp_path_factory.mktemp("rec") / "demos"
-    records = record_episodes(out, 2, seed=40, image_size=64, kind="demo", progress=False)
-    return out, records
+@pytest.fixture
+def demos(recorded_demos):
+    """The session's two demonstrations (seeds 40, 41; the root conftest.py records them once)."""
+    return recorded_demos
 
 
 def test_episodes_index(demos):
