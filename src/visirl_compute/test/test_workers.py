@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from visirl_compute.workers import GraphTask, PoolConfig, WorkerPool, machine_cores, run_graph
+from visirl_compute.workers import GraphTask, PoolConfig, WorkerPool, ray_session, run_graph
 
 
 class Square:
@@ -120,18 +120,21 @@ def test_graph_respects_dependencies_and_seeds_each_task_alike():
     tasks = [GraphTask("a", draw), GraphTask("b", draw, cpus=2), GraphTask("c", lambda: "c", deps=("a", "b"))]
     local = run_graph(tasks, PoolConfig(workers=1), on_start=order.append, progress=False)
     assert order == ["a", "b", "c"] and local["c"] == "c"
-    ray = run_graph(tasks, PoolConfig(workers=min(2, machine_cores()) if machine_cores() > 1 else 2), progress=False)
-    # Each task starts from generators seeded by its name, in this process or a worker.
-    assert ray["a"] == local["a"] and ray["b"] == local["b"] and local["a"] != local["b"]
+    with ray_session(None, 2):  # one Ray for both graphs below (each would otherwise start its own)
+        ray = run_graph(tasks, PoolConfig(workers=2), progress=False)
+        # Each task starts from generators seeded by its name, in this process or a worker.
+        assert ray["a"] == local["a"] and ray["b"] == local["b"] and local["a"] != local["b"]
+        with pytest.raises(ValueError, match="stage x: bad input"):  # a task's error names it, keeps its type
+            run_graph([GraphTask("x", _boom)], PoolConfig(workers=2), progress=False)
     assert not _wait_gone()
 
 
-def test_graph_errors_name_the_task_and_bad_graphs_are_refused():
-    def boom():
-        raise ValueError("bad input")
+def _boom():
+    raise ValueError("bad input")
 
-    with pytest.raises(ValueError, match="stage x: bad input"):
-        run_graph([GraphTask("x", boom)], PoolConfig(workers=2), progress=False)
+
+def test_bad_graphs_are_refused():
+    boom = _boom
     with pytest.raises(ValueError, match="not listed before"):
         run_graph([GraphTask("b", boom, deps=("a",)), GraphTask("a", boom)], progress=False)
     with pytest.raises(ValueError):
