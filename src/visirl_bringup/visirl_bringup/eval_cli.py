@@ -6,12 +6,14 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 from visirl_learning.config import LEARNABLE_COSTS
 
+
 def add_parser(verbs) -> None:
-    from visirl_planner.config import MpcConfig
     from visirl_compute.flags import add_config_flags
+    from visirl_planner.config import MpcConfig
 
     p = verbs.add_parser("eval", help="closed-loop success of a policy on held-out scenes",
                          description=__doc__.split("\n\n")[0] + " Policies: expert, bc, replay, fm, irl:<cost>, airl, airl:<checkpoint>.")
@@ -64,99 +66,163 @@ def mpc_config(args, policy: str):
     MpcConfig's defaults)."""
     from dataclasses import asdict
 
-    from visirl_bringup.pipeline import PipelineConfig
     from visirl_compute.configs import from_mapping
+
+    from visirl_bringup.pipeline import PipelineConfig
 
     base = PipelineConfig().mpc_for(policy)
     given = {k.split(".", 1)[1]: v for k, v in vars(args).items() if k.startswith("MpcConfig.") and v is not None}
     return from_mapping(type(base), {**asdict(base), **given})
 
 
-def cmd_eval(args) -> int:
-    from visirl_bringup.policy_registry import check_policy_name, make_policy
-    from visirl_sim.success import success_from_bag
-    from visirl_bringup.evaluate import evaluate, frame_strip, summarize, write_gif
-    from visirl_compute.workers import pool_from_args
-    from visirl_sim.config import SimConfig
-    from visirl_ros.bag import BagError
-    from visirl_compute.checkpoint import CheckpointError
+class Episodes(NamedTuple):
+    """What an evaluation ran: the results, the first episode's frames (in process, when asked), the worker pool
+    (in process) and the recorded bags' names (with --record)."""
 
-    if args.ros and args.policy in ("bc", "replay"):
-        print(f"error: --ros: {args.policy} has no node; --ros runs expert, fm, irl:<cost> and airl", file=sys.stderr)
-        return 1
-    if args.episodes < 1 or args.threads < 1 or (args.max_steps is not None and args.max_steps < 1):
-        print("error: --episodes, --threads and --max-steps must be >= 1", file=sys.stderr)
-        return 1
+    results: list
+    frames: list | None
+    pool: object | None
+    bags: list[str] | None
+
+
+def cmd_eval(args) -> int:
+    from visirl_compute.checkpoint import CheckpointError
+    from visirl_ros.bag import BagError
+
+    problem = _bad_args(args)
+    if problem:
+        return _error(problem)
     import torch
 
     torch.set_num_threads(args.threads)
+    try:
+        mpc_cfg, sim, planner, policy = _setup(args)
+    except (ValueError, BagError, CheckpointError) as exc:
+        return _error(exc)
+    t0 = time.monotonic()
+    try:
+        run = (_run_ros(args, policy, mpc_cfg, sim) if args.ros
+               else _run_in_process(args, policy, mpc_cfg, sim, planner))
+    except (ValueError, RuntimeError, BagError, CheckpointError) as exc:
+        return _error(exc)
+    summary = _summary(args, run, planner, t0)
+    disagree = _recheck_bags(args, sim, run, summary) if args.record else []
+    if args.figures:
+        _write_figures(args, run.frames)
+    _print_summary(args, summary)
+    if args.json:
+        args.json.write_text(json.dumps({"summary": summary, "episodes": [r.__dict__ for r in run.results]}, indent=1))
+    if disagree:
+        return _error(f"the simulator's success and its re-check from the bags disagree on {len(disagree)} "
+                      f"episode(s), seeds {', '.join(disagree)}: see visirl_sim.success")
+    return 0
 
+
+def _error(problem) -> int:
+    print(f"error: {problem}", file=sys.stderr)
+    return 1
+
+
+def _bad_args(args) -> str | None:
+    """What is wrong with the flags, found before anything is loaded (None: nothing)."""
+    from visirl_bringup.policy_registry import check_policy_name
+
+    if args.ros and args.policy in ("bc", "replay"):
+        return f"--ros: {args.policy} has no node; --ros runs expert, fm, irl:<cost> and airl"
+    if args.episodes < 1 or args.threads < 1 or (args.max_steps is not None and args.max_steps < 1):
+        return "--episodes, --threads and --max-steps must be >= 1"
     try:
         check_policy_name(args.policy)
     except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+        return str(exc)
     if args.record and args.record.exists() and any(args.record.iterdir()):
-        print(f"error: {args.record}: exists and is not empty", file=sys.stderr)
-        return 1
-    try:
-        mpc_cfg = mpc_config(args, args.policy)
-        detector = None
-        if args.policy != "expert":
-            from visirl_perception.train import load_detector, sim_config_for
+        return f"{args.record}: exists and is not empty"
+    return None
 
-            detector = load_detector(args.models / "keypoints.safetensors")
-        # The scenes are rendered as the detector was trained: its image size, views and cameras.
-        sim = SimConfig(image_size=64) if detector is None else sim_config_for(detector)
-        sim = sim.with_scenes(args.scenes)
-        if args.max_steps is not None:
-            sim = sim.replace(max_steps=args.max_steps)
-        if mpc_cfg.uses_wrist:
-            sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
-        if args.prior_only and (args.ros or not args.policy.startswith("airl")):
-            raise ValueError("--prior-only: airl policies in process only")
-        from visirl_compute.configs import parse_assignments
 
-        planner = parse_assignments(args.airl_planner, "--airl-planner")
-        if planner and (args.ros or args.prior_only):
-            raise ValueError("--airl-planner: in process only, and not with --prior-only (which does not plan)")
-        policy = make_policy(args.policy, args.models, args.demos, mpc_cfg, sim, detector, prior_only=args.prior_only,
-                             planner=planner)
-    except (ValueError, BagError, CheckpointError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    seeds = range(args.seed, args.seed + args.episodes)
-    t0 = time.monotonic()
-    if args.ros:
-        from visirl_bringup.ros_eval import run_episodes_ros, write_index
+def _setup(args):
+    """(MpcConfig, SimConfig, airl planner settings, policy) of the evaluation; ValueError, BagError or
+    CheckpointError where the flags or the models do not fit."""
+    from visirl_compute.configs import parse_assignments
 
-        if args.figures:
-            print("note: --figures is written by the in-process evaluation only; ignored with --ros", file=sys.stderr)
-            args.figures = None
-        if args.record:
-            args.record.mkdir(parents=True, exist_ok=True)
-        try:
-            results, seconds = run_episodes_ros(args.policy, args.models, getattr(policy, "demos_z", None), mpc_cfg,
-                                                sim, seeds, record=args.record, demos_q=getattr(policy, "demos_q", None),
-                                                demos_u=getattr(policy, "demos_u", None))
-        except (RuntimeError, ValueError, BagError, CheckpointError) as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 1
-        if args.record:
-            write_index(args.record, args.policy, sim, args.seed, results, seconds)
-            bag_names = [f"eval_{i:03d}" for i in range(len(results))]
+    from visirl_bringup.policy_registry import make_policy
+
+    mpc_cfg = mpc_config(args, args.policy)
+    detector = None
+    if args.policy != "expert":
+        from visirl_perception.train import load_detector
+
+        detector = load_detector(args.models / "keypoints.safetensors")
+    sim = _sim_config(args, detector, mpc_cfg)
+    if args.prior_only and (args.ros or not args.policy.startswith("airl")):
+        raise ValueError("--prior-only: airl policies in process only")
+    planner = parse_assignments(args.airl_planner, "--airl-planner")
+    if planner and (args.ros or args.prior_only):
+        raise ValueError("--airl-planner: in process only, and not with --prior-only (which does not plan)")
+    policy = make_policy(args.policy, args.models, args.demos, mpc_cfg, sim, detector, prior_only=args.prior_only,
+                         planner=planner)
+    return mpc_cfg, sim, planner, policy
+
+
+def _sim_config(args, detector, mpc_cfg):
+    """The scenes, rendered as the detector was trained: its image size, views and cameras (64 px for the
+    expert), of the --scenes family and --max-steps long."""
+    from visirl_sim.config import SimConfig
+
+    if detector is None:
+        sim = SimConfig(image_size=64)
     else:
-        try:
-            pool = pool_from_args(args, args.threads)
-            results, frames, entries = evaluate(args.policy, args.models, args.demos, mpc_cfg, sim, seeds, pool,
-                                                record=args.record, frames=bool(args.figures),
-                                                prior_only=args.prior_only, built=policy, planner=planner)
-        except (ValueError, RuntimeError, BagError, CheckpointError) as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 1
-        if args.record:
-            bag_names = [e["bag"] for e in entries]
-    summary = summarize(results)
+        from visirl_perception.train import sim_config_for
+
+        sim = sim_config_for(detector)
+    sim = sim.with_scenes(args.scenes)
+    if args.max_steps is not None:
+        sim = sim.replace(max_steps=args.max_steps)
+    if mpc_cfg.uses_wrist:
+        sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
+    return sim
+
+
+def _run_ros(args, policy, mpc_cfg, sim) -> Episodes:
+    """The episodes through the ROS graph (visirl_bringup.ros_eval), with an index of the bags it records."""
+    from visirl_bringup.ros_eval import run_episodes_ros, write_index
+
+    if args.figures:
+        print("note: --figures is written by the in-process evaluation only; ignored with --ros", file=sys.stderr)
+        args.figures = None
+    if args.record:
+        args.record.mkdir(parents=True, exist_ok=True)
+    results, seconds = run_episodes_ros(args.policy, args.models, getattr(policy, "demos_z", None), mpc_cfg, sim,
+                                        _seeds(args), record=args.record, demos_q=getattr(policy, "demos_q", None),
+                                        demos_u=getattr(policy, "demos_u", None))
+    if not args.record:
+        return Episodes(results, None, None, None)
+    write_index(args.record, args.policy, sim, args.seed, results, seconds)
+    return Episodes(results, None, None, [f"eval_{i:03d}" for i in range(len(results))])
+
+
+def _run_in_process(args, policy, mpc_cfg, sim, planner) -> Episodes:
+    """The episodes in this process, or on worker processes where the flags ask for them."""
+    from visirl_compute.workers import pool_from_args
+
+    from visirl_bringup.evaluate import evaluate
+
+    pool = pool_from_args(args, args.threads)
+    results, frames, entries = evaluate(args.policy, args.models, args.demos, mpc_cfg, sim, _seeds(args), pool,
+                                        record=args.record, frames=bool(args.figures), prior_only=args.prior_only,
+                                        built=policy, planner=planner)
+    return Episodes(results, frames, pool, [e["bag"] for e in entries] if args.record else None)
+
+
+def _seeds(args) -> range:
+    return range(args.seed, args.seed + args.episodes)
+
+
+def _summary(args, run: Episodes, planner: dict, t0: float) -> dict:
+    """The evaluation's figures (visirl_bringup.evaluate.summarize), with what was evaluated, how and how fast."""
+    from visirl_bringup.evaluate import summarize
+
+    summary = summarize(run.results)
     if planner:
         summary["planner"] = planner
     summary.update(policy=args.policy + (" (prior only)" if args.prior_only else "")
@@ -164,23 +230,39 @@ def cmd_eval(args) -> int:
                    scenes=args.scenes, seconds=round(time.monotonic() - t0, 1),
                    through="ROS graph" if args.ros else "in process")
     if not args.ros:
+        pool = run.pool
         summary.update(workers=1 if pool.local else (pool.resolved_workers() if pool.address is None
                                                      else pool.workers or "cluster"),
                        through="in process" if pool.local else "worker processes (Ray)",
-                       episodes_per_second=round(len(results) / max(summary["seconds"], 1e-9), 3))
-    if args.record:
-        rechecked = [success_from_bag(args.record / name, sim) for name in bag_names]
-        summary["rechecked_from_bags"] = int(sum(rechecked))
-        summary["recheck_agrees"] = rechecked == [r.success for r in results]
-        disagree = [f"{r.seed} (sim {'success' if r.success else 'failure'}, bag "
-                    f"{'success' if b else 'failure'})" for r, b in zip(results, rechecked) if b != r.success]
-    if args.figures:
-        args.figures.mkdir(parents=True, exist_ok=True)
-        tag = args.policy.replace(":", "_")
-        frame_strip(frames, args.figures / f"{tag}_frames.png", title=f"{args.policy}, seed {args.seed}")
-        write_gif(frames, args.figures / f"{tag}_rollout.gif")
+                       episodes_per_second=round(len(run.results) / max(summary["seconds"], 1e-9), 3))
+    return summary
+
+
+def _recheck_bags(args, sim, run: Episodes, summary: dict) -> list[str]:
+    """Each episode's success re-checked from its bag alone, into `summary`; the episodes where the two disagree."""
+    from visirl_sim.success import success_from_bag
+
+    rechecked = [success_from_bag(args.record / name, sim) for name in run.bags]
+    summary["rechecked_from_bags"] = int(sum(rechecked))
+    summary["recheck_agrees"] = rechecked == [r.success for r in run.results]
+    return [f"{r.seed} (sim {'success' if r.success else 'failure'}, bag {'success' if b else 'failure'})"
+            for r, b in zip(run.results, rechecked) if b != r.success]
+
+
+def _write_figures(args, frames) -> None:
+    """--figures: the first episode's frame strip and rollout GIF."""
+    from visirl_bringup.evaluate import frame_strip, write_gif
+
+    args.figures.mkdir(parents=True, exist_ok=True)
+    tag = args.policy.replace(":", "_")
+    frame_strip(frames, args.figures / f"{tag}_frames.png", title=f"{args.policy}, seed {args.seed}")
+    write_gif(frames, args.figures / f"{tag}_rollout.gif")
+
+
+def _print_summary(args, summary: dict) -> None:
+    scenes = "" if args.scenes == "default" else f" ({args.scenes} scenes)"
     lo, hi = summary["ci95"]
-    print(f"eval {args.policy}{'' if args.scenes == 'default' else f' ({args.scenes} scenes)'}: {summary['successes']}/{summary['episodes']} successful "
+    print(f"eval {args.policy}{scenes}: {summary['successes']}/{summary['episodes']} successful "
           f"({100 * summary['success_rate']:.0f} %, 95 % CI {100 * lo:.0f}-{100 * hi:.0f} %; "
           f"{summary['successes_5_step_predicate']} by the old 5-step predicate), cube to target "
           f"{summary['final_distance_cm_median']} cm median, {summary['episode_steps_mean']} steps mean; stages: "
@@ -191,10 +273,3 @@ def cmd_eval(args) -> int:
     if "success_by_cube_distance_from_base" in summary:
         print("  by the cube's distance from the robot's base: "
               + ", ".join(f"{k} {v}" for k, v in summary["success_by_cube_distance_from_base"].items()))
-    if args.json:
-        args.json.write_text(json.dumps({"summary": summary, "episodes": [r.__dict__ for r in results]}, indent=1))
-    if args.record and disagree:
-        print(f"error: the simulator's success and its re-check from the bags disagree on {len(disagree)} "
-              f"episode(s), seeds {', '.join(disagree)}: see visirl_sim.success", file=sys.stderr)
-        return 1
-    return 0

@@ -1,0 +1,210 @@
+"""The main job's settings: PipelineConfig, and the configs of the stage packages it makes (SimConfig,
+KeypointConfig, AirlConfig, ObservationConfig, MpcConfig) from its fields."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from visirl_learning.config import LEARNABLE_COSTS
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """The main job's settings (defaults sized for <= 45 min on a 2-core CPU)."""
+
+    seed: int = 0
+    """Seed of the first demonstration; exploration uses seed + 1000, held-out demos seed + 5000."""
+    demos: int = 20
+    """Expert demonstrations (the paper's 20)."""
+    heldout_demos: int = 20
+    """Demonstrations on other seeds: held-out IRL losses, and the calibration of task_frame's cube and target
+    locators (task_frame_calibration)."""
+    heldout_big_cube_jitter: float = 0.08
+    """SimConfig.big_cube_jitter of the held-out demonstrations (m): where they release over a target seen in
+    different places calibrates task_frame's target locator (0: every demo's target stands in one place, and the
+    policy takes the target to be where the demos' was)."""
+    explore_episodes: int = 60
+    """Exploration episodes (noisy expert with held joint offsets) for keypoints and dynamics."""
+    explore_big_cube_jitter: float = 0.08
+    """SimConfig.big_cube_jitter of the exploration episodes (m): a target cube that moves between them gets
+    a keypoint of its own (0: it never moves, and the detector leaves it to the background)."""
+    image_size: int = 96
+    """Camera image size (px): at 96 px one keypoint locates the small cube on the ground to ~1 cm (at 64 px
+    ~3 cm, too coarse to grasp it)."""
+    camera_views: int = 1
+    """Cameras, side by side in one image (SimConfig.camera_views): 2 lets the keypoints fix 3D positions
+    (the probe in `bench keypoints`), at twice the render and detector cost."""
+    sim: tuple[str, ...] = ()
+    """Further SimConfig fields (FIELD=VALUE) of every recording and evaluation, e.g. camera poses
+    (camera_eye=[2.445,2.325,2.0] camera_fov_deg=15 ...); the detector keeps the cameras it was trained on."""
+    num_keypoints: int = 10
+    """K of the detector, over all views (K / camera_views per view)."""
+    keypoint_model: tuple[str, ...] = ()
+    """Further KeypointConfig fields (FIELD=VALUE) of the detector, e.g. heatmap_stride=2 channels=16 (finer
+    heatmaps at fewer channels: src/visirl_bringup/config/pipeline_two_views.yaml); K, image size and views have their own fields."""
+    keypoint_iterations: int = 2500
+    """Keypoint autoencoder steps."""
+    keypoint_batch_size: int = 16
+    """Frame pairs per keypoint step (with two views each pair is two square frames: 8 costs what 16 do
+    with one)."""
+    foreground_weight: float = 0.0
+    """Keypoint loss weight of pixels that differ from the median frame (0: plain reconstruction)."""
+    device: str = "cpu"
+    """cpu, cuda or cuda:N: where the keypoint and dynamics trainings run (nothing needs a GPU)."""
+    keypoint_precision: str = "auto"
+    """Keypoint training precision: fp32, bf16 (bfloat16 autocast; weights stay float32) or auto (bf16 where the
+    CPU has AMX / AVX512-BF16: ~2.5x faster here; `./visirl bench precision`)."""
+    dynamics_iterations: int = 3000
+    """Dynamics model steps."""
+    costs: tuple[str, ...] = ("weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame")
+    """IRL cost parameterisations to learn (each one more IRL stage and evaluation; LEARNABLE_COSTS lists all,
+    keypoint_frame_weighted and keypoint_frame_time_dependent are left out of the default to keep the pipeline's
+    wall time)."""
+    task_frame_calibration: tuple[str, ...] = ("heldout_demos",)
+    """Data folders (of this pipeline: heldout_demos, explore) whose grasps and releases calibrate task_frame's
+    cube and target locators beside the 20 demos; () for the demos alone. The exploration episodes' grasp and
+    release points are several cm off their cubes (the held joint offsets: 6 cm leave-one-out for the cube, 8 cm
+    for the target, against 1.2 and 0.5 cm with the held-out demos), so they are not the default."""
+    task_frame_mpc: tuple[str, ...] = ("iterations=30", "lr=0.02", "max_finger_step=0.08", "track=true",
+                                       "wrist_position=true", "grasp_yaw_weight=0.01")
+    """MpcConfig fields (FIELD=VALUE) of the task_frame policy's evaluation: it tracks a grasp-frame path and
+    needs a larger planner budget than the other costs' default; a finger step of 0.08 m lets it close in one
+    step as the demonstrator did, instead of half-closing the fingers ahead of the grasp. track, wrist_position
+    and grasp_yaw_weight: it sees at every decision (docs/methods.md#seeing-at-every-step); on 50 development
+    scenes each (seeds 41000-41049) 49 / 50 / 49 of default / moved-target / pushed-cube scenes, against 49 /
+    46 / 44 with the goal made from the first image only."""
+    keypoint_frame_mpc: tuple[str, ...] = ("iterations=10", "lr=0.02", "max_finger_step=0.08", "horizon=4",
+                                           "wrist_yaw=true")
+    """MpcConfig fields (FIELD=VALUE) of the keypoint_frame policy's evaluation (visual MPC through the learned
+    dynamics): a short horizon keeps the plan where one-step predictions hold (horizon 2 / 3 / 4 / 10 placed 8 /
+    8 / 10 / 4 of 24 development scenes, docs/experiments/2026-12-16-keypoint-mpc.md); wrist_yaw: the fingers
+    close square to the cube seen in the wrist image (13 against 8 of 30 development scenes); 10 Adam
+    iterations: 91 of 100 development scenes as with 30 (90-95) at a third of the plan time, 6 or 8 placed 78
+    (docs/experiments/2026-12-17-keypoint-posture.md)."""
+    irl_iterations: int = 2000
+    """Outer IRL iterations per cost (the paper's 5000 is `train irl`'s default; 2000 fits the time budget)."""
+    fm_iterations: int = 20
+    """Feature-matching projection iterations."""
+    bc_iterations: int = 3000
+    """Behaviour-cloning steps."""
+    airl_minutes: float = 4.0
+    """Wall-clock budget (min) of the AIRL / TD-MPC stage (`train airl --minutes`); 4 keeps the whole pipeline
+    within 60 min on a 2-core machine, longer runs learn more (0: no airl stage)."""
+    airl: tuple[str, ...] = ()
+    """Further AirlConfig fields (FIELD=VALUE) of the airl stage, e.g. eval_episodes=5 seed_steps=500."""
+    airl_observation: tuple[str, ...] = ()
+    """ObservationConfig fields (FIELD=VALUE) of the airl agent over its defaults (relative features, mirrored
+    demos), e.g. `cube=false keypoints=true joints=true mirror=false` (raw features: the cube locator needs at
+    least 3 demonstrated scenes)."""
+    eval_episodes: int = 30
+    """Held-out scenes per policy (the README's table uses 100: `./visirl eval --episodes 100`)."""
+    eval_seed: int = 20000
+    """First evaluation scene."""
+    eval_max_steps: int = 480
+    """Episode length of the evaluations (control steps at 30 Hz; the simulator's 480 = 16 s, in which the expert
+    places the cube in ~5 s): fewer make a smoke run quicker (`./visirl eval --max-steps`)."""
+    eval_scenes: tuple[str, ...] = ("moved_target", "pushed_cube")
+    """Further scene families (visirl_sim.config.SCENES) the task_frame policy is also evaluated on, each a row
+    of its own (`irl:task_frame@moved_target`); () for the default scenes only."""
+    threads: int = 2
+    """torch CPU threads of the keypoint and dynamics trainings (the other stages run on one: IRL is as fast
+    on one thread as on two, and the evaluations run side by side)."""
+
+    def __post_init__(self) -> None:
+        from visirl_sim.config import SCENES
+
+        unknown = sorted(set(self.eval_scenes) - set(SCENES) | ({"default"} & set(self.eval_scenes)))
+        if unknown:
+            raise ValueError(f"PipelineConfig: eval_scenes: unknown or default {', '.join(unknown)} "
+                             f"(one of {', '.join(k for k in SCENES if k != 'default')})")
+        if min(self.demos, self.explore_episodes, self.eval_episodes, self.eval_max_steps) < 1 or self.heldout_demos < 0:
+            raise ValueError("PipelineConfig: demos, explore_episodes, eval_episodes, eval_max_steps >= 1, "
+                             "heldout_demos >= 0")
+        unknown = [c for c in self.costs if c not in LEARNABLE_COSTS]
+        if unknown:
+            raise ValueError(f"PipelineConfig: unknown cost(s) {', '.join(unknown)} (known: {', '.join(LEARNABLE_COSTS)})")
+        self.mpc_for("irl:task_frame")  # FIELD=VALUE pairs that MpcConfig accepts
+        self.mpc_for("irl:keypoint_frame")
+        bad = [f for f in self.task_frame_calibration if f not in ("heldout_demos", "explore")]
+        if bad:
+            raise ValueError(f"PipelineConfig.task_frame_calibration: unknown folder(s) {', '.join(bad)} "
+                             "(heldout_demos, explore)")
+        if self.camera_views not in (1, 2) or self.num_keypoints % self.camera_views:
+            raise ValueError("PipelineConfig: camera_views must be 1 or 2 and divide num_keypoints")
+        self.sim_config()  # FIELD=VALUE pairs that SimConfig accepts
+        self.keypoint_config()  # and KeypointConfig
+        if not (0 <= self.explore_big_cube_jitter <= 0.1 and 0 <= self.heldout_big_cube_jitter <= 0.1):
+            raise ValueError("PipelineConfig: explore_big_cube_jitter and heldout_big_cube_jitter must be in [0, 0.1] m")
+        if self.airl_minutes < 0:
+            raise ValueError("PipelineConfig.airl_minutes must be >= 0 (0: no airl stage)")
+        self.airl_config()  # FIELD=VALUE pairs that AirlConfig accepts
+        self.airl_observation_config()
+        from visirl_compute.precision import PRECISIONS, is_device_name
+
+        if self.keypoint_precision not in PRECISIONS:
+            raise ValueError(f"PipelineConfig: keypoint_precision must be auto, fp32 or bf16, got {self.keypoint_precision!r}")
+        if not is_device_name(self.device):
+            raise ValueError(f"PipelineConfig: device must be cpu, cuda or cuda:N, got {self.device!r}")
+        if min(self.keypoint_iterations, self.keypoint_batch_size, self.dynamics_iterations, self.irl_iterations,
+               self.fm_iterations, self.bc_iterations, self.threads) < 1:
+            raise ValueError("PipelineConfig: iteration counts and threads must be >= 1")
+
+    def airl_observation_config(self):
+        """The agent's ObservationConfig (`airl_observation` over the defaults)."""
+        from visirl_compute.configs import from_mapping
+        from visirl_learning.agent_env import ObservationConfig
+
+        return from_mapping(ObservationConfig, _assignments(self.airl_observation, "airl_observation", set()))
+
+    def airl_config(self):
+        """The AirlConfig of the airl stage: `airl` over the defaults, the budget and seed from this config."""
+        from visirl_compute.configs import from_mapping
+        from visirl_learning.config import AirlConfig
+
+        extra = _assignments(self.airl, "airl", {"minutes", "seed", "threads"})
+        return from_mapping(AirlConfig, {**extra, "minutes": self.airl_minutes or 1.0, "seed": self.seed,
+                                         "threads": 1})
+
+    def sim_overrides(self) -> dict:
+        """The SimConfig fields this pipeline sets beyond the image size (camera_views, `sim`)."""
+        extra = _assignments(self.sim, "sim", {"image_size", "camera_views"})
+        return {**extra, **({"camera_views": self.camera_views} if self.camera_views != 1 else {})}
+
+    def sim_config(self):
+        """The SimConfig of every recording and evaluation of this pipeline."""
+        from visirl_sim.config import SimConfig
+
+        return SimConfig.from_mapping({**self.sim_overrides(), "image_size": self.image_size})
+
+    def keypoint_config(self):
+        """The detector's KeypointConfig: K, image size and views from their fields, `keypoint_model` for the rest."""
+        from visirl_compute.configs import from_mapping
+        from visirl_perception.config import KeypointConfig
+
+        extra = _assignments(self.keypoint_model, "keypoint_model", {"num_keypoints", "image_size", "views"})
+        return from_mapping(KeypointConfig, {**extra, "num_keypoints": self.num_keypoints,
+                                             "image_size": self.image_size, "views": self.camera_views})
+
+    def mpc_for(self, policy: str):
+        """The MpcConfig a policy is evaluated with."""
+        from visirl_compute.configs import from_mapping, parse_assignments
+        from visirl_planner.config import MpcConfig
+
+        name = policy.partition("@")[0]
+        if name.startswith("irl:keypoint_frame"):  # and its weighted / time_dependent parameterisations
+            return from_mapping(MpcConfig, parse_assignments(self.keypoint_frame_mpc,
+                                                             "PipelineConfig.keypoint_frame_mpc"))
+        if name != "irl:task_frame":
+            return MpcConfig()
+        return from_mapping(MpcConfig, parse_assignments(self.task_frame_mpc, "PipelineConfig.task_frame_mpc"))
+
+
+def _assignments(items, field: str, own: set[str]) -> dict:
+    """A PipelineConfig FIELD=VALUE list as a dict; ValueError for fields that PipelineConfig sets itself."""
+    from visirl_compute.configs import parse_assignments
+
+    extra = parse_assignments(items, f"PipelineConfig.{field}")
+    bad = sorted(own & set(extra))
+    if bad:
+        raise ValueError(f"PipelineConfig.{field}: set {', '.join(bad)} by its own field")
+    return extra

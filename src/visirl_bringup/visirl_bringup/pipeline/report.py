@@ -1,0 +1,82 @@
+"""The pipeline's report, OUT/report/README.md: the evaluations' table, their frame strips, the trainings' curves."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+from visirl_bringup.pipeline.config import PipelineConfig
+
+TABLE_HEAD = [("| policy | success | 95 % CI | reached / lifted / over target | gripper to cube, closest (median) "
+               "| cube to target (median) | episode steps (mean) |"), "|---|---|---|---|---|---|---|"]
+
+STAGES_TEXT = ("Stages: episodes in which the grasp frame came within 3 cm of the small cube (reached), the cube rose "
+               "3 cm (lifted), and the cube was above the big cube's footprint, higher than its top (over target).")
+
+
+def policy_tag(policy: str) -> str:
+    """File-name tag of a pipeline policy row: irl:task_frame -> irl_task_frame, irl:task_frame@moved_target ->
+    irl_task_frame_moved_target."""
+    return policy.replace(":", "_").replace("@", "_")
+
+
+def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: dict, wall: float = 0.0) -> dict:
+    """The report of the evaluations of `policies` in OUT/eval; `timings`: each stage's seconds this run (cached
+    ones 0), `wall` the run's wall time. Returns {"table": the markdown table, "report": its path, "seconds": the
+    stage time}."""
+    rep = out / "report"
+    rep.mkdir(exist_ok=True)
+    rows = [(pol, _row(out, rep, pol)) for pol in policies]
+    _copy_curves(out, rep, cfg)
+    table = TABLE_HEAD + [_table_line(pol, s) for pol, s in rows]
+    (rep / "README.md").write_text("\n".join(_markdown(cfg, rows, table, rep, timings, wall)) + "\n")
+    return {"table": "\n".join(table), "report": str(rep / "README.md"), "seconds": sum(timings.values())}
+
+
+def _row(out: Path, rep: Path, policy: str) -> dict:
+    """One evaluation's summary; its frame strip and rollout GIF are copied into the report."""
+    tag = policy_tag(policy)
+    summary = json.loads((out / "eval" / f"{tag}.json").read_text())["summary"]
+    for suffix in ("_frames.png", "_rollout.gif"):
+        if (out / "eval" / f"{tag}{suffix}").exists():
+            shutil.copy(out / "eval" / f"{tag}{suffix}", rep / f"{tag}{suffix}")
+    return summary
+
+
+def _copy_curves(out: Path, rep: Path, cfg: PipelineConfig) -> None:
+    """The IRL losses in one plot; the keypoints, dynamics and AIRL figures where their stages made them."""
+    from visirl_learning.irl import plot_curves
+
+    curves = [out / "models" / f"irl_{c}.safetensors" for c in cfg.costs] + [out / "models" / "fm.safetensors"]
+    plot_curves([c for c in curves if c.exists()], rep / "irl_loss.png")
+    for src, name in ((out / "models" / "keypoints_keypoints.png", "keypoints.png"),
+                      (out / "models" / "dynamics_loss.png", "dynamics_loss.png"),
+                      (out / "models" / "airl_curves.png", "airl_curves.png")):
+        if src.exists():
+            shutil.copy(src, rep / name)
+
+
+def _table_line(policy: str, s: dict) -> str:
+    """A policy's row of the table, from its evaluation summary."""
+    st = s.get("stages", {})
+    stages = " / ".join(str(st.get(k, "-")) for k in ("reached", "lifted", "over_target"))
+    closest = s.get("min_gripper_to_cube_cm_median")
+    return (f"| {policy} | {s['successes']}/{s['episodes']} ({100 * s['success_rate']:.0f} %) | "
+            f"{100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} % | {stages} | "
+            f"{'-' if closest is None else f'{closest} cm'} | {s['final_distance_cm_median']} cm | "
+            f"{s['episode_steps_mean']} |")
+
+
+def _markdown(cfg: PipelineConfig, rows: list, table: list[str], rep: Path, timings: dict, wall: float) -> list[str]:
+    """The report's lines: the scenes and config, the table, the figures, the stage times."""
+    config = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()}
+    airl = ["![AIRL / TD-MPC](airl_curves.png)", ""] if (rep / "airl_curves.png").exists() else []
+    scenes = (f"Held-out scenes: seeds {cfg.eval_seed}-{cfg.eval_seed + cfg.eval_episodes - 1}; config: "
+              f"`{json.dumps(config)}`")
+    times = (f"Stage times this run (cached stages 0): {json.dumps({k: round(v) for k, v in timings.items()})}, "
+             f"total {sum(timings.values()):.0f} s of stage time in {wall:.0f} s wall.")
+    return ["# visirl pipeline report", "", scenes, "", STAGES_TEXT,
+            "", *table, "", "![IRL loss](irl_loss.png)", "", "![keypoints](keypoints.png)", "",
+            *airl, *[f"![{p}]({policy_tag(p)}_frames.png)" for p, _ in rows], "", times]

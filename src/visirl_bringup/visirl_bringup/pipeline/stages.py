@@ -1,0 +1,331 @@
+"""The pipeline's stage graph: each `add_*` function adds a stage, or a kind of stage, to the Runner with its key,
+its inputs, its outputs and what it runs; `run_pipeline` chains them and writes the report."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from visirl_bringup.pipeline.cache import Runner, key_fields
+from visirl_bringup.pipeline.config import PipelineConfig
+from visirl_bringup.pipeline.report import policy_tag, write_report
+
+RECORDING_CPUS = 2
+"""Cores of a recording stage: sim_node, expert_node and the recorder keep two busy."""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One pipeline run: its folder and config (what the stages' closures hold, on worker processes too)."""
+
+    out: Path
+    cfg: PipelineConfig
+
+    @property
+    def data(self) -> Path:
+        return self.out / "data"
+
+    @property
+    def models(self) -> Path:
+        return self.out / "models"
+
+    @property
+    def ev(self) -> Path:
+        return self.out / "eval"
+
+    @property
+    def keypoints(self) -> Path:
+        return self.models / "keypoints.safetensors"
+
+    @property
+    def dynamics(self) -> Path:
+        return self.models / "dynamics.safetensors"
+
+    @property
+    def training_data(self) -> list[Path]:
+        """The recordings the keypoint detector and the dynamics model learn from."""
+        return [self.data / "explore", self.data / "demos"]
+
+
+def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None, dry_run: bool = False) -> dict:
+    """Every stage; `pool` (visirl_compute.workers.PoolConfig): run independent stages at once on worker
+    processes (default: one after the other in this process). The results are the same either way: each stage
+    has its own fixed thread budget (IRL and the evaluations 1 thread, the keypoint and dynamics trainings
+    PipelineConfig.threads, the recordings 2 cores for their node processes). `dry_run`: run nothing, write
+    nothing; the answer is {"would_run": [stages that are not cached, in order], "cached": [the others]}."""
+    job = Job(Path(out), cfg)
+    r = Runner(job.out, cfg, log, dry_run=dry_run)
+    if not dry_run:
+        job.models.mkdir(parents=True, exist_ok=True)
+    add_recordings(r, job, _recording_pool(pool))
+    add_keypoints(r, job)
+    add_dynamics(r, job)
+    add_irl(r, job)
+    add_baselines(r, job)
+    add_airl(r, job)
+    policies = eval_policies(cfg)
+    add_evaluations(r, job, policies)
+    add_live_files(r, job, log)
+    if dry_run:
+        return r.plan()
+    r.execute(pool)
+    return write_report(job.out, cfg, policies, r.timings, r.wall)
+
+
+def _recording_pool(pool):
+    """The workers of each recording: a parallel run records each folder with two (the same bags,
+    visirl_sim.record: ~1.1x on 2 cores), a serial one in this process."""
+    from visirl_compute.workers import PoolConfig
+
+    return None if pool is None or pool.local else PoolConfig(workers=2, address=pool.address)
+
+
+# --- recordings ----------------------------------------------------------------------------------------------
+
+
+def add_recordings(r: Runner, job: Job, pool) -> None:
+    """demos, heldout_demos (seeds + 5000) and explore (the noisy expert, seeds + 1000): bags in DATA/<stage>."""
+    from visirl_sim.record import COLLECT_EXPERT
+
+    cfg = job.cfg
+    _recording(r, job, pool, "demos", cfg.demos, cfg.seed, "demo")
+    _recording(r, job, pool, "heldout_demos", cfg.heldout_demos, cfg.seed + 5000, "demo",
+               jitter=cfg.heldout_big_cube_jitter)
+    _recording(r, job, pool, "explore", cfg.explore_episodes, cfg.seed + 1000, "explore",
+               jitter=cfg.explore_big_cube_jitter, expert=dict(COLLECT_EXPERT, seed=cfg.seed + 1000))
+
+
+def _recording(r: Runner, job: Job, pool, name: str, n: int, seed: int, kind: str, jitter: float = 0.0,
+               expert: dict | None = None) -> None:
+    """One recording stage: `n` episodes from `seed`, and at least one (with no held-out demos one is recorded
+    all the same, and the IRL stages that would read them leave them out). `jitter`: the big cube's
+    (SimConfig.big_cube_jitter), a SimConfig field of this recording and of its key where set."""
+    cfg = job.cfg
+    extra = {"big_cube_jitter": jitter} if jitter else {}
+    key = {"n": n, "seed": seed, "size": cfg.image_size, **({"expert": expert} if expert else {}),
+           **key_fields({"sim": cfg.sim_overrides()}, "recording"), **extra}
+    folder = job.data / name
+    r.stage(name, key, [], [folder / "episodes.yaml"],
+            lambda: _record(job, folder, max(n, 1), seed, kind, expert, extra, pool),
+            cpus=RECORDING_CPUS, episodes=max(n, 1))
+
+
+def _record(job: Job, folder: Path, n: int, seed: int, kind: str, expert: dict | None, extra: dict, pool) -> None:
+    from visirl_sim.record import record_episodes, typed_sim_fields
+
+    shutil.rmtree(folder, ignore_errors=True)  # a half-recorded folder is redone
+    sim = typed_sim_fields({**job.cfg.sim_overrides(), **extra}, job.cfg.image_size)
+    record_episodes(folder, n, seed, job.cfg.image_size, kind, expert_params=expert, sim=sim or None, pool=pool)
+
+
+# --- trainings -----------------------------------------------------------------------------------------------
+
+
+def add_keypoints(r: Runner, job: Job) -> None:
+    """keypoints: the detector, trained on the exploration episodes and the demos."""
+    from visirl_perception.config import TrainKeypointsConfig
+
+    cfg = job.cfg
+    kcfg = cfg.keypoint_config()
+    tcfg = TrainKeypointsConfig(iterations=cfg.keypoint_iterations, batch_size=cfg.keypoint_batch_size,
+                                foreground_weight=cfg.foreground_weight, threads=cfg.threads, seed=cfg.seed,
+                                precision=cfg.keypoint_precision, device=cfg.device)
+    key = {"model": key_fields(asdict(kcfg), "keypoint_model"), "train": key_fields(asdict(tcfg), "training")}
+    r.stage("keypoints", key, ["demos", "explore"], [job.keypoints.with_suffix(".json")],
+            lambda: _train_keypoints(job, kcfg, tcfg), checkpoints=(job.keypoints,), cpus=cfg.threads)
+
+
+def _train_keypoints(job: Job, kcfg, tcfg) -> None:
+    from visirl_perception.train import load_frames, train_keypoints
+    from visirl_sim.record import recorded_cameras
+
+    folders = job.training_data
+    train_keypoints(load_frames(folders, tcfg.frame_rate_hz), job.keypoints, kcfg, tcfg,
+                    cameras=recorded_cameras(folders))
+
+
+def add_dynamics(r: Runner, job: Job) -> None:
+    """dynamics: the keypoint dynamics model, on the same episodes seen through the detector."""
+    from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
+
+    cfg = job.cfg
+    dcfg = DynamicsConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size)
+    tcfg = TrainDynamicsConfig(iterations=cfg.dynamics_iterations, threads=cfg.threads, seed=cfg.seed,
+                               device=cfg.device)
+    r.stage("dynamics", {"model": asdict(dcfg), "train": key_fields(asdict(tcfg), "training")}, ["keypoints"],
+            [job.dynamics.with_suffix(".json")], lambda: _train_dynamics(job, dcfg, tcfg),
+            checkpoints=(job.dynamics,), cpus=cfg.threads)
+
+
+def _train_dynamics(job: Job, dcfg, tcfg) -> None:
+    from visirl_dynamics.data import load_sequences
+    from visirl_dynamics.train import train_dynamics
+
+    train_dynamics(load_sequences(job.training_data, job.keypoints, all_phases=True), job.dynamics, dcfg, tcfg)
+
+
+def add_irl(r: Runner, job: Job) -> None:
+    """irl_<cost>: one IRL training per cost; task_frame's also reads the calibration folders."""
+    from visirl_learning.config import IrlConfig
+
+    cfg = job.cfg
+    for cost in cfg.costs:
+        icfg = IrlConfig(cost=cost, iterations=cfg.irl_iterations, threads=1, seed=cfg.seed)  # 1 is as fast as 2
+        path = job.models / f"irl_{cost}.safetensors"
+        extra = {"calibration": list(cfg.task_frame_calibration)} if cost == "task_frame" else {}
+        r.stage(f"irl_{cost}", {**asdict(icfg), **extra}, ["dynamics", "heldout_demos"], [path.with_suffix(".json")],
+                lambda icfg=icfg, path=path: _train_irl(job, icfg, path), checkpoints=(path,))
+
+
+def _train_irl(job: Job, icfg, path: Path) -> None:
+    from visirl_dynamics.train import load_dynamics
+    from visirl_learning.irl import train_irl
+
+    cfg = job.cfg
+    train_irl(load_dynamics(job.dynamics), _demo_batch(job, ("demos",)), path, icfg,
+              held_out=_demo_batch(job, ("heldout_demos",) if cfg.heldout_demos else ()),
+              calibration=_demo_batch(job, cfg.task_frame_calibration) if icfg.cost == "task_frame" else None)
+
+
+def _demo_batch(job: Job, folders):
+    """The demonstrations of DATA/<folders> seen through the detector, as one batch (None for no folders)."""
+    from visirl_dynamics.data import load_sequences, make_demo_batch
+
+    if not folders:
+        return None
+    return make_demo_batch(load_sequences([job.data / f for f in folders], job.keypoints, progress=False),
+                           log=_quiet)
+
+
+def _quiet(_text: str) -> None:
+    pass
+
+
+def add_baselines(r: Runner, job: Job) -> None:
+    """fm, bc and replay: the baselines' models."""
+    from visirl_learning.config import BcConfig, FmConfig, ReplayConfig
+
+    cfg = job.cfg
+    fm, bc, replay = (job.models / f"{name}.safetensors" for name in ("fm", "bc", "replay"))
+    fcfg = FmConfig(iterations=cfg.fm_iterations)
+    r.stage("fm", asdict(fcfg), ["dynamics"], [fm], lambda: _train_fm(job, fcfg, fm), checkpoints=(fm,))
+    bcfg = BcConfig(iterations=cfg.bc_iterations, seed=cfg.seed)
+    r.stage("bc", asdict(bcfg), ["keypoints"], [bc], lambda: _train_bc(job, bcfg, bc), checkpoints=(bc,))
+    rcfg = ReplayConfig()
+    r.stage("replay", asdict(rcfg), ["keypoints"], [replay], lambda: _fit_replay(job, rcfg, replay))
+
+
+def _train_fm(job: Job, fcfg, path: Path) -> None:
+    from visirl_dynamics.train import load_dynamics
+    from visirl_learning.baselines import train_fm
+
+    train_fm(load_dynamics(job.dynamics), _demo_batch(job, ("demos",)), path, fcfg)
+
+
+def _train_bc(job: Job, bcfg, path: Path) -> None:
+    from visirl_dynamics.data import load_sequences
+    from visirl_learning.baselines import train_bc
+
+    train_bc(load_sequences([job.data / "demos"], job.keypoints, all_phases=True), path, bcfg, job.cfg.image_size)
+
+
+def _fit_replay(job: Job, rcfg, path: Path) -> None:
+    from visirl_dynamics.data import load_sequences
+    from visirl_learning.baselines import fit_replay
+
+    fit_replay(load_sequences([job.data / "demos"], job.keypoints), path, rcfg)
+
+
+def add_airl(r: Runner, job: Job) -> None:
+    """airl (where PipelineConfig.airl_minutes > 0), added after the IRL trainings: added before them it would
+    hold a core while the 2-thread dynamics training, which everything else waits for, could not start."""
+    cfg = job.cfg
+    if cfg.airl_minutes <= 0:
+        return
+    acfg = cfg.airl_config()
+    key = {**asdict(acfg), "sim": cfg.sim_overrides(), "observation": asdict(cfg.airl_observation_config())}
+    r.stage("airl", key, ["keypoints", "demos"], [job.models / "airl.json"], lambda: _train_airl(job, acfg),
+            checkpoints=(job.models / "airl.safetensors", job.models / "airl_buffer.safetensors"))
+
+
+def _train_airl(job: Job, acfg) -> None:
+    """The airl stage: `./visirl train airl` with the pipeline's budget, default agent, discriminator, actions."""
+    from visirl_learning.actions import ActionConfig
+    from visirl_learning.agent_env import panda_setup
+    from visirl_learning.airl import train_airl
+    from visirl_learning.discriminator import DiscriminatorConfig
+    from visirl_learning.tdmpc import TdmpcConfig
+
+    cfg, agent_cfg = job.cfg, TdmpcConfig()
+    make_env, demo_eps, actions, meta = panda_setup([job.data / "demos"], job.keypoints, ActionConfig(),
+                                                    acfg.episode_steps, cfg.sim_overrides(), progress=False,
+                                                    obs_cfg=cfg.airl_observation_config())
+    train_airl(make_env, demo_eps, job.models, acfg, agent_cfg, DiscriminatorConfig(discount=agent_cfg.discount),
+               asdict(actions.cfg), meta, resume=True, progress=False)
+
+
+# --- evaluations and the live files --------------------------------------------------------------------------
+
+
+def eval_policies(cfg: PipelineConfig) -> list[str]:
+    """The report's rows: the expert, the baselines, each learned cost, airl, and task_frame on each further scene
+    family (irl:task_frame@moved_target)."""
+    policies = ["expert", "bc", "replay", "fm"] + [f"irl:{c}" for c in cfg.costs] + (
+        ["airl"] if cfg.airl_minutes > 0 else [])
+    if "task_frame" in cfg.costs:
+        policies += [f"irl:task_frame@{scenes}" for scenes in cfg.eval_scenes]
+    return policies
+
+
+def add_evaluations(r: Runner, job: Job, policies: list[str]) -> None:
+    """eval_<tag>: one evaluation per policy row, into OUT/eval."""
+    if not r.dry_run:
+        job.ev.mkdir(exist_ok=True)
+    for policy in policies:
+        _evaluation(r, job, policy)
+
+
+def _evaluation(r: Runner, job: Job, policy: str) -> None:
+    cfg = job.cfg
+    tag, mpc = policy_tag(policy), cfg.mpc_for(policy)
+    name, _, scenes = policy.partition("@")
+    trained_by = [] if name == "expert" else [name.replace(":", "_")]  # bc, irl:rbf -> the stages bc, irl_rbf
+    key = {"episodes": cfg.eval_episodes, "seed": cfg.eval_seed, "mpc": asdict(mpc),
+           **key_fields({"scenes": scenes, "max_steps": cfg.eval_max_steps}, "evaluation")}
+    r.stage(f"eval_{tag}", key, trained_by + ["demos"], [job.ev / f"{tag}.json"],
+            lambda: _evaluate(job, policy, tag, mpc), episodes=cfg.eval_episodes)
+
+
+def _evaluate(job: Job, policy: str, tag: str, mpc) -> None:
+    """One evaluation row: `policy` is a policy name, or NAME@SCENES for another scene family."""
+    from visirl_bringup.evaluate import frame_strip, run_episodes, summarize, write_gif
+    from visirl_bringup.policy_registry import make_policy
+
+    cfg = job.cfg
+    name, _, scenes = policy.partition("@")
+    sim = cfg.sim_config().with_scenes(scenes or "default").replace(max_steps=cfg.eval_max_steps)
+    if mpc.uses_wrist:
+        sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
+    pol = make_policy(name, job.models, job.data / "demos", mpc, sim)
+    frames: list = []
+    results = run_episodes(pol, range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes), sim, frames_of_first=frames)
+    summary = {**summarize(results), "policy": policy}
+    frame_strip(frames, job.ev / f"{tag}_frames.png", title=f"{policy}, seed {cfg.eval_seed}")
+    write_gif(frames, job.ev / f"{tag}_rollout.gif")
+    (job.ev / f"{tag}.json").write_text(json.dumps({"summary": summary, "episodes": [e.__dict__ for e in results]},
+                                                   indent=1))
+
+
+def add_live_files(r: Runner, job: Job, log) -> None:
+    """live (where task_frame is learned): what `./visirl launch` needs beyond the models, the goal and the MPC
+    settings."""
+    if "task_frame" not in job.cfg.costs:
+        return
+    from visirl_bringup.live_files import write_live_files
+
+    mpc = job.cfg.mpc_for("irl:task_frame")
+    r.stage("live", {"mpc": asdict(mpc)}, ["irl_task_frame", "demos"],
+            [job.out / "live" / "params.yaml", job.out / "live" / "goal.npz"],
+            lambda: write_live_files(job.out, "irl:task_frame", mpc, log=log))
