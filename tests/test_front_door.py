@@ -1,5 +1,6 @@
 """The ./visirl front door: help on every verb, the run verb, env, and one-line errors."""
 
+import argparse
 import hashlib
 import os
 import re
@@ -19,16 +20,89 @@ def visirl(*args, timeout=120, env=None):
     return subprocess.run([VISIRL, *args], capture_output=True, text=True, timeout=timeout, env=env)
 
 
-@pytest.mark.parametrize("verb", [[], ["setup"], ["build"], ["env"], ["run"], ["test"], ["topic"],
-                                  ["topic", "list"], ["topic", "info"], ["topic", "echo"], ["topic", "hz"],
-                                  ["topic", "pub"], ["bag"], ["bag", "record"], ["bag", "info"], ["bag", "play"], ["bag", "reindex"],
-                                  ["demos"], ["collect"], ["bench"], ["bench", "sim"], ["bench", "keypoints"],
-                                  ["bench", "dynamics"], ["bench", "mpc"], ["train"], ["train", "keypoints"],
-                                  ["train", "dynamics"], ["train", "irl"], ["train", "fm"], ["train", "bc"], ["train", "replay"], ["goal"], ["eval"],
-                                  ["pipeline"], ["launch"], ["service"], ["service", "list"], ["service", "call"],
-                                  ["param"], ["param", "list"], ["param", "get"], ["param", "set"], ["param", "dump"],
-                                  ["bench", "live"], ["bench", "soak"]])
-def test_every_verb_has_help(verb):
+def _verb_paths(parser: argparse.ArgumentParser, prefix: tuple = ()):
+    """Every verb and sub-verb the parser knows, with its own parser (derived from the code, never listed)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield prefix + (name,), sub
+                yield from _verb_paths(sub, prefix + (name,))
+
+
+def _parser():
+    from visirl_bringup.cli import build_parser
+
+    return build_parser()
+
+
+PYTHON_VERBS = dict(_verb_paths(_parser()))
+SHELL_VERBS = ["setup", "build", "env", "run", "test"]  # the front door's own verbs (bash), checked below
+
+
+def _dispatched_verbs() -> set[str]:
+    """The verbs the ./visirl script hands to the Python dispatcher (its `case` line before `py "$verb"`)."""
+    text = Path(VISIRL).read_text()
+    m = re.search(r'^\s*([a-z|-]+)\)\s*\n\s*bootstrap; py "\$verb" "\$@";;', text, re.M)
+    assert m, "the front door's dispatch line moved: update this test"
+    return set(m.group(1).split("|"))
+
+
+@pytest.fixture
+def in_process(capsys):
+    """`./visirl VERB ...` through visirl_bringup.cli.main in this process: (status, stdout, stderr). The signal
+    handlers main installs are put back afterwards."""
+    import signal
+
+    from visirl_bringup.cli import main
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def run(*argv):
+        capsys.readouterr()
+        try:
+            code = main(list(argv))
+        except SystemExit as exc:
+            code = exc.code
+        finally:
+            for s, h in saved.items():
+                signal.signal(s, h)
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return run
+
+
+def test_the_front_door_dispatches_every_verb_of_the_parser():
+    top = {path[0] for path in PYTHON_VERBS}
+    assert _dispatched_verbs() == top
+    usage = visirl("--help", timeout=30)
+    assert usage.returncode == 0, usage.stderr
+    for verb in sorted(top | set(SHELL_VERBS)):
+        assert re.search(rf"(^|\s){re.escape(verb)}(\s|$)", usage.stdout, re.M), f"./visirl --help omits {verb}"
+
+
+def test_sub_verb_lists_in_the_help_name_every_sub_verb():
+    """bench and train show their sub-verbs in a hand-written metavar: it must list exactly the parsers."""
+    for path, parser in [((), _parser()), *PYTHON_VERBS.items()]:
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction) and "|" in (action.metavar or ""):
+                shown = set(action.metavar.strip("<>").split("|"))
+                assert shown == set(action.choices), (path, shown ^ set(action.choices))
+
+
+@pytest.mark.parametrize("path", sorted(PYTHON_VERBS), ids=" ".join)
+def test_every_verb_has_help(path, in_process):
+    code, out, _ = in_process(*path, "--help")
+    assert code == 0
+    assert out.startswith(f"usage: ./visirl {' '.join(path)}"), out[:200]
+    undocumented = [a.dest for a in PYTHON_VERBS[path]._actions
+                    if not isinstance(a, argparse._SubParsersAction) and not a.help and a.dest != "help"]
+    assert not undocumented, f"options without help: {undocumented}"
+
+
+@pytest.mark.parametrize("verb", [[], *([v] for v in SHELL_VERBS), *([v] for v in sorted({p[0] for p in PYTHON_VERBS}))],
+                         ids=lambda v: " ".join(v) or "(none)")
+def test_each_verb_answers_help_through_the_front_door(verb):
     res = visirl(*verb, "--help")
     assert res.returncode == 0, res.stderr
     assert "usage" in (res.stdout + res.stderr).lower()
@@ -44,14 +118,13 @@ def test_the_verbs_parsers_import_no_torch():
     assert res.stdout.strip() == "[]", res.stdout[:500]
 
 
+def _one_line_naming(err: str, names: str) -> None:
+    err = err.strip()
+    assert names in err, err[-2000:]
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err[-2000:]
+
+
 @pytest.mark.parametrize("args,names", [
-    (["run", "no_such_pkg", "x"], "no_such_pkg"),
-    (["run", "visirl_ros2cli", "no_such_exe"], "no_such_exe"),
-    (["no_such_verb"], "no_such_verb"),
-    (["topic", "pub", "/x", "no_pkg/msg/Nope", "{}"], "no_pkg/msg/Nope"),
-    (["topic", "pub", "/x", "std_msgs/msg/String", "{data: [unclosed"], "YAML"),
-    (["topic", "echo", "/no_such_topic", "--spin-time", "0.5"], "/no_such_topic"),
-    (["topic", "info", "/no_such_topic", "--spin-time", "0.5"], "/no_such_topic"),
     (["bag", "info", "/no/such/bag"], "/no/such/bag"),
     (["bag", "play", str(ROOT / "src")], str(ROOT / "src")),
     (["demos", "--n", "1", "--out", str(ROOT / "src")], str(ROOT / "src")),
@@ -59,8 +132,6 @@ def test_the_verbs_parsers_import_no_torch():
     (["train", "dynamics", "--data", "/no/data", "--keypoints", "/no/kp.safetensors", "--out", "/tmp/x.safetensors"],
      "/no/kp.safetensors"),
     (["goal", "--demo", "/no/demo", "--keypoints", "/no/kp.safetensors", "--out", "/tmp/g.npz"], "/no/kp.safetensors"),
-    (["run", "visirl_perception", "keypoint_node", "--ros-args", "-p", "checkpoint:=/no/ckpt.safetensors"],
-     "/no/ckpt.safetensors"),
     (["train", "irl", "--demos", "/no/demos", "--keypoints", "/no/kp.safetensors", "--dynamics", "/no/d.safetensors",
       "--out", "/tmp/c.safetensors"], "/no/d.safetensors"),
     (["train", "irl", "--cost", "nope", "--demos", "/no/demos", "--keypoints", "/k", "--dynamics", "/d",
@@ -71,6 +142,24 @@ def test_the_verbs_parsers_import_no_torch():
      "/no/"),
     (["pipeline", "--costs", "nope", "--out", "/tmp/never"], "nope"),
     (["eval", "--policy", "nope", "--models", str(ROOT), "--episodes", "1"], "nope"),
+])
+def test_bad_input_is_one_line_naming_it(args, names, in_process):
+    """Refusals of the Python verbs, through main() in this process (the front door only hands them on)."""
+    code, _, err = in_process(*args)
+    assert code not in (0, None)
+    _one_line_naming(err, names)
+
+
+@pytest.mark.parametrize("args,names", [
+    (["run", "no_such_pkg", "x"], "no_such_pkg"),
+    (["run", "visirl_ros2cli", "no_such_exe"], "no_such_exe"),
+    (["no_such_verb"], "no_such_verb"),
+    (["topic", "pub", "/x", "no_pkg/msg/Nope", "{}"], "no_pkg/msg/Nope"),
+    (["topic", "pub", "/x", "std_msgs/msg/String", "{data: [unclosed"], "YAML"),
+    (["topic", "echo", "/no_such_topic", "--spin-time", "0.5"], "/no_such_topic"),
+    (["topic", "info", "/no_such_topic", "--spin-time", "0.5"], "/no_such_topic"),
+    (["run", "visirl_perception", "keypoint_node", "--ros-args", "-p", "checkpoint:=/no/ckpt.safetensors"],
+     "/no/ckpt.safetensors"),
     (["run", "visirl_learning", "trainer_node", "--ros-args", "-p", "output:=/tmp/c.safetensors"], "demos"),
     (["run", "visirl_planner", "mpc_node", "--ros-args", "-p", "dynamics:=/no/dyn.safetensors", "-p", "goal:=/no/g.npz"],
      "/no/dyn.safetensors"),
@@ -83,12 +172,11 @@ def test_the_verbs_parsers_import_no_torch():
     (["run", "visirl_sim", "sim_node", "--ros-args", "-p", "camera_from:=/no/kp.safetensors"], "/no/kp.safetensors"),
     (["run", "visirl_ros2cli", "foxglove_bridge", "--ros-args", "-p", "host:=0.0.0.0"], "0.0.0.0"),
 ])
-def test_bad_input_is_one_line_naming_it(args, names, ros_subprocess_env):
+def test_bad_input_through_the_front_door_is_one_line_naming_it(args, names, ros_subprocess_env):
+    """What runs as a process of its own (nodes, the front door's verbs) or joins the ROS graph."""
     res = visirl(*args, env=ros_subprocess_env)
     assert res.returncode != 0
-    err = res.stderr.strip()
-    assert names in err
-    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    _one_line_naming(res.stderr, names)
 
 
 def test_env_gives_a_sourced_workspace_shell(tmp_path):
@@ -108,16 +196,22 @@ def test_env_gives_a_sourced_workspace_shell(tmp_path):
     assert str(ROOT / "install" / "visirl_msgs") in out
 
 
-def test_unchanged_workspace_adds_little_time():
-    """A ./visirl call when nothing changed must add <= 3 s (it checks hashes, no rebuild)."""
+def test_unchanged_workspace_is_not_rebuilt():
+    """A ./visirl call when nothing changed checks hashes and builds nothing: no colcon run, install/ untouched.
+    Its time is compared with the bare interpreter's start-up measured here, generously (a busy machine)."""
     visirl("run", "visirl_ros2cli")  # make sure any pending build is done
-    times = []
-    for _ in range(3):
-        t0 = time.monotonic()
-        res = visirl("run", "visirl_ros2cli")
-        times.append(time.monotonic() - t0)
-        assert res.returncode == 0 and "synthetic_keypoints" in res.stdout
-    assert sorted(times)[1] <= 3.0, times
+    marker = ROOT / "install" / ".visirl-build"
+    before = marker.stat().st_mtime_ns
+    t0 = time.monotonic()
+    subprocess.run([str(ROOT / ".venv/bin/python"), "-c", "import rclpy"], check=True, timeout=60)
+    bare = time.monotonic() - t0
+    t0 = time.monotonic()
+    res = visirl("run", "visirl_ros2cli")
+    took = time.monotonic() - t0
+    assert res.returncode == 0 and "foxglove_bridge" in res.stdout, res.stderr
+    assert "building the workspace" not in res.stderr
+    assert marker.stat().st_mtime_ns == before
+    assert took <= 5 * bare + 5.0, (took, bare)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -183,15 +277,6 @@ def one_line_error(res) -> str:
 
 def shebang(path: Path) -> str:
     return path.read_text().splitlines()[0]
-
-
-def test_usage_lists_every_verb():
-    res = visirl("--help", timeout=10)
-    assert res.returncode == 0, res.stderr
-    for words in ["setup", "build", "env", "test", "pipeline", "run <pkg> <exe>", "topic list|info|echo|hz|pub",
-                  "bag record|info|play", "demos | collect", "train keypoints|dynamics|irl|airl|fm|bc|replay",
-                  "eval --policy", "bench sim|keypoints|dynamics|mpc|irl|irl-curve|airl", "goal"]:
-        assert words in res.stdout, words
 
 
 def test_visirl_python_of_another_version_is_refused(tmp_path):
@@ -350,7 +435,8 @@ def test_corrupt_goal_file_for_mpc_node_is_one_line(tmp_path, ros_subprocess_env
     assert res.returncode != 0 and str(goal) in res.stderr and "Traceback" not in res.stderr, res.stderr[-2000:]
 
 
-def test_ctrl_c_and_sigterm_stop_verbs_quietly_with_a_nonzero_status(tmp_path, ros_subprocess_env):
+def test_ctrl_c_and_sigterm_stop_verbs_quietly_with_a_nonzero_status(tmp_path, ros_subprocess_env, make_node,
+                                                                     spin_until):
     """topic echo waiting for a message, bag play --loop: SIGINT -> 130, SIGTERM -> 143, no traceback."""
     import signal
 
@@ -365,12 +451,18 @@ def test_ctrl_c_and_sigterm_stop_verbs_quietly_with_a_nonzero_status(tmp_path, r
         w.add_topic("/loop_test", "std_msgs/msg/String")
         for i in range(20):
             w.write("/loop_test", 1_000_000_000 + i * 10_000_000, serialize_message(String(data=str(i))))
+    node = make_node("signal_watch")
     for args in (["topic", "echo", "/never_published", "std_msgs/msg/String"], ["bag", "play", "--loop", str(bag)]):
+        def endpoints() -> int:
+            return node.count_subscribers(args[2]) if args[0] == "topic" else node.count_publishers("/loop_test")
+
         for sig, code in ((signal.SIGINT, 130), (signal.SIGTERM, 143)):
             proc = subprocess.Popen(cli_command(*args), env=ros_subprocess_env, stdout=subprocess.PIPE,
                                     stderr=subprocess.PIPE, text=True)
-            time.sleep(4.0)  # up and in its loop
+            # Up and in its loop: its subscription / publisher is in the graph.
+            assert spin_until(lambda: endpoints() > 0, timeout=60), (args, sig)
             proc.send_signal(sig)
             out, err = proc.communicate(timeout=30)
+            spin_until(lambda: endpoints() == 0, timeout=30)  # gone from the graph before the next one starts
             assert proc.returncode == code, (args, sig, proc.returncode, err[-2000:])
             assert "Traceback" not in err and "Failed to publish" not in err, (args, sig, err[-2000:])

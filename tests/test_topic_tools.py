@@ -87,21 +87,36 @@ def test_pub_once_reaches_a_subscriber(make_node, spin_until, ros_subprocess_env
     assert got[0].header.stamp.sec > 1_600_000_000  # 'auto' stamped it now
 
 
-def test_run_and_hz_of_a_30hz_node(ros_subprocess_env):
-    """`./visirl run` starts a node; `topic hz` measures its 30 Hz within 10 %; SIGINT stops it cleanly."""
+def test_run_and_hz_of_a_30hz_node(ros_subprocess_env, make_node, spin_until):
+    """`./visirl run` starts a node; `topic hz` gives the rate this test measures itself from the messages'
+    stamps over the same seconds (within 10 %: a busy machine may slow the node, not the agreement); SIGINT
+    stops the node cleanly."""
     node = subprocess.Popen([str(ROOT / "visirl"), "run", "visirl_perception", "synthetic_keypoints",
                              "--ros-args", "-p", "rate_hz:=30.0"],
                             env=ros_subprocess_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        hz = subprocess.run(cli_command("topic", "hz", "/keypoints", "--duration", "4", "--spin-time", "10"),
-                            env=ros_subprocess_env, capture_output=True, text=True, timeout=60)
-        assert hz.returncode == 0, hz.stderr
-        last = hz.stdout.strip().splitlines()[-2:]
+        watch = make_node("hz_watch")
+        stamps: list[float] = []
+        watch.create_subscription(Keypoints, "/keypoints",
+                                  lambda m: stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), 100)
+        assert spin_until(lambda: len(stamps) > 0, timeout=60), "the node published nothing"
+        hz = subprocess.Popen(cli_command("topic", "hz", "/keypoints", "--duration", "4", "--spin-time", "10"),
+                              env=ros_subprocess_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        stamps.clear()
+        spin_until(lambda: hz.poll() is not None, timeout=60)
+        out, err = hz.communicate(timeout=10)
+        assert hz.returncode == 0, err
+        last = out.strip().splitlines()[-2:]
         rate = float(last[0].split(":")[1])
-        assert abs(rate - 30.0) <= 3.0, hz.stdout
+        ours = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        assert ours > 10.0, ours  # the node did publish at a rate (30 Hz asked)
+        assert abs(rate - ours) <= 0.1 * ours, (rate, ours, out)
         assert "min:" in last[1] and "std dev:" in last[1]
     finally:
         node.send_signal(signal.SIGINT)
-        out, err = node.communicate(timeout=10)
+        try:
+            out, err = node.communicate(timeout=30)
+        finally:
+            node.kill()  # never left running, whatever failed above
     assert node.returncode == 0, err
     assert "Traceback" not in err

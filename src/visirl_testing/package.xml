@@ -9,6 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
 
+  <exec_depend>visirl_compute</exec_depend>
   <exec_depend>visirl_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
