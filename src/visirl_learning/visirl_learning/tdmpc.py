@@ -90,8 +90,7 @@ class TdmpcConfig:
     """Behaviour-cloning weight of the prior on demonstration rows (0: plain TD-MPC)."""
     q_warmup: int = 10000
     """Updates over which the weight of Q in the prior's loss rises linearly from 0 to 1 (0: from the start).
-    The values start untrained: a prior that maximises them at once unlearns its behaviour cloning (measured:
-    300 updates on the demonstrations took the cloned prior from 4 to 0 of 10 development scenes)."""
+    The values start untrained: a prior that maximises them at once unlearns its behaviour cloning."""
     log_std_min: float = -5.0
     """Smallest log standard deviation of the prior."""
     log_std_max: float = 1.0

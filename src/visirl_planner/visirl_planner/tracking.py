@@ -1,10 +1,9 @@
 """Seeing at every decision (no rclpy): where the cube and the target are, re-estimated from each frame's keypoints.
 
 A cost that can locate the objects in one frame (task_frame: `locate`, `locate_target`) gives one measurement
-per object per decision. The hand hides them: on this project's one-camera detector the cube keypoint is
-within ~1 cm of the cube while the grasp frame is more than 15 cm away and 5-12 cm off once it is within 10 cm,
-and the target's is within 1.1 cm (p90) while the hand is more than 20 cm from it
-(`docs/experiments/2026-12-16-seeing.md`). So each object is tracked with the gating a real robot would use:
+per object per decision. The hand hides them: a keypoint on an object is close to it while the hand is far,
+and several cm off once the hand covers it (the measurements: `docs/experiments/2026-12-16-seeing.md`). So
+each object is tracked with the gating a real robot would use:
 
 - **visibility gate**: a measurement counts only while the grasp frame (forward kinematics of the measured
   joints: proprioception, not vision) is more than a clear radius (MpcConfig.track_clear_radius for the cube,
@@ -19,7 +18,7 @@ and the target's is within 1.1 cm (p90) while the hand is more than 20 cm from i
 
 The cube is tracked until the fingers close on it (then it moves with the hand); the target throughout, but by
 default as an object that stays put (MpcConfig.track_target_moves): its keypoint is covered by the arm as well
-as the hand, and on the development scenes two agreeing wrong frames moved its estimate in 8 of 50 episodes.
+as the hand, and two agreeing wrong frames would move its estimate.
 
 With a wrist camera (SimConfig.wrist_camera) the cube's **yaw** (mod 90 deg) is tracked too, until the grasp:
 each wrist image that shows the whole cube (visirl_perception.wrist_cube) gives a measurement, smoothed on the circle

@@ -63,24 +63,20 @@ class PipelineConfig:
     task_frame_calibration: tuple[str, ...] = ("heldout_demos",)
     """Data folders (of this pipeline: heldout_demos, explore) whose grasps and releases calibrate task_frame's
     cube and target locators beside the 20 demos; () for the demos alone. The exploration episodes' grasp and
-    release points are several cm off their cubes (the held joint offsets: 6 cm leave-one-out for the cube, 8 cm
-    for the target, against 1.2 and 0.5 cm with the held-out demos), so they are not the default."""
+    release points lie several cm off their cubes, so they are not the default (docs/methods.md)."""
     task_frame_mpc: tuple[str, ...] = ("iterations=30", "lr=0.02", "max_finger_step=0.08", "track=true",
                                        "wrist_position=true", "grasp_yaw_weight=0.01")
     """MpcConfig fields (FIELD=VALUE) of the task_frame policy's evaluation: it tracks a grasp-frame path and
     needs a larger planner budget than the other costs' default; a finger step of 0.08 m lets it close in one
     step as the demonstrator did, instead of half-closing the fingers ahead of the grasp. track, wrist_position
-    and grasp_yaw_weight: it sees at every decision (docs/methods.md#seeing-at-every-step); on 50 development
-    scenes each (seeds 41000-41049) 49 / 50 / 49 of default / moved-target / pushed-cube scenes, against 49 /
-    46 / 44 with the goal made from the first image only."""
+    and grasp_yaw_weight: it sees at every decision (docs/methods.md#seeing-at-every-step; the measurements:
+    docs/experiments/2026-12-16-seeing.md)."""
     keypoint_frame_mpc: tuple[str, ...] = ("iterations=10", "lr=0.02", "max_finger_step=0.08", "horizon=4",
                                            "wrist_yaw=true")
     """MpcConfig fields (FIELD=VALUE) of the keypoint_frame policy's evaluation (visual MPC through the learned
-    dynamics): a short horizon keeps the plan where one-step predictions hold (horizon 2 / 3 / 4 / 10 placed 8 /
-    8 / 10 / 4 of 24 development scenes, docs/experiments/2026-12-16-keypoint-mpc.md); wrist_yaw: the fingers
-    close square to the cube seen in the wrist image (13 against 8 of 30 development scenes); 10 Adam
-    iterations: 91 of 100 development scenes as with 30 (90-95) at a third of the plan time, 6 or 8 placed 78
-    (docs/experiments/2026-12-17-keypoint-posture.md)."""
+    dynamics): a short horizon keeps the plan where one-step predictions hold; wrist_yaw: the fingers close
+    square to the cube seen in the wrist image; 10 Adam iterations place as many as 30 at a third of the plan
+    time (the measurements: docs/experiments/2026-12-16-keypoint-mpc.md, 2026-12-17-keypoint-posture.md)."""
     irl_iterations: int = 2000
     """Outer IRL iterations per cost (the paper's 5000 is `train irl`'s default; 2000 fits the time budget)."""
     fm_iterations: int = 20
