@@ -2,6 +2,8 @@
 
 from dataclasses import asdict
 
+import shutil
+
 import pytest
 import torch
 from rclpy.parameter import Parameter
@@ -21,7 +23,7 @@ K = 4
 @pytest.fixture(scope="module")
 def files(tmp_path_factory, recorded_demos):
     d = tmp_path_factory.mktemp("trainer")
-    (d / "demos").symlink_to(recorded_demos[0])  # the session's two demonstrations (root conftest.py)
+    shutil.copytree(recorded_demos[0], d / "demos")  # the session's demonstrations (a copy: loading adds a cache)
     torch.manual_seed(0)
     kcfg = KeypointConfig(num_keypoints=K, image_size=64, channels=8, feature_channels=8)
     save_checkpoint(d / "kp.safetensors", KP_KIND, Transporter(kcfg), {"model": asdict(kcfg), "train": {}}, 0)

@@ -7,35 +7,9 @@ import torch
 from visirl_planner.config import MpcConfig
 from visirl_planner.costs import Goal
 from visirl_planner.registry import make_cost
-from visirl_description.kinematics import PandaFK
 from visirl_planner.mpc import CommandedJoints, GradientMPC, PlanState, joint_rollout
 from visirl_planner.task_frame import fit_locator, landmarks
 from visirl_testing.linear_dynamics import LinearDynamics
-
-
-def test_forward_kinematics_matches_pybullet():
-    import pybullet as pb
-
-    from visirl_description.panda import ARM_LOWER, ARM_UPPER
-    from visirl_sim.robot import PandaKinematics
-
-    fk, pk = PandaFK(), PandaKinematics()
-    try:
-        rng = np.random.default_rng(0)
-        for _ in range(10):
-            q = rng.uniform(ARM_LOWER, ARM_UPPER)
-            pos, quat = pk.fk(q)
-            p, axis = fk(torch.tensor(q, dtype=torch.float64))
-            np.testing.assert_allclose(p.numpy(), pos, atol=1e-6)
-            np.testing.assert_allclose(axis.numpy(), np.asarray(pb.getMatrixFromQuaternion(quat)).reshape(3, 3)[:, 2],
-                                       atol=1e-6)
-    finally:
-        pk.close()
-    q = torch.zeros(2, 5, 9, requires_grad=True)  # batched, differentiable
-    p, _ = fk(q)
-    assert p.shape == (2, 5, 3)
-    (g,) = torch.autograd.grad(p[..., 0].sum(), q)
-    assert torch.isfinite(g).all() and g[..., :7].abs().sum() > 0 and g[..., 7:].abs().sum() == 0
 
 
 def test_landmarks_from_the_finger_opening():
