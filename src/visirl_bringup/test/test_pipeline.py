@@ -71,9 +71,7 @@ def test_parallel_pipeline_gives_the_serial_models_and_table(tiny_run, tmp_path)
     the same table; then `eval` on two workers, one killed mid-run, gives the serial episodes."""
     import shutil
 
-    from visirl_bringup.evaluate import evaluate
-    from visirl_perception.train import load_detector, sim_config_for
-    from visirl_compute.workers import PoolConfig
+    from visirl_compute.workers import ray_session
 
     serial, report, _ = tiny_run
     run = tmp_path / "run"
@@ -87,6 +85,15 @@ def test_parallel_pipeline_gives_the_serial_models_and_table(tiny_run, tmp_path)
     for stem in ("keypoints", "dynamics", "irl_weighted", "bc", "airl", "airl_buffer"):
         (run / "models" / f"{stem}.safetensors").unlink(missing_ok=True)
     logs: list[str] = []
+    with ray_session(None, 2):  # one Ray for the stages and the evaluations below
+        _parallel_runs(serial, report, run, logs)
+
+
+def _parallel_runs(serial: Path, report: dict, run: Path, logs: list[str]) -> None:
+    from visirl_bringup.evaluate import evaluate
+    from visirl_perception.train import load_detector, sim_config_for
+    from visirl_compute.workers import PoolConfig
+
     parallel = run_pipeline(run, PipelineConfig(**TINY), log=logs.append, pool=PoolConfig(workers=2))
     assert sorted(_ran(logs)) == sorted(AGAIN)
     assert parallel["table"] == report["table"]
@@ -216,6 +223,26 @@ def test_keypoint_model_fields_are_validated():
             PipelineConfig(keypoint_model=bad)
 
 
+def _main(*argv) -> tuple[int, str]:
+    """`./visirl ARGV` in this process (visirl_bringup.cli.main): (status, stdout + stderr)."""
+    import contextlib
+    import io
+
+    from visirl_bringup.cli import main
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    text = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(text), contextlib.redirect_stderr(text):
+            code = main([str(a) for a in argv])
+    except SystemExit as exc:
+        code = exc.code
+    finally:
+        for s, h in saved.items():
+            signal.signal(s, h)
+    return int(code or 0), text.getvalue()
+
+
 def _airl_through_ros_and_bench(out: Path, env: dict) -> None:
     """The airl agent in agent_node through the graph gives the in-process episode; bench airl reads the run."""
     import subprocess
@@ -229,52 +256,53 @@ def _airl_through_ros_and_bench(out: Path, env: dict) -> None:
     ros = json.loads((out / "airl_ros.json").read_text())["episodes"][0]
     local = json.loads((out / "eval" / "airl.json").read_text())["episodes"][0]
     assert (ros["seed"], ros["success"], ros["reason"]) == (local["seed"], local["success"], local["reason"])
-    res = subprocess.run(cli_command("eval", "--policy", "airl", "--episodes", "1", *STEPS, "--models", str(out / "models"),
-                                     "--demos", str(out / "data" / "demos"), "--airl-planner", "horizon=1",
-                                     "num_samples=32", "--json", str(out / "airl_h1.json")),
-                         env=env, capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr[-2000:]
+    code, text = _main("eval", "--policy", "airl", "--episodes", "1", *STEPS, "--models", out / "models", "--demos",
+                       out / "data" / "demos", "--airl-planner", "horizon=1", "num_samples=32", "--json",
+                       out / "airl_h1.json")
+    assert code == 0, text[-2000:]
     assert json.loads((out / "airl_h1.json").read_text())["summary"]["planner"] == {"horizon": 1, "num_samples": 32}
-    res = subprocess.run(cli_command("eval", "--policy", "bc", "--episodes", "1", "--models", str(out / "models"),
-                                     "--airl-planner", "horizon=1"), env=env, capture_output=True, text=True, timeout=300)
-    assert res.returncode == 1 and "airl policies only" in res.stderr and "Traceback" not in res.stderr
-    res = subprocess.run(cli_command("bench", "airl", "--run", str(out / "models" / "airl.json"), "--decisions", "20",
-                                     "--reward-on", str(out / "models" / "airl.json"),
-                                     "--json", str(out / "bench_airl.json")), env=env, capture_output=True, text=True,
-                         timeout=300)
-    assert res.returncode == 0, res.stderr[-2000:]
+    code, text = _main("eval", "--policy", "bc", "--episodes", "1", "--models", out / "models", "--airl-planner",
+                       "horizon=1")
+    assert code == 1 and "airl policies only" in text and "Traceback" not in text
+    code, text = _main("bench", "airl", "--run", out / "models" / "airl.json", "--decisions", "20", "--reward-on",
+                       out / "models" / "airl.json", "--json", out / "bench_airl.json")
+    assert code == 0, text[-2000:]
     (row,) = json.loads((out / "bench_airl.json").read_text())
-    assert row["decisions"] == 24 and row["plan"]["p95_ms"] > 0 and row["update"]["median_ms"] > 0
+    assert row["decisions"] == 24
+    assert 0 < row["plan"]["p50_ms"] <= row["plan"]["p95_ms"] and row["update"]["median_ms"] > 0  # measured
     assert set(row["milestones"]) == {"50%", "80%", "90%", "best"}
     ra = row["reward_agreement"]
     assert ra["episodes"] == 2 and sum(v["transitions"] for v in ra["stages"].values()) == 24
     assert row["reward_agreement_on"]["spearman"] == ra["spearman"]  # the same buffer scored twice
     va = row["value_agreement"]
-    assert va["episodes"] == 2 and va["decisions"] == 12 and 0 <= va["perturbed_higher"] <= 1
-    res = subprocess.run(cli_command("bench", "airl", "--run", str(out / "models" / "airl.json"), "--reward-on",
-                                     str(out / "models" / "nothing.json")), env=env, capture_output=True, text=True,
-                         timeout=300)
-    assert res.returncode == 1 and "nothing_buffer.safetensors" in res.stderr and "Traceback" not in res.stderr
+    assert va["episodes"] == 2 and va["decisions"] == 12
+    # The bench's figures are those of the diagnostic on the run's agent and buffer, computed here again.
+    from visirl_bringup.bench_airl import _load_buffer
+    from visirl_learning.airl import load_airl
+    from visirl_learning.diagnostics import value_agreement
+
+    agent, disc, _actions, _meta = load_airl(out / "models" / "airl.safetensors")
+    reward = json.loads((out / "models" / "airl.json").read_text())["config"]["airl"]["reward"]
+    mine = value_agreement(agent, disc, _load_buffer(out / "models" / "airl"), reward)
+    assert (va["decisions"], va["perturbed_higher"]) == (mine["decisions"], pytest.approx(mine["perturbed_higher"]))
+    assert va["q_mean"] == pytest.approx(mine["q_mean"], abs=2e-3)  # both rounded to 3 decimals
+    code, text = _main("bench", "airl", "--run", out / "models" / "airl.json", "--reward-on",
+                       out / "models" / "nothing.json")
+    assert code == 1 and "nothing_buffer.safetensors" in text and "Traceback" not in text
 
 
 def _bench_irl_curve_runs(out: Path, env: dict) -> None:
     """`bench irl-curve` on the pipeline's models: one IRL run resumed from 1 to 2 iterations, evaluated at each."""
-    import subprocess
-
-    from visirl_testing.processes import cli_command
-
-    res = subprocess.run(cli_command("bench", "irl-curve", "--models", str(out / "models"), "--demos",
-                                     str(out / "data" / "demos"), "--held-out", str(out / "data" / "heldout_demos"),
-                                     "--cost", "weighted", "--at", "2", "1", "--episodes", "1", "--out",
-                                     str(out / "curve"), "--json", str(out / "curve.json")),
-                         env=env, capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr[-2000:]
+    code, text = _main("bench", "irl-curve", "--models", out / "models", "--demos", out / "data" / "demos",
+                       "--held-out", out / "data" / "heldout_demos", "--cost", "weighted", "--at", "2", "1",
+                       "--episodes", "1", "--workers", "1", "--out", out / "curve", "--json", out / "curve.json")
+    assert code == 0, text[-2000:]
     rows = json.loads((out / "curve.json").read_text())
     assert [r["iterations"] for r in rows] == [1, 2] and all(r["episodes"] == 1 for r in rows)
     assert all(len(r["success_by_seed"]) == 1 and sum(r["success_by_seed"]) == r["successes"] for r in rows)
     assert all(r["held_out_loss"] >= 0 for r in rows), rows
     assert (out / "curve" / "irl_curve.png").stat().st_size > 1000
-    assert "resuming" in res.stdout + res.stderr  # the second point continued the first run
+    assert "resuming" in text  # the second point continued the first run
 
 
 def _eval_ros_agrees(out: Path, env: dict) -> None:
@@ -293,10 +321,9 @@ def _eval_ros_agrees(out: Path, env: dict) -> None:
     local = json.loads((out / "eval" / "irl_rbf.json").read_text())["episodes"][0]
     assert (ros["seed"], ros["success"], ros["reason"]) == (local["seed"], local["success"], local["reason"])
     # A goal file from the whole demo folder: every demo, for mpc_node to start from the nearest.
-    res = subprocess.run(cli_command("goal", "--demo", str(out / "data" / "demos"), "--keypoints",
-                                     str(out / "models" / "keypoints.safetensors"), "--out", str(out / "goal.npz")),
-                         env=env, capture_output=True, text=True, timeout=120)
-    assert res.returncode == 0, res.stderr[-2000:]
+    code, text = _main("goal", "--demo", out / "data" / "demos", "--keypoints",
+                       out / "models" / "keypoints.safetensors", "--out", out / "goal.npz")
+    assert code == 0, text[-2000:]
     from visirl_planner.goals import load_goal
 
     kp, size = load_goal(out / "goal.npz", expected_k=4)
@@ -537,19 +564,40 @@ def test_a_planted_policy_that_reads_the_simulator_fails(tiny_run):
 
 def _launch_runs_the_live_graph(run: Path, env) -> None:
     """`./visirl launch` with the pipeline's live files: the nodes come up with the trained models, the simulator
-    runs episode after episode (fast mode, so the tiny models' episodes end by the step limit), --duration stops
-    everything with status 0 and no process left."""
+    runs episodes (fast mode, so the tiny models' episodes end by the step limit); once the first episode has
+    started, Ctrl-C stops everything (status 130)."""
+    import queue
     import subprocess
+    import threading
+    import time
 
     from visirl_testing.processes import cli_command
 
     assert (run / "live" / "params.yaml").is_file() and (run / "live" / "goal.npz").is_file()
-    res = subprocess.run(cli_command("launch", f"run:={run}", "mode:=fast", "foxglove:=false", "--duration", "25"),
-                         capture_output=True, text=True, timeout=120, env=env)
-    out = res.stdout + res.stderr
-    assert res.returncode == 0, out[-3000:]
-    for line in ("[sim_node-1] process started", "[keypoint_node-2] process started", "[mpc_node-3] process started",
-                 "sim_node: publishes", "mpc_node: publishes /joint_commands, /mpc/plan", "[launch] episode 0 (seed 20000)",
-                 "[launch] stopping 3 process(es)"):
-        assert line in out, (line, out[-3000:])
-    assert "Traceback" not in out, out[-3000:]
+    proc = subprocess.Popen(cli_command("launch", f"run:={run}", "mode:=fast", "foxglove:=false"), env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: queue.Queue = queue.Queue()
+    reader = threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True)
+    reader.start()
+    ready = ("[sim_node-1] process started", "[keypoint_node-2] process started", "[mpc_node-3] process started",
+             "sim_node: publishes", "mpc_node: publishes /joint_commands, /mpc/plan", "[launch] episode 0 (seed 20000)")
+    out, deadline = [], time.monotonic() + 180
+    try:
+        while not all(any(r in x for x in out) for r in ready) and time.monotonic() < deadline:
+            try:
+                out.append(lines.get(timeout=1.0))
+            except queue.Empty:
+                assert proc.poll() is None, "".join(out)[-3000:]
+        assert all(any(r in x for x in out) for r in ready), "".join(out)[-3000:]
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130, "".join(out)[-3000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    reader.join(timeout=30)  # the output ends with the process
+    while not lines.empty():
+        out.append(lines.get())
+    text = "".join(out)
+    assert "[launch] stopping 3 process(es)" in text, text[-3000:]
+    assert "Traceback" not in text, text[-3000:]
