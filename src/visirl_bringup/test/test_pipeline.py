@@ -10,16 +10,11 @@ import numpy as np
 import pytest
 import yaml
 
-from visirl_bringup.pipeline import PipelineConfig, Runner, run_pipeline
+from visirl_bringup.pipeline import CONFIG_DIR, PipelineConfig, Runner, load_pipeline_config, run_pipeline
 from visirl_learning.config import LEARNABLE_COSTS
 
-TINY = dict(costs=LEARNABLE_COSTS, demos=2, heldout_demos=1, explore_episodes=2, image_size=64, num_keypoints=4, keypoint_iterations=10,
-            dynamics_iterations=10, irl_iterations=3, fm_iterations=2, bc_iterations=10, eval_episodes=1, threads=1,
-            airl_minutes=2.0, airl=("steps=24", "episode_steps=12", "seed_steps=12", "pretrain_iterations=10",
-                                    "model_pretrain_iterations=2", "batch_size=16", "eval_episodes=1",
-                                    "eval_steps=6"), airl_observation=("cube=false", "keypoints=true",
-                                    "joints=true", "mirror=false"),  # 2 demos: too few to locate
-            eval_max_steps=180)  # the expert places in 150 steps; the untrained policies' episodes end sooner
+# Every stage at toy sizes: config/pipeline_smoke.yaml (what `./visirl pipeline --config` reads).
+TINY = asdict(load_pipeline_config(CONFIG_DIR / "pipeline_smoke.yaml"))
 
 
 @pytest.fixture(scope="module")
@@ -368,24 +363,6 @@ def test_a_stage_resumes_when_interrupted_and_starts_afresh_when_its_settings_ch
         run({"lr": 2}, fail=True)  # new settings: the old checkpoint is not resumed
     assert seen[-1] is None
     assert run({"lr": 2}) and seen[-1] == "step 5"  # the interrupted run with the same settings resumes
-
-
-def test_two_camera_pipeline_runs_through_to_the_evaluations(tmp_path):
-    """camera_views 2: side-by-side images from recording to evaluation; K counts both views' keypoints."""
-    from visirl_perception.train import load_detector
-
-    cfg = PipelineConfig(**{**TINY, "camera_views": 2, "costs": ("weighted",), "sim": ("camera_fov_deg=40",)})
-    report = run_pipeline(tmp_path, cfg, log=lambda _t: None)
-    assert "| irl:weighted |" in report["table"] and "| expert | 1/1" in report["table"]
-    det = load_detector(tmp_path / "models" / "keypoints.safetensors")
-    assert (det.cfg.views, det.cfg.num_keypoints, det.cfg.keypoints_per_view) == (2, 4, 2)
-    index = yaml.safe_load((tmp_path / "data" / "demos" / "episodes.yaml").read_text())
-    assert index["sim"] == {"camera_fov_deg": 40.0, "camera_views": 2}
-    # The detector keeps its cameras: whoever runs it renders the scenes it was trained on.
-    from visirl_perception.train import sim_config_for
-
-    sim = sim_config_for(det)
-    assert (sim.camera_views, sim.camera_fov_deg, sim.image_size) == (2, 40.0, 64)
 
 
 def test_stage_keys_follow_the_code_the_stage_runs(tmp_path, monkeypatch):

@@ -388,6 +388,19 @@ def test_the_cube_locator_finds_the_keypoint_that_predicts_the_grasp():
         Observer(4, 64, 1, actions, ObservationConfig())
 
 
+def test_the_raw_keypoints_of_side_by_side_views_span_the_unit_box():
+    """Two views side by side (K counts both): x runs over both images' width, y over one's height."""
+    from visirl_learning.actions import ActionSpace
+    from visirl_learning.agent_env import Observer, ObservationConfig
+    from visirl_description.panda import REST_POSE
+
+    obs = Observer(4, 64, 2, ActionSpace(), ObservationConfig(keypoints=True, joints=True, mirror=False, cube=False))
+    z = np.array([[0.0, 0.0, 0.5], [64.0, 32.0, 1.0], [128.0, 64.0, 0.0], [96.0, 16.0, 0.2]])
+    q = np.asarray(REST_POSE, dtype=np.float64)
+    kp = obs.features(z, q, q)[:12].reshape(4, 3)
+    np.testing.assert_allclose(kp, [[-1, -1, 0.5], [0, 0, 1.0], [1, 1, 0.0], [0.5, -0.5, 0.2]], atol=1e-6)
+
+
 def test_the_observer_round_trips_through_checkpoint_metadata_and_demo_episodes_keep_the_clock():
     from visirl_learning.agent_env import (BASIC, Observer, ObservationConfig, demo_episodes, feature_dim,
                                            fit_locator_from_demos, motion_slice, observer_from_meta)

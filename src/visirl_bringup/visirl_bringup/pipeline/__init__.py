@@ -10,7 +10,8 @@ from their checkpoints when interrupted):
 
 What is where:
 
-- config: PipelineConfig, the job's settings, and the stage packages' configs made from them
+- config: PipelineConfig, the job's settings, and the stage packages' configs made from them;
+  load_pipeline_config reads a YAML file of its fields (config/pipeline*.yaml)
 - cache: the stage keys (STAGE_CODE: the code each kind of stage runs; key_fields: the fields keys gained later,
   left out at their old values), the stage records and the Runner that reuses, resumes or runs each stage
 - stages: the stage graph, one `add_*` function per stage or kind of stage; run_pipeline chains them
@@ -20,8 +21,9 @@ What is where:
 
 from visirl_bringup.pipeline.cache import STAGE_CODE, Runner
 from visirl_bringup.pipeline.cli import add_parser, cmd_pipeline
-from visirl_bringup.pipeline.config import PipelineConfig
+from visirl_bringup.pipeline.config import CONFIG_DIR, PipelineConfig, load_pipeline_config
 from visirl_bringup.pipeline.report import write_report
 from visirl_bringup.pipeline.stages import run_pipeline
 
-__all__ = ["STAGE_CODE", "PipelineConfig", "Runner", "add_parser", "cmd_pipeline", "run_pipeline", "write_report"]
+__all__ = ["CONFIG_DIR", "STAGE_CODE", "PipelineConfig", "Runner", "add_parser", "cmd_pipeline", "load_pipeline_config",
+           "run_pipeline", "write_report"]

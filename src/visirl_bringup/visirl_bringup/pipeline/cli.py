@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from visirl_bringup.pipeline.config import PipelineConfig
+from visirl_bringup.pipeline.config import PipelineConfig, load_pipeline_config
 from visirl_bringup.pipeline.stages import run_pipeline
 
 
@@ -49,15 +49,15 @@ def cmd_pipeline(args) -> int:
 
 def pipeline_config(args) -> PipelineConfig:
     """The PipelineConfig of a `pipeline` call: the --config file's fields, and over them the flags given."""
-    import yaml
     from visirl_compute.configs import from_mapping
     from visirl_compute.flags import config_from_args
 
-    base = (yaml.safe_load(args.config.read_text()) or {}) if args.config else {}
     flags = config_from_args(args, PipelineConfig)
     given = {f.name: getattr(flags, f.name) for f in dataclasses.fields(PipelineConfig)
              if getattr(args, f"PipelineConfig.{f.name}", None) is not None}
-    return from_mapping(PipelineConfig, {**base, **given})
+    if args.config:
+        return load_pipeline_config(args.config, **given)
+    return from_mapping(PipelineConfig, given)
 
 
 def _dry_run(out: Path, cfg: PipelineConfig) -> int:

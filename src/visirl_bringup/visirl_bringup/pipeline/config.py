@@ -4,6 +4,7 @@ KeypointConfig, AirlConfig, ObservationConfig, MpcConfig) from its fields."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 from visirl_learning.config import LEARNABLE_COSTS
 
@@ -193,6 +194,19 @@ class PipelineConfig:
         if name != "irl:task_frame":
             return MpcConfig()
         return from_mapping(MpcConfig, parse_assignments(self.task_frame_mpc, "PipelineConfig.task_frame_mpc"))
+
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
+"""The package's parameter files (pipeline.yaml, pipeline_two_views.yaml, pipeline_smoke.yaml, ...)."""
+
+
+def load_pipeline_config(path: str | Path, **override) -> PipelineConfig:
+    """A PipelineConfig from a YAML file of its fields (the others keep their defaults), `override` on top."""
+    import yaml
+
+    from visirl_compute.configs import from_mapping
+
+    return from_mapping(PipelineConfig, {**(yaml.safe_load(Path(path).read_text()) or {}), **override})
 
 
 def _assignments(items, field: str, own: set[str]) -> dict:
