@@ -62,6 +62,7 @@ def _record(tmp_path, make_node, spin_until, env, storage):
     return out, kps, joints
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_record_sigint_loses_nothing_and_play_reproduces(tmp_path, make_node, spin_until, ros_subprocess_env,
                                                          storage):

@@ -387,6 +387,7 @@ def test_install_from_before_the_marker_is_recognised_as_moved(tmp_path):
     assert shebang(tmp_path / "new/install/pkg/lib/pkg/node") == f"#!{tmp_path}/new/.venv/bin/python"
 
 
+@pytest.mark.slow
 def test_corrupt_checkpoint_goal_file_bag_and_launch_file_at_start_up_are_one_line_errors(tmp_path,
                                                                                           ros_subprocess_env):
     """What a node or verb reads at start-up, corrupted: one line naming the file, no traceback."""

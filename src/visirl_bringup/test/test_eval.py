@@ -46,6 +46,7 @@ def test_success_counts_agree_with_the_sim_and_with_the_bags(policy, expected, t
         assert s["failures"] == {"cube on the ground": 2} and results[0].steps == 240
 
 
+@pytest.mark.slow
 def test_eval_through_the_ros_graph_agrees_with_in_process_and_with_its_bags(tmp_path, ros_subprocess_env):
     """`./visirl eval --ros`: sim_node (lockstep) and expert_node as processes give the same episodes, step for
     step, as the in-process loop; bags recorded from the graph re-check to the same success."""

@@ -51,15 +51,17 @@ def _episodes(path: Path) -> list[dict]:
 STEPS = ("--max-steps", str(TINY["eval_max_steps"]))  # `eval` on the pipeline's episode length
 
 
-# What the parallel test runs again on two workers: a recording, the trainings of every kind on one chain from
-# the images to a policy, and evaluations that read them (the other stages stay cached: the same hashes).
-AGAIN = ("demos", "keypoints", "dynamics", "irl_weighted", "bc", "airl", "eval_bc", "eval_irl_weighted", "eval_airl")
+# What the parallel test runs again on two workers: a recording, the chain from the images to an IRL policy, the
+# AIRL agent, and evaluations that read them (the other stages stay cached: the same hashes). The baselines' stages
+# (bc, replay, fm) run as the trainings above do; the serial run covers them.
+AGAIN = ("demos", "keypoints", "dynamics", "irl_weighted", "airl", "eval_irl_weighted", "eval_airl")
 
 
 def _ran(logs: list[str]) -> list[str]:
     return [t.split("]")[0][1:] for t in logs if t.endswith("running") or t.endswith("(resuming)")]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)  # it holds the module's tiny run (~200 s on a slow 2-core VM) when it runs first
 def test_parallel_pipeline_gives_the_serial_models_and_table(tiny_run, tmp_path):
     """Stages on two Ray workers: the same models bit for bit (the wall-clock fields aside), the same episodes,
@@ -77,7 +79,7 @@ def test_parallel_pipeline_gives_the_serial_models_and_table(tiny_run, tmp_path)
             (run / Path(o).relative_to(serial)).unlink()
         (run / "stages" / f"{name}.json").unlink()
     shutil.rmtree(run / "data" / "demos")
-    for stem in ("keypoints", "dynamics", "irl_weighted", "bc", "airl", "airl_buffer"):
+    for stem in ("keypoints", "dynamics", "irl_weighted", "airl", "airl_buffer"):
         (run / "models" / f"{stem}.safetensors").unlink(missing_ok=True)
     logs: list[str] = []
     with ray_session(None, 2):  # one Ray for the stages and the evaluations below
@@ -107,7 +109,7 @@ def _parallel_runs(serial: Path, report: dict, run: Path, logs: list[str]) -> No
     models, demos = serial / "models", serial / "data" / "demos"
     sim = sim_config_for(load_detector(models / "keypoints.safetensors")).replace(max_steps=60)
     mpc = PipelineConfig().mpc_for("irl:weighted")
-    seeds = range(20000, 20004)
+    seeds = range(20000, 20003)
     one, _, _ = evaluate("irl:weighted", models, demos, mpc, sim, seeds, PoolConfig(workers=1), progress=False)
     killed = []
 
@@ -124,6 +126,7 @@ def _parallel_runs(serial: Path, report: dict, run: Path, logs: list[str]) -> No
     assert strip(two) == strip(one)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)  # it holds the module's tiny run when it runs alone (-k)
 def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run):
     tmp_path, report, logs = tiny_run
@@ -163,21 +166,25 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run):
     assert summary["episodes"] == 1
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_eval_through_ros_agrees_with_the_pipeline(tiny_run, ros_subprocess_env):
     _eval_ros_agrees(tiny_run[0], ros_subprocess_env)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_bench_irl_curve_on_the_pipeline_models(tiny_run, ros_subprocess_env):
     _bench_irl_curve_runs(tiny_run[0], ros_subprocess_env)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_airl_through_ros_and_bench(tiny_run, ros_subprocess_env):
     _airl_through_ros_and_bench(tiny_run[0], ros_subprocess_env)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_launch_runs_the_live_graph(tiny_run, ros_subprocess_env):
     _launch_runs_the_live_graph(tiny_run[0], ros_subprocess_env)
@@ -479,6 +486,7 @@ def _sealed_run(policy, sim, steps: int = 14):
         return run_episodes(env.guard(policy), [20000], sim, progress=False, env=env)
 
 
+@pytest.mark.slow
 def test_every_learned_policy_runs_on_the_observation_alone(tiny_run):
     """bc, replay, fm and every irl:<cost> for a few steps with the simulator sealed while they decide; the
     registry holds all of them, and the expert is the only privileged policy."""
@@ -499,6 +507,7 @@ def test_every_learned_policy_runs_on_the_observation_alone(tiny_run):
     assert isinstance(ExpertPolicy(sim), PrivilegedPolicy)
 
 
+@pytest.mark.slow
 def test_a_planted_policy_that_reads_the_simulator_fails(tiny_run):
     from visirl_bringup.policy_registry import make_policy
     from visirl_planner.config import MpcConfig

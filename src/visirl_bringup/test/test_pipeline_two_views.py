@@ -1,11 +1,13 @@
 """The main job with two cameras side by side, on the smoke config (a module of its own: it shares nothing
 with test_pipeline.py's run, so a parallel test run may place it on another worker)."""
 
+import pytest
 import yaml
 
 from visirl_bringup.pipeline import CONFIG_DIR, load_pipeline_config, run_pipeline
 
 
+@pytest.mark.slow
 def test_two_camera_pipeline_runs_through_to_the_evaluations(tmp_path):
     """camera_views 2: side-by-side images from recording to evaluation; K counts both views' keypoints."""
     from visirl_perception.train import load_detector

@@ -85,6 +85,7 @@ def test_local_pool_runs_in_process_in_order():
     assert [r for r, _ in out] == [0, 3, 6, 9, 12]
 
 
+@pytest.mark.slow
 def test_two_workers_same_results_a_killed_worker_is_replaced_and_ray_stops():
     tasks = [(i, 0.15) for i in range(12)]
     with WorkerPool(Square, (3,), PoolConfig(workers=2), progress=False) as pool:
@@ -112,6 +113,7 @@ def test_two_workers_same_results_a_killed_worker_is_replaced_and_ray_stops():
     assert not _wait_gone(), "a Ray process outlived the pool"
 
 
+@pytest.mark.slow
 def test_graph_respects_dependencies_and_seeds_each_task_alike():
     def draw():
         return random.random(), float(np.random.random())
@@ -141,6 +143,7 @@ def test_bad_graphs_are_refused():
         PoolConfig(workers=-1)
 
 
+@pytest.mark.slow
 def test_nothing_of_ray_outlives_a_killed_driver():
     """A job SIGKILLed with its local Ray up: the watchdog kills what Ray leaves behind (its agents)."""
     import subprocess

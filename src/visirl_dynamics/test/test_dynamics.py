@@ -92,6 +92,7 @@ def _toy_sequences(n_eps=12, steps=25, seed=0):
     return seqs
 
 
+@pytest.mark.slow
 def test_trained_tiny_model_beats_no_change_and_resumes_exactly(tmp_path):
     seqs = _toy_sequences()
     mcfg = DynamicsConfig(num_keypoints=K, hidden=32, ensemble=2)
@@ -118,6 +119,7 @@ def _train_for_kill(path, stop_after: int | None = None) -> None:
                    TrainDynamicsConfig(**KILL_CFG), progress=False, stop_after=stop_after)
 
 
+@pytest.mark.slow
 def test_a_training_killed_with_sigkill_resumes_to_the_same_weights(tmp_path, capsys):
     """Killed early in a long run; resumed to two checkpoints past the kill = the same run uninterrupted."""
     from visirl_testing.processes import sigkill_during

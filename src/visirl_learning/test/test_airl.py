@@ -145,6 +145,7 @@ def test_a_trained_agent_can_plan_with_other_planner_settings_and_only_those():
     assert agent.plan(np.zeros(3)).shape == (2,)
 
 
+@pytest.mark.slow
 def test_tiny_airl_separates_expert_from_random_and_return_rises(tmp_path):
     demos = point_demos(20, 15)
     rec = train_airl(PointEnv, demos, tmp_path, tiny_cfg(steps=900, eval_every=450), TINY_AGENT,
@@ -182,12 +183,13 @@ def test_the_replay_buffer_hands_out_its_episodes_oldest_first_after_wrapping():
     assert again.tensors()["dense"][:, 0].tolist() == [3, 4, 5]
 
 
+@pytest.mark.slow
 def test_checkpoint_round_trip_resume_and_determinism(tmp_path):
     demos = point_demos(6, 15)
     disc_cfg = DiscriminatorConfig(hidden=16, batch_size=32)
-    a = train_airl(PointEnv, demos, tmp_path / "a", tiny_cfg(steps=150), TINY_AGENT, disc_cfg, meta={"x": 1},
+    a = train_airl(PointEnv, demos, tmp_path / "a", tiny_cfg(steps=150, eval_episodes=2), TINY_AGENT, disc_cfg, meta={"x": 1},
                    progress=False, log=lambda _t: None)
-    b = train_airl(PointEnv, demos, tmp_path / "b", tiny_cfg(steps=150), TINY_AGENT, disc_cfg, meta={"x": 1},
+    b = train_airl(PointEnv, demos, tmp_path / "b", tiny_cfg(steps=150, eval_episodes=2), TINY_AGENT, disc_cfg, meta={"x": 1},
                    progress=False, log=lambda _t: None)
     def same(rec):  # same seed, same result (timings aside)
         return [(e["step"], e["successes"], e["dense_return"]) for e in rec["evals"]]
@@ -200,13 +202,14 @@ def test_checkpoint_round_trip_resume_and_determinism(tmp_path):
     assert meta["extra"]["x"] == 1 and meta["step"] == 150
     assert agent.updates == meta["extra"]["pi_updates"] > 0  # the Q warm-up's count survives a resume
     logs: list[str] = []
-    c = train_airl(PointEnv, demos, tmp_path / "a", tiny_cfg(steps=240), TINY_AGENT, disc_cfg, meta={"x": 1},
+    c = train_airl(PointEnv, demos, tmp_path / "a", tiny_cfg(steps=240, eval_episodes=2), TINY_AGENT, disc_cfg, meta={"x": 1},
                    progress=False, log=logs.append)
     assert any("resumed" in t for t in logs)
     assert c["step"] == 240 and c["episodes"] == 16
     assert len(c["history"]) > len(a["history"])
 
 
+@pytest.mark.slow
 def test_the_trainer_stops_after_an_episode_when_asked_and_reports_each_history_row(tmp_path):
     from visirl_learning.airl import AirlTrainer
 

@@ -72,6 +72,7 @@ def test_gradients_reach_every_parameter(cfg):
     assert not missing, missing
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model_cfg", [SMALL, FINE], ids=["stride4", "stride2"])
 def test_training_on_squares_lowers_the_loss_and_finds_the_squares(tmp_path, model_cfg):
     episodes, centres = squares(8, seed=3)
@@ -192,6 +193,7 @@ def test_two_views_give_each_view_its_own_keypoints_in_side_by_side_pixels():
             KeypointConfig(**bad)
 
 
+@pytest.mark.slow
 def test_two_view_training_reconstructs_both_views_and_finds_the_squares(tmp_path):
     """Side-by-side episodes (the same squares, the right view mirrored): gradients reach every parameter,
     the reconstruction is side by side, and each view's square is tracked by a keypoint of that view."""

@@ -22,6 +22,7 @@ def bridge(make_node):
     return make_node(cls=FoxgloveBridge, parameter_overrides=[Parameter("port", value=0)])
 
 
+@pytest.mark.slow
 def test_a_foxglove_client_gets_camera_frames_of_the_right_size_and_episode_status(bridge, make_node, spin_until):
     probe = make_node("fox_probe")
     pub_img = probe.create_publisher(Image, "/camera/image_raw", 10)
