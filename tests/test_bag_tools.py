@@ -1,6 +1,5 @@
 """bag record/info/play between processes: nothing lost on SIGINT, play reproduces the messages in order."""
 
-import shutil
 import signal
 import subprocess
 
@@ -65,7 +64,7 @@ def _record(tmp_path, make_node, spin_until, env, storage):
 @pytest.mark.slow
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_record_sigint_loses_nothing_and_play_reproduces(tmp_path, make_node, spin_until, ros_subprocess_env,
-                                                         storage):
+                                                         storage, capsys):
     bag, kps, joints = _record(tmp_path, make_node, spin_until, ros_subprocess_env, storage)
 
     # Readable by the rosbags library without our code; every message published before SIGINT is there.
@@ -80,11 +79,13 @@ def test_record_sigint_loses_nothing_and_play_reproduces(tmp_path, make_node, sp
     assert types == {"/kp": "visirl_msgs/msg/Keypoints", "/js": "sensor_msgs/msg/JointState"}
     assert recorded == kps
 
-    info = subprocess.run(cli_command("bag", "info", str(bag)), env=ros_subprocess_env, capture_output=True,
-                          text=True, timeout=60)
-    assert info.returncode == 0, info.stderr
-    assert f"Messages:          {N_KEYPOINTS + N_JOINTS}" in info.stdout
-    assert f"Topic: /kp | Type: visirl_msgs/msg/Keypoints | Count: {N_KEYPOINTS}" in info.stdout
+    from visirl_bringup.cli import main
+
+    capsys.readouterr()
+    assert main(["bag", "info", str(bag)]) == 0  # in process: the bag's reading is what is checked here
+    info = capsys.readouterr().out
+    assert f"Messages:          {N_KEYPOINTS + N_JOINTS}" in info
+    assert f"Topic: /kp | Type: visirl_msgs/msg/Keypoints | Count: {N_KEYPOINTS}" in info
 
     # Play it back to a subscriber here: the same messages, in order (compared after deserialisation).
     node = make_node("bag_sink")
@@ -102,17 +103,24 @@ def test_record_sigint_loses_nothing_and_play_reproduces(tmp_path, make_node, sp
     assert [list(m.position) for m in got_js] == [list(m.position) for m in joints]
 
 
-def test_truncated_bag_is_one_line_error(tmp_path, make_node, spin_until, ros_subprocess_env):
-    bag, _kps, _joints = _record(tmp_path, make_node, spin_until, ros_subprocess_env, "mcap")
+def test_truncated_bag_is_one_line_error(tmp_path, capsys):
+    """A bag cut short (a full disk, a copy interrupted): info and play name it in one line, no traceback."""
+    from rclpy.serialization import serialize_message
+
+    from visirl_bringup.cli import main
+    from visirl_ros.bag import BagWriter
+
     broken = tmp_path / "broken"
-    shutil.copytree(bag, broken)
+    kps, _joints = _messages()
+    with BagWriter(broken) as w:  # the recorder's writer (bag record's process is tested above)
+        w.add_topic("/kp", "visirl_msgs/msg/Keypoints")
+        for i, m in enumerate(kps):
+            w.write("/kp", 1_000_000_000 + i * 10_000_000, serialize_message(m))
     (mcap_file,) = broken.glob("*.mcap")
     mcap_file.write_bytes(mcap_file.read_bytes()[: mcap_file.stat().st_size * 2 // 3])
     for verb in ("info", "play"):
-        res = subprocess.run(cli_command("bag", verb, str(broken)), env=ros_subprocess_env, capture_output=True,
-                             text=True, timeout=60)
-        assert res.returncode != 0
-        err = res.stderr.strip()
+        assert main(["bag", verb, str(broken)]) != 0
+        err = capsys.readouterr().err.strip()
         assert str(broken) in err and "Traceback" not in err and len(err.splitlines()) == 1, err
 
 

@@ -389,7 +389,8 @@ def test_install_from_before_the_marker_is_recognised_as_moved(tmp_path):
 
 @pytest.mark.slow
 def test_corrupt_checkpoint_goal_file_bag_and_launch_file_at_start_up_are_one_line_errors(tmp_path,
-                                                                                          ros_subprocess_env):
+                                                                                          ros_subprocess_env,
+                                                                                          in_process):
     """What a node or verb reads at start-up, corrupted: one line naming the file, no traceback."""
     junk = b"\x00not what it claims to be\xff" * 50
     ckpt, goal, bag, launch = (tmp_path / "kp.safetensors", tmp_path / "goal.npz", tmp_path / "bag",
@@ -406,14 +407,16 @@ def test_corrupt_checkpoint_goal_file_bag_and_launch_file_at_start_up_are_one_li
         (["run", "visirl_perception", "keypoint_node", "--ros-args", "-p", f"checkpoint:={ckpt}"], ckpt),
         (["run", "visirl_sim", "sim_node", "--ros-args", "-p", f"camera_from:={ckpt}"], ckpt),
         (["run", "visirl_planner", "mpc_node", "--ros-args", "-p", f"dynamics:={dyn}", "-p", f"goal:={goal}"], dyn),
-        (["bag", "play", str(bag)], bag),
-        (["bag", "info", str(bag)], bag),
-        (["launch", str(launch)], launch),
     ]
-    for args, name in cases:
+    for args, name in cases:  # the nodes: processes of their own
         res = visirl(*args, env=ros_subprocess_env, timeout=60)
         err = res.stderr.strip()
         assert res.returncode != 0, args
+        assert str(name) in err and "Traceback" not in err, (args, err[-2000:])
+    for args, name in [(["bag", "play", str(bag)], bag), (["bag", "info", str(bag)], bag),
+                       (["launch", str(launch)], launch)]:  # the Python verbs, through main() here
+        code, _, err = in_process(*args)
+        assert code not in (0, None), args
         assert str(name) in err and "Traceback" not in err, (args, err[-2000:])
 
 
