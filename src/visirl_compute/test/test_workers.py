@@ -197,6 +197,7 @@ def test_without_an_address_the_job_starts_its_own_ray_beside_a_machine_cluster(
     """A `ray start --head` on the machine (RAY_TMPDIR holds its record; RAY_ADDRESS names it too): a pool without
     an address runs on a Ray of its own and the head sees no driver; with the address it joins the head; with
     the head gone and only its stale record left, a pool without an address still runs."""
+    import secrets
     import shutil
     import subprocess
     import tempfile
@@ -205,11 +206,17 @@ def test_without_an_address_the_job_starts_its_own_ray_beside_a_machine_cluster(
 
     tmp_path = Path(tempfile.mkdtemp(prefix="vray"))  # short: Ray's socket paths must fit in 107 bytes
     monkeypatch.setenv("RAY_TMPDIR", str(tmp_path))
+    # `ray start` uses token authentication by default: the cluster's token, which the joining driver reads too
+    token = tmp_path / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token))
     address = f"127.0.0.1:{_free_port()}"
     env = {**os.environ, **RAY_LOCAL_ENV}
-    subprocess.run(["ray", "start", "--head", "--node-ip-address=127.0.0.1", f"--port={address.split(':')[1]}",
-                    "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"], env=env, check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=120)
+    head_start = subprocess.run(
+        ["ray", "start", "--head", "--node-ip-address=127.0.0.1", f"--port={address.split(':')[1]}",
+         "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"],
+        env=env, capture_output=True, text=True, timeout=120)
+    assert head_start.returncode == 0, head_start.stdout[-2000:] + head_start.stderr[-2000:]
     try:
         record = tmp_path / "ray" / "ray_current_cluster"
         assert record.read_text().strip() == address
