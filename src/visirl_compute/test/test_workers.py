@@ -197,21 +197,19 @@ def test_without_an_address_the_job_starts_its_own_ray_beside_a_machine_cluster(
     """A `ray start --head` on the machine (RAY_TMPDIR holds its record; RAY_ADDRESS names it too): a pool without
     an address runs on a Ray of its own and the head sees no driver; with the address it joins the head; with
     the head gone and only its stale record left, a pool without an address still runs."""
-    import secrets
     import shutil
     import subprocess
     import tempfile
 
-    from visirl_compute.workers import RAY_LOCAL_ENV, local_ray_dir
+    from visirl_compute.workers import LOCAL_AUTH_ENV, RAY_LOCAL_ENV, local_ray_dir
 
     tmp_path = Path(tempfile.mkdtemp(prefix="vray"))  # short: Ray's socket paths must fit in 107 bytes
     monkeypatch.setenv("RAY_TMPDIR", str(tmp_path))
-    # `ray start` uses token authentication by default: the cluster's token, which the joining driver reads too
-    token = tmp_path / "auth_token"
-    token.write_text(secrets.token_hex(32))
-    monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token))
+    # A cluster without token authentication (`ray start` needs RAY_AUTH_MODE=disabled for that since Ray 2.61):
+    # the local instances run without it too, and a process keeps the mode of its first Ray. That the local
+    # instance ignores a token of the user's is checked in a process of its own below.
     address = f"127.0.0.1:{_free_port()}"
-    env = {**os.environ, **RAY_LOCAL_ENV}
+    env = {**os.environ, **RAY_LOCAL_ENV, **LOCAL_AUTH_ENV}
     head_start = subprocess.run(
         ["ray", "start", "--head", "--node-ip-address=127.0.0.1", f"--port={address.split(':')[1]}",
          "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"],
@@ -241,6 +239,28 @@ def test_without_an_address_the_job_starts_its_own_ray_beside_a_machine_cluster(
             assert [r for r, _ in pool.map("run", [(1,), (2,)])] == [3, 6]
     finally:
         shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_the_local_ray_neither_writes_nor_reads_a_users_auth_token(tmp_path):
+    """A user of a token-authenticated cluster (RAY_AUTH_TOKEN_PATH set, Ray's default token mode): a command
+    without an address runs on its local Ray, and leaves no ~/.ray/auth_token behind (Ray 2.61's bare ray.init
+    writes one, which a later `ray start` on the machine then uses)."""
+    import subprocess
+    import sys
+
+    token = tmp_path / "cluster_token"
+    token.write_text("0" * 64)
+    home = tmp_path / "home"
+    home.mkdir()
+    env = {**os.environ, "HOME": str(home), "RAY_AUTH_TOKEN_PATH": str(token)}
+    env.pop("RAY_AUTH_MODE", None)
+    code = ("from visirl_compute.workers import ray_session\n"
+            "with ray_session(None, 1) as ray:\n"
+            "    print(ray.get(ray.remote(lambda: 6 * 7).remote()))\n")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip().splitlines()[-1] == "42", out.stderr[-2000:]
+    assert not (home / ".ray").exists()
 
 
 def test_ended_ray_sessions_are_pruned_to_the_newest_few(tmp_path):

@@ -31,6 +31,9 @@ from typing import Any, Callable
 RAY_LOCAL_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0", "RAY_worker_niceness": "0",
                  "RAY_DEDUP_LOGS": "0"}
 
+LOCAL_AUTH_ENV = {"RAY_AUTH_MODE": "disabled"}
+"""Authentication of the local Ray instance (loopback only, one command's): none (Ray 2.61 defaults to tokens)."""
+
 
 def machine_cores() -> int:
     """CPU cores this process may run on."""
@@ -115,6 +118,13 @@ def ray_session(address: str | None, num_cpus: int):
     """Ray for the `with` block: joins `address`, or starts a local instance with `num_cpus` CPUs (loopback
     only) and stops it afterwards. Nested use joins the instance already running."""
     os.environ.update(RAY_LOCAL_ENV)  # before `import ray`: read at import and by the processes it starts
+    if address is None:
+        # The local instance listens on loopback only and is this command's alone: no token authentication, so
+        # it never writes ~/.ray/auth_token nor reads the token of a cluster the user runs (RAY_AUTH_TOKEN_PATH,
+        # which must match a server's token). Joining a cluster keeps the user's settings.
+        os.environ.update(LOCAL_AUTH_ENV)
+        for name in ("RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH"):
+            os.environ.pop(name, None)
     import ray
 
     if ray.is_initialized():
