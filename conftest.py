@@ -3,8 +3,9 @@
 They are defined in visirl_testing.fixtures (see tests/conftest.py for the list). The session fixtures of
 data that takes a while to make live here (they need the stage packages, which visirl_testing sits below):
 
-- `recorded_demos`: two demonstrations (seeds 40 and 41, 64 px) recorded once per session through the graph
-  (sim_node and expert_node, as `./visirl demos` records them): (folder, EpisodeRecords). Tests read it only.
+- `recorded_demos`: two demonstrations (seeds 40 and 41, 64 px, with the depth image) recorded once per session
+  through the graph (sim_node and expert_node, as `./visirl demos --sim render_depth=true` records them):
+  (folder, EpisodeRecords). Tests read it only.
 """
 
 import pytest
@@ -17,5 +18,6 @@ def recorded_demos(tmp_path_factory):
     from visirl_sim.record import record_episodes
 
     out = tmp_path_factory.mktemp("recorded") / "demos"
-    records = record_episodes(out, 2, seed=40, image_size=64, kind="demo", progress=False)
+    records = record_episodes(out, 2, seed=40, image_size=64, kind="demo", progress=False,
+                              sim={"render_depth": True})
     return out, records

@@ -21,7 +21,7 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 
 #: The packages in the order of docs/architecture.md: each may import only packages before it. The ground floor
 #: (up to the robot's description) holds no stage of the pipeline.
-LAYERS = ["visirl_msgs", "visirl_compute", "visirl_ros", "visirl_ros2cli", "visirl_testing", "visirl_description",
+LAYERS = ["tf2_msgs", "visirl_msgs", "visirl_compute", "visirl_ros", "visirl_ros2cli", "visirl_testing", "visirl_description",
           "visirl_sim", "visirl_perception", "visirl_dynamics", "visirl_planner", "visirl_learning", "visirl_bringup"]
 
 

@@ -11,6 +11,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
 
+  <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>visirl_msgs</exec_depend>
   <exec_depend>visirl_compute</exec_depend>
   <exec_depend>visirl_ros</exec_depend>

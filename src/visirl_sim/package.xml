@@ -13,6 +13,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
 
+  <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>visirl_msgs</exec_depend>
   <exec_depend>visirl_compute</exec_depend>
   <exec_depend>visirl_ros</exec_depend>

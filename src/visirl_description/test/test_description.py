@@ -57,6 +57,22 @@ def test_the_scene_camera_is_pybullets_pinhole():
     np.testing.assert_allclose(cam.project(p[None], size)[0], [u / w, v / w], atol=1e-9)
 
 
+def test_the_pinhole_back_projects_what_the_scene_camera_projects():
+    cam = SceneCamera(eye=(1.1, 0.3, 0.9), target=(0.5, 0.0, 0.05), fov_deg=45.0, near=0.05, far=4.0)
+    pin = cam.pinhole(96)
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([0.2, -0.4, 0.0], [0.8, 0.4, 0.5], (50, 3))
+    uv, z = pin.project(pts)
+    np.testing.assert_allclose(uv, cam.project(pts, 96), atol=1e-9)
+    eye = np.asarray(cam.eye)
+    forward = (np.asarray(cam.target) - eye) / np.linalg.norm(np.asarray(cam.target) - eye)
+    np.testing.assert_allclose(z, (pts - eye) @ forward, atol=1e-9)  # depth along the optical axis
+    np.testing.assert_allclose(pin.backproject(uv, z), pts, atol=1e-9)
+    np.testing.assert_allclose(pin.base_from_optical[:3, 3], eye, atol=1e-12)
+    with pytest.raises(ValueError, match="finite"):
+        type(pin)(np.full((3, 3), np.nan), np.eye(4))
+
+
 def test_commands_are_clamped_to_the_joint_limits():
     inside = (COMMAND_LOWER + COMMAND_UPPER) / 2
     assert clamp_command(inside)[1] is False and np.array_equal(clamp_command(inside)[0], inside)

@@ -3,6 +3,8 @@
 - `SceneCamera`: a fixed camera as a look-at pinhole (eye, target, vertical field of view), with the OpenGL view
   and projection matrices the renderer uses, the pinhole intrinsics K of a square image, and projection of
   base-frame points to pixels (u right, v down).
+- `PinholeCamera`: a calibrated camera as ROS publishes it (CameraInfo's K, the optical frame's pose on /tf):
+  back-projection of pixels with depth to base-frame points, and projection.
 - `WristCamera`: the eye-in-hand camera: its mount on the hand and its field of view; a pixel's ray cast onto a
   horizontal plane, given the grasp frame's pose by forward kinematics.
 - Angles of a square object (defined mod 90 deg) seen in the wrist image, turned into the base frame.
@@ -54,12 +56,65 @@ class SceneCamera:
         fpx = size / 2 / math.tan(math.radians(self.fov_deg) / 2)
         return np.array([[fpx, 0, size / 2], [0, fpx, size / 2], [0, 0, 1.0]])
 
+    def optical_pose(self) -> np.ndarray:
+        """(4, 4) pose of the camera's optical frame in the base frame (REP 103 optical: x right, y down, z
+        forward): what /tf holds for the camera, e.g. base_link -> camera_optical_frame."""
+        return np.linalg.inv(OPTICAL_FROM_GL @ self.view_matrix())
+
+    def pinhole(self, size: int) -> "PinholeCamera":
+        """The calibration of a size x size image: intrinsics and optical-frame pose."""
+        return PinholeCamera(self.intrinsics(size), self.optical_pose())
+
     def project(self, points: np.ndarray, size: int) -> np.ndarray:
         """Base-frame points (N, 3) m -> (N, 2) pixels (u right, v down) of a size x size image."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         clip = (self.projection_matrix() @ self.view_matrix() @ np.c_[pts, np.ones(len(pts))].T).T
         ndc = clip[:, :2] / clip[:, 3:4]
         return np.stack([(ndc[:, 0] + 1) / 2 * size, (1 - ndc[:, 1]) / 2 * size], axis=1)
+
+
+OPTICAL_FROM_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+"""OpenGL camera axes (x right, y up, looking down -z) -> optical axes (x right, y down, z forward)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PinholeCamera:
+    """A calibrated camera as a ROS graph knows it: the intrinsics K of sensor_msgs/CameraInfo and the pose of
+    its optical frame in the base frame from /tf. Pixels are continuous coordinates with pixel (i, j) covering
+    [j, j + 1) x [i, i + 1) (the keypoint messages' convention; K's principal point at the image centre n / 2)."""
+
+    k: np.ndarray
+    """(3, 3) intrinsics (px)."""
+    base_from_optical: np.ndarray
+    """(4, 4) pose of the optical frame (x right, y down, z forward) in the base frame (m)."""
+
+    def __post_init__(self) -> None:
+        k, t = np.asarray(self.k, float), np.asarray(self.base_from_optical, float)
+        if k.shape != (3, 3) or t.shape != (4, 4) or not (np.isfinite(k).all() and np.isfinite(t).all()):
+            raise ValueError("PinholeCamera: k must be a finite (3, 3) and base_from_optical a finite (4, 4)")
+        if k[0, 0] <= 0 or k[1, 1] <= 0:
+            raise ValueError("PinholeCamera: focal lengths must be > 0")
+        object.__setattr__(self, "k", k)
+        object.__setattr__(self, "base_from_optical", t)
+
+    def backproject(self, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """Pixels (..., 2) and depths (...) m along the optical axis -> (..., 3) base-frame points (m)."""
+        uv, d = np.asarray(uv, np.float64), np.asarray(depth, np.float64)
+        k = self.k
+        x = (uv[..., 0] - k[0, 2]) / k[0, 0] * d
+        y = (uv[..., 1] - k[1, 2]) / k[1, 1] * d
+        cam = np.stack([x, y, d], axis=-1)
+        t = self.base_from_optical
+        return cam @ t[:3, :3].T + t[:3, 3]
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Base-frame points (..., 3) -> (pixels (..., 2), depth along the optical axis (...))."""
+        t = np.linalg.inv(self.base_from_optical)
+        cam = np.asarray(points, np.float64) @ t[:3, :3].T + t[:3, 3]
+        z = cam[..., 2]
+        uv = np.stack([cam[..., 0] / z * self.k[0, 0] + self.k[0, 2], cam[..., 1] / z * self.k[1, 1] + self.k[1, 2]],
+                      axis=-1)
+        return uv, z
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
+#: The robot's base frame (the URDF's root link, at the world origin): the frame of 3D keypoints and of the
+#: cameras' poses on /tf.
+BASE_FRAME = "panda_link0"
 ARM_JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
 FINGER_JOINTS = ["panda_finger_joint1", "panda_finger_joint2"]
 #: Names of the joint-state vector (9 values: arm + both fingers), as published on /joint_states.

@@ -16,3 +16,10 @@ float32[] x
 float32[] y
 # Keypoint presence in [0, 1]: the normalised heatmap mass (about 1 = clearly present, 0 = absent).
 float32[] intensity
+
+# 3D keypoints, with an RGB-D camera: each image keypoint lifted with the registered depth image and the
+# camera's calibration (sensor_msgs/CameraInfo and the camera's pose on /tf). Empty without depth.
+# Frame of `points`: the robot's base frame (panda_link0); empty when `points` is empty.
+string points_frame_id
+# Position of keypoint k in points_frame_id, m; K entries (as x, y and intensity), or none.
+geometry_msgs/Point[] points

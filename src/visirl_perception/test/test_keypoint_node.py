@@ -108,3 +108,62 @@ def test_two_view_images_become_keypoints_of_both_views(make_node, spin_until, t
     assert (kp.width, kp.height) == (128, 64) and len(kp.x) == 6
     assert all(0 <= x <= 64 for x in kp.x[:3]) and all(64 <= x <= 128 for x in kp.x[3:])
     np.testing.assert_allclose(np.stack([kp.x, kp.y, kp.intensity], 1), node.detect(two), rtol=1e-5)
+
+
+def test_with_depth_and_the_calibration_the_keypoints_carry_their_base_frame_points(make_node, spin_until,
+                                                                                     checkpoint):
+    """An RGB-D frame of the simulator: without CameraInfo and /tf_static the keypoints go out without points
+    (logged once); once the calibration is latched, each keypoint carries the point that its pixel and the
+    depth image give in panda_link0, and a depth image in another encoding is dropped."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import CameraInfo
+    from tf2_msgs.msg import TFMessage
+
+    from visirl_perception.keypoints_3d import lift_keypoints
+    from visirl_ros.convert import depth_to_image_msg, msg_to_points
+    from visirl_sim.config import SimConfig
+    from visirl_sim.messages import camera_info_msg, camera_transforms
+
+    sim = SimConfig(image_size=64, render_depth=True)
+    with PandaPickPlaceEnv(sim) as env:
+        obs = env.reset(3)
+    node = make_node(cls=KeypointNode, parameter_overrides=[Parameter("checkpoint", value=str(checkpoint)),
+                                                            Parameter("use_depth", value=True)])
+    probe = make_node("probe")
+    got = []
+    probe.create_subscription(Keypoints, "/keypoints", got.append, 10)
+    pub_rgb = probe.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+    pub_depth = probe.create_publisher(Image, "/camera/depth/image_raw", qos_profile_sensor_data)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    assert spin_until(lambda: pub_rgb.get_subscription_count() > 0 and pub_depth.get_subscription_count() > 0)
+    stamp, last = [100], [0.0]
+
+    def send(depth_msg=None):
+        """A colour and depth pair of one stamp, at most every 50 ms (best effort: a flood loses pairs)."""
+        import time
+
+        if time.monotonic() - last[0] < 0.05:
+            return
+        last[0] = time.monotonic()
+        stamp[0] += 1
+        rgb, depth = rgb_to_image_msg(obs.rgb), depth_msg or depth_to_image_msg(obs.depth)
+        for m in (rgb, depth):
+            m.header.frame_id, m.header.stamp.sec = "camera", stamp[0]
+        pub_rgb.publish(rgb)
+        pub_depth.publish(depth)
+
+    assert spin_until(lambda: send() or bool(got))
+    assert not got[-1].points and got[-1].points_frame_id == "" and node.bad.counts.get("calibration", 0) >= 1
+    info = camera_info_msg(sim, "camera")
+    probe.create_publisher(CameraInfo, "/camera/camera_info", latched).publish(info)
+    probe.create_publisher(TFMessage, "/tf_static", latched).publish(
+        TFMessage(transforms=camera_transforms(sim, "camera", info.header.stamp)))
+    assert spin_until(lambda: send() or bool(got[-1].points))
+    pts = msg_to_points(got[-1], expected_frame="panda_link0")
+    kp = node.detect(obs.rgb)
+    np.testing.assert_allclose(pts, lift_keypoints(kp, obs.depth, sim.scene_camera().pinhole(64)), atol=1e-5)
+    assert np.all((pts[:, 2] > -0.01) & (pts[:, 2] < 1.2))  # on the floor, the cubes or the arm
+    bad = Image(height=64, width=64, encoding="mono16", step=128, data=bytes(64 * 128))
+    n = len(got)
+    assert spin_until(lambda: send(bad) or node.bad.counts.get("encoding", 0) >= 1)
+    assert len(got) == n  # dropped

@@ -144,6 +144,8 @@ def quality(detector, train_eps, test_eps, sim=None) -> dict:
         res = linear_probe(true_px(train_eps), stack(train_eps, fn), true_px(test_eps), stack(test_eps, fn))
         ceiling[name] = {"r2": res["r2"], "mean_error_cm": round(res["mean_error"] * 100, 2)}
     out["true_pixel_probe"] = ceiling
+    if detector.cfg.views == 1 and all(e.depth is not None for e in (*train_eps, *test_eps)):
+        out["probe_3d"] = quality_3d(kp_train, kp_test, train_eps, test_eps, sim)
     # Which keypoint follows which object: mean pixel distance to each object's projection in the keypoint's
     # own view; the arm's objects are its links (from the recorded joints by forward kinematics).
     from visirl_description.panda import ARM_LINK_NAMES
@@ -171,6 +173,57 @@ def quality(detector, train_eps, test_eps, sim=None) -> dict:
     out["arm_links_followed"] = sorted({a["nearest"][4:] for a in assignment
                                         if a["follows"] and a["nearest"].startswith("arm:")})
     return out
+
+
+def _features_3d(points: np.ndarray, kp: np.ndarray) -> np.ndarray:
+    """(N, K, 3) base-frame keypoints and their (N, K, 3) image keypoints -> probe features: x, y, z (m) and
+    the intensity of every keypoint, and a bias; a keypoint without a depth reading (NaN) reads 0."""
+    pts = np.nan_to_num(points.reshape(len(points), -1), nan=0.0)
+    return np.concatenate([pts, kp[..., 2], np.ones((len(points), 1))], axis=1)
+
+
+def quality_3d(kp_train, kp_test, train_eps, test_eps, sim) -> dict:
+    """The image keypoints lifted to 3D with the recorded depth and the camera's calibration
+    (visirl_perception.keypoints_3d), then the same linear probes to the small cube's and the grasp point's
+    positions (least squares and Huber); the reference lifts the TRUE projection of each object's centre."""
+    from visirl_description.cameras import SceneCamera
+    from visirl_perception.keypoints_3d import lift_keypoints
+
+    camera = SceneCamera(sim.camera_eye, sim.camera_target, sim.camera_fov_deg, sim.camera_near,
+                         sim.camera_far).pinhole(sim.image_size)
+
+    def stack(eps, fn):
+        return np.concatenate([fn(e) for e in eps])
+
+    depth_train, depth_test = stack(train_eps, lambda e: e.depth), stack(test_eps, lambda e: e.depth)
+    p_train, p_test = lift_keypoints(kp_train, depth_train, camera), lift_keypoints(kp_test, depth_test, camera)
+    xtr, xte = _features_3d(p_train, kp_train), _features_3d(p_test, kp_test)
+    out = {"frames_without_depth_at_a_keypoint": int(np.isnan(p_test).any(axis=(1, 2)).sum())}
+    for name, j, fn in (("small_cube_position", 0, lambda e: e.small_cube[:, :3]),
+                        ("gripper_position", 2, lambda e: e.gripper[:, :3])):
+        ytr, yte = stack(train_eps, fn), stack(test_eps, fn)
+        row = {}
+        for probe, huber in (("linear", False), ("linear_huber", True)):
+            res = linear_probe(xtr, ytr, xte, yte, huber=huber)
+            row[probe] = {"r2": res["r2"], "mean_error_cm": round(res["mean_error"] * 100, 2),
+                          "median_error_cm": round(res["median_error"] * 100, 2)}
+        true_tr = camera.backproject(stack(train_eps, lambda e: e.pixels[:, j]),
+                                     lift_depth_at(depth_train, stack(train_eps, lambda e: e.pixels[:, j])))
+        true_te = camera.backproject(stack(test_eps, lambda e: e.pixels[:, j]),
+                                     lift_depth_at(depth_test, stack(test_eps, lambda e: e.pixels[:, j])))
+        one = (lambda a: np.c_[np.nan_to_num(a), np.ones(len(a))])
+        ref = linear_probe(one(true_tr), ytr, one(true_te), yte)
+        row["true_pixel_with_depth"] = {"mean_error_cm": round(ref["mean_error"] * 100, 2),
+                                        "median_error_cm": round(ref["median_error"] * 100, 2)}
+        out[name] = row
+    return out
+
+
+def lift_depth_at(depth: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(N, H, W) depth images and one pixel (N, 2) per frame -> (N,) depth there (keypoints_3d.sample_depth)."""
+    from visirl_perception.keypoints_3d import sample_depth
+
+    return sample_depth(depth, np.asarray(uv)[:, None, :])[:, 0]
 
 
 def jitter(detector, sim, noise_levels: int = 2, frames: int = 30, seed: int = 0) -> dict:
@@ -398,6 +451,18 @@ def format_report(r: dict) -> str:
         lines.append(f"    small cube on the ground (before the grasp): mean error "
                      f"{q[probe]['small_cube_on_ground_error_cm']} cm; probe fitted on ground frames: "
                      f"{g['mean_error_cm']} cm, R^2 xy {' / '.join(f'{x:.3f}' for x in g['r2_xy'])}")
+    if "probe_3d" in q:
+        p3 = q["probe_3d"]
+        lines.append("  3D keypoints (image keypoints lifted with the depth image and the camera's calibration), "
+                     "linear probe from their base-frame positions:")
+        for name, target in (("small_cube_position", 0.5), ("gripper_position", 1.0)):
+            v = p3[name]
+            met = v["linear_huber"]["median_error_cm"] <= target
+            lines.append(f"    {name:22s} median {v['linear']['median_error_cm']} cm (least squares), "
+                         f"{v['linear_huber']['median_error_cm']} cm (Huber; mean {v['linear_huber']['mean_error_cm']} cm, "
+                         f"R^2 {' / '.join(f'{x:.3f}' for x in v['linear_huber']['r2'])})   target median <= {target} cm: "
+                         f"{'met' if met else 'not met'}; the true projection with depth: "
+                         f"{v['true_pixel_with_depth']['median_error_cm']} cm")
     c = q["true_pixel_probe"]
     lines.append(f"  reference, linear probe from the TRUE projections in each view (a perfect keypoint): small cube "
                  f"{c['small_cube_position']['mean_error_cm']} cm (R^2 {' / '.join(f'{x:.3f}' for x in c['small_cube_position']['r2'])}), "

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import Image, JointState
 
-from visirl_ros.convert import (MessageError, arrays_to_joint_state, image_msg_to_rgb, joint_state_to_arrays,
+from visirl_ros.convert import (MessageError, arrays_to_joint_state, depth_msg_to_array, depth_to_image_msg,
+                                  image_msg_to_rgb, joint_state_to_arrays,
                                   keypoints_to_msg, msg_to_keypoints, ns_to_stamp, rgb_to_image_msg, stamp_to_ns)
 
 
@@ -70,6 +71,33 @@ def test_image_expected_size():
     with pytest.raises(MessageError) as err:
         image_msg_to_rgb(rgb_to_image_msg(np.zeros((4, 4, 3), np.uint8)), expected_hw=(8, 8))
     assert err.value.kind == "size"
+
+
+def test_depth_images_in_metres_and_millimetres():
+    depth = np.random.default_rng(2).uniform(0.3, 3.0, size=(4, 5)).astype(np.float32)
+    depth[0, 0] = 0.0
+    np.testing.assert_array_equal(depth_msg_to_array(depth_to_image_msg(depth), expected_hw=(4, 5)), depth)
+    mm = np.round(depth * 1000).astype(np.uint16)
+    padded = np.zeros((4, 6), np.uint16)
+    padded[:, :5] = mm
+    msg = Image(height=4, width=5, encoding="16UC1", step=12, data=padded.tobytes())
+    np.testing.assert_allclose(depth_msg_to_array(msg), mm / 1000.0, atol=1e-6)
+    big = Image(height=4, width=5, encoding="16UC1", step=10, is_bigendian=1, data=mm.astype(">u2").tobytes())
+    np.testing.assert_allclose(depth_msg_to_array(big), mm / 1000.0, atol=1e-6)
+    nan = depth.copy()
+    nan[1, 1] = np.nan
+    assert depth_msg_to_array(depth_to_image_msg(nan))[1, 1] == 0.0  # NaN: no reading
+
+
+@pytest.mark.parametrize("msg,kind", [
+    (Image(height=2, width=2, encoding="rgb8", step=6, data=bytes(12)), "encoding"),
+    (Image(height=2, width=2, encoding="32FC1", step=8, data=bytes(15)), "truncated"),
+    (Image(height=2, width=2, encoding="32FC1", step=4, data=bytes(16)), "size"),
+])
+def test_bad_depth_images(msg, kind):
+    with pytest.raises(MessageError) as err:
+        depth_msg_to_array(msg)
+    assert err.value.kind == kind
 
 
 def test_joint_state_reorders_and_validates():

@@ -1,6 +1,7 @@
 """Messages <-> numpy arrays: the one converter for every node, loader and test.
 
-Shapes: keypoints (K, 3) float32 of (x px, y px, intensity); images (H, W, 3) uint8 RGB;
+Shapes: keypoints (K, 3) float32 of (x px, y px, intensity); images (H, W, 3) uint8 RGB; depth images (H, W)
+float32 metres;
 joint states as name list + float64 arrays. Invalid messages raise `MessageError` with a short
 reason whose `kind` lets a node log each kind of problem once.
 """
@@ -38,8 +39,12 @@ def ns_to_stamp(ns: int) -> Time:
 
 # --- keypoints ------------------------------------------------------------------------------
 
-def keypoints_to_msg(kp: np.ndarray, width: int, height: int, msg: Keypoints | None = None) -> Keypoints:
-    """(K, 3) array of (x px, y px, intensity) -> Keypoints (header left to the caller)."""
+def keypoints_to_msg(kp: np.ndarray, width: int, height: int, msg: Keypoints | None = None,
+                     points: np.ndarray | None = None, points_frame_id: str = "") -> Keypoints:
+    """(K, 3) array of (x px, y px, intensity) -> Keypoints (header left to the caller); with `points` (K, 3) m,
+    the 3D keypoints in `points_frame_id` as well."""
+    from geometry_msgs.msg import Point
+
     kp = np.asarray(kp, dtype=np.float32)
     if kp.ndim != 2 or kp.shape[1] != 3:
         raise MessageError("shape", f"keypoints must have shape (K, 3), got {kp.shape}")
@@ -48,7 +53,30 @@ def keypoints_to_msg(kp: np.ndarray, width: int, height: int, msg: Keypoints | N
     out.x = kp[:, 0].tolist()
     out.y = kp[:, 1].tolist()
     out.intensity = kp[:, 2].tolist()
+    if points is not None:
+        pts = np.asarray(points, dtype=np.float64)
+        if pts.shape != kp.shape:
+            raise MessageError("shape", f"3D keypoints must have shape {kp.shape}, got {pts.shape}")
+        if not points_frame_id:
+            raise MessageError("frame", "3D keypoints need the frame they are in")
+        out.points = [Point(x=float(a), y=float(b), z=float(c)) for a, b, c in pts]
+        out.points_frame_id = points_frame_id
     return out
+
+
+def msg_to_points(msg: Keypoints, expected_frame: str | None = None) -> np.ndarray | None:
+    """The 3D keypoints of a Keypoints message as (K, 3) float32 m, or None where it carries none; checks
+    their count against x, finiteness and (if given) the frame."""
+    if not len(msg.points):
+        return None
+    if len(msg.points) != len(msg.x):
+        raise MessageError("length", f"{len(msg.points)} 3D keypoints for {len(msg.x)} image keypoints")
+    if expected_frame is not None and msg.points_frame_id != expected_frame:
+        raise MessageError("frame", f"3D keypoints in frame '{msg.points_frame_id}', expected '{expected_frame}'")
+    pts = np.array([[p.x, p.y, p.z] for p in msg.points], dtype=np.float32)
+    if not np.all(np.isfinite(pts)):
+        raise MessageError("nan", "3D keypoints contain NaN or inf")
+    return pts
 
 
 def msg_to_keypoints(msg: Keypoints, expected_k: int | None = None) -> np.ndarray:
@@ -112,6 +140,74 @@ def image_msg_to_rgb(msg: Image, expected_hw: tuple[int, int] | None = None) -> 
     if enc == "bgra8":
         return img[:, :, 2::-1].copy()
     return np.repeat(img, 3, axis=2)  # mono8
+
+
+#: Depth encodings (REP 118): numpy dtype and metres per unit.
+_DEPTH_ENCODINGS = {"32FC1": (np.float32, 1.0), "16UC1": (np.uint16, 1e-3)}
+
+
+def depth_to_image_msg(depth: np.ndarray, msg: Image | None = None) -> Image:
+    """(H, W) float32 metres along the optical axis -> sensor_msgs/Image 32FC1 (header left to the caller)."""
+    depth = np.ascontiguousarray(depth, dtype=np.float32)
+    if depth.ndim != 2:
+        raise MessageError("shape", f"a depth image must have shape (H, W), got {depth.shape}")
+    out = Image() if msg is None else msg
+    out.height, out.width = int(depth.shape[0]), int(depth.shape[1])
+    out.encoding, out.is_bigendian, out.step = "32FC1", 0, out.width * 4
+    out.data = depth.tobytes()
+    return out
+
+
+def depth_msg_to_array(msg: Image, expected_hw: tuple[int, int] | None = None) -> np.ndarray:
+    """A depth sensor_msgs/Image (REP 118: 32FC1 metres or 16UC1 millimetres; 0 or NaN: no reading) -> (H, W)
+    float32 metres, 0 where there is no reading."""
+    kind = _DEPTH_ENCODINGS.get(msg.encoding.upper())
+    if kind is None:
+        raise MessageError("encoding", f"unsupported depth encoding '{msg.encoding}' (supported: 32FC1, 16UC1)")
+    dtype, scale = kind
+    size = np.dtype(dtype).itemsize
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    if h <= 0 or w <= 0 or step < w * size:
+        raise MessageError("size", f"depth image of size {w}x{h} with step {step}")
+    if expected_hw is not None and (h, w) != tuple(expected_hw):
+        raise MessageError("size", f"expected a {expected_hw[1]}x{expected_hw[0]} depth image, got {w}x{h}")
+    data = msg.data
+    buf = np.frombuffer(data.tobytes() if hasattr(data, "tobytes") else bytes(data), dtype=np.uint8)
+    if buf.size < h * step:
+        raise MessageError("truncated", f"depth data has {buf.size} bytes, {h * step} expected for {w}x{h}")
+    order = ">" if msg.is_bigendian else "<"
+    rows = buf[: h * step].reshape(h, step)[:, : w * size].copy().view(np.dtype(dtype).newbyteorder(order))
+    out = rows.astype(np.float32) * np.float32(scale)
+    out[~np.isfinite(out)] = 0.0
+    return out
+
+
+# --- transforms -----------------------------------------------------------------------------
+
+def matrix_to_transform(pose: np.ndarray):
+    """(4, 4) pose matrix -> geometry_msgs/Transform."""
+    from geometry_msgs.msg import Transform
+    from scipy.spatial.transform import Rotation
+
+    pose = np.asarray(pose, dtype=np.float64)
+    t = Transform()
+    t.translation.x, t.translation.y, t.translation.z = map(float, pose[:3, 3])
+    t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w = map(float, Rotation.from_matrix(pose[:3, :3]).as_quat())
+    return t
+
+
+def transform_to_matrix(t) -> np.ndarray:
+    """geometry_msgs/Transform -> (4, 4) pose matrix; MessageError for a non-finite or zero rotation."""
+    from scipy.spatial.transform import Rotation
+
+    q = np.array([t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w], dtype=np.float64)
+    p = np.array([t.translation.x, t.translation.y, t.translation.z], dtype=np.float64)
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(p))) or np.linalg.norm(q) < 1e-9:
+        raise MessageError("nan", "transform with a non-finite translation or an invalid rotation")
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_quat(q / np.linalg.norm(q)).as_matrix()
+    m[:3, 3] = p
+    return m
 
 
 # --- joint states ---------------------------------------------------------------------------

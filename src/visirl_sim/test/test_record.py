@@ -76,6 +76,21 @@ def test_same_seed_same_demo_through_the_graph(demos, tmp_path):
     np.testing.assert_array_equal(a.images, b.images)
 
 
+def test_the_depth_image_is_recorded_and_loaded_with_its_colour_image(demos):
+    """The demos were recorded with render_depth: every step's depth image is in the bag, and the loader's
+    first one is the depth the simulator renders for that scene."""
+    from visirl_sim.config import SimConfig
+    from visirl_sim.panda_env import PandaPickPlaceEnv
+
+    out, records = demos
+    ep = load_episode(out / "demo_000", rate_hz=5)
+    assert ep.depth is not None and ep.depth.shape == (len(ep), 64, 64) and ep.depth.dtype == np.float32
+    with PandaPickPlaceEnv(SimConfig(image_size=64, render_depth=True)) as env:
+        first = env.reset(40).depth
+    np.testing.assert_array_equal(ep.depth[0], first)
+    assert not np.array_equal(ep.depth[0], ep.depth[-1])  # the arm moved
+
+
 def test_loader_errors_name_the_folder(tmp_path):
     with pytest.raises(BagError, match="no such data folder"):
         load_dataset(tmp_path / "nope")
@@ -88,12 +103,13 @@ def test_every_bag_has_one_message_per_step_on_every_per_step_topic(demos):
     still had 62 messages to come, which then went into the next episode's bag)."""
     import collections
 
-    from visirl_sim.record import PER_STEP_TOPICS
+    from visirl_sim.record import OPTIONAL_TOPICS, PER_STEP_TOPICS
     from visirl_ros.bag import BagReader
 
     out, records = demos
     for r in records:
         with BagReader(out / r.bag) as bag:
             counts = collections.Counter(m.topic for m in bag.messages())
-        assert {counts[t] for t in (*PER_STEP_TOPICS, "/visirl/expert_phase")} == {r.steps + 1}, counts
+        per_step = (*PER_STEP_TOPICS, *OPTIONAL_TOPICS, "/visirl/expert_phase")  # recorded with the depth image
+        assert {counts[t] for t in per_step} == {r.steps + 1}, counts
         assert counts["/joint_commands"] == r.steps, counts

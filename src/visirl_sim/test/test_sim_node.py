@@ -142,13 +142,41 @@ def test_unknown_parameter_override_is_reported(make_node):
     assert warn_unknown_overrides(sim) == ["image_sise"]
 
 
-def test_depth_image_when_asked(make_node, spin_until):
-    _sim(make_node, render_depth=True)
-    _, got = _collect(make_node, ("/camera/depth/image_raw", Image))
-    assert spin_until(lambda: got["/camera/depth/image_raw"])
+def test_depth_image_and_calibration_put_the_cubes_pixel_on_the_cubes_surface(make_node, spin_until):
+    """With render_depth: a 32FC1 depth image per step (registered to the colour image), CameraInfo and the
+    camera's optical frame on /tf_static. The published calibration alone lifts the small cube's pixel, with the
+    depth there, onto the cube's surface (its centre seen from the camera: half an edge in front of it)."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from scipy.spatial.transform import Rotation
+    from sensor_msgs.msg import CameraInfo
+    from tf2_msgs.msg import TFMessage
+
+    from visirl_description.cameras import PinholeCamera
+    from visirl_ros.convert import depth_msg_to_array
+    from visirl_ros.transforms import StaticTransforms
+
+    _sim(make_node, render_depth=True, image_size=96)
+    probe, got = _collect(make_node, ("/camera/depth/image_raw", Image), ("/visirl/privileged", PrivilegedState))
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    calib: dict = {}
+    probe.create_subscription(CameraInfo, "/camera/camera_info", lambda m: calib.update(info=m), latched)
+    probe.create_subscription(TFMessage, "/tf_static", lambda m: calib.update(tf=m), latched)
+    assert spin_until(lambda: got["/camera/depth/image_raw"] and len(calib) == 2)
     d = got["/camera/depth/image_raw"][-1]
-    depth = np.frombuffer(bytes(d.data), dtype=np.float32).reshape(d.height, d.width)
-    assert d.encoding == "32FC1" and 0.5 < float(np.median(depth)) < 4.0  # metres from the camera
+    assert d.encoding == "32FC1" and d.header.frame_id == calib["info"].header.frame_id == "camera"
+    priv = next(p for p in reversed(got["/visirl/privileged"]) if p.header.stamp == d.header.stamp)
+    tf = StaticTransforms()
+    tf.add(calib["tf"].transforms)
+    camera = PinholeCamera(np.asarray(calib["info"].k).reshape(3, 3), tf.lookup("panda_link0", "camera"))
+    depth = depth_msg_to_array(d)
+    col, row = int(priv.pixel_u[0]), int(priv.pixel_v[0])  # the pixel under the cube's centre
+    point = camera.backproject(np.array([col + 0.5, row + 0.5]), depth[row, col])  # its centre's ray
+    cube = priv.poses[0]
+    centre = np.array([cube.position.x, cube.position.y, cube.position.z])
+    rot = Rotation.from_quat([cube.orientation.x, cube.orientation.y, cube.orientation.z, cube.orientation.w])
+    local = rot.inv().apply(point - centre)  # in the cube's frame: on a face, |coordinate| = half the edge
+    assert abs(np.abs(local).max() - 0.025) < 0.004, local
+    assert np.linalg.norm(tf.lookup("world", "panda_link0") - np.eye(4)) < 1e-12
 
 
 def test_lockstep_stop_at_done_ignores_commands_until_the_reset(make_node, spin_until):

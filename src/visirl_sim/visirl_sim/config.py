@@ -153,6 +153,14 @@ class SimConfig:
         views = [(self.camera_eye, self.camera_target), (self.camera2_eye, self.camera2_target)]
         return views[: self.camera_views]
 
+    def scene_camera(self, view: int = 0):
+        """The calibration of camera `view` (visirl_description.cameras.SceneCamera: its pinhole(image_size)
+        gives CameraInfo's K and the optical frame's pose that sim_node publishes on /tf_static)."""
+        from visirl_description.cameras import SceneCamera
+
+        eye, target = self.cameras()[view]
+        return SceneCamera(tuple(eye), tuple(target), self.camera_fov_deg, self.camera_near, self.camera_far)
+
     @property
     def substeps(self) -> int:
         """Physics steps per control step."""

@@ -18,6 +18,7 @@ import numpy as np
 import yaml
 
 from visirl_ros.bag import BagError, BagReader, ensure_type, workspace_typestore
+from visirl_ros.convert import MessageError, depth_msg_to_array
 
 _STAMPED = {
     "/camera/image_raw": "image",
@@ -45,6 +46,7 @@ class Episode:
     finger_opening: np.ndarray  # (T,) m
     pixels: np.ndarray  # (T, 3, 2) image projections (u, v) px of small cube, big cube, gripper
     phase: list[str] = field(default_factory=list)  # (T,) controller phase reported at each step
+    depth: np.ndarray | None = None  # (T, H, W) float32 m along the optical axis (0: no reading), if recorded
     seed: int = -1
     success: bool = False
     reason: str = ""
@@ -61,6 +63,9 @@ def _decode(store, data: bytes, type_name: str):
         if len(data) >= 4 and data[-4:] == b"\x00\x00\x00\x00":
             return store.deserialize_cdr(data[:-4], type_name)
         raise
+
+
+DEPTH_TOPIC = "/camera/depth/image_raw"
 
 
 def _stamp(msg) -> int:
@@ -83,12 +88,16 @@ def load_episode(path: str | Path, rate_hz: float | None = 5.0, control_hz: int 
             raise BagError(f"{path}: not an episode bag (no {', '.join(missing)})")
         for info in topics.values():
             ensure_type(store, info.type)
-        for m in bag.messages(list(_STAMPED) + ["/joint_commands"]):
+        depths: dict[int, object] = {}
+        wanted = list(_STAMPED) + ["/joint_commands"] + ([DEPTH_TOPIC] if DEPTH_TOPIC in topics else [])
+        for m in bag.messages(wanted):
             msg = _decode(store, m.data, m.type)
             if m.topic == "/joint_commands":
                 commands.append(np.asarray(msg.data, dtype=np.float64))
-                continue
-            steps.setdefault(_stamp(msg), {})[_STAMPED[m.topic]] = msg
+            elif m.topic == DEPTH_TOPIC:
+                depths[_stamp(msg)] = msg
+            else:
+                steps.setdefault(_stamp(msg), {})[_STAMPED[m.topic]] = msg
     complete = sorted(s for s, parts in steps.items() if len(parts) == len(_STAMPED))
     if not complete:
         raise BagError(f"{path}: no complete step (image, joint state, privileged state and status)")
@@ -121,6 +130,15 @@ def load_episode(path: str | Path, rate_hz: float | None = 5.0, control_hz: int 
             raise BagError(f"{path}: image encoding {msg.encoding}, expected rgb8")
         return np.asarray(msg.data, dtype=np.uint8).reshape(h, int(msg.step))[:, : 3 * w].reshape(h, w, 3)
 
+    depth = None
+    if depths:
+        missing_depth = [complete[i] for i in keep if complete[i] not in depths]
+        if missing_depth:
+            raise BagError(f"{path}: {len(missing_depth)} steps have no depth image (first at stamp {missing_depth[0]})")
+        try:
+            depth = np.stack([depth_msg_to_array(depths[complete[i]]) for i in keep])
+        except MessageError as exc:
+            raise BagError(f"{path}: {exc}") from None
     last = rows[-1]["episode"]
     return Episode(
         name=path.name,
@@ -137,6 +155,7 @@ def load_episode(path: str | Path, rate_hz: float | None = 5.0, control_hz: int 
         finger_opening=arr("privileged", lambda m: np.float64(m.finger_opening)),
         pixels=arr("privileged", lambda m: np.stack([np.asarray(m.pixel_u), np.asarray(m.pixel_v)], axis=1)),
         phase=[rows[i]["episode"].phase for i in keep],
+        depth=depth,
         seed=int(last.seed),
         success=bool(last.success),
         reason=str(last.reason),

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
-from geometry_msgs.msg import Pose
+from geometry_msgs.msg import Pose, TransformStamped
 from sensor_msgs.msg import CameraInfo, JointState
 
 from visirl_msgs.msg import PrivilegedState
+from visirl_ros.convert import matrix_to_transform
 from visirl_sim.config import SimConfig
 from visirl_sim.panda_env import Privileged
-from visirl_description.panda import JOINT_NAMES
+from visirl_description.panda import BASE_FRAME, JOINT_NAMES
 
 PRIVILEGED_BODIES = ("small_cube", "big_cube", "gripper")
 
@@ -42,6 +43,23 @@ def pose_array(msg: PrivilegedState, name: str) -> np.ndarray:
     pose = msg.poses[list(msg.names).index(name)]
     return np.array([pose.position.x, pose.position.y, pose.position.z,
                      pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w])
+
+
+def camera_transforms(config: SimConfig, frame_id: str, stamp) -> list[TransformStamped]:
+    """The static transforms of the scene: world -> panda_link0 (the robot's base at the world origin) and
+    panda_link0 -> `frame_id` (the first camera's optical frame: x right, y down, z forward; with two views the
+    second is `frame_id`_2). What /tf_static carries, and all a detector knows of where its camera is."""
+
+    def transform(parent: str, child: str, pose: np.ndarray) -> TransformStamped:
+        t = TransformStamped(child_frame_id=child, transform=matrix_to_transform(pose))
+        t.header.stamp, t.header.frame_id = stamp, parent
+        return t
+
+    out = [transform("world", BASE_FRAME, np.eye(4))]
+    for view in range(config.camera_views):
+        child = frame_id if view == 0 else f"{frame_id}_{view + 1}"
+        out.append(transform(BASE_FRAME, child, config.scene_camera(view).optical_pose()))
+    return out
 
 
 def camera_info_msg(config: SimConfig, frame_id: str) -> CameraInfo:

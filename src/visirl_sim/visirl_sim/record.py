@@ -33,6 +33,8 @@ TOPICS = {
     "/visirl/privileged": "visirl_msgs/msg/PrivilegedState",
     "/visirl/expert_phase": "std_msgs/msg/String",
 }
+#: Recorded as well where the simulator renders them (SimConfig.render_depth: the RGB-D camera's depth image).
+OPTIONAL_TOPICS = {"/camera/depth/image_raw": "sensor_msgs/msg/Image"}
 #: Topics with one message per control step in a recorded bag (with the expert's phase; commands one fewer).
 PER_STEP_TOPICS = ("/camera/image_raw", "/joint_states", "/clock", "/visirl/episode", "/visirl/privileged")
 
@@ -57,7 +59,7 @@ class EpisodeRecord:
 class Recorder:
     """The recording node: raw KEEP_ALL subscriptions into the bag of the current episode."""
 
-    def __init__(self, node, storage: str):
+    def __init__(self, node, storage: str, depth: bool = False):
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
 
         from visirl_msgs.srv import ResetEpisode
@@ -71,7 +73,8 @@ class Recorder:
         self.camera_info: bytes | None = None  # the latched /camera/camera_info, once it arrived
         self.reset_client = node.create_client(ResetEpisode, "/sim/reset")
         self.subscriptions = {}
-        for topic, type_name in TOPICS.items():
+        self.topics = {**TOPICS, **(OPTIONAL_TOPICS if depth else {})}
+        for topic, type_name in self.topics.items():
             latched = topic == "/camera/camera_info"
             qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
@@ -116,7 +119,7 @@ class Recorder:
         from visirl_ros.bag import BagWriter, make_qos
 
         self.bag = BagWriter(path, self.storage)
-        for topic, type_name in TOPICS.items():
+        for topic, type_name in self.topics.items():
             self.bag.add_topic(topic, type_name, [make_qos(True, topic == "/camera/camera_info", 100)])
         if self.camera_info is not None:  # latched: written once at the start of every episode bag
             self.bag.write("/camera/camera_info", time.time_ns(), self.camera_info)
@@ -157,14 +160,14 @@ class RecordSession:
         try:
             self.procs = self._stack.enter_context(launched(commands, env))
             self.node, self.ex = self._stack.enter_context(private_node(f"_visirl_recorder_{os.getpid()}", domain))
-            rec = self.rec = Recorder(self.node, self.storage)
+            rec = self.rec = Recorder(self.node, self.storage, depth=bool(self.sim.get("render_depth")))
             self._stack.callback(lambda: rec.bag is not None and rec.close())
             node, procs = self.node, self.procs
             if not spin_until(self.ex, lambda: check_alive(procs) and rec.reset_client.service_is_ready()
                               and node.count_publishers("/joint_commands") > 0
                               and all(node.count_subscribers(t) >= 2 for t in
                                       ("/visirl/episode", "/joint_states", "/visirl/privileged"))
-                              and rec.matched([t for t in TOPICS if t != "/clock"])
+                              and rec.matched([t for t in rec.topics if t != "/clock"])
                               and rec.camera_info is not None, 60.0):  # latched: every bag starts with it
                 raise RuntimeError("sim_node / expert_node did not come up within 60 s")
         except BaseException:
@@ -219,7 +222,8 @@ class RecordSession:
             # others (a sample lost on loopback under load waits for its reliable repair, holding back the
             # ones after it): wait for the counts, not for a quiet moment.
             n = rec.count("/visirl/expert_phase")
-            topics = [t for t in PER_STEP_TOPICS if rec.subscriptions[t].get_publisher_count() > 0]
+            topics = [t for t in (*PER_STEP_TOPICS, *OPTIONAL_TOPICS)
+                      if t in rec.subscriptions and rec.subscriptions[t].get_publisher_count() > 0]
 
             def missing() -> dict[str, int]:
                 want = {t: n for t in topics} | {"/joint_commands": n - 1}

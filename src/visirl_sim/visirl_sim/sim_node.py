@@ -3,7 +3,11 @@
 Publishes (reliable; every step unless noted)
   /camera/image_raw      sensor_msgs/Image rgb8, image_size high, camera_views x image_size wide (views side by side)
   /camera/camera_info    sensor_msgs/CameraInfo (transient local, once; the first view's intrinsics)
-  /camera/depth/image_raw  sensor_msgs/Image 32FC1, metres (only with render_depth)
+  /tf_static             tf2_msgs/TFMessage (transient local, once): world -> panda_link0 (identity) and
+                         panda_link0 -> the camera's optical frame (camera_frame_id; camera_frame_id_2 for a
+                         second view): the calibration a detector may use
+  /camera/depth/image_raw  sensor_msgs/Image 32FC1, metres along the optical axis, registered to the colour
+                         image (same camera, size and stamp; only with render_depth)
   /wrist_camera/image_raw  sensor_msgs/Image rgb8, wrist_image_size square (only with wrist_camera)
   /joint_states          sensor_msgs/JointState, 9 joints (panda_joint1..7, panda_finger_joint1..2)
   /clock                 rosgraph_msgs/Clock, sim time (when publish_clock)
@@ -38,14 +42,15 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray, String
+from tf2_msgs.msg import TFMessage
 
 from visirl_msgs.msg import EpisodeStatus, PrivilegedState
 from visirl_msgs.srv import ResetEpisode
 from visirl_sim.config import SimConfig
-from visirl_sim.messages import camera_info_msg, joint_state_msg, privileged_msg
+from visirl_sim.messages import camera_info_msg, camera_transforms, joint_state_msg, privileged_msg
 from visirl_sim.panda_env import Outcome, PandaPickPlaceEnv
 from visirl_description.panda import clamp_command, normalize_command
-from visirl_ros.convert import ns_to_stamp, rgb_to_image_msg
+from visirl_ros.convert import depth_to_image_msg, ns_to_stamp, rgb_to_image_msg
 from visirl_ros.params import declare, declare_config, freeze_parameters, warn_unknown_overrides
 from visirl_compute.log_once import LogOnce
 from visirl_ros.node import main_for
@@ -125,6 +130,7 @@ class SimNode(Node):
         self.bad = LogOnce(self.get_logger())
         self.pub_image = self.create_publisher(Image, "/camera/image_raw", RELIABLE)
         self.pub_info = self.create_publisher(CameraInfo, "/camera/camera_info", LATCHED)
+        self.pub_tf_static = self.create_publisher(TFMessage, "/tf_static", LATCHED)
         self.pub_depth = (self.create_publisher(Image, "/camera/depth/image_raw", RELIABLE)
                           if self.config.render_depth else None)
         self.pub_wrist = (self.create_publisher(Image, "/wrist_camera/image_raw", RELIABLE)
@@ -158,6 +164,7 @@ class SimNode(Node):
         else:
             self.start_episode(self.next_seed)
         self.pub_info.publish(self._camera_info())
+        self.pub_tf_static.publish(TFMessage(transforms=camera_transforms(self.config, self.frame_id, self._stamp())))
 
         period = 1.0 / self.config.control_hz if self.mode == "realtime" else 0.0
         if self.mode == "lockstep":
@@ -310,8 +317,7 @@ class SimNode(Node):
         image.header.stamp, image.header.frame_id = stamp, self.frame_id
         self.pub_image.publish(image)
         if self.pub_depth is not None and self.obs.depth is not None:
-            depth = Image(height=self.obs.depth.shape[0], width=self.obs.depth.shape[1], encoding="32FC1",
-                          is_bigendian=0, step=self.obs.depth.shape[1] * 4, data=self.obs.depth.tobytes())
+            depth = depth_to_image_msg(self.obs.depth)
             depth.header = image.header
             self.pub_depth.publish(depth)
         if self.pub_wrist is not None and self.obs.wrist_rgb is not None:

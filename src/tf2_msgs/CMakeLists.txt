@@ -1,0 +1,18 @@
+cmake_minimum_required(VERSION 3.16)
+project(tf2_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(geometry_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/TFMessage.msg"
+  DEPENDENCIES geometry_msgs
+)
+
+# The wheels' exported include directories point at the wheel builder's Python: the workspace's one fix.
+include(${CMAKE_CURRENT_SOURCE_DIR}/../visirl_msgs/cmake/fix_wheel_include_dirs.cmake)
+visirl_fix_wheel_include_dirs()
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
