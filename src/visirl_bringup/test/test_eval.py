@@ -178,3 +178,39 @@ def test_bench_paired_pairs_evaluations_on_their_shared_seeds(tmp_path, capsys):
     bad.write_text("{}")
     assert cmd_paired(argparse.Namespace(evals=[a, bad], json=None)) == 1
     assert "bad.json: not an eval --json file" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_eval_with_workers_runs_on_a_ray_of_its_own_beside_a_machine_cluster(monkeypatch, tmp_path):
+    """A `ray start --head` on the machine (RAY_TMPDIR holds its record, RAY_ADDRESS names it): `eval --workers 2`
+    runs on a local Ray of its own and the head sees no driver; with --ray-address it joins the head (the same
+    episodes); with the head gone and only its stale record left, it still runs locally."""
+    import json
+
+    from visirl_bringup.cli import main
+    from visirl_compute.workers import local_ray_dir
+    from visirl_testing.processes import run_captured
+    from visirl_testing.ray_cluster import machine_ray_head
+
+    def evaluate(name: str, *extra) -> list:
+        out = tmp_path / f"{name}.json"
+        code, text = run_captured(main, "eval", "--policy", "expert", "--episodes", "2", "--seed", "20000",
+                                  "--max-steps", "20", "--workers", "2", "--json", out, *extra)
+        assert code == 0 and out.exists(), text[-2000:]
+        return [(e["seed"], e["steps"], e["final_distance"]) for e in json.loads(out.read_text())["episodes"]]
+
+    def local_sessions() -> set:
+        return set(local_ray_dir().glob("session_2*")) if local_ray_dir().exists() else set()
+
+    with machine_ray_head(monkeypatch) as head:
+        assert head.record.read_text().strip() == head.address
+        monkeypatch.setenv("RAY_ADDRESS", head.address)
+        before = local_sessions()
+        local = evaluate("local")
+        assert head.drivers() == [] and len(local_sessions() - before) == 1
+        monkeypatch.delenv("RAY_ADDRESS")
+        assert evaluate("joined", "--ray-address", head.address) == local
+        assert len(head.drivers()) == 1
+        head.kill()
+        assert head.record.exists()  # the stale record of a cluster that is gone
+        assert evaluate("stale") == local

@@ -10,11 +10,18 @@ import numpy as np
 import pytest
 import yaml
 
+from visirl_bringup.cli import main as cli_main
 from visirl_bringup.pipeline import CONFIG_DIR, PipelineConfig, Runner, load_pipeline_config, run_pipeline
 from visirl_learning.config import LEARNABLE_COSTS
+from visirl_testing.processes import run_captured
 
 # Every stage at toy sizes: config/pipeline_smoke.yaml (what `./visirl pipeline --config` reads).
 TINY = asdict(load_pipeline_config(CONFIG_DIR / "pipeline_smoke.yaml"))
+
+
+def _main(*argv) -> tuple[int, str]:
+    """`./visirl ARGV` through main() in this process: (status, stdout + stderr)."""
+    return run_captured(cli_main, *argv)
 
 
 @pytest.fixture(scope="module")
@@ -223,26 +230,6 @@ def test_keypoint_model_fields_are_validated():
     for bad in (("heatmap_stride=3",), ("num_keypoints=8",), ("no_such_field=1",), ("channels",)):
         with pytest.raises(ValueError):
             PipelineConfig(keypoint_model=bad)
-
-
-def _main(*argv) -> tuple[int, str]:
-    """`./visirl ARGV` in this process (visirl_bringup.cli.main): (status, stdout + stderr)."""
-    import contextlib
-    import io
-
-    from visirl_bringup.cli import main
-
-    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    text = io.StringIO()
-    try:
-        with contextlib.redirect_stdout(text), contextlib.redirect_stderr(text):
-            code = main([str(a) for a in argv])
-    except SystemExit as exc:
-        code = exc.code
-    finally:
-        for s, h in saved.items():
-            signal.signal(s, h)
-    return int(code or 0), text.getvalue()
 
 
 def _airl_through_ros_and_bench(out: Path, env: dict) -> None:

@@ -169,78 +169,6 @@ def test_nothing_of_ray_outlives_a_killed_driver():
         driver.kill()
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _drivers(session: Path) -> list[str]:
-    """The drivers that have connected to a Ray instance (each leaves a core-driver log in its session)."""
-    return sorted(p.name for p in (session / "logs").glob("python-core-driver-*"))
-
-
-def _kill_head(temp: Path) -> None:
-    """Stop the head started below by its processes (`ray stop` would stop every Ray on the machine)."""
-    for d in Path("/proc").iterdir():
-        try:
-            if d.name.isdigit() and str(temp).encode() in (d / "cmdline").read_bytes():
-                os.kill(int(d.name), signal.SIGKILL)
-        except OSError:
-            continue
-
-
-@pytest.mark.slow
-def test_without_an_address_the_job_starts_its_own_ray_beside_a_machine_cluster(monkeypatch):
-    """A `ray start --head` on the machine (RAY_TMPDIR holds its record; RAY_ADDRESS names it too): a pool without
-    an address runs on a Ray of its own and the head sees no driver; with the address it joins the head; with
-    the head gone and only its stale record left, a pool without an address still runs."""
-    import shutil
-    import subprocess
-    import tempfile
-
-    from visirl_compute.workers import LOCAL_AUTH_ENV, RAY_LOCAL_ENV, local_ray_dir
-
-    tmp_path = Path(tempfile.mkdtemp(prefix="vray"))  # short: Ray's socket paths must fit in 107 bytes
-    monkeypatch.setenv("RAY_TMPDIR", str(tmp_path))
-    # A cluster without token authentication (`ray start` needs RAY_AUTH_MODE=disabled for that since Ray 2.61):
-    # the local instances run without it too, and a process keeps the mode of its first Ray. That the local
-    # instance ignores a token of the user's is checked in a process of its own below.
-    address = f"127.0.0.1:{_free_port()}"
-    env = {**os.environ, **RAY_LOCAL_ENV, **LOCAL_AUTH_ENV}
-    head_start = subprocess.run(
-        ["ray", "start", "--head", "--node-ip-address=127.0.0.1", f"--port={address.split(':')[1]}",
-         "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"],
-        env=env, capture_output=True, text=True, timeout=120)
-    assert head_start.returncode == 0, head_start.stdout[-2000:] + head_start.stderr[-2000:]
-    try:
-        record = tmp_path / "ray" / "ray_current_cluster"
-        assert record.read_text().strip() == address
-        head = next(p for p in (tmp_path / "ray").glob("session_2*"))
-        monkeypatch.setenv("RAY_ADDRESS", address)
-        with WorkerPool(Square, (2,), PoolConfig(workers=2), progress=False) as pool:
-            out = pool.map("run", [(i,) for i in range(4)])
-            import ray
-
-            session = Path(ray._private.worker._global_node.get_session_dir_path())
-        assert [r for r, _ in out] == [0, 2, 4, 6]
-        assert session.parent == local_ray_dir() and _drivers(head) == []
-        monkeypatch.delenv("RAY_ADDRESS")
-        with WorkerPool(Square, (2,), PoolConfig(workers=2, address=address), progress=False) as pool:
-            assert [r for r, _ in pool.map("run", [(1,), (2,)])] == [2, 4]
-        assert len(_drivers(head)) == 1
-    finally:
-        _kill_head(tmp_path)
-    try:
-        assert record.exists()  # the stale record of a cluster that is gone
-        with WorkerPool(Square, (3,), PoolConfig(workers=2), progress=False) as pool:
-            assert [r for r, _ in pool.map("run", [(1,), (2,)])] == [3, 6]
-    finally:
-        shutil.rmtree(tmp_path, ignore_errors=True)
-
-
 @pytest.mark.slow
 def test_the_local_ray_neither_writes_nor_reads_a_users_auth_token(tmp_path):
     """A user of a token-authenticated cluster (RAY_AUTH_TOKEN_PATH set, Ray's default token mode): a command
@@ -258,7 +186,8 @@ def test_the_local_ray_neither_writes_nor_reads_a_users_auth_token(tmp_path):
     code = ("from visirl_compute.workers import ray_session\n"
             "with ray_session(None, 1) as ray:\n"
             "    print(ray.get(ray.remote(lambda: 6 * 7).remote()))\n")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120,
+                         check=False)
     assert out.returncode == 0 and out.stdout.strip().splitlines()[-1] == "42", out.stderr[-2000:]
     assert not (home / ".ray").exists()
 

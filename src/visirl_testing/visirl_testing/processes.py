@@ -1,5 +1,6 @@
-"""Process helpers for tests: the `./visirl` command line in this interpreter, SIGKILL in the middle of a
-training, and polling waits for what another thread or process fills."""
+"""Process helpers for tests: the `./visirl` command line in this interpreter, a command's main() run in process
+with its output captured, SIGKILL in the middle of a training, and polling waits for what another thread or
+process fills."""
 
 from __future__ import annotations
 
@@ -14,6 +15,25 @@ from typing import Callable
 def cli_command(*args: str) -> list[str]:
     """argv that runs `./visirl <args>`'s Python side in this interpreter (no bootstrap round trip)."""
     return [sys.executable, "-m", "visirl_bringup.cli", *args]
+
+
+def run_captured(main: Callable[[list[str]], int], *argv) -> tuple[int, str]:
+    """(status, stdout + stderr) of a command-line `main(argv)` run in this process (e.g. visirl_bringup.cli.main
+    for `./visirl ARGV`); SystemExit gives the status, and the signal handlers a verb installs are restored."""
+    import contextlib
+    import io
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    text = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(text), contextlib.redirect_stderr(text):
+            code = main([str(a) for a in argv])
+    except SystemExit as exc:
+        code = exc.code
+    finally:
+        for s, h in saved.items():
+            signal.signal(s, h)
+    return int(code or 0), text.getvalue()
 
 
 def sigkill_during(test_file: str, function: str, checkpoint, settle: float = 0.3, timeout: float = 120.0) -> int:
