@@ -25,12 +25,14 @@ def _episode(env: PandaPickPlaceEnv, seed: int, every: int = 6) -> Episode:
         if env.step_count % every == 0:
             pv = env.privileged()
             rows.append((obs.rgb, obs.joint_position, pv.small_cube_pose, pv.big_cube_pose, pv.gripper_pose,
-                         pv.finger_opening, np.stack([pv.pixels[k] for k in ("small_cube", "big_cube", "gripper")])))
+                         pv.finger_opening, np.stack([pv.pixels[k] for k in ("small_cube", "big_cube", "gripper")]),
+                         obs.depth if obs.depth is not None else np.zeros(0)))
         obs, _ = env.step(expert.act(obs.joint_position))
     cols = [np.stack(c) for c in zip(*rows)]
     t = len(rows)
     return Episode(f"ep{seed}", 5.0, np.arange(t) * every, np.arange(t), cols[0], cols[1], np.zeros((t, 9)),
-                   np.zeros((t, 8)), cols[2], cols[3], cols[4], cols[5], cols[6], seed=seed)
+                   np.zeros((t, 8)), cols[2], cols[3], cols[4], cols[5], cols[6], seed=seed,
+                   depth=cols[7] if env.config.render_depth else None)
 
 
 @pytest.fixture(scope="module")
@@ -88,6 +90,27 @@ def test_two_view_quality_reports_every_keypoint_in_its_view_and_a_3d_ceiling(ep
     for name in ("small_cube_position", "gripper_position"):
         two_err = q["true_pixel_probe"][name]["mean_error_cm"]
         assert two_err < 2.0 and two_err < 0.5 * one["true_pixel_probe"][name]["mean_error_cm"], (name, two_err, one)
+
+
+def test_with_depth_the_report_has_the_3d_probe_and_a_lifted_true_pixel_fixes_the_cube():
+    """One RGB-D view: the probe from keypoints lifted with the depth image is reported with its targets, and
+    the true projection lifted with the depth there locates the cube in 3D to about a centimetre, where the
+    same pixel without depth cannot once the cube is lifted."""
+    sim = SimConfig(image_size=32, render_depth=True)
+    with PandaPickPlaceEnv(sim) as env:
+        eps = [_episode(env, s) for s in (1, 2, 3, 4)]
+    q = quality(KeypointDetector(KeypointConfig(num_keypoints=2, image_size=32)).eval(), eps[:3], eps[3:], sim)
+    p3 = q["probe_3d"]
+    assert p3["frames_without_depth_at_a_keypoint"] == 0
+    cube = p3["small_cube_position"]["true_pixel_with_depth"]["median_error_cm"]
+    assert cube < 1.5 and cube < 0.5 * q["true_pixel_probe"]["small_cube_position"]["mean_error_cm"], (cube, q)
+    report = format_report({"num_keypoints": 2, "views": 1, "image_size": 32, "quality": q,
+                            "jitter": {"noise_std_levels": 2, "mean_px": 0.1, "max_px": 0.2},
+                            "speed": {"frames_per_s_1_thread": 300, "frames_per_s_2_thread": 400},
+                            "node_latency": {"p50_ms": 5.0, "p95_ms": 7.0, "received": 3, "sent": 3},
+                            "node_latency_3d": {"threads": 1, "p50_ms": 6.0, "p95_ms": 8.0, "received": 3,
+                                                "sent": 3}})
+    assert "3D keypoints" in report and "target median <= 0.5 cm" in report and "target p95 <= 15 ms: met" in report
 
 
 def test_the_recorded_cameras_are_read_and_must_agree(tmp_path):

@@ -185,7 +185,8 @@ def _features_3d(points: np.ndarray, kp: np.ndarray) -> np.ndarray:
 def quality_3d(kp_train, kp_test, train_eps, test_eps, sim) -> dict:
     """The image keypoints lifted to 3D with the recorded depth and the camera's calibration
     (visirl_perception.keypoints_3d), then the same linear probes to the small cube's and the grasp point's
-    positions (least squares and Huber); the reference lifts the TRUE projection of each object's centre."""
+    positions (least squares and Huber); the reference lifts the TRUE projection of each object's centre (plus
+    the median offset from the surface to the centre on the training frames)."""
     from visirl_description.cameras import SceneCamera
     from visirl_perception.keypoints_3d import lift_keypoints
 
@@ -211,10 +212,12 @@ def quality_3d(kp_train, kp_test, train_eps, test_eps, sim) -> dict:
                                      lift_depth_at(depth_train, stack(train_eps, lambda e: e.pixels[:, j])))
         true_te = camera.backproject(stack(test_eps, lambda e: e.pixels[:, j]),
                                      lift_depth_at(depth_test, stack(test_eps, lambda e: e.pixels[:, j])))
-        one = (lambda a: np.c_[np.nan_to_num(a), np.ones(len(a))])
-        ref = linear_probe(one(true_tr), ytr, one(true_te), yte)
-        row["true_pixel_with_depth"] = {"mean_error_cm": round(ref["mean_error"] * 100, 2),
-                                        "median_error_cm": round(ref["median_error"] * 100, 2)}
+        # The lifted point lies on the object's surface, not at its centre: the training frames' median offset
+        # is added (a fitted linear map would extrapolate from the few positions of a small training set).
+        offset = np.nanmedian(ytr - true_tr, axis=0)
+        err = np.linalg.norm(true_te + offset - yte, axis=1)
+        row["true_pixel_with_depth"] = {"mean_error_cm": round(float(np.nanmean(err)) * 100, 2),
+                                        "median_error_cm": round(float(np.nanmedian(err)) * 100, 2)}
         out[name] = row
     return out
 
@@ -263,52 +266,80 @@ def detector_speed(detector, image_size: int) -> dict:
     return out
 
 
-def node_latency(checkpoint: Path, sim, count: int = 300, threads: int = 1) -> dict:
-    """keypoint_node in its own process; this process publishes 30 Hz images and times the keypoints."""
-    from rclpy.qos import qos_profile_sensor_data
-    from sensor_msgs.msg import Image
+def node_latency(checkpoint: Path, sim, count: int = 300, threads: int = 1, depth: bool = False) -> dict:
+    """keypoint_node in its own process; this process publishes 30 Hz images and times the keypoints. depth: the
+    RGB-D node (use_depth) with each image's depth image, and the camera's CameraInfo and /tf_static latched; the
+    latency is then to keypoints that carry their 3D points."""
+    import dataclasses
+
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from sensor_msgs.msg import CameraInfo, Image
+    from tf2_msgs.msg import TFMessage
 
     from visirl_msgs.msg import Keypoints
+    from visirl_sim.messages import camera_info_msg, camera_transforms
     from visirl_sim.panda_env import PandaPickPlaceEnv
-    from visirl_ros.convert import rgb_to_image_msg, stamp_to_ns
+    from visirl_ros.convert import depth_to_image_msg, rgb_to_image_msg, stamp_to_ns
     from visirl_ros.processes import check_alive, executable, launched
     from visirl_ros.ros_args import ros_args
     from visirl_ros.ros_env import session_domain_id
     from visirl_ros.node import private_node, spin_until
 
+    sim = dataclasses.replace(sim, render_depth=depth)
     with PandaPickPlaceEnv(sim) as env:
-        frames = [env.reset(s).rgb for s in range(10)]
+        frames = [(o.rgb, o.depth) for o in (env.reset(s) for s in range(10))]
     domain = session_domain_id(os.getpid() + 53)
     latencies: list[float] = []
     sent: dict[int, int] = {}
 
+    without_points = [0]
+
     def on_kp(msg: Keypoints) -> None:
         t = sent.pop(stamp_to_ns(msg.header.stamp), None)
-        if t is not None:
+        if t is not None and depth and not len(msg.points):
+            without_points[0] += 1
+        elif t is not None:
             latencies.append((time.perf_counter_ns() - t) / 1e6)
 
     command = [executable("visirl_perception", "keypoint_node"),
-               *ros_args({"checkpoint": str(checkpoint), "threads": threads})]
+               *ros_args({"checkpoint": str(checkpoint), "threads": threads, "use_depth": depth})]
     with launched([command], dict(os.environ, ROS_DOMAIN_ID=str(domain))) as procs, \
             private_node("_visirl_latency_probe", domain) as (node, ex):
         node.create_subscription(Keypoints, "/keypoints", on_kp, 10)
         pub = node.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+        pub_depth = node.create_publisher(Image, "/camera/depth/image_raw", qos_profile_sensor_data)
+        if depth:
+            latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            info = camera_info_msg(sim, "camera")
+            node.create_publisher(CameraInfo, "/camera/camera_info", latched).publish(info)
+            node.create_publisher(TFMessage, "/tf_static", latched).publish(
+                TFMessage(transforms=camera_transforms(sim, "camera", info.header.stamp)))
         if not spin_until(ex, lambda: check_alive(procs) and pub.get_subscription_count() > 0
+                          and (not depth or pub_depth.get_subscription_count() > 0)
                           and node.count_publishers("/keypoints") > 0, 30.0):
             raise RuntimeError("keypoint_node did not come up within 30 s")
-        msgs = [rgb_to_image_msg(f) for f in frames]
+        msgs = [(rgb_to_image_msg(f), depth_to_image_msg(d) if depth else None) for f, d in frames]
         next_t = time.monotonic()
         for i in range(count + 30):
-            msg = msgs[i % len(msgs)]
+            msg, depth_msg = msgs[i % len(msgs)]
             msg.header.stamp.sec, msg.header.stamp.nanosec = i, 0
+            msg.header.frame_id = "camera"
             if i >= 30:  # the first second warms up
                 sent[i * 1_000_000_000] = time.perf_counter_ns()
             pub.publish(msg)
+            if depth_msg is not None:
+                depth_msg.header = msg.header
+                pub_depth.publish(depth_msg)
             next_t += 1 / 30
             spin_until(ex, lambda t=next_t: time.monotonic() >= t, 1.0, step=0.002)
         spin_until(ex, lambda: not sent, 1.0)
     arr = np.asarray(latencies)
-    return {"threads": threads, "received": len(arr), "sent": count, "p50_ms": round(float(np.percentile(arr, 50)), 2),
+    if not len(arr):
+        raise RuntimeError(f"keypoint_node answered none of {count} frames with keypoints"
+                           + (f" carrying 3D points ({without_points[0]} without)" if depth else ""))
+    return {"threads": threads, "depth": depth, "received": len(arr), "sent": count,
+            "without_points": without_points[0], "p50_ms": round(float(np.percentile(arr, 50)), 2),
             "p95_ms": round(float(np.percentile(arr, 95)), 2), "max_ms": round(float(arr.max()), 2)}
 
 
@@ -404,6 +435,8 @@ def cmd_bench_keypoints(args) -> int:
               "camera_fov_deg": sim.camera_fov_deg, "quality": quality(detector, probe, test, sim),
               "jitter": jitter(detector, sim), "speed": detector_speed(detector, size),
               "node_latency": node_latency(args.checkpoint, sim, threads=args.node_threads)}
+    if "probe_3d" in result["quality"]:
+        result["node_latency_3d"] = node_latency(args.checkpoint, sim, threads=args.node_threads, depth=True)
     print(format_report(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
@@ -477,4 +510,9 @@ def format_report(r: dict) -> str:
     lines.append(f"  image -> keypoints through keypoint_node (2 processes, node threads {n.get('threads', 1)}): "
                  f"p50 {n['p50_ms']} ms, p95 {n['p95_ms']} ms "
                  f"({n['received']}/{n['sent']} received)")
+    if "node_latency_3d" in r:
+        n3 = r["node_latency_3d"]
+        lines.append(f"  image + depth -> 3D keypoints through keypoint_node (use_depth, node threads {n3['threads']}): "
+                     f"p50 {n3['p50_ms']} ms, p95 {n3['p95_ms']} ms ({n3['received']}/{n3['sent']} with their "
+                     f"points)   target p95 <= 15 ms: {'met' if n3['p95_ms'] <= 15 else 'not met'}")
     return "\n".join(lines)
