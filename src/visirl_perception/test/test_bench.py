@@ -111,6 +111,7 @@ def test_with_depth_the_report_has_the_3d_probe_and_a_lifted_true_pixel_fixes_th
                             "node_latency_3d": {"threads": 1, "p50_ms": 6.0, "p95_ms": 8.0, "received": 3,
                                                 "sent": 3}})
     assert "3D keypoints" in report and "target median <= 0.5 cm" in report and "target p95 <= 15 ms: met" in report
+    assert report.count("best single keypoint") == 2 and 0 <= p3["small_cube_position"]["best_keypoint"]["keypoint"] < 2
 
 
 def test_the_recorded_cameras_are_read_and_must_agree(tmp_path):

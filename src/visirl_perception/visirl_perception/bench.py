@@ -212,6 +212,17 @@ def quality_3d(kp_train, kp_test, train_eps, test_eps, sim) -> dict:
                                      lift_depth_at(depth_train, stack(train_eps, lambda e: e.pixels[:, j])))
         true_te = camera.backproject(stack(test_eps, lambda e: e.pixels[:, j]),
                                      lift_depth_at(depth_test, stack(test_eps, lambda e: e.pixels[:, j])))
+        # The single keypoint that follows the object best in 3D (chosen on the probe's training frames), plus
+        # its median offset: how well one keypoint locates it, on the ground and lifted (cube) separately.
+        offsets = np.nanmedian(ytr[:, None] - p_train, axis=0)  # (K, 3)
+        train_err = np.nanmedian(np.linalg.norm(p_train + offsets - ytr[:, None], axis=-1), axis=0)
+        k = int(np.nanargmin(train_err))
+        err = np.linalg.norm(p_test[:, k] + offsets[k] - yte, axis=1)
+        ground = stack(test_eps, lambda e: e.small_cube[:, 2] < 0.03)
+        row["best_keypoint"] = {"keypoint": k, "median_error_cm": round(float(np.nanmedian(err)) * 100, 2),
+                                "cube_on_ground_median_cm": round(float(np.nanmedian(err[ground])) * 100, 2),
+                                "cube_lifted_median_cm": round(float(np.nanmedian(err[~ground])) * 100, 2)
+                                if (~ground).any() else None}
         # The lifted point lies on the object's surface, not at its centre: the training frames' median offset
         # is added (a fitted linear map would extrapolate from the few positions of a small training set).
         offset = np.nanmedian(ytr - true_tr, axis=0)
@@ -496,6 +507,9 @@ def format_report(r: dict) -> str:
                          f"R^2 {' / '.join(f'{x:.3f}' for x in v['linear_huber']['r2'])})   target median <= {target} cm: "
                          f"{'met' if met else 'not met'}; the true projection with depth: "
                          f"{v['true_pixel_with_depth']['median_error_cm']} cm")
+            b = v["best_keypoint"]
+            lines.append(f"      best single keypoint ({b['keypoint']}, + its offset): median {b['median_error_cm']} cm; "
+                         f"cube on the ground {b['cube_on_ground_median_cm']} cm, lifted {b['cube_lifted_median_cm']} cm")
     c = q["true_pixel_probe"]
     lines.append(f"  reference, linear probe from the TRUE projections in each view (a perfect keypoint): small cube "
                  f"{c['small_cube_position']['mean_error_cm']} cm (R^2 {' / '.join(f'{x:.3f}' for x in c['small_cube_position']['r2'])}), "
