@@ -41,9 +41,20 @@ def test_messages_are_installed_with_their_definitions():
     share = Path(get_package_share_directory("visirl_msgs"))
     for cls in (Keypoints, EpisodeStatus, Metric, TrainingProgress):
         assert (share / "msg" / f"{cls.__name__}.msg").is_file()
-    assert set(Keypoints.get_fields_and_field_types()) == {"header", "width", "height", "x", "y", "intensity"}
+    assert set(Keypoints.get_fields_and_field_types()) == {"header", "width", "height", "x", "y", "intensity",
+                                                           "points_frame_id", "points"}
     assert {"episode", "seed", "step", "phase", "done", "success"} <= set(EpisodeStatus.get_fields_and_field_types())
     assert {"stage", "iteration", "total", "loss", "metrics"} <= set(TrainingProgress.get_fields_and_field_types())
+
+
+def test_tf_message_is_built_in_the_workspace_with_upstreams_definition():
+    """tf2_msgs/TFMessage (no Jazzy wheel on PyPI): built from src/tf2_msgs, the type every ROS 2 tool expects."""
+    from tf2_msgs.msg import TFMessage
+
+    share = Path(get_package_share_directory("tf2_msgs"))
+    assert Path(get_package_prefix("tf2_msgs")) == ROOT / "install" / "tf2_msgs"
+    assert (share / "msg" / "TFMessage.msg").read_text().split() == ["geometry_msgs/TransformStamped[]", "transforms"]
+    assert TFMessage.get_fields_and_field_types() == {"transforms": "sequence<geometry_msgs/TransformStamped>"}
 
 
 def test_every_ament_python_package_is_checked():
