@@ -115,6 +115,11 @@ def test_the_default_live_launch_file_parses(tmp_path):
                                                    "record": str(tmp_path / "bag")})
     recorder = next(p for p in rec.processes if p.name == "recorder")
     assert str(tmp_path / "bag") in recorder.cmd
+    # depth:=true makes the camera an RGB-D one and the detector lift its keypoints (off by default)
+    for depth in ("false", "true"):
+        d = load_launch_file(default_launch_file(), {"run": str(tmp_path / "run"), "depth": depth})
+        cmds = {p.name: " ".join(map(str, p.cmd)) for p in d.processes}
+        assert f"render_depth:={depth}" in cmds["sim_node"] and f"use_depth:={depth}" in cmds["keypoint_node"], cmds
 
 
 def test_show_args_needs_no_files(tmp_path):

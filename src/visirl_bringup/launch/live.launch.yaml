@@ -1,7 +1,8 @@
 # The trained system live: `./visirl launch` (after `./visirl pipeline`). ROS 2 YAML launch format.
 #   ./visirl launch                          the pipeline's best policy, scene after scene, in real time
 #   ./visirl launch --record runs/live_bag   ... and record every topic (but the overlay) to a bag
-#   ./visirl launch run:=runs/other seed:=500 scenes_jitter:=0.08
+#   ./visirl launch run:=runs/other seed:=500 target_jitter:=0.08
+#   ./visirl launch depth:=true              an RGB-D camera: /keypoints carry 3D points in panda_link0
 # Watch it: Foxglove app > Open connection > Foxglove WebSocket > ws://localhost:8765 (foxglove:=false: no bridge).
 # In a second shell: ./visirl topic list | hz /camera/image_raw | echo /visirl/episode,
 # ./visirl service call /sim/reset "{seed: 7}", ./visirl param set /mpc_node iterations 20.
@@ -14,6 +15,7 @@ launch:
 - arg: {name: record, default: runs/live_bag, description: "bag folder the recorder writes (--record DIR)"}
 - arg: {name: target_jitter, default: "0.0", description: "m: > 0 moves the target cube per scene (0.08: moved-target scenes)"}
 - arg: {name: respawn, default: "true", description: "restart keypoint_node and mpc_node when they exit"}
+- arg: {name: depth, default: "false", description: "true: an RGB-D camera (depth, CameraInfo, /tf_static) and 3D keypoints (Keypoints.points)"}
 - arg: {name: mode, default: realtime, description: "sim_node mode: realtime (30 Hz wall clock) or fast"}
 - arg: {name: foxglove, default: "true", description: "serve the graph to the Foxglove app on ws://127.0.0.1:PORT"}
 - arg: {name: foxglove_port, default: "8765", description: "foxglove_bridge's WebSocket port"}
@@ -31,6 +33,7 @@ launch:
     - {name: command_timeout, value: 0.25}
     - {name: publish_clock, value: true}
     - {name: big_cube_jitter, value: $(var target_jitter)}
+    - {name: render_depth, value: $(var depth)}
 
 - node:
     pkg: visirl_perception
@@ -40,6 +43,7 @@ launch:
     param:
     - {from: $(var run)/live/params.yaml}
     - {name: use_sim_time, value: true}
+    - {name: use_depth, value: $(var depth)}
 
 - node:
     pkg: visirl_planner
