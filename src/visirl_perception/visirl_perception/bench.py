@@ -95,14 +95,16 @@ def recorded_sim_config(folders, image_size: int):
     return SimConfig.from_mapping({**recorded_cameras(folders), "image_size": image_size})
 
 
+def stack(eps, fn) -> np.ndarray:
+    """fn(episode) of every episode, concatenated along the frames."""
+    return np.concatenate([fn(e) for e in eps])
+
+
 def quality(detector, train_eps, test_eps, sim=None) -> dict:
     """sim: the SimConfig the episodes were recorded with (its cameras project the labels into each view);
     default: the cameras the detector was trained on."""
     from visirl_perception.keypoint_net import detect_all
     from visirl_perception.train import sim_config_for
-
-    def stack(eps, fn):
-        return np.concatenate([fn(e) for e in eps])
 
     sim = sim or sim_config_for(detector)
     views = range(detector.cfg.views)
@@ -192,9 +194,6 @@ def quality_3d(kp_train, kp_test, train_eps, test_eps, sim) -> dict:
 
     camera = SceneCamera(sim.camera_eye, sim.camera_target, sim.camera_fov_deg, sim.camera_near,
                          sim.camera_far).pinhole(sim.image_size)
-
-    def stack(eps, fn):
-        return np.concatenate([fn(e) for e in eps])
 
     depth_train, depth_test = stack(train_eps, lambda e: e.depth), stack(test_eps, lambda e: e.depth)
     p_train, p_test = lift_keypoints(kp_train, depth_train, camera), lift_keypoints(kp_test, depth_test, camera)

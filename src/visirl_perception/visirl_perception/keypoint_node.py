@@ -81,7 +81,8 @@ class KeypointNode(Node):
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self.transforms = StaticTransforms()
             self.info: CameraInfo | None = None
-            self.sync = ExactTimeSync(2, self.on_image_and_depth)
+            self.sync = ExactTimeSync(2, self.on_image)  # called with (image, depth) of one stamp
+            self._camera: PinholeCamera | None = None  # derived from info and transforms; None: not yet
             for slot, topic in enumerate(("/camera/image_raw", "/camera/depth/image_raw")):
                 self.create_subscription(Image, topic, lambda m, k=slot: self.sync.add(k, stamp_to_ns(m.header.stamp), m),
                                          qos_profile_sensor_data)
@@ -124,32 +125,30 @@ class KeypointNode(Node):
             overlay = rgb_to_image_msg(draw_keypoints(rgb, kp))
             overlay.header = msg.header
             self.pub_overlay.publish(overlay)
-
-
-    def on_image_and_depth(self, image: Image, depth: Image) -> None:
-        self.on_image(image, depth)
-
     def on_camera_info(self, msg: CameraInfo) -> None:
-        self.info = msg
+        self.info, self._camera = msg, None
 
     def on_tf_static(self, msg: TFMessage) -> None:
         try:
             self.transforms.add(msg.transforms)
         except MessageError as exc:
             self.bad(exc.kind, f"dropped a /tf_static message: {exc}")
+            return
+        self._camera = None
 
     def camera(self, frame_id: str) -> PinholeCamera | None:
         """The calibration of the camera whose image has `frame_id`: K from CameraInfo (of that frame), its pose
-        in base_frame from /tf_static; None while either is missing or unusable."""
+        in base_frame from /tf_static; None while either is missing or unusable. Derived once per calibration
+        message, not per frame."""
         if self.info is None or self.info.header.frame_id != frame_id:
             return None
-        pose = self.transforms.lookup(self.base_frame, frame_id)
-        if pose is None:
-            return None
-        try:
-            return PinholeCamera(np.asarray(self.info.k, float).reshape(3, 3), pose)
-        except ValueError:
-            return None
+        if self._camera is None:
+            pose = self.transforms.lookup(self.base_frame, frame_id)
+            try:
+                self._camera = None if pose is None else PinholeCamera(np.asarray(self.info.k, float).reshape(3, 3), pose)
+            except ValueError:
+                return None
+        return self._camera
 
 
 main = main_for(KeypointNode)
