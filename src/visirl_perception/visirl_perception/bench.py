@@ -189,11 +189,9 @@ def quality_3d(kp_train, kp_test, train_eps, test_eps, sim) -> dict:
     (visirl_perception.keypoints_3d), then the same linear probes to the small cube's and the grasp point's
     positions (least squares and Huber); the reference lifts the TRUE projection of each object's centre (plus
     the median offset from the surface to the centre on the training frames)."""
-    from visirl_description.cameras import SceneCamera
     from visirl_perception.keypoints_3d import lift_keypoints
 
-    camera = SceneCamera(sim.camera_eye, sim.camera_target, sim.camera_fov_deg, sim.camera_near,
-                         sim.camera_far).pinhole(sim.image_size)
+    camera = sim.scene_camera().pinhole(sim.image_size)
 
     depth_train, depth_test = stack(train_eps, lambda e: e.depth), stack(test_eps, lambda e: e.depth)
     p_train, p_test = lift_keypoints(kp_train, depth_train, camera), lift_keypoints(kp_test, depth_test, camera)

@@ -65,16 +65,14 @@ def camera_transforms(config: SimConfig, frame_id: str, stamp) -> list[Transform
 def camera_info_msg(config: SimConfig, frame_id: str) -> CameraInfo:
     """Pinhole intrinsics of the square simulated camera (no distortion); with two views, of the first (left)
     one: the second has the same intrinsics, its pixels offset by image_size in u."""
-    import math
-
     n = config.image_size
-    f = 0.5 * n / math.tan(math.radians(config.camera_fov_deg) / 2)
+    k = config.scene_camera().intrinsics(n)
     info = CameraInfo()
     info.header.frame_id = frame_id
     info.width = info.height = n
     info.distortion_model = "plumb_bob"
     info.d = [0.0] * 5
-    info.k = [f, 0.0, n / 2, 0.0, f, n / 2, 0.0, 0.0, 1.0]
+    info.k = [float(v) for v in k.ravel()]
     info.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-    info.p = [f, 0.0, n / 2, 0.0, 0.0, f, n / 2, 0.0, 0.0, 0.0, 1.0, 0.0]
+    info.p = [float(v) for v in np.c_[k, np.zeros(3)].ravel()]
     return info
