@@ -105,3 +105,33 @@ def test_checkout_domain_id_agrees_with_the_script():
     out = subprocess.run(["bash", "-c", 'eval "$(./visirl env)" && echo $ROS_DOMAIN_ID'], cwd=ROOT, env=env,
                          capture_output=True, text=True, timeout=120)
     assert int(out.stdout.strip().splitlines()[-1]) == checkout_domain_id(str(ROOT))
+
+
+def test_domain_claims_are_exclusive_between_processes_and_end_with_them(ros_context):
+    """claim_domain_id: a process never gets a domain another one holds (this test session's included), and a
+    killed process's claim is free again."""
+    import subprocess
+    import sys
+
+    ours = ros_context.get_domain_id()
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}  # only the locks may keep them apart
+    code = ("import sys, time; from visirl_ros.ros_env import claim_domain_id; "
+            "print(claim_domain_id(start=int(sys.argv[1])), flush=True); time.sleep(120)")
+
+    def holder(start: int) -> tuple[subprocess.Popen, int]:
+        p = subprocess.Popen([sys.executable, "-c", code, str(start)], env=env, stdout=subprocess.PIPE, text=True)
+        return p, int(p.stdout.readline())
+
+    first, d1 = holder(ours)
+    second, d2 = holder(d1)
+    try:
+        assert len({ours, d1, d2}) == 3
+        first.kill()
+        first.wait(30)
+        third, d3 = holder(d1)
+        third.kill()
+        assert d3 == d1
+    finally:
+        for p in (first, second):
+            p.kill()
+            p.wait(30)

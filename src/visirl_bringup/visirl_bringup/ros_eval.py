@@ -37,12 +37,11 @@ def run_episodes_ros(policy: str, models: Path, demos_z, mpc_cfg, sim, seeds, re
     the expert), with their joints demos_q (D, T, 9) and commands demos_u (D, T, 8) where known."""
     from visirl_ros.node import private_node
     from visirl_ros.processes import launched
-    from visirl_ros.ros_env import session_domain_id
+    from visirl_ros.ros_env import claimed_domain
 
     seeds = [int(s) for s in seeds]
-    domain = session_domain_id(os.getpid() + 53)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    with tempfile.TemporaryDirectory(prefix="visirl_eval_ros_") as tmp:
+    with claimed_domain() as domain, tempfile.TemporaryDirectory(prefix="visirl_eval_ros_") as tmp:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
         commands, ready_topics = _graph(policy, models, (demos_z, demos_q, demos_u), mpc_cfg, sim, seeds[0], Path(tmp))
         with launched(commands, env) as procs, private_node(f"_visirl_eval_{os.getpid()}", domain) as (node, ex):
             graph = _EvalGraph(node, ex, procs, expert=policy == "expert")

@@ -290,13 +290,12 @@ def node_latency(checkpoint: Path, sim, count: int = 300, threads: int = 1, dept
     from visirl_ros.convert import depth_to_image_msg, rgb_to_image_msg, stamp_to_ns
     from visirl_ros.processes import check_alive, executable, launched
     from visirl_ros.ros_args import ros_args
-    from visirl_ros.ros_env import session_domain_id
+    from visirl_ros.ros_env import claimed_domain
     from visirl_ros.node import private_node, spin_until
 
     sim = dataclasses.replace(sim, render_depth=depth)
     with PandaPickPlaceEnv(sim) as env:
         frames = [(o.rgb, o.depth) for o in (env.reset(s) for s in range(10))]
-    domain = session_domain_id(os.getpid() + 53)
     latencies: list[float] = []
     sent: dict[int, int] = {}
 
@@ -311,7 +310,7 @@ def node_latency(checkpoint: Path, sim, count: int = 300, threads: int = 1, dept
 
     command = [executable("visirl_perception", "keypoint_node"),
                *ros_args({"checkpoint": str(checkpoint), "threads": threads, "use_depth": depth})]
-    with launched([command], dict(os.environ, ROS_DOMAIN_ID=str(domain))) as procs, \
+    with claimed_domain() as domain, launched([command], dict(os.environ, ROS_DOMAIN_ID=str(domain))) as procs, \
             private_node("_visirl_latency_probe", domain) as (node, ex):
         node.create_subscription(Keypoints, "/keypoints", on_kp, 10)
         pub = node.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)

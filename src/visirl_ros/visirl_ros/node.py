@@ -145,19 +145,31 @@ def wait_for_topic(node: Node, topic: str, timeout: float, executor=None) -> lis
 
 
 def discover(node: Node, max_seconds: float, settle: float = 0.4, executor=None) -> list[tuple[str, list[str]]]:
-    """Spin until the topic graph has stopped changing for `settle` s (at most `max_seconds`)."""
+    """Spin until the topic graph has stopped changing for `settle` s while every other node's endpoints are
+    known (at most `max_seconds`). A node's name arrives before its endpoints (Fast DDS announces them apart;
+    under load the endpoints can come seconds later): a node without a single known publisher (every rclpy
+    node has /rosout) is not discovered yet."""
     executor = executor or node.executor or _own_executor(node)
     deadline = time.monotonic() + max_seconds
     last, last_change = None, time.monotonic()
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.05)
         now = sorted((n, sorted(t)) for n, t in node.get_topic_names_and_types())
-        others = [n for n in node.get_node_names() if n != node.get_name()]
         if now != last:
             last, last_change = now, time.monotonic()
-        elif others and time.monotonic() - last_change >= settle:
+        elif time.monotonic() - last_change >= settle and _others_known(node):
             break
     return sorted((n, sorted(t)) for n, t in node.get_topic_names_and_types())
+
+
+def _others_known(node: Node) -> bool:
+    """At least one other node in the graph, and a publisher known of each."""
+    others = [(n, ns) for n, ns in node.get_node_names_and_namespaces()
+              if (n, ns) != (node.get_name(), node.get_namespace())]
+    try:
+        return bool(others) and all(node.get_publisher_names_and_types_by_node(n, ns) for n, ns in others)
+    except Exception:  # a node that left between the two calls: look again
+        return False
 
 
 def _own_executor(node: Node) -> SingleThreadedExecutor:

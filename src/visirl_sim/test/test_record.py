@@ -103,13 +103,14 @@ def test_every_bag_has_one_message_per_step_on_every_per_step_topic(demos):
     still had 62 messages to come, which then went into the next episode's bag)."""
     import collections
 
-    from visirl_sim.record import OPTIONAL_TOPICS, PER_STEP_TOPICS
+    from visirl_sim.record import LATCHED_TOPICS, PER_STEP_OPTIONAL, PER_STEP_TOPICS
     from visirl_ros.bag import BagReader
 
     out, records = demos
     for r in records:
         with BagReader(out / r.bag) as bag:
             counts = collections.Counter(m.topic for m in bag.messages())
-        per_step = (*PER_STEP_TOPICS, *OPTIONAL_TOPICS, "/visirl/expert_phase")  # recorded with the depth image
+        per_step = (*PER_STEP_TOPICS, *PER_STEP_OPTIONAL, "/visirl/expert_phase")  # recorded with the depth image
         assert {counts[t] for t in per_step} == {r.steps + 1}, counts
+        assert {counts[t] for t in LATCHED_TOPICS} == {1}, counts  # the calibration, once at the start
         assert counts["/joint_commands"] == r.steps, counts

@@ -17,8 +17,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from visirl_description.cameras import PinholeCamera
+from visirl_description.panda import BASE_FRAME
 from visirl_ros.bag import BagError, BagReader, ensure_type, workspace_typestore
 from visirl_ros.convert import MessageError, depth_msg_to_array
+from visirl_ros.transforms import StaticTransforms
 
 _STAMPED = {
     "/camera/image_raw": "image",
@@ -47,6 +50,7 @@ class Episode:
     pixels: np.ndarray  # (T, 3, 2) image projections (u, v) px of small cube, big cube, gripper
     phase: list[str] = field(default_factory=list)  # (T,) controller phase reported at each step
     depth: np.ndarray | None = None  # (T, H, W) float32 m along the optical axis (0: no reading), if recorded
+    camera: PinholeCamera | None = None  # the calibration the bag carries (CameraInfo + /tf_static), if it does
     seed: int = -1
     success: bool = False
     reason: str = ""
@@ -66,6 +70,24 @@ def _decode(store, data: bytes, type_name: str):
 
 
 DEPTH_TOPIC = "/camera/depth/image_raw"
+CALIBRATION_TOPICS = ("/camera/camera_info", "/tf_static")
+
+
+def _camera(path: Path, info, tf_messages: list) -> PinholeCamera | None:
+    """The colour camera's calibration as a recorded graph published it: CameraInfo's K and the pose of its
+    optical frame (the info's frame_id) in the robot's base frame from /tf_static; None without either."""
+    if info is None or not tf_messages:
+        return None
+    transforms = StaticTransforms()
+    try:
+        for msg in tf_messages:
+            transforms.add(msg.transforms)
+        pose = transforms.lookup(BASE_FRAME, str(info.header.frame_id))
+        if pose is None:
+            raise BagError(f"{path}: /tf_static does not connect {info.header.frame_id!r} to {BASE_FRAME!r}")
+        return PinholeCamera(np.asarray(info.k, dtype=np.float64).reshape(3, 3), pose)
+    except (MessageError, ValueError) as exc:
+        raise BagError(f"{path}: bad camera calibration: {exc}") from None
 
 
 def _stamp(msg) -> int:
@@ -89,13 +111,18 @@ def load_episode(path: str | Path, rate_hz: float | None = 5.0, control_hz: int 
         for info in topics.values():
             ensure_type(store, info.type)
         depths: dict[int, object] = {}
-        wanted = list(_STAMPED) + ["/joint_commands"] + ([DEPTH_TOPIC] if DEPTH_TOPIC in topics else [])
-        for m in bag.messages(wanted):
+        info, tf_messages = None, []
+        optional = [t for t in (DEPTH_TOPIC, *CALIBRATION_TOPICS) if t in topics]
+        for m in bag.messages(list(_STAMPED) + ["/joint_commands"] + optional):
             msg = _decode(store, m.data, m.type)
             if m.topic == "/joint_commands":
                 commands.append(np.asarray(msg.data, dtype=np.float64))
             elif m.topic == DEPTH_TOPIC:
                 depths[_stamp(msg)] = msg
+            elif m.topic == "/camera/camera_info":
+                info = msg
+            elif m.topic == "/tf_static":
+                tf_messages.append(msg)
             else:
                 steps.setdefault(_stamp(msg), {})[_STAMPED[m.topic]] = msg
     complete = sorted(s for s, parts in steps.items() if len(parts) == len(_STAMPED))
@@ -156,6 +183,7 @@ def load_episode(path: str | Path, rate_hz: float | None = 5.0, control_hz: int 
         pixels=arr("privileged", lambda m: np.stack([np.asarray(m.pixel_u), np.asarray(m.pixel_v)], axis=1)),
         phase=[rows[i]["episode"].phase for i in keep],
         depth=depth,
+        camera=_camera(path, info, tf_messages),
         seed=int(last.seed),
         success=bool(last.success),
         reason=str(last.reason),

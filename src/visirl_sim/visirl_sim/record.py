@@ -33,10 +33,15 @@ TOPICS = {
     "/visirl/privileged": "visirl_msgs/msg/PrivilegedState",
     "/visirl/expert_phase": "std_msgs/msg/String",
 }
-#: Recorded as well where the simulator renders them (SimConfig.render_depth: the RGB-D camera's depth image).
-OPTIONAL_TOPICS = {"/camera/depth/image_raw": "sensor_msgs/msg/Image"}
+#: Recorded as well where the simulator renders them (SimConfig.render_depth): the RGB-D camera's depth image
+#: and, to lift its pixels into the base frame offline, the camera's pose on /tf_static.
+OPTIONAL_TOPICS = {"/camera/depth/image_raw": "sensor_msgs/msg/Image", "/tf_static": "tf2_msgs/msg/TFMessage"}
+#: Latched topics (transient local, published once): written at the start of every episode bag.
+LATCHED_TOPICS = ("/camera/camera_info", "/tf_static")
 #: Topics with one message per control step in a recorded bag (with the expert's phase; commands one fewer).
 PER_STEP_TOPICS = ("/camera/image_raw", "/joint_states", "/clock", "/visirl/episode", "/visirl/privileged")
+#: Optional topics with one message per control step.
+PER_STEP_OPTIONAL = ("/camera/depth/image_raw",)
 
 #: Expert settings for exploration data (`collect`).
 COLLECT_EXPERT = {
@@ -70,12 +75,12 @@ class Recorder:
         self.last_rx = time.monotonic()
         self.phase = ""
         self.status = None
-        self.camera_info: bytes | None = None  # the latched /camera/camera_info, once it arrived
+        self.latched: dict[str, bytes] = {}  # the latched topics' messages, once they arrived
         self.reset_client = node.create_client(ResetEpisode, "/sim/reset")
         self.subscriptions = {}
         self.topics = {**TOPICS, **(OPTIONAL_TOPICS if depth else {})}
         for topic, type_name in self.topics.items():
-            latched = topic == "/camera/camera_info"
+            latched = topic in LATCHED_TOPICS
             qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
             self.subscriptions[topic] = node.create_subscription(
@@ -106,8 +111,8 @@ class Recorder:
         from visirl_msgs.msg import EpisodeStatus
 
         self.last_rx = time.monotonic()
-        if topic == "/camera/camera_info":
-            self.camera_info = data
+        if topic in LATCHED_TOPICS:
+            self.latched[topic] = data
         elif topic == "/visirl/expert_phase":
             self.phase = deserialize_message(data, String).data
         elif topic == "/visirl/episode":
@@ -120,9 +125,9 @@ class Recorder:
 
         self.bag = BagWriter(path, self.storage)
         for topic, type_name in self.topics.items():
-            self.bag.add_topic(topic, type_name, [make_qos(True, topic == "/camera/camera_info", 100)])
-        if self.camera_info is not None:  # latched: written once at the start of every episode bag
-            self.bag.write("/camera/camera_info", time.time_ns(), self.camera_info)
+            self.bag.add_topic(topic, type_name, [make_qos(True, topic in LATCHED_TOPICS, 100)])
+        for topic, data in self.latched.items():  # latched: written once at the start of every episode bag
+            self.bag.write(topic, time.time_ns(), data)
 
     def close(self) -> dict[str, int]:
         counts = dict(self.bag.counts)
@@ -147,11 +152,11 @@ class RecordSession:
     def __enter__(self) -> "RecordSession":
         from visirl_ros.processes import check_alive, executable, launched
         from visirl_ros.ros_args import ros_args
-        from visirl_ros.ros_env import session_domain_id
+        from visirl_ros.ros_env import claimed_domain
         from visirl_ros.node import private_node, spin_until
 
-        # A domain of our own: a live graph in the user's domain, or another worker, cannot mix in.
-        domain = session_domain_id(os.getpid() + 37)
+        # A domain of our own: a live graph in the user's domain, another worker or a test cannot mix in.
+        domain = self._stack.enter_context(claimed_domain())
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
         sim_params = {"mode": "lockstep", "lockstep_timeout": 0.0, "lockstep_wait_subscribers": 2,  # expert + us
                       "seed": 0, "image_size": self.image_size, "max_steps": self.max_steps, **self.sim}
@@ -168,7 +173,8 @@ class RecordSession:
                               and all(node.count_subscribers(t) >= 2 for t in
                                       ("/visirl/episode", "/joint_states", "/visirl/privileged"))
                               and rec.matched([t for t in rec.topics if t != "/clock"])
-                              and rec.camera_info is not None, 60.0):  # latched: every bag starts with it
+                              and all(t in rec.latched for t in LATCHED_TOPICS if t in rec.topics),
+                              60.0):  # latched: every bag starts with them
                 raise RuntimeError("sim_node / expert_node did not come up within 60 s")
         except BaseException:
             self._stack.close()
@@ -222,7 +228,7 @@ class RecordSession:
             # others (a sample lost on loopback under load waits for its reliable repair, holding back the
             # ones after it): wait for the counts, not for a quiet moment.
             n = rec.count("/visirl/expert_phase")
-            topics = [t for t in (*PER_STEP_TOPICS, *OPTIONAL_TOPICS)
+            topics = [t for t in (*PER_STEP_TOPICS, *PER_STEP_OPTIONAL)
                       if t in rec.subscriptions and rec.subscriptions[t].get_publisher_count() > 0]
 
             def missing() -> dict[str, int]:

@@ -19,29 +19,13 @@ from typing import Callable
 import pytest
 
 from visirl_ros.node import DEFAULT_TIMEOUT_S, spin_until  # noqa: F401  (re-exported)
-from visirl_ros.ros_env import (DISCOVERY_RANGE_VAR, DOMAIN_ID_VAR, apply_network_defaults,
-                                  checkout_domain_id, session_domain_id)
-
-_SESSION_DOMAIN_VAR = "VISIRL_TEST_SESSION_DOMAIN"  # the run's domain, handed to pytest-xdist's workers
-
-
-def _domain_after(base: int, k: int, avoid: int) -> int:
-    """The k-th domain id after `base` in 1..100, skipping `avoid` (the checkout's: the user's live graph)."""
-    ids = [d for d in range(1, 101) if d != avoid]
-    start = ids.index(base) if base in ids else 0
-    return ids[(start + k) % len(ids)]
+from visirl_ros.ros_env import DISCOVERY_RANGE_VAR, DOMAIN_ID_VAR, apply_network_defaults, claim_domain_id
 
 
 def pytest_configure(config) -> None:
-    avoid = checkout_domain_id(os.environ.get("VISIRL_ROOT", os.getcwd()))
-    worker = os.environ.get("PYTEST_XDIST_WORKER", "")  # gw0, gw1, ... when the run is spread by pytest-xdist
-    domain = os.environ.get("VISIRL_TEST_DOMAIN_ID")
-    if worker.startswith("gw") and os.environ.get(_SESSION_DOMAIN_VAR):
-        # each worker a domain of its own, next to the run's, so that parallel tests never see each other
-        domain = str(_domain_after(int(os.environ[_SESSION_DOMAIN_VAR]), int(worker[2:]) + 1, avoid))
-    elif not domain:
-        domain = str(_domain_after(session_domain_id(), 0, avoid))
-        os.environ[_SESSION_DOMAIN_VAR] = domain
+    # Each pytest process (the run, and each pytest-xdist worker gw0, gw1, ...) claims a domain no other
+    # visirl process on the machine holds: parallel tests, recording sessions and evaluations never meet.
+    domain = os.environ.get("VISIRL_TEST_DOMAIN_ID") or str(claim_domain_id())
     os.environ[DOMAIN_ID_VAR] = domain
     os.environ[DISCOVERY_RANGE_VAR] = "LOCALHOST"
     apply_network_defaults()
