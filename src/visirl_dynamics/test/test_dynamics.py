@@ -310,3 +310,103 @@ def test_action_response_compares_sim_and_model_per_joint():
             assert pred.any()
             assert x["model_px"] == pytest.approx(np.linalg.norm(pred, axis=-1).sum(), abs=0.02), x
             assert x["cosine"] == pytest.approx(_cosine(real[j], pred), abs=0.01), x
+
+
+def _cartesian_model(seed=0) -> DynamicsModel:
+    return _model(seed, state="points", actions="cartesian", ensemble=2)
+
+
+def test_a_model_of_3d_points_under_end_effector_actions_rolls_out_and_differentiates():
+    """state "points" (m, no image scaling) with the 5-value end-effector action: no joint prior, the fast
+    rollout is the step-by-step forward, the hand-written reverse mode equals autograd."""
+    m = _cartesian_model()
+    assert m.action_dim == 5 and not m.uses_prior and m.error_unit == "cm"
+    for p in m.parameters():
+        p.requires_grad_(False)
+    g = torch.Generator().manual_seed(3)
+    z, q, qp = torch.rand(3, K, 3, generator=g), torch.rand(3, 9, generator=g), torch.rand(3, 9, generator=g)
+    a = torch.rand(3, 6, 5, generator=g) * 2 - 1
+    with torch.no_grad():
+        zr, qr = m.rollout(z, q, qp, a)
+        n1, n2 = m(z, q, qp, a[:, 0])
+    torch.testing.assert_close(zr[:, 1], n1, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(qr[:, 1], n2, atol=1e-4, rtol=1e-4)
+    gz, gq = torch.randn(3, 7, K, 3, generator=g), torch.randn(3, 7, 9, generator=g)
+    d = a.clone().requires_grad_(True)
+    zz, qq = m.rollout(z, q, qp, d)
+    (ref,) = torch.autograd.grad((zz * gz).sum() + (qq * gq).sum(), d)
+    _, _, cache = m.rollout_cached(z, q, qp, a)
+    torch.testing.assert_close(m.rollout_vjp(cache, gz, gq), ref, rtol=1e-4, atol=1e-4)
+
+
+def test_windows_take_the_lifted_points_and_the_demonstrators_end_effector_actions():
+    from visirl_description.actions import ActionSpace
+    from visirl_dynamics.data import model_inputs
+
+    rng = np.random.default_rng(0)
+    q = np.tile(np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, 0.04, 0.04]), (6, 1)) + 0.02 * rng.standard_normal((6, 9))
+    u = q[:, :8] + 0.05 * rng.standard_normal((6, 8))
+    seq = Sequence("ep@0", np.zeros((6, K, 3), np.float32), q, u, np.zeros((6, 3)), np.zeros((6, 3)),
+                   points=rng.standard_normal((6, K, 3)).astype(np.float32))
+    w = make_windows([seq], 2, state="points", actions="cartesian")
+    assert w.du.shape == (4, 2, 5)
+    np.testing.assert_allclose(w.du[0], ActionSpace().demo_actions(q, u)[:2], atol=1e-6)
+    np.testing.assert_array_equal(w.z[1], seq.points[1:4])
+    with pytest.raises(ValueError, match="render_depth"):
+        model_inputs(Sequence("x@0", seq.z, q, u, seq.gripper, seq.small_cube), state="points")
+
+
+class _LinearCartesianModel:
+    """z' = z + a @ B: a known 3D response (cm per unit action) to each end-effector action dimension."""
+
+    def __init__(self, response_cm: np.ndarray, delta: float):
+        self.b = torch.as_tensor(response_cm, dtype=torch.float32).reshape(5, -1) / (100.0 * delta)
+
+    def rollout(self, z0, q0, q_prev0, a):
+        zs = [z0]
+        for t in range(a.shape[1]):
+            zs.append(zs[-1] + (a[:, t] @ self.b).reshape(z0.shape))
+        return torch.stack(zs, 1), None
+
+
+def test_cartesian_response_compares_sim_and_model_per_action_dimension():
+    """The simulator's response to each end-effector action dimension, computed here on its own (a fresh
+    episode each, the action executed through the IK with the command ramped over the 0.2 s step, the keypoints
+    lifted with the depth image): a model with exactly that response has gain and cosine 1, its negation -1."""
+    from visirl_description.actions import ActionSpace
+    from visirl_description.panda import FINGER_OPEN
+    from visirl_dynamics.bench import CARTESIAN_DIMENSIONS, cartesian_response
+    from visirl_perception.keypoint_net import images_to_tensor
+    from visirl_perception.keypoints_3d import lift_keypoints
+    from visirl_perception.train import sim_config_for
+    from visirl_sim.panda_env import PandaPickPlaceEnv
+
+    det, seed, delta = _ArmDetector(), 9003, 0.25
+    sim = sim_config_for(det, render_depth=True)
+    camera, space = sim.scene_camera().pinhole(64), ActionSpace()
+    points = []
+    for j in [None] + list(range(5)):
+        with PandaPickPlaceEnv(sim) as env:
+            obs = env.reset(seed)
+            for _ in range(12):
+                obs, _ = env.step(env.last_command)
+            q0, c_prev = obs.joint_position.copy(), obs.last_command.copy()
+            a = np.array([0.0, 0.0, 0.0, 0.0, c_prev[7] / FINGER_OPEN * 2 - 1])
+            if j is not None:
+                a[j] += delta if a[j] + delta <= 1 else -delta
+            cmd = space.command(a, q0)
+            for k in range(6):
+                obs, _ = env.step(c_prev + (k + 1) / 6 * (cmd - c_prev))
+            points.append(lift_keypoints(det(images_to_tensor(obs.rgb))[0].numpy(), obs.depth, camera))
+    sign = np.array([1, 1, 1, 1, -1.0])  # the fingers start open: their step is a step closed
+    real = 100.0 * (np.array(points[1:]) - points[0]) * sign[:, None, None]  # (5, K, 3) cm
+    moved = np.linalg.norm(real, axis=-1).sum(-1)
+    assert np.all(moved[:3] > 0.5), moved  # a 2 cm step of the hand moves its keypoints
+    for s in (1, -1):
+        r = cartesian_response(_LinearCartesianModel(s * real, delta), det, seeds=(seed,), poses=(0,), delta=delta)
+        assert [x["dimension"] for x in r["dimensions"]] == list(CARTESIAN_DIMENSIONS)
+        for x, cm in zip(r["dimensions"], moved):
+            assert x["sim"] == pytest.approx(cm, abs=0.02), x
+            assert x["model"] == pytest.approx(cm, abs=0.02), x
+            if cm > 0.05:
+                assert x["gain"] == pytest.approx(s, abs=0.02) and x["cosine"] == pytest.approx(s, abs=0.02), x

@@ -46,8 +46,9 @@ def cmd_train_dynamics(args) -> int:
     err = record.get("val_errors")
     tail = ""
     if err:
-        tail = (f"; held-out open loop: keypoints {err['keypoints_px'][0]:.2f} px after 1 step, "
-                f"{err['keypoints_px'][-1]:.2f} px after {len(err['keypoints_px'])} "
+        unit = err.get("keypoint_unit", "px")
+        tail = (f"; held-out open loop: keypoints {err['keypoints_px'][0]:.2f} {unit} after 1 step, "
+                f"{err['keypoints_px'][-1]:.2f} {unit} after {len(err['keypoints_px'])} "
                 f"(no change: {err['no_change_keypoints_px'][0]:.2f} / {err['no_change_keypoints_px'][-1]:.2f})")
     print(f"dynamics: {train_cfg.iterations} iterations on {record['windows_train']} windows in "
           f"{record.get('seconds', 0):.0f} s{tail} -> {args.out} (+ {args.out.stem}_loss.png)")

@@ -21,9 +21,23 @@ class DynamicsConfig:
     """Independently initialised members trained on different batches; predictions are their mean."""
     joint_prior: bool = True
     """Predict the joints as q + du (a position-controlled arm reaches its target within a 0.2 s step) plus a
-    learned correction, instead of learning the whole change (which confuses command and momentum)."""
+    learned correction, instead of learning the whole change (which confuses command and momentum). Joint
+    actions only."""
+    state: str = "image"
+    """What the keypoints are: "image" (x px, y px, intensity of the detector's heatmaps) or "points" (x, y, z m
+    in the robot's base frame: the image keypoints lifted with the RGB-D camera's depth image and calibration,
+    data recorded with `--sim render_depth=true`)."""
+    actions: str = "joint"
+    """What the model is driven by: "joint" (the 8-value joint-position command minus the joints: the paper's)
+    or "cartesian" (the end-effector action of visirl_description.actions with its default ActionConfig: the
+    grasp frame's step, its yaw and the finger opening, 5 values in [-1, 1], turned into a joint command by the
+    robot's own IK)."""
 
     def __post_init__(self) -> None:
+        if self.state not in ("image", "points"):
+            raise ValueError(f"DynamicsConfig: state must be image or points, got {self.state!r}")
+        if self.actions not in ("joint", "cartesian"):
+            raise ValueError(f"DynamicsConfig: actions must be joint or cartesian, got {self.actions!r}")
         if not 1 <= self.num_keypoints <= 64:
             raise ValueError("DynamicsConfig: num_keypoints must be in [1, 64]")
         if self.image_size < 8:

@@ -5,11 +5,17 @@ An episode's 30 Hz frames go through the keypoint detector once; the result is c
 Cutting the 30 Hz stream into 5 Hz steps can start at control step 0..5: each start ("phase") gives one
 5 Hz sequence, so one episode yields up to 6 sequences of transitions.
 
+Where the episodes were recorded with the RGB-D camera's depth and its calibration (`--sim render_depth=true`),
+each keypoint is lifted into a 3D point of the robot's base frame as well (visirl_perception.keypoints_3d), with
+the calibration the bag carries (CameraInfo, /tf_static).
+
 Conventions (shapes with T = 5 Hz steps, K keypoints):
-  z  (T, K, 3)  keypoints (x px, y px, intensity)
-  q  (T, 9)     joint positions (7 arm rad + 2 fingers m)
-  u  (T, 8)     absolute joint-position command in force over [t, t+1) (7 arm + finger), as recorded
-The model's action is the command relative to the current joints: `relative_action(u, q)`.
+  z       (T, K, 3)  keypoints (x px, y px, intensity)
+  points  (T, K, 3)  the keypoints lifted into the base frame (m), where the episodes have depth
+  q       (T, 9)     joint positions (7 arm rad + 2 fingers m)
+  u       (T, 8)     absolute joint-position command in force over [t, t+1) (7 arm + finger), as recorded
+The model's action is the command relative to the current joints, `relative_action(u, q)`, or the end-effector
+action that reaches it (`model_inputs`, DynamicsConfig.actions).
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ if TYPE_CHECKING:
     import torch
 
 CONTROL_PER_STEP = 6  # 30 Hz control steps per 5 Hz learning step
+CACHE_FORMAT = "2"  # of the keypoint cache (2: with the lifted 3D points); part of its key
 
 
 @dataclass
@@ -42,6 +49,7 @@ class Sequence:
     small_cube: np.ndarray  # (T, 3) privileged (evaluation only)
     phase: list[str] = field(default_factory=list)  # expert phase per step (evaluation only)
     seed: int = -1
+    points: np.ndarray | None = None  # (T, K, 3) float32 m in the base frame, where the episode has depth
 
     def __len__(self) -> int:
         return len(self.q)
@@ -50,6 +58,22 @@ class Sequence:
 def relative_action(u: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Absolute command(s) (..., 8) -> command minus current joints (..., 8); the finger uses joint 7."""
     return u - q[..., :8]
+
+
+def model_inputs(seq: Sequence, state: str = "image", actions: str = "joint") -> tuple[np.ndarray, np.ndarray]:
+    """A sequence's keypoints and actions as a DynamicsConfig with `state` and `actions` reads them: z (T, K, 3)
+    (image keypoints, or the lifted points), and the relative commands (T, 8) or end-effector actions (T, 5)."""
+    if state == "points":
+        if seq.points is None:
+            raise ValueError(f"{seq.name}: no 3D keypoints (record the episodes with --sim render_depth=true)")
+        z = seq.points
+    else:
+        z = seq.z
+    if actions == "cartesian":
+        from visirl_description.actions import ActionSpace
+
+        return z, ActionSpace().demo_actions(seq.q, seq.u).astype(np.float32)
+    return z, relative_action(seq.u, seq.q)
 
 
 def _file_hash(path: Path) -> str:
@@ -65,16 +89,19 @@ def _encode_folder(folder: Path, keypoints_ckpt: Path, progress: bool) -> dict[s
     from tqdm import tqdm
 
     from visirl_perception.keypoint_net import detect_all
+    from visirl_perception.keypoints_3d import lift_keypoints
     from visirl_perception.train import load_detector
     from visirl_sim.dataset import load_dataset_names, load_episode
 
     detector = load_detector(keypoints_ckpt)
     names, control_hz = load_dataset_names(folder)
-    parts: dict[str, list] = {k: [] for k in ("z", "q", "u", "gripper", "small_cube", "phase", "seed", "length",
-                                             "name", "step")}
+    parts: dict[str, list] = {k: [] for k in ("z", "points", "q", "u", "gripper", "small_cube", "phase", "seed",
+                                             "length", "name", "step")}
     for name in tqdm(names, desc=f"keypoints {folder.name}", unit="ep", disable=not progress):
         ep = load_episode(folder / name, rate_hz=None, control_hz=control_hz)
         parts["z"].append(detect_all(detector, ep.images))
+        if ep.depth is not None and ep.camera is not None and detector.cfg.views == 1:
+            parts["points"].append(lift_keypoints(parts["z"][-1], ep.depth, ep.camera))
         parts["q"].append(ep.joint_position)
         parts["u"].append(ep.action)
         parts["gripper"].append(ep.gripper[:, :3])
@@ -84,6 +111,8 @@ def _encode_folder(folder: Path, keypoints_ckpt: Path, progress: bool) -> dict[s
         parts["seed"].append(ep.seed)
         parts["length"].append(len(ep))
         parts["name"].append(name)
+    if len(parts["points"]) != len(parts["z"]):  # 3D points only where every episode has them
+        parts.pop("points")
     arrays = {k: np.concatenate(v) for k, v in parts.items() if k not in ("seed", "length", "name")}
     arrays.update(seed=np.array(parts["seed"]), length=np.array(parts["length"]), name=np.array(parts["name"]))
     arrays["num_keypoints"] = np.array(detector.cfg.num_keypoints)
@@ -99,7 +128,7 @@ def load_encoded(folder: str | Path, keypoints_ckpt: str | Path, progress: bool 
         raise BagError(f"{folder}: no episodes.yaml (not a folder written by ./visirl demos or collect)")
     if not keypoints_ckpt.is_file():
         raise BagError(f"{keypoints_ckpt}: no such keypoint checkpoint")
-    key = hashlib.sha1((index.read_text() + _file_hash(keypoints_ckpt)).encode()).hexdigest()[:12]
+    key = hashlib.sha1((CACHE_FORMAT + index.read_text() + _file_hash(keypoints_ckpt)).encode()).hexdigest()[:12]
     cache = folder / "cache" / f"keypoints_{key}.npz"
     if cache.is_file():
         try:
@@ -134,7 +163,8 @@ def sequences_from_encoded(arrays: dict[str, np.ndarray], phases: tuple[int, ...
                 name=f"{arrays['name'][e]}@{p}",
                 z=arrays["z"][a:b][idx], q=arrays["q"][a:b][idx], u=arrays["u"][a:b][act],
                 gripper=arrays["gripper"][a:b][idx], small_cube=arrays["small_cube"][a:b][idx],
-                phase=[str(s) for s in arrays["phase"][a:b][idx]], seed=int(arrays["seed"][e])))
+                phase=[str(s) for s in arrays["phase"][a:b][idx]], seed=int(arrays["seed"][e]),
+                points=arrays["points"][a:b][idx] if "points" in arrays else None))
     return seqs
 
 
@@ -145,7 +175,8 @@ def held_phases(folder: str | Path) -> tuple[int, ...]:
     the 5 Hz step. Cut at another phase, an offset changes within the step and the step's action (its last
     command) carries the next offset, which acted only over the step's last control steps: a model trained on
     those learns a 20-30 % smaller response to the commands (a linear regression of the keypoint change on
-    the command, on one pipeline's exploration data cut both ways)."""
+    the command, on one pipeline's exploration data cut both ways). The same for an expert acting in the
+    end-effector action space (ExpertConfig.action_space "cartesian"): it decides at steps 0, 6, 12..."""
     import yaml
 
     index = Path(folder) / "episodes.yaml"
@@ -156,6 +187,8 @@ def held_phases(folder: str | Path) -> tuple[int, ...]:
         offsets = float(expert.get("joint_offset_std", 0.0) or 0.0)
     except (yaml.YAMLError, AttributeError, TypeError, ValueError) as exc:
         raise BagError(f"{index}: unreadable: {str(exc).splitlines()[0]}") from None
+    if expert.get("action_space") == "cartesian":  # one end-effector action per 5 Hz step, from step 0
+        return (0,)
     if not offsets:
         return tuple(range(CONTROL_PER_STEP))
     hold = int(expert.get("joint_offset_hold", 6))
@@ -192,16 +225,17 @@ class Windows:
         return len(self.z)
 
 
-def make_windows(seqs: list[Sequence], horizon: int) -> Windows:
-    """Every window of `horizon` transitions inside a sequence; the step before the first is its own q_prev."""
+def make_windows(seqs: list[Sequence], horizon: int, state: str = "image", actions: str = "joint") -> Windows:
+    """Every window of `horizon` transitions inside a sequence; the step before the first is its own q_prev.
+    `state` and `actions` as DynamicsConfig's (`model_inputs`)."""
     zs, qs, us = [], [], []
     for s in seqs:
         if len(s) < horizon + 1:
             continue
         q_prev = np.concatenate([s.q[:1], s.q])  # q_{t-1}; at t = 0 the arm was at rest
-        du = relative_action(s.u, s.q)
+        z, du = model_inputs(s, state, actions)
         for t in range(len(s) - horizon):
-            zs.append(s.z[t:t + horizon + 1])
+            zs.append(z[t:t + horizon + 1])
             qs.append(q_prev[t:t + horizon + 2])
             us.append(du[t:t + horizon])
     if not zs:

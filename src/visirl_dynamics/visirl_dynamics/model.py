@@ -2,8 +2,10 @@
 
 f(z_t, q_t, q_t-1, du_t) -> (z_t+1, q_t+1): an ensemble of MLPs that predict the change of keypoints and
 joints from the keypoints, the joints, the last joint change (q_t - q_t-1: the arm's velocity) and the
-relative command du_t = u_t - q_t[:8]. With `joint_prior` the joints are predicted as q_t + du_t (the
-position controller's target) plus a learned correction. Inputs and outputs are standardised with statistics of the
+action du_t: the relative command u_t - q_t[:8] (`actions="joint"`), or the end-effector action of
+visirl_description.actions (`actions="cartesian"`, 5 values). The keypoints z are image keypoints (x px,
+y px, intensity) or 3D points in the base frame (m), `DynamicsConfig.state`. With `joint_prior` (joint
+actions) the joints are predicted as q_t + du_t (the position controller's target) plus a learned correction. Inputs and outputs are standardised with statistics of the
 training data, kept as buffers (so they travel in the checkpoint). Members have their own weights, stacked
 as (E, in, out) tensors, so all of them run in one batched matmul per layer.
 """
@@ -18,7 +20,13 @@ from torch import nn
 from visirl_dynamics.config import DynamicsConfig
 
 NUM_JOINTS = 9
-NUM_ACTIONS = 8
+NUM_ACTIONS = 8  # joint actions; cartesian ones have CARTESIAN_ACTIONS
+CARTESIAN_ACTIONS = 5
+
+
+def action_dim(cfg: DynamicsConfig) -> int:
+    """Length of the model's action: 8 relative joint commands, or the 5-value end-effector action."""
+    return NUM_ACTIONS if cfg.actions == "joint" else CARTESIAN_ACTIONS
 
 
 class DynamicsModel(nn.Module):
@@ -26,7 +34,8 @@ class DynamicsModel(nn.Module):
         super().__init__()
         self.cfg = cfg
         k = cfg.num_keypoints
-        self.in_dim = 3 * k + 2 * NUM_JOINTS + NUM_ACTIONS
+        self.action_dim = action_dim(cfg)
+        self.in_dim = 3 * k + 2 * NUM_JOINTS + self.action_dim
         self.out_dim = 3 * k + NUM_JOINTS
         dims = [self.in_dim] + [cfg.hidden] * cfg.layers + [self.out_dim]
         self.weights = nn.ParameterList()
@@ -44,8 +53,8 @@ class DynamicsModel(nn.Module):
         for name, n in (("in_std", self.in_dim), ("out_std", self.out_dim)):
             self.register_buffer(name, torch.ones(n))
         # prior: state change = du @ prior (q + du for the joints; both fingers follow the finger command)
-        prior = torch.zeros(NUM_ACTIONS, self.out_dim)
-        if cfg.joint_prior:
+        prior = torch.zeros(self.action_dim, self.out_dim)
+        if cfg.joint_prior and cfg.actions == "joint":
             for j in range(7):
                 prior[j, 3 * k + j] = 1.0
             prior[7, 3 * k + 7] = prior[7, 3 * k + 8] = 1.0
@@ -53,16 +62,36 @@ class DynamicsModel(nn.Module):
 
     # --- features ----------------------------------------------------------------------------
 
+    @property
+    def uses_prior(self) -> bool:
+        return bool(self.cfg.joint_prior and self.cfg.actions == "joint")
+
+    def z_units(self) -> torch.Tensor:
+        """(3,) size of one unit of each keypoint coordinate in the model's input scale: image keypoints
+        divided by the image size (intensity as it is), 3D points in m as they are."""
+        n = 1.0 if self.cfg.state == "points" else float(self.cfg.image_size)
+        return self.in_mean.new_tensor([n, n, 1.0])
+
+    @property
+    def error_unit(self) -> str:
+        """The unit keypoint errors are reported in: px (image x/y) or cm (3D points)."""
+        return "cm" if self.cfg.state == "points" else "px"
+
+    def keypoint_error(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """Distance (..., K) between keypoints a and b (..., K, 3) in `error_unit`: the image x/y distance (px),
+        or the 3D distance of points (cm)."""
+        if self.cfg.state == "points":
+            return 100.0 * (a - b).norm(dim=-1)
+        return (a[..., :2] - b[..., :2]).norm(dim=-1)
+
     def _features(self, z: torch.Tensor, q: torch.Tensor, q_prev: torch.Tensor, du: torch.Tensor) -> torch.Tensor:
-        scale = z.new_tensor([1.0 / self.cfg.image_size, 1.0 / self.cfg.image_size, 1.0])
-        return torch.cat([(z * scale).flatten(-2), q, q - q_prev, du], dim=-1)
+        return torch.cat([(z / self.z_units().to(z)).flatten(-2), q, q - q_prev, du], dim=-1)
 
     def set_normalization(self, z, q, q_prev, du, z_next, q_next) -> None:
         """Statistics of inputs and of the predicted changes, from training transitions (flat batches)."""
         with torch.no_grad():
             x = self._features(z, q, q_prev, du)
-            scale = z.new_tensor([1.0 / self.cfg.image_size, 1.0 / self.cfg.image_size, 1.0])
-            y = torch.cat([((z_next - z) * scale).flatten(-2), q_next - q], dim=-1) - du @ self.prior
+            y = torch.cat([((z_next - z) / self.z_units().to(z)).flatten(-2), q_next - q], dim=-1) - du @ self.prior
             self.in_mean.copy_(x.mean(0))
             self.in_std.copy_(x.std(0).clamp_min(1e-4))
             self.out_mean.copy_(y.mean(0))
@@ -82,8 +111,7 @@ class DynamicsModel(nn.Module):
     def _split(self, y: torch.Tensor, z: torch.Tensor, q: torch.Tensor, du: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         y = y * self.out_std + self.out_mean + du @ self.prior
         k = self.cfg.num_keypoints
-        scale = z.new_tensor([self.cfg.image_size, self.cfg.image_size, 1.0])
-        dz = y[..., : 3 * k].unflatten(-1, (k, 3)) * scale
+        dz = y[..., : 3 * k].unflatten(-1, (k, 3)) * self.z_units().to(z)
         return z + dz, q + y[..., 3 * k:]
 
     def step_members(self, z, q, q_prev, du) -> tuple[torch.Tensor, torch.Tensor]:
@@ -118,10 +146,9 @@ class DynamicsModel(nn.Module):
         """Per-member folded weights (E, a, b) and biases (E, 1, b): standardisation folded in, the last layer
         scaled by 1/E so that the members' outputs SUM to the ensemble mean. Cheaper than the wide block-diagonal
         form when many states are rolled out at once (IRL batches, CEM)."""
-        k, n, e = self.cfg.num_keypoints, self.cfg.image_size, self.cfg.ensemble
-        in_scale = torch.cat([self.in_mean.new_tensor([1.0 / n, 1.0 / n, 1.0]).repeat(k),
-                              self.in_mean.new_ones(self.in_dim - 3 * k)])
-        px = self.out_mean.new_tensor([n, n, 1.0]).repeat(k)
+        k, e = self.cfg.num_keypoints, self.cfg.ensemble
+        px = self.z_units().repeat(k)
+        in_scale = torch.cat([1.0 / px, self.in_mean.new_ones(self.in_dim - 3 * k)])
         out_scale = torch.cat([self.out_std[: 3 * k] * px, self.out_std[3 * k:]])
         out_shift = torch.cat([self.out_mean[: 3 * k] * px, self.out_mean[3 * k:]])
         ws, bs = list(self.weights), list(self.biases)
@@ -161,7 +188,7 @@ class DynamicsModel(nn.Module):
         s = torch.cat([z0.flatten(-2), q0], dim=-1)
         dq = q0 - q_prev0
         states = [s]
-        prior = du @ self.prior if self.cfg.joint_prior else None  # (B, H, out), all steps at once
+        prior = du @ self.prior if self.uses_prior else None  # (B, H, out), all steps at once
         for t in range(du.shape[1]):
             h = torch.cat([s, dq, du[:, t]], dim=-1)
             if members:
@@ -222,6 +249,6 @@ class DynamicsModel(nn.Module):
             lam = g_state[:, t] + lam + g[:, :n_s]
             mu = g[:, n_s:n_s + NUM_JOINTS]
         out = torch.stack(grads, 1)
-        if self.cfg.joint_prior:  # the prior's share, for all steps in one product
+        if self.uses_prior:  # the prior's share, for all steps in one product
             out = out + torch.stack(gys, 1) @ self.prior.t()
         return out

@@ -41,7 +41,7 @@ def _tensors(w: Windows, idx, device=None) -> tuple[torch.Tensor, torch.Tensor, 
 
 def rollout_loss(model: DynamicsModel, z: torch.Tensor, q: torch.Tensor, du: torch.Tensor) -> torch.Tensor:
     """Windows per member: z (E, B, H+1, K, 3), q (E, B, H+2, 9) (q[:, :, 0] = q_t-1), du (E, B, H, 8)."""
-    scale = z.new_tensor([1.0 / model.cfg.image_size, 1.0 / model.cfg.image_size, 1.0])
+    scale = 1.0 / model.z_units().to(z)
     zt, qt, qp = z[:, :, 0], q[:, :, 1], q[:, :, 0]
     losses = []
     for t in range(du.shape[2]):
@@ -56,15 +56,16 @@ def rollout_loss(model: DynamicsModel, z: torch.Tensor, q: torch.Tensor, du: tor
 
 @torch.no_grad()
 def open_loop_errors(model: DynamicsModel, w: Windows) -> dict[str, list[float]]:
-    """Ensemble-mean open-loop errors at each horizon step: keypoints (px, x/y only), joints (rad, arm)."""
+    """Ensemble-mean open-loop errors at each horizon step: keypoints (`model.error_unit`: px of image x/y, or cm
+    of 3D points; the keys keep the name keypoints_px), joints (rad, arm)."""
     device = model.out_std.device
     z, q, du = (torch.from_numpy(a).to(device) for a in (w.z, w.q, w.du))
     zp, qp = model.rollout(z[:, 0], q[:, 1], q[:, 0], du)
-    kp = (zp[:, 1:, :, :2] - z[:, 1:, :, :2]).norm(dim=-1).mean(dim=(0, 2))
+    kp = model.keypoint_error(zp[:, 1:], z[:, 1:]).mean(dim=(0, 2))
     jt = (qp[:, 1:, :7] - q[:, 2:, :7]).abs().mean(dim=(0, 2))
-    kp0 = (z[:, :1, :, :2] - z[:, 1:, :, :2]).norm(dim=-1).mean(dim=(0, 2))
+    kp0 = model.keypoint_error(z[:, :1], z[:, 1:]).mean(dim=(0, 2))
     jt0 = (q[:, 1:2, :7] - q[:, 2:, :7]).abs().mean(dim=(0, 2))
-    return {"keypoints_px": kp.tolist(), "joints_rad": jt.tolist(),
+    return {"keypoints_px": kp.tolist(), "joints_rad": jt.tolist(), "keypoint_unit": model.error_unit,
             "no_change_keypoints_px": kp0.tolist(), "no_change_joints_rad": jt0.tolist()}
 
 
@@ -85,9 +86,10 @@ def train_dynamics(seqs: list[Sequence], out: str | Path, model_cfg: DynamicsCon
         raise ValueError(f"keypoints have K={sorted({int(s.z.shape[1]) for s in seqs})}, the model "
                          f"num_keypoints={model_cfg.num_keypoints}")
     train_seqs, val_seqs = split_episodes(seqs, cfg.val_fraction)
-    train_w = make_windows(train_seqs, cfg.rollout_steps)
-    val_w = make_windows([s for s in val_seqs if s.name.endswith("@0")] or val_seqs, min(10, cfg.rollout_steps * 2)) \
-        if val_seqs else None
+    inputs = {"state": model_cfg.state, "actions": model_cfg.actions}
+    train_w = make_windows(train_seqs, cfg.rollout_steps, **inputs)
+    val_w = make_windows([s for s in val_seqs if s.name.endswith("@0")] or val_seqs, min(10, cfg.rollout_steps * 2),
+                         **inputs) if val_seqs else None
     torch.manual_seed(cfg.seed)
     model = DynamicsModel(model_cfg)
     flat = lambda a: torch.from_numpy(a)  # noqa: E731

@@ -12,7 +12,7 @@ from std_msgs.msg import Float64MultiArray
 
 from visirl_compute.configs import to_dict
 from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
-from visirl_learning.actions import ActionConfig, ActionSpace
+from visirl_description.actions import ActionConfig, ActionSpace
 from visirl_learning.agent_env import observer_from_meta
 from visirl_learning.agent_node import AgentNode
 from visirl_learning.airl import AirlConfig, Run, load_airl, save_airl

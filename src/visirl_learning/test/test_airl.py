@@ -349,7 +349,7 @@ def _synthetic_demo_seqs(n: int = 8, k: int = 4, seed: int = 0):
     """Demonstrations whose keypoint 2 sits at a linear image of where the hand grasps (forward kinematics at the
     step the fingers begin to close); the other keypoints are noise."""
     from visirl_dynamics.data import Sequence
-    from visirl_learning.actions import ActionSpace
+    from visirl_description.actions import ActionSpace
     from visirl_description.panda import REST_POSE
 
     actions, rng, seqs = ActionSpace(), np.random.default_rng(seed), []
@@ -393,7 +393,7 @@ def test_the_cube_locator_finds_the_keypoint_that_predicts_the_grasp():
 
 def test_the_raw_keypoints_of_side_by_side_views_span_the_unit_box():
     """Two views side by side (K counts both): x runs over both images' width, y over one's height."""
-    from visirl_learning.actions import ActionSpace
+    from visirl_description.actions import ActionSpace
     from visirl_learning.agent_env import Observer, ObservationConfig
     from visirl_description.panda import REST_POSE
 

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from visirl_learning.actions import ActionSpace
+from visirl_description.actions import ActionSpace
 from visirl_planner.policy_interface import CONTROL_PER_STEP, CommandRamp, KeypointPolicy
 
 HAND_CENTRE = np.array([0.5, 0.0, 0.2])
@@ -407,7 +407,7 @@ def agent_policy(checkpoint, detector, name: str = "airl", prior_only: bool = Fa
     (one line, naming the file) when they disagree on the keypoint count or the image. prior_only: act with
     the prior's mean, no planning (a diagnostic); planner: TdmpcConfig planner fields (tdmpc.PLANNER_FIELDS)
     to plan with instead of the trained agent's."""
-    from visirl_learning.actions import ActionSpace
+    from visirl_description.actions import ActionSpace
     from visirl_learning.airl import load_airl
     from visirl_learning.tdmpc import with_planner
 

@@ -41,7 +41,7 @@ class AgentNode(Node):
         if self.control_per_step < 1 or threads < 1:
             raise ValueError("agent_node: control_per_step and threads must be >= 1")
         torch.set_num_threads(threads)
-        from visirl_learning.actions import ActionSpace
+        from visirl_description.actions import ActionSpace
         from visirl_learning.agent_env import observer_from_meta
         from visirl_learning.airl import load_airl
 

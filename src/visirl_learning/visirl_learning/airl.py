@@ -112,7 +112,7 @@ def save_airl(path: Path, agent: TdmpcAgent, disc: Discriminator, run: Run, conf
 def load_airl(path: str | Path, restore_rng: bool = False):
     """(agent, discriminator, action config, checkpoint metadata) of an airl checkpoint; CheckpointError (one
     line naming the file) when missing, corrupt, or not an airl checkpoint."""
-    from visirl_learning.actions import ActionConfig
+    from visirl_description.actions import ActionConfig
     from visirl_compute.checkpoint import CheckpointError, load_bundle
     from visirl_compute.configs import from_mapping
 

@@ -182,7 +182,7 @@ def add_airl_parser(train_verbs) -> None:
     p.add_argument("--discriminator", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="DiscriminatorConfig fields (form=gail grad_penalty=10 ...)")
     p.add_argument("--actions", nargs="*", default=[], metavar="FIELD=VALUE",
-                   help="ActionConfig fields (step_m=0.08 ...; see visirl_learning.actions)")
+                   help="ActionConfig fields (step_m=0.08 ...; see visirl_description.actions)")
     p.add_argument("--observation", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="ObservationConfig fields (default: relative features with mirrored demos; 'keypoints=true joints=true mirror=false' gives the raw keypoints and joints as well; see visirl_learning.agent_env)")
     p.add_argument("--sim", nargs="*", default=[], metavar="FIELD=VALUE",
@@ -214,7 +214,7 @@ def _airl_configs(args):
     """The configs of `train airl` from its flags: AirlConfig, TdmpcConfig, DiscriminatorConfig (the agent's
     discount unless given), ActionConfig, ObservationConfig."""
     from visirl_compute.configs import from_mapping, parse_assignments
-    from visirl_learning.actions import ActionConfig
+    from visirl_description.actions import ActionConfig
     from visirl_learning.agent_env import ObservationConfig
     from visirl_learning.airl import AirlConfig
     from visirl_learning.discriminator import DiscriminatorConfig

@@ -80,7 +80,7 @@ class TrainerNode(Node):
     def _setup_airl(self) -> None:
         import dataclasses
 
-        from visirl_learning.actions import ActionConfig
+        from visirl_description.actions import ActionConfig
         from visirl_learning.agent_env import ObservationConfig, panda_setup
         from visirl_learning.airl import AirlConfig
         from visirl_learning.discriminator import DiscriminatorConfig

@@ -158,6 +158,36 @@ def test_expert_succeeds(env, seed):
         "approach", "descend", "close", "lift"]
 
 
+@pytest.mark.parametrize("noise", [0.0, 0.3])
+def test_the_expert_in_the_end_effector_action_space_ramps_to_one_action_per_5hz_step(env, noise):
+    """action_space="cartesian": one end-effector action per 5 Hz step (from_demo of the step's last command
+    gives it back: what a dynamics model of those actions reads), the command ramped over the step's 6 control
+    steps from the last one; noise-free it still does the task."""
+    from visirl_description.actions import ActionSpace
+    from visirl_sim.expert import ExpertConfig
+
+    seed = 7
+    obs = env.reset(seed)
+    pv = env.privileged()
+    expert = ScriptedExpert(env.config, ExpertConfig(action_space="cartesian", action_noise_std=noise))
+    expert.reset(obs.joint_position, pv.small_cube_pose, pv.big_cube_pose, seed)
+    space, commands, joints = ActionSpace(), [obs.last_command.copy()], [obs.joint_position.copy()]
+    while not expert.done and env.step_count < env.config.max_steps:
+        obs, _ = env.step(expert.act(obs.joint_position), render=False)
+        commands.append(obs.last_command.copy())
+        joints.append(obs.joint_position.copy())
+    c = np.array(commands)
+    for t in range(0, len(c) - 7, 6):  # within a step the commands lie on the line to its last one
+        ramp = c[t + 1:t + 7]
+        line = c[t] + np.arange(1, 7)[:, None] / 6 * (ramp[-1] - c[t])
+        np.testing.assert_allclose(ramp, np.clip(line, ramp.min(0), ramp.max(0)), atol=1e-9)
+        again = space.command(space.from_demo(joints[t], ramp[-1]), joints[t])  # the action read off, executed
+        assert np.linalg.norm(space.grasp_position(again) - space.grasp_position(ramp[-1])) < 3e-3  # the IK's 8 iterations
+        assert abs(space.hand_yaw(again) - space.hand_yaw(ramp[-1])) < 1e-2 and abs(again[7] - ramp[-1][7]) < 1e-9
+    if not noise:
+        assert env.is_success()
+
+
 def test_commands_are_validated_and_clamped(env):
     env.reset(0)
     with pytest.raises(ValueError, match="8 values"):

@@ -78,7 +78,8 @@ def test_same_seed_same_demo_through_the_graph(demos, tmp_path):
 
 def test_the_depth_image_is_recorded_and_loaded_with_its_colour_image(demos):
     """The demos were recorded with render_depth: every step's depth image is in the bag, and the loader's
-    first one is the depth the simulator renders for that scene."""
+    first one is the depth the simulator renders for that scene; the bag's CameraInfo and /tf_static give the
+    loader the scene camera's calibration (what lifts the depth pixels offline)."""
     from visirl_sim.config import SimConfig
     from visirl_sim.panda_env import PandaPickPlaceEnv
 
@@ -89,6 +90,9 @@ def test_the_depth_image_is_recorded_and_loaded_with_its_colour_image(demos):
         first = env.reset(40).depth
     np.testing.assert_array_equal(ep.depth[0], first)
     assert not np.array_equal(ep.depth[0], ep.depth[-1])  # the arm moved
+    truth = SimConfig(image_size=64).scene_camera().pinhole(64)
+    np.testing.assert_allclose(ep.camera.k, truth.k, atol=1e-9)
+    np.testing.assert_allclose(ep.camera.base_from_optical, truth.base_from_optical, atol=1e-6)
 
 
 def test_loader_errors_name_the_folder(tmp_path):

@@ -5,6 +5,13 @@ approach -> descend -> close -> lift -> carry -> lower -> release -> retreat -> 
 converts it to arm joint targets with IK (grasp frame pointing down), and reports its phase.
 It reads the cube poses as a demonstrator would see them (privileged state) and the measured joints.
 Noise options make diverse data for dynamics and keypoint learning.
+
+With `action_space="cartesian"` the expert acts as the end-effector controllers do (the AIRL agent, the Cartesian
+visual MPC): every 5 Hz step it reads off the action (visirl_description.actions: grasp-frame step, yaw, finger
+opening) that reaches where its own 30 Hz target will be at the end of the step, adds `action_noise_std` of
+correlated noise in action units, and executes it through the robot's IK with the command ramped over the step.
+Every recorded step's action is then exactly what moved the arm: data a dynamics model of those actions learns
+from without the joint-space motions no such action can make (held joint offsets, tilts of the hand).
 """
 
 from __future__ import annotations
@@ -64,6 +71,14 @@ class ExpertConfig:
     """Probability of a random gripper excursion before approaching (exploration data)."""
     randomize_noise: bool = False
     """Scale every noise std by a factor drawn uniformly in [0, 1] per episode (diverse exploration data)."""
+    action_space: str = "joint"
+    """"joint": a 30 Hz joint command from the IK of the moving target; "cartesian": a 5 Hz end-effector action
+    executed through the robot's IK (module docstring)."""
+    action_noise_std: float = 0.0
+    """Cartesian action space: std of the noise added to each action dimension (in action units: 1 = a full
+    step; 0 = off)."""
+    action_noise_corr: float = 0.5
+    """Cartesian action space: correlation of that noise from one 5 Hz step to the next (AR(1), in [0, 1))."""
     seed: int = 0
     """Seed of the expert's own noise (combined with the episode seed)."""
 
@@ -78,6 +93,10 @@ class ExpertConfig:
             raise ValueError("ExpertConfig: joint_offset_hold must be >= 1")
         if not 0 <= self.target_noise_corr < 1 or not 0 <= self.excursion_prob <= 1:
             raise ValueError("ExpertConfig: target_noise_corr in [0, 1), excursion_prob in [0, 1]")
+        if self.action_space not in ("joint", "cartesian"):
+            raise ValueError(f"ExpertConfig: action_space must be joint or cartesian, got {self.action_space!r}")
+        if self.action_noise_std < 0 or not 0 <= self.action_noise_corr < 1:
+            raise ValueError("ExpertConfig: action_noise_std >= 0, action_noise_corr in [0, 1)")
 
 
 def grasp_yaw(cube_yaw: float, cube_xy, target_xy, home_yaw: float) -> float:
@@ -135,6 +154,9 @@ class ScriptedExpert:
         self.steps = 0
         self.joint_offset = np.zeros(7)
         self.excursion = None
+        self.ramp: list[np.ndarray] = []  # cartesian: the commands of the current 5 Hz step still to send
+        self.last_command = np.concatenate([np.asarray(joint_position[:7], float), [FINGER_UPPER]])
+        self.action_noise = np.zeros(5)
         if cfg.excursion_prob and self.rng.random() < cfg.excursion_prob:
             self.excursion = np.array([self.rng.uniform(*sim.region_x), self.rng.uniform(*sim.region_y),
                                        self.rng.uniform(0.08, 0.3)])
@@ -167,6 +189,38 @@ class ScriptedExpert:
 
     def act(self, joint_position: np.ndarray) -> np.ndarray:
         """One control step: the 8-value joint command (7 arm rad + finger m)."""
+        if self.config.action_space == "cartesian":
+            return self._act_cartesian(joint_position)
+        return self._act_joint(joint_position)
+
+    def _act_cartesian(self, joint_position: np.ndarray) -> np.ndarray:
+        """The end-effector action of this 5 Hz step, decided at its first control step: the one that reaches the
+        joint command `_act_joint` arrives at 6 control steps on (ActionSpace.from_demo), plus noise, turned into
+        a joint command by the IK (ActionSpace.command) and ramped to from the last command."""
+        from visirl_description.actions import ActionSpace
+
+        if not self.ramp:
+            if not hasattr(self, "space"):
+                self.space = ActionSpace()
+            q = np.asarray(joint_position, dtype=np.float64)
+            per_step = self.sim.control_hz // 5
+            for _ in range(per_step):
+                target = self._act_joint(q)
+                if self.done:
+                    break
+            a = self.space.from_demo(q, target)
+            cfg = self.config
+            if cfg.action_noise_std:
+                rho, std = cfg.action_noise_corr, cfg.action_noise_std * self.noise_scale
+                self.action_noise = rho * self.action_noise + math.sqrt(1 - rho**2) * self.rng.normal(0, std, 5)
+                a = np.clip(a + self.action_noise, -1.0, 1.0)
+            command = self.space.command(a, q)
+            prev = self.last_command
+            self.ramp = [prev + (k + 1) / per_step * (command - prev) for k in range(per_step)]
+        self.last_command = self.ramp.pop(0)
+        return self.last_command.copy()
+
+    def _act_joint(self, joint_position: np.ndarray) -> np.ndarray:
         cfg = self.config
         waypoint, speed = self._waypoint()
         if waypoint is not None:

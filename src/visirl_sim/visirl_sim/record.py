@@ -330,6 +330,16 @@ def typed_sim_fields(fields: dict, image_size: int) -> dict:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in ((k, getattr(checked, k)) for k in fields)}
 
 
+def typed_expert_fields(fields: dict) -> dict:
+    """ExpertConfig fields validated and with their fields' types (0 -> 0.0 for a float), ready to be ROS
+    parameters of expert_node; ValueError naming a bad field."""
+    from visirl_compute.configs import from_mapping
+    from visirl_sim.expert import ExpertConfig
+
+    checked = from_mapping(ExpertConfig, fields)
+    return {k: getattr(checked, k) for k in fields}
+
+
 def recorded_cameras(folders) -> dict:
     """The camera settings (camera_* SimConfig fields that differ from the defaults) the episodes of `folders`
     were recorded with, from their episodes.yaml; {} for the default camera. ValueError if they differ."""
@@ -422,8 +432,9 @@ def _cmd_collect(args) -> int:
     from visirl_compute.configs import parse_assignments
 
     try:
-        given = parse_assignments(args.expert, "--expert")
+        expert = typed_expert_fields({**COLLECT_EXPERT, "seed": args.seed,
+                                      **parse_assignments(args.expert, "--expert")})
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    return _run(args, "explore", args.episodes, {**COLLECT_EXPERT, "seed": args.seed, **given})
+    return _run(args, "explore", args.episodes, expert)

@@ -252,7 +252,7 @@ def add_airl(r: Runner, job: Job) -> None:
 
 def _train_airl(job: Job, acfg) -> None:
     """The airl stage: `./visirl train airl` with the pipeline's budget, default agent, discriminator, actions."""
-    from visirl_learning.actions import ActionConfig
+    from visirl_description.actions import ActionConfig
     from visirl_learning.agent_env import panda_setup
     from visirl_learning.airl import train_airl
     from visirl_learning.discriminator import DiscriminatorConfig
