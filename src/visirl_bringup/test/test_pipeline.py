@@ -483,7 +483,7 @@ def test_every_learned_policy_runs_on_the_observation_alone(tiny_run):
 
     out, _report, _logs = tiny_run
     sim = PipelineConfig(**TINY).sim_config().replace(max_steps=14)
-    names = learned_policies()
+    names = [n for n in learned_policies() if not n.startswith("irl:points_frame")]  # 3D: the next test
     assert {"bc", "replay", "fm", "irl:weighted", "irl:time_dependent", "irl:rbf", "irl:relational",
             "irl:task_frame", "airl"} <= set(names)
     for name in names:
@@ -492,6 +492,49 @@ def test_every_learned_policy_runs_on_the_observation_alone(tiny_run):
         (result,) = _sealed_run(policy, sim)
         assert result.steps == 14, name
     assert isinstance(ExpertPolicy(sim), PrivilegedPolicy)
+
+
+@pytest.mark.slow
+def test_the_points_frame_policies_run_on_the_observation_alone(tiny_run, recorded_demos, tmp_path):
+    """irl:points_frame* (3D keypoints from the RGB-D camera, end-effector actions): a models folder with the
+    tiny run's detector, a dynamics of 3D points under end-effector actions trained briefly on the recorded demos
+    (they carry depth and calibration) and each cost as initialised; each runs with the simulator sealed, the
+    depth image rendered for it."""
+    import shutil
+
+    from visirl_bringup.policy_registry import learned_policies, make_policy
+    from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
+    from visirl_dynamics.data import load_sequences, make_demo_batch
+    from visirl_dynamics.train import load_dynamics, train_dynamics
+    from visirl_learning.irl import IrlConfig, train_irl
+    from visirl_planner.config import MpcConfig
+
+    out, _report, _logs = tiny_run
+    demos, _records = recorded_demos
+    models = tmp_path / "models"
+    models.mkdir()
+    shutil.copy(out / "models" / "keypoints.safetensors", models / "keypoints.safetensors")
+    seqs = load_sequences([demos], models / "keypoints.safetensors", all_phases=True, progress=False)
+    k = seqs[0].z.shape[1]
+    train_dynamics(seqs, models / "dynamics.safetensors",
+                   DynamicsConfig(num_keypoints=k, image_size=64, state="points", actions="cartesian", hidden=16,
+                                  ensemble=2),
+                   TrainDynamicsConfig(iterations=5, batch_size=16, rollout_steps=2, checkpoint_every=5, threads=1),
+                   progress=False)
+    dynamics = load_dynamics(models / "dynamics.safetensors")
+    batch = make_demo_batch(seqs, log=lambda _t: None, state="points")
+    names = [n for n in learned_policies() if n.startswith("irl:points_frame")]
+    assert set(names) == {"irl:points_frame", "irl:points_frame_weighted", "irl:points_frame_time_dependent"}
+    sim = PipelineConfig(**TINY).sim_config().replace(max_steps=14)
+    assert not sim.render_depth
+    for name in names:
+        cost = name.partition(":")[2]
+        train_irl(dynamics, batch, models / f"irl_{cost}.safetensors", IrlConfig(cost=cost, iterations=0),
+                  progress=False)
+        policy = make_policy(name, models, demos, MpcConfig(iterations=2), sim)
+        assert policy.needs_depth and policy.camera is not None
+        (result,) = _sealed_run(policy, sim.replace(render_depth=True))
+        assert result.steps == 14, name
 
 
 @pytest.mark.slow

@@ -105,6 +105,14 @@ def cube_to_target(cube: np.ndarray, cfg: SimConfig, target_xy=None) -> float:
     return float(np.linalg.norm(np.asarray(cube)[:3] - top))
 
 
+def sim_for(policy, sim: SimConfig) -> SimConfig:
+    """The scenes as `policy` must see them: with the depth image where it decides from 3D keypoints
+    (KeypointPolicy.needs_depth)."""
+    if getattr(policy, "needs_depth", False) and not sim.render_depth:
+        return sim.replace(render_depth=True)
+    return sim
+
+
 def run_episodes(policy, seeds, sim: SimConfig, recorder=None, frames_of_first: list | None = None,
                  progress: bool = True, env=None) -> list[EpisodeResult]:
     """One closed-loop episode per seed; `recorder(env, obs, outcome, command, episode_index)` sees every
@@ -120,6 +128,9 @@ def run_episodes(policy, seeds, sim: SimConfig, recorder=None, frames_of_first: 
     from visirl_sim.panda_env import Outcome, PandaPickPlaceEnv
 
     results = []
+    sim = sim_for(policy, sim)
+    if env is not None and sim.render_depth and not env.config.render_depth:
+        raise ValueError(f"{policy.name} decides from 3D keypoints: its environment must render depth")
     with (PandaPickPlaceEnv(sim) if env is None else contextlib.nullcontext(env)) as env:
         for i, seed in enumerate(tqdm(list(seeds), desc=f"eval {policy.name}", unit="ep", disable=not progress)):
             obs = env.reset(int(seed))
@@ -174,6 +185,7 @@ class EvalWorker:
         else:
             self.policy = make_policy(policy, models, demos, mpc_cfg, sim, prior_only=prior_only, planner=planner)
         policy = self.policy.name
+        sim = sim_for(self.policy, sim)
         self.sim, self.env = sim, PandaPickPlaceEnv(sim)
         self.bags = None
         if record is not None:

@@ -111,8 +111,13 @@ def make_policy(name: str, models: Path, demos: Path, mpc_cfg, sim, detector=Non
     cost = load_cost(path)
     dynamics = load_dynamics(models / "dynamics.safetensors")
     batch = make_demo_batch(load_sequences([demos], models / "keypoints.safetensors", progress=False),
-                            log=lambda _t: None)
-    policy = MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg, batch.q, batch.u)
+                            log=lambda _t: None, state=dynamics.cfg.state)
+    camera = None
+    if dynamics.cfg.state == "points":  # 3D keypoints: the RGB-D camera's calibration, as sim_node publishes it
+        if sim is None or sim.camera_views != 1:
+            raise ValueError(f"{name}: a dynamics of 3D keypoints needs the one RGB-D camera's calibration")
+        camera = sim.scene_camera().pinhole(sim.image_size)
+    policy = MpcPolicy(name, detector, dynamics, cost, batch.z, mpc_cfg, batch.q, batch.u, camera=camera)
     if sim is not None:
         from visirl_description.cameras import WristCamera
 

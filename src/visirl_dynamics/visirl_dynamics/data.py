@@ -260,10 +260,15 @@ class DemoBatch:
                          None if self.u is None else self.u[idx])
 
 
-def make_demo_batch(seqs, log=print) -> DemoBatch:
-    """Stack demo sequences (visirl_dynamics.data.Sequence); ValueError for mixed K or fewer than 2 steps."""
+def make_demo_batch(seqs, log=print, state: str = "image") -> DemoBatch:
+    """Stack demo sequences (visirl_dynamics.data.Sequence); ValueError for mixed K or fewer than 2 steps.
+    state "points": the keypoints are the lifted 3D points (DynamicsConfig.state), ValueError where missing."""
     if not seqs:
         raise ValueError("no demonstrations")
+    if state == "points":
+        import dataclasses
+
+        seqs = [dataclasses.replace(s, z=model_inputs(s, "points")[0]) for s in seqs]
     ks = sorted({int(s.z.shape[1]) for s in seqs})
     if len(ks) > 1:
         raise ValueError(f"demonstrations have different numbers of keypoints: K in {ks}")

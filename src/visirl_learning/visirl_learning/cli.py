@@ -57,9 +57,11 @@ def cmd_train_irl(args) -> int:
     log = lambda text: print(f"note: {text}", file=sys.stderr)  # noqa: E731
     cfg = config_from_args(args, IrlConfig)
     dynamics = load_dynamics(args.dynamics)
-    demos = make_demo_batch(load_sequences(args.demos, args.keypoints), log=log)
-    held = make_demo_batch(load_sequences(args.held_out, args.keypoints), log=log) if args.held_out else None
-    calib = (make_demo_batch(load_sequences(args.calibration, args.keypoints), log=lambda _t: None)
+    state = dynamics.cfg.state  # image keypoints, or the lifted 3D points
+    demos = make_demo_batch(load_sequences(args.demos, args.keypoints), log=log, state=state)
+    held = (make_demo_batch(load_sequences(args.held_out, args.keypoints), log=log, state=state)
+            if args.held_out else None)
+    calib = (make_demo_batch(load_sequences(args.calibration, args.keypoints), log=lambda _t: None, state=state)
              if args.calibration else None)
     if args.no_resume and args.out.exists():
         args.out.unlink()

@@ -7,7 +7,8 @@ from dataclasses import dataclass
 
 #: Costs that bi-level IRL can learn (registered in visirl_planner.registry; a test checks the two agree).
 LEARNABLE_COSTS = ("weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame",
-                   "keypoint_frame_weighted", "keypoint_frame_time_dependent")
+                   "keypoint_frame_weighted", "keypoint_frame_time_dependent", "points_frame",
+                   "points_frame_weighted", "points_frame_time_dependent")
 
 
 @dataclass(frozen=True)
@@ -16,7 +17,8 @@ class IrlConfig:
 
     cost: str = "weighted"
     """Cost parameterisation: weighted, time_dependent, rbf, relational, task_frame, keypoint_frame (rbf over
-    time), keypoint_frame_weighted or keypoint_frame_time_dependent."""
+    time), keypoint_frame_weighted or keypoint_frame_time_dependent; on 3D keypoints (a dynamics of state
+    "points" under end-effector actions) points_frame (rbf), points_frame_weighted or points_frame_time_dependent."""
     iterations: int = 5000
     """Outer iterations (the paper's default); 0 writes psi as initialised (the untrained cost, prepared on the
     demos: the baseline IRL's contribution is measured against)."""

@@ -32,9 +32,9 @@ from visirl_compute.files import write_json_atomic
 
 def build_cost(cfg: IrlConfig, num_keypoints: int, horizon: int, image_size: int = 64):
     kw = {}
-    if cfg.cost in ("time_dependent", "keypoint_frame_time_dependent"):
+    if cfg.cost in ("time_dependent", "keypoint_frame_time_dependent", "points_frame_time_dependent"):
         kw["horizon"] = horizon
-    if cfg.cost in ("rbf", "relational", "task_frame", "keypoint_frame"):
+    if cfg.cost in ("rbf", "relational", "task_frame", "keypoint_frame", "points_frame"):
         kw["centres"] = cfg.rbf_centres
     if cfg.cost == "task_frame":
         kw["image_size"] = int(image_size)
@@ -71,9 +71,15 @@ class BilevelIrl:
         return self.mpc.dynamics.rollout(z0, q0, q0, du)
 
     def _error(self, z_hat, q_hat, z, q) -> torch.Tensor:
-        """(D,) sum over steps of the keypoint (x, y / image size) and, with joint_loss_weight, arm-joint errors."""
-        n = self.dynamics.cfg.image_size
-        loss = ((z_hat[..., :2] - z[..., :2]) / n).pow(2).sum((1, 2, 3))
+        """(D,) sum over steps of the keypoint errors (x, y / image size; 3D points: x, y, z in units of the
+        points_frame cost's POINT_SCALE) and, with joint_loss_weight, arm-joint errors."""
+        if getattr(self.dynamics.cfg, "state", "image") == "points":
+            from visirl_planner.points_frame import POINT_SCALE
+
+            loss = ((z_hat - z) / POINT_SCALE).pow(2).sum((1, 2, 3))
+        else:
+            n = self.dynamics.cfg.image_size
+            loss = ((z_hat[..., :2] - z[..., :2]) / n).pow(2).sum((1, 2, 3))
         if self.cfg.joint_loss_weight > 0:
             loss = loss + self.cfg.joint_loss_weight * (q_hat[..., :7] - q[..., :7]).pow(2).sum((1, 2))
         return loss
@@ -102,11 +108,19 @@ class BilevelIrl:
                 self.mpc = self.planner(h)
             q_prev = demos.q[:, max(t - 1, 0)]
             state = PlanState(demos.z[:, t], demos.q[:, t], q_prev)
-            du = self.mpc.optimize(state, self.cost, goal.from_step(t), create_graph=create_graph)
+            du = self.mpc.optimize(state, self.cost, self.goal_at(goal, t), create_graph=create_graph)
             z_hat, q_hat = self.mpc.dynamics.rollout(state.z, state.q, state.q_prev, du)
             total = total + self._error(z_hat[:, 1:], q_hat[:, 1:], demos.z[:, t + 1: t + 1 + h],
                                         demos.q[:, t + 1: t + 1 + h]).mean()
         return total / len(starts)
+
+    def goal_at(self, goal, t: int):
+        """The demo goal as the controller hands it to the planner at demo step t: for a cost that follows the
+        scene's progress (points_frame) the steps after t (`goal_from_progress`), else `Goal.from_step(t)` (the
+        clock's goal step t)."""
+        if hasattr(self.cost, "goal_from_progress"):
+            return self.cost.goal_from_progress(goal, t)
+        return goal.from_step(t)
 
     def loss(self, demos: DemoBatch, create_graph: bool = True, step: int | None = None) -> torch.Tensor:
         """L_IRL = sum_t ||z_demo,t - z_hat_t||^2 (x, y / image size), averaged over demos; plus

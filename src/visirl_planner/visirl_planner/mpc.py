@@ -6,8 +6,11 @@ projecting onto the action bounds after each step. `optimize(..., create_graph=T
 those steps, so an outer loss can be differentiated through them (bi-level IRL). `CEMPlanner` (the
 cross-entropy method) is the sampling planner behind the same `plan()` interface, for comparison.
 
-Actions are commands relative to the current joints (see visirl_dynamics.data); `MpcController` turns the
-first planned action into an absolute joint-position command within the joint limits.
+Actions are what the dynamics model is driven by (DynamicsConfig.actions): commands relative to the current
+joints (see visirl_dynamics.data), bounded by MpcConfig.max_joint_step / max_finger_step, or end-effector
+actions in [-1, 1]^5 (visirl_description.actions: grasp-frame step, yaw, finger opening). `MpcController` turns
+the first planned action into an absolute joint-position command within the joint limits: the joints plus the
+relative command, or the robot's IK of the end-effector action (ActionSpace.command).
 """
 
 from __future__ import annotations
@@ -45,7 +48,18 @@ class PlanResult:
     seconds: float
 
 
-def action_bounds(cfg: MpcConfig) -> torch.Tensor:
+def plans_cartesian(dynamics) -> bool:
+    """Whether `dynamics` is driven by end-effector actions (DynamicsConfig.actions "cartesian")."""
+    return getattr(getattr(dynamics, "cfg", None), "actions", "joint") == "cartesian"
+
+
+def action_bounds(cfg: MpcConfig, dynamics=None) -> torch.Tensor:
+    """The symmetric bound of each planned action: 1 for end-effector actions (the action space's own range),
+    max_joint_step / max_finger_step for relative joint commands."""
+    if plans_cartesian(dynamics):
+        from visirl_description.actions import ActionSpace
+
+        return torch.ones(ActionSpace.dim)
     return torch.tensor([cfg.max_joint_step] * 7 + [cfg.max_finger_step])
 
 
@@ -53,18 +67,19 @@ class Planner:
     def __init__(self, dynamics, config: MpcConfig):
         self.dynamics = dynamics
         self.cfg = config
-        self.bounds = action_bounds(config)
+        self.bounds = action_bounds(config, dynamics)
+        self.action_dim = len(self.bounds)
 
     def rollout(self, state: PlanState, du: torch.Tensor) -> Trajectory:
         z, q = self.dynamics.rollout(state.z, state.q, state.q_prev, du)
         return Trajectory(z, q, du, self.dynamics.cfg.image_size)
 
     def initial(self, state: PlanState, u_init: torch.Tensor | None) -> torch.Tensor:
-        b, t = state.q.shape[0], self.cfg.horizon
+        b, t, n = state.q.shape[0], self.cfg.horizon, self.action_dim
         if u_init is None:
-            return torch.zeros(b, t, 8, dtype=state.q.dtype)
+            return torch.zeros(b, t, n, dtype=state.q.dtype)
         bounds = self.bounds.to(state.q.dtype)
-        return torch.clamp(u_init.detach().to(state.q.dtype).reshape(b, t, 8), -bounds, bounds)
+        return torch.clamp(u_init.detach().to(state.q.dtype).reshape(b, t, n), -bounds, bounds)
 
     def plan(self, state: PlanState, cost: Cost, goal: Goal, u_init: torch.Tensor | None = None) -> PlanResult:
         raise NotImplementedError
@@ -133,19 +148,19 @@ class CEMPlanner(Planner):
     def plan(self, state: PlanState, cost: Cost, goal: Goal, u_init: torch.Tensor | None = None) -> PlanResult:
         t0 = time.perf_counter()
         cfg, bounds = self.cfg, self.bounds
-        b, t, p = state.q.shape[0], cfg.horizon, cfg.population
+        b, t, p, n = state.q.shape[0], cfg.horizon, cfg.population, self.action_dim
         mean = self.initial(state, u_init)
-        std = (cfg.init_std * bounds).expand(b, t, 8).clone()
+        std = (cfg.init_std * bounds).expand(b, t, n).clone()
         rep = lambda x: x.repeat_interleave(p, 0)  # noqa: E731
         big = PlanState(rep(state.z), rep(state.q), rep(state.q_prev))
         best_du, best_c = mean.clone(), torch.full((b,), float("inf"))
         for _ in range(cfg.iterations):
-            noise = torch.randn(b, p, t, 8, generator=self.gen)
+            noise = torch.randn(b, p, t, n, generator=self.gen)
             du = torch.clamp(mean[:, None] + std[:, None] * noise, -bounds, bounds)
             du[:, 0] = mean  # keep the current mean among the candidates
-            c = cost.per_candidate(self.rollout(big, du.reshape(b * p, t, 8)), goal).reshape(b, p)
+            c = cost.per_candidate(self.rollout(big, du.reshape(b * p, t, n)), goal).reshape(b, p)
             order = c.argsort(dim=1)[:, : cfg.elites]
-            elite = torch.gather(du, 1, order[:, :, None, None].expand(-1, -1, t, 8))
+            elite = torch.gather(du, 1, order[:, :, None, None].expand(-1, -1, t, n))
             mean, std = elite.mean(1), elite.std(1).clamp_min(1e-3 * float(bounds.min()))
             top = c.gather(1, order[:, :1])[:, 0]
             better = top < best_c
@@ -242,7 +257,7 @@ def joint_rollout(dynamics, cost, choice: str = "auto", keypoints: bool = True):
     CommandedJoints skip the model where the cost does not read planned keypoints (`Cost.uses_keypoints`)."""
     if choice == "auto":
         choice = getattr(cost, "joint_rollout", "model")
-    if choice != "commanded":
+    if choice != "commanded" or plans_cartesian(dynamics):  # an end-effector action commands no joint directly
         return dynamics
     return CommandedJoints(dynamics, keypoints=keypoints or getattr(cost, "uses_keypoints", True))
 
@@ -287,6 +302,11 @@ class MpcController:
         self.cost = cost
         self.goal = goal
         self.lower, self.upper = COMMAND_LOWER, COMMAND_UPPER
+        self.actions = None  # end-effector actions: the robot's IK turns them into commands
+        if plans_cartesian(dynamics):
+            from visirl_description.actions import ActionSpace
+
+            self.actions = ActionSpace()
         self.reset()
 
     def reset(self, goal: Goal | None = None, regoal=None) -> None:
@@ -306,6 +326,13 @@ class MpcController:
         self.reapproaches = 0  # times the goal went back up because the cube moved (MpcConfig.reapproach_height)
         self.rising: tuple[int, float, int] | None = None  # (goal row, hand height to reach, last step) then
         self._tracked: Goal | None = None  # the goal the tracker's estimates belong to
+
+    @property
+    def follows_progress(self) -> bool:
+        """Whether the goal moves on with the scene's progress along it (costs with `progress`, points_frame)
+        instead of with the clock and gates."""
+        return hasattr(self.base_cost, "progress") and self.goal is not None and bool(self.goal.aim) \
+            and "progress" in self.goal.aim
 
     @property
     def tracks(self) -> bool:
@@ -419,6 +446,10 @@ class MpcController:
         """The goal from the current goal step; with q (and the keypoints z seen now, for costs whose gates
         look), decide phase stopping first (see the class)."""
         self.holding = None
+        if q is not None and z is not None and self.follows_progress:  # how far along, seen in keypoint space
+            s = self.base_cost.progress(self.goal, z, q)
+            self.held = self.t - s
+            return self.base_cost.goal_from_progress(self.goal, s)
         if self.rising is not None and q is not None:
             row, height, until = self.rising
             with torch.no_grad():
@@ -454,7 +485,7 @@ class MpcController:
         warm = None
         if self.cfg.warm_start and self.last is not None:
             warm = torch.cat([self.last.du[:, 1:], self.last.du[:, -1:]], dim=1)
-            if self.cfg.warm_start_commands and self.q_prev is not None:
+            if self.cfg.warm_start_commands and self.q_prev is not None and self.actions is None:
                 # the previous plan's second command (it started from self.q_prev), absolute, as a step from the
                 # joints measured now
                 target = torch.as_tensor(self.q_prev[:8], dtype=warm.dtype) + self.last.du[0, :2].sum(0)
@@ -470,4 +501,6 @@ class MpcController:
         self.q_prev = q  # the joints this plan started from
         self.t += 1
         du = self.last.du[0, 0].numpy().astype(np.float64)
+        if self.actions is not None:
+            return self.actions.command(du, q)
         return np.clip(q[:8] + du, self.lower, self.upper)

@@ -13,10 +13,12 @@ class MpcPolicy(KeypointPolicy):
     (for the paper's costs the relative demo nearest in keypoints)."""
 
     def __init__(self, name: str, detector, dynamics, cost, demos_z: torch.Tensor, mpc_cfg,
-                 demos_q: torch.Tensor | None = None, demos_u: torch.Tensor | None = None):
+                 demos_q: torch.Tensor | None = None, demos_u: torch.Tensor | None = None, camera=None):
         from visirl_planner.mpc import MpcController
 
-        super().__init__(detector)
+        if getattr(dynamics.cfg, "state", "image") == "points" and camera is None:
+            raise ValueError(f"{name}: the dynamics predicts 3D keypoints: give the RGB-D camera's calibration")
+        super().__init__(detector, camera)
         self.name = name
         self.demos_z = demos_z  # (D, T, K, 3)
         self.demos_q = demos_q  # (D, T, 9)
@@ -27,7 +29,7 @@ class MpcPolicy(KeypointPolicy):
 
     def reset(self, obs) -> None:
         super().reset(obs)
-        self.ctrl.reset(self.goal_from(self.keypoints(obs.rgb)), regoal=self.goal_from)
+        self.ctrl.reset(self.goal_from(self.observed_keypoints(obs)), regoal=self.goal_from)
 
     def goal_from(self, z: np.ndarray):
         """The cost's episode goal from keypoints z (K, 3) seen now (at the start, or back there for a retry)."""

@@ -83,9 +83,17 @@ class CommandRamp:
 class KeypointPolicy(Policy):
     """A policy that decides every 0.2 s from keypoints and joints, ramping the 30 Hz commands in between."""
 
-    def __init__(self, detector):
+    def __init__(self, detector, camera=None):
         self.detector = detector
+        self.camera = camera
+        """The RGB-D camera's calibration (visirl_description.cameras.PinholeCamera) for a policy that decides from
+        3D keypoints: each image keypoint is lifted with the observation's depth image (None: image keypoints)."""
         self.plan_ms: list[float] = []
+
+    @property
+    def needs_depth(self) -> bool:
+        """Whether the observations must carry the depth image (SimConfig.render_depth)."""
+        return self.camera is not None
 
     def keypoints(self, rgb) -> np.ndarray:
         """(K, 3) keypoints (x px, y px, intensity) of one camera image."""
@@ -93,6 +101,19 @@ class KeypointPolicy(Policy):
 
         with torch.no_grad():
             return self.detector(images_to_tensor(rgb))[0].numpy()
+
+    def observed_keypoints(self, obs) -> np.ndarray:
+        """(K, 3) what the policy decides from: the image keypoints, or with `camera` those lifted into the base
+        frame (m) with the observation's depth image (visirl_perception.keypoints_3d)."""
+        z = self.keypoints(obs.rgb)
+        if self.camera is None:
+            return z
+        from visirl_perception.keypoints_3d import lift_keypoints
+
+        if getattr(obs, "depth", None) is None:
+            raise RuntimeError(f"{self.name}: decides from 3D keypoints but the observation has no depth image "
+                               "(render one: SimConfig.render_depth)")
+        return lift_keypoints(z, obs.depth, self.camera)
 
     def reset(self, obs) -> None:
         self.step = 0
@@ -108,9 +129,11 @@ class KeypointPolicy(Policy):
     def act(self, obs):
         if self.ramp.due(self.step):
             self.wrist = getattr(obs, "wrist_rgb", None)  # the wrist camera's image, where there is one
-            rgb = obs.rgb  # read before the clock starts: a lazy observation renders the camera here (the sim's time)
+            _ = obs.rgb  # read before the clock starts: a lazy observation renders the camera here (the sim's time)
+            if self.camera is not None:
+                _ = obs.depth
             t0 = time.perf_counter()
-            cmd = self.decide(self.keypoints(rgb), obs.joint_position, self.q_prev)
+            cmd = self.decide(self.observed_keypoints(obs), obs.joint_position, self.q_prev)
             self.plan_ms.append(1000 * (time.perf_counter() - t0))
             self.q_prev = obs.joint_position.copy()
             self.ramp.decide(cmd)

@@ -1,12 +1,13 @@
-"""The cost registry: every cost by name (the paper's three, relational, task_frame, keypoint_frame and its weighted / time_dependent forms, keypoint_goal), built by
+"""The cost registry: every cost by name (the paper's three, relational, task_frame, keypoint_frame and
+points_frame with their weighted / time_dependent forms, keypoint_goal), built by
 `make_cost` and loaded from a learned checkpoint by `load_cost`. Importing this module registers them all;
-the cost classes live in visirl_planner.costs, visirl_planner.task_frame and visirl_planner.keypoint_frame."""
+the cost classes live in visirl_planner.costs, .task_frame, .keypoint_frame and .points_frame."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from visirl_planner import keypoint_frame, task_frame  # noqa: F401  (register the keypoint_frame and task_frame costs)
+from visirl_planner import keypoint_frame, points_frame, task_frame  # noqa: F401  (register their costs)
 from visirl_planner.costs import COSTS, Cost
 from visirl_compute.checkpoint import CheckpointError, load_checkpoint
 

@@ -1,0 +1,232 @@
+"""The points-frame costs and the end-effector MPC: roles from demos, goals in the objects' frames, progress, and
+plans of end-effector actions through a known linear model of 3D keypoints."""
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+
+from visirl_planner.config import MpcConfig
+from visirl_planner.costs import Trajectory
+from visirl_planner.mpc import MpcController, PlanState, make_planner
+from visirl_planner.points_frame import HAND_KEYPOINTS, point_roles
+from visirl_planner.registry import make_cost
+
+K = 6  # 0: the cube, 1: the target, 2: a static background point, 3-5: the hand
+T = 30
+GRASP, RELEASE = 12, 22
+
+
+def _demo(cube_xy, target_xy=(0.5, 0.0), rng=None):
+    """A demonstration (T, K, 3) m and its joints (T, 9): the hand goes to the cube, closes, carries it onto the
+    target and opens (the finger opening gives the landmarks)."""
+    rng = rng or np.random.default_rng(0)
+    cube = np.array([*cube_xy, 0.025])
+    target = np.array([*target_xy, 0.1])
+    home = np.array([0.3, 0.0, 0.4])
+    hand_offsets = np.array([[0.0, 0.0, 0.02], [0.0, 0.03, 0.05], [0.0, -0.03, 0.05]])
+    z = np.zeros((T, K, 3))
+    o = np.full(T, 0.08)
+    for t in range(T):
+        if t <= GRASP:
+            hand = home + (cube - home) * t / GRASP
+            c = cube
+        elif t <= RELEASE:
+            c = cube + (target + [0, 0, 0.05] - cube) * (t - GRASP) / (RELEASE - GRASP)
+            hand = c
+        else:
+            c = target + [0, 0, 0.05]
+            hand = c + [0, 0, 0.01 * (t - RELEASE)]
+        z[t, 0] = c
+        z[t, 1] = target
+        z[t, 2] = (0.9, 0.5, 0.0)
+        z[t, 3:] = hand + hand_offsets
+        if GRASP < t <= RELEASE:
+            o[t] = 0.05
+    q = np.zeros((T, 9))
+    q[:, 7] = q[:, 8] = o / 2
+    return z + rng.normal(0, 1e-4, z.shape), q
+
+
+def _demos(n=6, target_xy=(0.5, 0.0)):
+    rng = np.random.default_rng(1)
+    out = [_demo(rng.uniform([0.35, -0.2], [0.65, 0.2]), target_xy, rng) for _ in range(n)]
+    return (torch.as_tensor(np.stack([z for z, _ in out]), dtype=torch.float32),
+            torch.as_tensor(np.stack([q for _, q in out]), dtype=torch.float32))
+
+
+def test_roles_are_found_from_the_demonstrations_alone():
+    z, q = _demos()
+    r = point_roles(z, q)
+    assert r["cube"] == 0 and r["target"] == 1 and set(r["static"]) == {1, 2}
+    assert sorted(r["hand"]) == [3, 4, 5][:HAND_KEYPOINTS]
+
+
+@pytest.mark.parametrize("name", ["points_frame", "points_frame_weighted", "points_frame_time_dependent"])
+def test_the_goal_is_the_nearest_demo_moved_onto_the_cube_and_then_the_target_seen_now(name):
+    z, q = _demos()
+    cost = make_cost(name, num_keypoints=K)
+    cost.prepare(z, q, 96)
+    assert float(cost.mask[2]) == 0 and float(cost.mask[1]) == 1  # background not scored, the target is
+    new_cube, new_target = np.array([0.6, 0.15, 0.025]), np.array([0.45, -0.1, 0.1])
+    z_new, _ = _demo(new_cube[:2], new_target[:2])
+    goal = cost.episode_goal(z, q, torch.as_tensor(z_new[0], dtype=torch.float32))
+    path = goal.aim["path"]
+    i = goal.aim["demo"]
+    assert i == int((z[:, 0, 0] - torch.as_tensor(new_cube, dtype=torch.float32)).norm(dim=-1).argmin())
+    # At the grasp the hand is where the demo's hand was relative to its cube, now relative to the cube seen now.
+    np.testing.assert_allclose(path[GRASP, 3:] - path[GRASP, 0], z[i, GRASP, 3:] - z[i, GRASP, 0], atol=1e-3)
+    np.testing.assert_allclose(path[GRASP, 0], new_cube, atol=2e-3)
+    # After the release the path is in the target's frame; the target keypoint stays where it is seen.
+    np.testing.assert_allclose(path[-1, 0] - path[-1, 1], z[i, -1, 0] - z[i, -1, 1], atol=1e-3)
+    np.testing.assert_allclose(path[:, 1], np.repeat(z_new[:1, 1], T, 0), atol=1e-6)
+    assert goal.steps == T - 1 and goal.total == T - 1
+
+
+def test_progress_is_monotone_windowed_and_follows_the_scene_not_the_clock():
+    from visirl_planner.points_frame import PROGRESS_WINDOW
+
+    z, q = _demos()
+    cost = make_cost("points_frame_weighted", num_keypoints=K)
+    cost.prepare(z, q, 96)
+    z0 = z[0, 0]
+    goal = cost.episode_goal(z, q, z0)
+    path, opening = goal.aim["path"], goal.aim["opening"]
+    o = lambda t: np.r_[np.zeros(7), [float(opening[t]) / 2] * 2]  # noqa: E731
+    assert cost.progress(goal, path[0].numpy(), o(0)) == 0
+    assert cost.progress(goal, path[0].numpy(), o(0)) == 0  # a hand that does not move keeps the goal there
+    assert cost.progress(goal, path[10].numpy(), o(10)) == PROGRESS_WINDOW  # at most the window per decision
+    s = PROGRESS_WINDOW
+    while s < 10:
+        s = cost.progress(goal, path[10].numpy(), o(10))
+    assert s == 10
+    assert cost.progress(goal, path[2].numpy(), o(2)) == 10  # never back
+    sub = cost.goal_from_progress(goal, 10)
+    np.testing.assert_allclose(sub.z[0], path[11])  # plan step 1 aims at the step after the scene's
+
+
+@dataclass
+class _Cfg:
+    num_keypoints: int = K
+    image_size: int = 96
+    state: str = "points"
+    actions: str = "cartesian"
+
+
+class _LinearPoints:
+    """3D keypoints under end-effector actions: the hand keypoints (3-5) move by a[:3] x 8 cm, the cube with
+    them once the fingers are closed; the fingers follow a[4]."""
+
+    cfg = _Cfg()
+    action_dim = 5
+
+    def rollout(self, z0, q0, q_prev0, a):
+        zs, qs = [z0], [q0]
+        for t in range(a.shape[1]):
+            z = zs[-1].clone()
+            step = 0.08 * a[:, t, :3]
+            z[:, 3:] = z[:, 3:] + step[:, None]
+            held = (qs[-1][:, 7] + qs[-1][:, 8] < 0.06).to(z.dtype)[:, None]
+            z[:, 0] = z[:, 0] + held * step
+            q = qs[-1].clone()
+            q[:, 7] = q[:, 8] = (a[:, t, 4] + 1) / 2 * 0.04
+            zs.append(z)
+            qs.append(q)
+        return torch.stack(zs, 1), torch.stack(qs, 1)
+
+
+def test_the_end_effector_planner_moves_the_hand_keypoints_to_the_goal_within_the_action_bounds():
+    z, q = _demos()
+    cost = make_cost("points_frame_weighted", num_keypoints=K)
+    cost.prepare(z, q, 96)
+    dyn = _LinearPoints()
+    planner = make_planner(dyn, MpcConfig(horizon=6, iterations=40, lr=0.1))
+    assert planner.action_dim == 5 and torch.equal(planner.bounds, torch.ones(5))
+    goal = cost.episode_goal(z, q, z[0, 0])
+    state = PlanState(z[0, :1].clone(), q[0, :1].clone(), q[0, :1].clone())
+    with torch.no_grad():
+        start = float(cost.per_candidate(planner.rollout(state, torch.zeros(1, 6, 5)), goal))
+    r = planner.plan(state, cost, goal)
+    assert r.du.shape == (1, 6, 5) and float(r.du.abs().max()) <= 1 + 1e-6
+    assert float(r.cost) < 0.5 * start
+    # The controller executes the first action through the robot's IK (a joint command, not the action).
+    from visirl_description.actions import ActionSpace
+    from visirl_description.panda import REST_POSE
+
+    ctrl = MpcController(dyn, cost, MpcConfig(horizon=6, iterations=10, lr=0.1), goal)
+    q0 = np.r_[np.asarray(REST_POSE[:7]), 0.04, 0.04]
+    cmd = ctrl.act(z[0, 0].numpy(), q0)
+    np.testing.assert_allclose(cmd, ActionSpace().command(ctrl.last.du[0, 0].numpy(), q0), atol=1e-9)
+    assert ctrl.follows_progress and goal.aim["progress"] >= 0
+
+
+def test_irl_plans_windows_as_the_controller_does_and_lowers_its_loss():
+    from visirl_dynamics.data import DemoBatch
+    from visirl_learning.irl import BilevelIrl, IrlConfig
+
+    z, q = _demos()
+    demos = DemoBatch(z, q, [T] * len(z), [f"d{i}" for i in range(len(z))])
+    cfg = IrlConfig(cost="points_frame_weighted", inner_horizon=4, inner_steps=4, inner_optimizer="adam",
+                    inner_lr=0.1, inner_lr_decay=True, window_starts=3, outer_lr=0.05)
+    cost = make_cost("points_frame_weighted", num_keypoints=K)
+    cost.prepare(z, q, 96)
+    irl = BilevelIrl(_LinearPoints(), cost, cfg, 4)
+    goal = cost.demo_goal(z, q)
+    np.testing.assert_allclose(irl.goal_at(goal, 5).z[:, 0], z[:, 6])  # from demo step 5, plan step 1 aims at 6
+    optim = torch.optim.Adam(cost.parameters(), lr=cfg.outer_lr)
+    first = float(irl.loss(demos, create_graph=False))
+    for _ in range(15):
+        loss = irl.loss(demos)
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+    assert np.isfinite(first) and float(irl.loss(demos, create_graph=False)) < first
+    assert cost.psi.grad is not None and cost.psi_open.grad is not None
+
+
+def test_the_cost_reads_no_forward_kinematics_and_its_gradient_matches_finite_differences():
+    z, q = _demos()
+    cost = make_cost("points_frame", num_keypoints=K).double()
+    cost.prepare(z, q, 96)
+    assert "forward_kinematics" not in cost.scores
+    goal = cost.episode_goal(z.double(), q.double(), z[0, 0].double())
+    g = torch.Generator().manual_seed(0)
+    traj = Trajectory(z[0, :5].double()[None] + 0.01 * torch.randn(1, 5, K, 3, generator=g, dtype=torch.float64),
+                      q[0, :5].double()[None], torch.randn(1, 4, 5, generator=g, dtype=torch.float64))
+    gz, _, _ = cost.trajectory_grad(traj, goal)
+    eps = 1e-6
+    bumped = traj.z.clone()
+    bumped[0, 2, 3, 1] += eps
+    fd = (cost(Trajectory(bumped, traj.q, traj.du), goal) - cost(traj, goal)) / eps
+    assert float(gz[0, 2, 3, 1]) == pytest.approx(float(fd), rel=1e-4)
+
+
+@pytest.fixture
+def no_kinematics(monkeypatch):
+    from visirl_description import kinematics
+
+    def refuse(*_a, **_k):
+        raise AssertionError("forward kinematics used")
+
+    for name in ("forward", "frame", "yaw"):
+        monkeypatch.setattr(kinematics.PandaFK, name, refuse)
+
+
+@pytest.mark.parametrize("name", ["points_frame", "points_frame_weighted", "points_frame_time_dependent"])
+def test_the_points_frame_controller_plans_and_acts_with_forward_kinematics_disabled(no_kinematics, name):
+    """Roles, goal, progress, plans and the command: none reads the robot's kinematic model in the cost (the
+    actuator's IK turns the action into a joint command, as on a real arm)."""
+    from visirl_description.panda import REST_POSE
+    from visirl_planner.costs import keypoint_space
+
+    z, q = _demos()
+    cost = make_cost(name, num_keypoints=K)
+    cost.prepare(z, q, 96)
+    assert keypoint_space(cost)
+    ctrl = MpcController(_LinearPoints(), cost, MpcConfig(horizon=4, iterations=3, lr=0.1),
+                         cost.episode_goal(z, q, z[0, 0]))
+    q0 = np.r_[np.asarray(REST_POSE[:7]), 0.04, 0.04]
+    for t in range(3):
+        cmd = ctrl.act(z[0, t].numpy(), q0)
+        assert cmd.shape == (8,) and np.all(np.isfinite(cmd))
