@@ -11,6 +11,7 @@
 
   <exec_depend>visirl_compute</exec_depend>
   <exec_depend>visirl_ros</exec_depend>
+  <exec_depend>visirl_description</exec_depend>
   <exec_depend>visirl_sim</exec_depend>
   <exec_depend>visirl_perception</exec_depend>
 

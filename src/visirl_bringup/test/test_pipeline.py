@@ -12,7 +12,7 @@ import yaml
 
 from visirl_bringup.cli import main as cli_main
 from visirl_bringup.pipeline import CONFIG_DIR, PipelineConfig, Runner, load_pipeline_config, run_pipeline
-from visirl_learning.config import LEARNABLE_COSTS
+from visirl_learning.config import IMAGE_COSTS as LEARNABLE_COSTS  # the pipeline's (image keypoints)
 from visirl_testing.processes import run_captured
 
 # Every stage at toy sizes: config/pipeline_smoke.yaml (what `./visirl pipeline --config` reads).

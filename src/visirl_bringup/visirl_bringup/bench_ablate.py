@@ -18,8 +18,6 @@ import json
 import sys
 from pathlib import Path
 
-import torch
-
 ROWS = ("trained", "untrained", "no_change", "shuffled", "no_keypoints")
 
 
@@ -40,6 +38,8 @@ class ShuffledActionDynamics:
     Gaussian with the model's input mean and std of the action entries), seeded, independent of the plan."""
 
     def __init__(self, model, seed: int = 0):
+        import torch
+
         self.model, self.cfg = model, model.cfg
         self.action_dim = model.action_dim
         n = model.action_dim
@@ -47,6 +47,8 @@ class ShuffledActionDynamics:
         self.gen = torch.Generator().manual_seed(seed)
 
     def rollout(self, z0, q0, q_prev0, du):
+        import torch
+
         noise = torch.randn(du.shape, generator=self.gen, dtype=du.dtype)
         fake = self.mean.to(du.dtype) + self.std.to(du.dtype) * noise
         return self.model.rollout(z0, q0, q_prev0, fake + 0 * du)
@@ -54,6 +56,8 @@ class ShuffledActionDynamics:
 
 def keypoint_terms_off(cost):
     """The cost with its keypoint terms weighted zero (the points_frame costs' mask; the paper's costs' psi)."""
+    import torch
+
     with torch.no_grad():
         if hasattr(cost, "mask"):
             cost.mask.zero_()

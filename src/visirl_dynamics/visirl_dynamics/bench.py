@@ -229,7 +229,6 @@ def cartesian_response(model, detector, seeds=RESPONSE_SEEDS, poses=RESPONSE_POS
     from visirl_perception.keypoint_net import images_to_tensor
     from visirl_perception.keypoints_3d import lift_keypoints
     from visirl_perception.train import sim_config_for
-    from visirl_planner.policy_interface import CommandRamp
     from visirl_sim.panda_env import PandaPickPlaceEnv
 
     sim = sim_config_for(detector, render_depth=True)
@@ -258,12 +257,10 @@ def cartesian_response(model, detector, seeds=RESPONSE_SEEDS, poses=RESPONSE_POS
 
             def run(a):
                 env.client.restoreState(state)
-                ramp = CommandRamp(6)
-                ramp.reset(c_prev)
-                ramp.decide(space.command(a, q0))
+                command = space.command(a, q0)
                 o = obs
-                for k in range(6):
-                    o, _ = env.step(ramp.command(k), render=k == 5)
+                for k in range(6):  # ramped from the last command, as the controllers' CommandRamp streams it
+                    o, _ = env.step(c_prev + (k + 1) / 6 * (command - c_prev), render=k == 5)
                 return points(o)
 
             z_base = run(a0)

@@ -16,7 +16,8 @@ from visirl_testing.linear_dynamics import LinearDynamics
 
 K = 3
 LEARNABLE = ["weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame", "keypoint_frame_weighted",
-             "keypoint_frame_time_dependent"]
+             "keypoint_frame_time_dependent"]  # on image keypoints, here; the points_frame costs: test_points_frame.py
+POINTS = ["points_frame", "points_frame_weighted", "points_frame_time_dependent"]
 
 
 def _demos(dyn, n=4, steps=6, seed=0, dtype=torch.float32):
@@ -141,7 +142,7 @@ def test_learnable_cost_list_matches_the_registry():
     from visirl_learning.config import LEARNABLE_COSTS
     from visirl_planner.registry import COSTS
 
-    assert sorted(LEARNABLE_COSTS) == sorted(n for n in COSTS if n != "keypoint_goal") == sorted(LEARNABLE)
+    assert sorted(LEARNABLE_COSTS) == sorted(n for n in COSTS if n != "keypoint_goal") == sorted(LEARNABLE + POINTS)
 
 
 def test_rbf_cost_is_defined_for_any_horizon():

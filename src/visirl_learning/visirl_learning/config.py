@@ -5,10 +5,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-#: Costs that bi-level IRL can learn (registered in visirl_planner.registry; a test checks the two agree).
-LEARNABLE_COSTS = ("weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame",
-                   "keypoint_frame_weighted", "keypoint_frame_time_dependent", "points_frame",
-                   "points_frame_weighted", "points_frame_time_dependent")
+#: Costs that bi-level IRL can learn (registered in visirl_planner.registry; a test checks the two agree): on
+#: image keypoints, and on 3D keypoints.
+IMAGE_COSTS = ("weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame",
+               "keypoint_frame_weighted", "keypoint_frame_time_dependent")
+#: Costs on 3D keypoints (a dynamics of DynamicsConfig.state "points" under end-effector actions).
+POINTS_COSTS = ("points_frame", "points_frame_weighted", "points_frame_time_dependent")
+LEARNABLE_COSTS = IMAGE_COSTS + POINTS_COSTS
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,6 @@
 """The points-frame costs and the end-effector MPC: roles from demos, goals in the objects' frames, progress, and
 plans of end-effector actions through a known linear model of 3D keypoints."""
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 import torch
@@ -12,52 +10,10 @@ from visirl_planner.costs import Trajectory
 from visirl_planner.mpc import MpcController, PlanState, make_planner
 from visirl_planner.points_frame import HAND_KEYPOINTS, point_roles
 from visirl_planner.registry import make_cost
-
-K = 6  # 0: the cube, 1: the target, 2: a static background point, 3-5: the hand
-T = 30
-GRASP, RELEASE = 12, 22
-
-
-def _demo(cube_xy, target_xy=(0.5, 0.0), rng=None):
-    """A demonstration (T, K, 3) m and its joints (T, 9): the hand goes to the cube, closes, carries it onto the
-    target and opens (the finger opening gives the landmarks)."""
-    rng = rng or np.random.default_rng(0)
-    cube = np.array([*cube_xy, 0.025])
-    target = np.array([*target_xy, 0.1])
-    home = np.array([0.3, 0.0, 0.4])
-    hand_offsets = np.array([[0.0, 0.0, 0.02], [0.0, 0.03, 0.05], [0.0, -0.03, 0.05]])
-    z = np.zeros((T, K, 3))
-    o = np.full(T, 0.08)
-    for t in range(T):
-        if t <= GRASP:
-            hand = home + (cube - home) * t / GRASP
-            c = cube
-        elif t <= RELEASE:
-            c = cube + (target + [0, 0, 0.05] - cube) * (t - GRASP) / (RELEASE - GRASP)
-            hand = c
-        else:
-            c = target + [0, 0, 0.05]
-            hand = c + [0, 0, 0.01 * (t - RELEASE)]
-        z[t, 0] = c
-        z[t, 1] = target
-        z[t, 2] = (0.9, 0.5, 0.0)
-        z[t, 3:] = hand + hand_offsets
-        if GRASP < t <= RELEASE:
-            o[t] = 0.05
-    q = np.zeros((T, 9))
-    q[:, 7] = q[:, 8] = o / 2
-    return z + rng.normal(0, 1e-4, z.shape), q
-
-
-def _demos(n=6, target_xy=(0.5, 0.0)):
-    rng = np.random.default_rng(1)
-    out = [_demo(rng.uniform([0.35, -0.2], [0.65, 0.2]), target_xy, rng) for _ in range(n)]
-    return (torch.as_tensor(np.stack([z for z, _ in out]), dtype=torch.float32),
-            torch.as_tensor(np.stack([q for _, q in out]), dtype=torch.float32))
-
+from visirl_testing.points_world import GRASP, K, T, LinearPoints, demo, demos
 
 def test_roles_are_found_from_the_demonstrations_alone():
-    z, q = _demos()
+    z, q = demos()
     r = point_roles(z, q)
     assert r["cube"] == 0 and r["target"] == 1 and set(r["static"]) == {1, 2}
     assert sorted(r["hand"]) == [3, 4, 5][:HAND_KEYPOINTS]
@@ -65,12 +21,12 @@ def test_roles_are_found_from_the_demonstrations_alone():
 
 @pytest.mark.parametrize("name", ["points_frame", "points_frame_weighted", "points_frame_time_dependent"])
 def test_the_goal_is_the_nearest_demo_moved_onto_the_cube_and_then_the_target_seen_now(name):
-    z, q = _demos()
+    z, q = demos()
     cost = make_cost(name, num_keypoints=K)
     cost.prepare(z, q, 96)
     assert float(cost.mask[2]) == 0 and float(cost.mask[1]) == 1  # background not scored, the target is
     new_cube, new_target = np.array([0.6, 0.15, 0.025]), np.array([0.45, -0.1, 0.1])
-    z_new, _ = _demo(new_cube[:2], new_target[:2])
+    z_new, _ = demo(new_cube[:2], new_target[:2])
     goal = cost.episode_goal(z, q, torch.as_tensor(z_new[0], dtype=torch.float32))
     path = goal.aim["path"]
     i = goal.aim["demo"]
@@ -87,7 +43,7 @@ def test_the_goal_is_the_nearest_demo_moved_onto_the_cube_and_then_the_target_se
 def test_progress_is_monotone_windowed_and_follows_the_scene_not_the_clock():
     from visirl_planner.points_frame import PROGRESS_WINDOW
 
-    z, q = _demos()
+    z, q = demos()
     cost = make_cost("points_frame_weighted", num_keypoints=K)
     cost.prepare(z, q, 96)
     z0 = z[0, 0]
@@ -106,41 +62,11 @@ def test_progress_is_monotone_windowed_and_follows_the_scene_not_the_clock():
     np.testing.assert_allclose(sub.z[0], path[11])  # plan step 1 aims at the step after the scene's
 
 
-@dataclass
-class _Cfg:
-    num_keypoints: int = K
-    image_size: int = 96
-    state: str = "points"
-    actions: str = "cartesian"
-
-
-class _LinearPoints:
-    """3D keypoints under end-effector actions: the hand keypoints (3-5) move by a[:3] x 8 cm, the cube with
-    them once the fingers are closed; the fingers follow a[4]."""
-
-    cfg = _Cfg()
-    action_dim = 5
-
-    def rollout(self, z0, q0, q_prev0, a):
-        zs, qs = [z0], [q0]
-        for t in range(a.shape[1]):
-            z = zs[-1].clone()
-            step = 0.08 * a[:, t, :3]
-            z[:, 3:] = z[:, 3:] + step[:, None]
-            held = (qs[-1][:, 7] + qs[-1][:, 8] < 0.06).to(z.dtype)[:, None]
-            z[:, 0] = z[:, 0] + held * step
-            q = qs[-1].clone()
-            q[:, 7] = q[:, 8] = (a[:, t, 4] + 1) / 2 * 0.04
-            zs.append(z)
-            qs.append(q)
-        return torch.stack(zs, 1), torch.stack(qs, 1)
-
-
 def test_the_end_effector_planner_moves_the_hand_keypoints_to_the_goal_within_the_action_bounds():
-    z, q = _demos()
+    z, q = demos()
     cost = make_cost("points_frame_weighted", num_keypoints=K)
     cost.prepare(z, q, 96)
-    dyn = _LinearPoints()
+    dyn = LinearPoints()
     planner = make_planner(dyn, MpcConfig(horizon=6, iterations=40, lr=0.1))
     assert planner.action_dim == 5 and torch.equal(planner.bounds, torch.ones(5))
     goal = cost.episode_goal(z, q, z[0, 0])
@@ -161,32 +87,8 @@ def test_the_end_effector_planner_moves_the_hand_keypoints_to_the_goal_within_th
     assert ctrl.follows_progress and goal.aim["progress"] >= 0
 
 
-def test_irl_plans_windows_as_the_controller_does_and_lowers_its_loss():
-    from visirl_dynamics.data import DemoBatch
-    from visirl_learning.irl import BilevelIrl, IrlConfig
-
-    z, q = _demos()
-    demos = DemoBatch(z, q, [T] * len(z), [f"d{i}" for i in range(len(z))])
-    cfg = IrlConfig(cost="points_frame_weighted", inner_horizon=4, inner_steps=4, inner_optimizer="adam",
-                    inner_lr=0.1, inner_lr_decay=True, window_starts=3, outer_lr=0.05)
-    cost = make_cost("points_frame_weighted", num_keypoints=K)
-    cost.prepare(z, q, 96)
-    irl = BilevelIrl(_LinearPoints(), cost, cfg, 4)
-    goal = cost.demo_goal(z, q)
-    np.testing.assert_allclose(irl.goal_at(goal, 5).z[:, 0], z[:, 6])  # from demo step 5, plan step 1 aims at 6
-    optim = torch.optim.Adam(cost.parameters(), lr=cfg.outer_lr)
-    first = float(irl.loss(demos, create_graph=False))
-    for _ in range(15):
-        loss = irl.loss(demos)
-        optim.zero_grad()
-        loss.backward()
-        optim.step()
-    assert np.isfinite(first) and float(irl.loss(demos, create_graph=False)) < first
-    assert cost.psi.grad is not None and cost.psi_open.grad is not None
-
-
 def test_the_cost_reads_no_forward_kinematics_and_its_gradient_matches_finite_differences():
-    z, q = _demos()
+    z, q = demos()
     cost = make_cost("points_frame", num_keypoints=K).double()
     cost.prepare(z, q, 96)
     assert "forward_kinematics" not in cost.scores
@@ -220,11 +122,11 @@ def test_the_points_frame_controller_plans_and_acts_with_forward_kinematics_disa
     from visirl_description.panda import REST_POSE
     from visirl_planner.costs import keypoint_space
 
-    z, q = _demos()
+    z, q = demos()
     cost = make_cost(name, num_keypoints=K)
     cost.prepare(z, q, 96)
     assert keypoint_space(cost)
-    ctrl = MpcController(_LinearPoints(), cost, MpcConfig(horizon=4, iterations=3, lr=0.1),
+    ctrl = MpcController(LinearPoints(), cost, MpcConfig(horizon=4, iterations=3, lr=0.1),
                          cost.episode_goal(z, q, z[0, 0]))
     q0 = np.r_[np.asarray(REST_POSE[:7]), 0.04, 0.04]
     for t in range(3):

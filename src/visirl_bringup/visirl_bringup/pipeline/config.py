@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from visirl_learning.config import LEARNABLE_COSTS
+from visirl_learning.config import IMAGE_COSTS, LEARNABLE_COSTS
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,7 @@ class PipelineConfig:
     dynamics_iterations: int = 3000
     """Dynamics model steps."""
     costs: tuple[str, ...] = ("weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame")
-    """IRL cost parameterisations to learn (each one more IRL stage and evaluation; LEARNABLE_COSTS lists all,
+    """IRL cost parameterisations to learn (each one more IRL stage and evaluation; IMAGE_COSTS lists all,
     keypoint_frame_weighted and keypoint_frame_time_dependent are left out of the default to keep the pipeline's
     wall time)."""
     task_frame_calibration: tuple[str, ...] = ("heldout_demos",)
@@ -117,9 +117,13 @@ class PipelineConfig:
         if min(self.demos, self.explore_episodes, self.eval_episodes, self.eval_max_steps) < 1 or self.heldout_demos < 0:
             raise ValueError("PipelineConfig: demos, explore_episodes, eval_episodes, eval_max_steps >= 1, "
                              "heldout_demos >= 0")
-        unknown = [c for c in self.costs if c not in LEARNABLE_COSTS]
+        unknown = [c for c in self.costs if c not in IMAGE_COSTS]
         if unknown:
-            raise ValueError(f"PipelineConfig: unknown cost(s) {', '.join(unknown)} (known: {', '.join(LEARNABLE_COSTS)})")
+            hint = (" (the points_frame costs need 3D keypoints and a dynamics of end-effector actions, which the "
+                    "pipeline does not train yet: see docs/benchmarks.md#points-frame)"
+                    if set(unknown) <= set(LEARNABLE_COSTS) else "")
+            raise ValueError(f"PipelineConfig: cost(s) {', '.join(unknown)} not trained by the pipeline "
+                             f"(known: {', '.join(IMAGE_COSTS)}){hint}")
         self.mpc_for("irl:task_frame")  # FIELD=VALUE pairs that MpcConfig accepts
         self.mpc_for("irl:keypoint_frame")
         bad = [f for f in self.task_frame_calibration if f not in ("heldout_demos", "explore")]
