@@ -128,7 +128,8 @@ def add_parser(bench_verbs) -> None:
     p.add_argument("--seed", type=int, default=60000, help="seed of the first scene (default %(default)s)")
     p.add_argument("--scenes", default="default", help="scene family (default %(default)s)")
     p.add_argument("--rows", nargs="+", choices=ROWS, default=list(ROWS), help="which rows (default: all)")
-    p.add_argument("--mpc", nargs="+", default=[], metavar="FIELD=VALUE", help="MpcConfig fields (e.g. horizon=8)")
+    p.add_argument("--mpc", nargs="+", default=[], metavar="FIELD=VALUE",
+                   help="MpcConfig fields over the policy's own (eval's: PipelineConfig.mpc_for), e.g. horizon=8")
     p.add_argument("--json", type=Path, help="write the rows and every episode to this JSON file")
     p.set_defaults(func=cmd_ablate)
 
@@ -144,7 +145,12 @@ def cmd_ablate(args) -> int:
     if "trained" not in args.rows:
         args.rows = ["trained", *args.rows]
     try:
-        mpc_cfg = from_mapping(MpcConfig, parse_assignments(args.mpc, "--mpc"))
+        from dataclasses import asdict
+
+        from visirl_bringup.pipeline import PipelineConfig
+
+        base = asdict(PipelineConfig().mpc_for(f"irl:{args.cost}"))  # the policy's own settings, as eval's
+        mpc_cfg = from_mapping(MpcConfig, {**base, **parse_assignments(args.mpc, "--mpc")})
         sim = sim_config_for(load_detector(args.models / "keypoints.safetensors")).with_scenes(args.scenes)
         policies = ablated_policies(args.cost, args.models, args.demos, mpc_cfg, sim,
                                     [r for r in ROWS if r in args.rows])

@@ -192,6 +192,9 @@ def _run_ros(args, policy, mpc_cfg, sim) -> Episodes:
         args.figures = None
     if args.record:
         args.record.mkdir(parents=True, exist_ok=True)
+    from visirl_bringup.evaluate import sim_for
+
+    sim = sim_for(policy, sim)  # an RGB-D camera for a policy of 3D keypoints (keypoint_node lifts them then)
     results, seconds = run_episodes_ros(args.policy, args.models, getattr(policy, "demos_z", None), mpc_cfg, sim,
                                         _seeds(args), record=args.record, demos_q=getattr(policy, "demos_q", None),
                                         demos_u=getattr(policy, "demos_u", None))

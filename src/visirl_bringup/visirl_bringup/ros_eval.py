@@ -62,11 +62,11 @@ def _graph(policy: str, models: Path, demos: tuple, mpc_cfg, sim, seed: int, tmp
                                                                         "/visirl/privileged": 2}
     ready_topics = {"/joint_states": 2, "/visirl/episode": 2, "/camera/image_raw": 2, "/keypoints": 1}
     if is_agent(policy):
-        return [sim_node, _keypoint_node(models), _agent_node(policy, models)], ready_topics
+        return [sim_node, _keypoint_node(models, sim.render_depth), _agent_node(policy, models)], ready_topics
     if mpc_cfg.uses_wrist:
         ready_topics["/wrist_camera/image_raw"] = 1
     mpc_node = _mpc_node(policy, models, demos, mpc_cfg, sim, tmp)
-    return [sim_node, _keypoint_node(models), mpc_node], ready_topics
+    return [sim_node, _keypoint_node(models, sim.render_depth), mpc_node], ready_topics
 
 
 def _sim_node(sim, seed: int, expert: bool) -> list[str]:
@@ -84,12 +84,13 @@ def _sim_node(sim, seed: int, expert: bool) -> list[str]:
     return [executable("visirl_sim", "sim_node"), *ros_args(params)]
 
 
-def _keypoint_node(models: Path) -> list[str]:
+def _keypoint_node(models: Path, depth: bool = False) -> list[str]:
+    """keypoint_node on the models' detector; with `depth` it lifts the keypoints with the RGB-D camera's depth."""
     from visirl_ros.processes import executable
     from visirl_ros.ros_args import ros_args
 
     return [executable("visirl_perception", "keypoint_node"),
-            *ros_args({"checkpoint": str(models / "keypoints.safetensors"), "threads": 1})]
+            *ros_args({"checkpoint": str(models / "keypoints.safetensors"), "threads": 1, "use_depth": bool(depth)})]
 
 
 def _agent_node(policy: str, models: Path) -> list[str]:

@@ -48,7 +48,7 @@ from visirl_planner.mpc import MpcController
 from visirl_planner.policy_interface import CommandRamp
 from visirl_planner.step_pairing import StepPairing, send_command
 from visirl_description.panda import JOINT_NAMES
-from visirl_ros.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_keypoints, stamp_to_ns
+from visirl_ros.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_observed, stamp_to_ns
 from visirl_ros.params import declare, declare_config, tunable_parameters, warn_unknown_overrides
 from visirl_compute.log_once import LogOnce
 from visirl_ros.node import main_for, synced_subscriptions
@@ -101,6 +101,7 @@ class MpcNode(Node):
 
         self.dynamics = load_dynamics(dynamics_path)
         self.k = self.dynamics.cfg.num_keypoints
+        self.points = getattr(self.dynamics.cfg, "state", "image") == "points"  # decides from /keypoints' points
         self.goal_keypoints, _, goal_q, goal_u = load_goal_demos(goal_path, expected_k=self.k)
         self.goal_joints = None if goal_q is None else torch.from_numpy(goal_q)
         self.goal_commands = None if goal_u is None else torch.from_numpy(goal_u)
@@ -151,7 +152,8 @@ class MpcNode(Node):
             clock = "sim time (/clock)" if self.get_parameter("use_sim_time").value else "wall time"
             pace = f"deciding at {self.rate_hz:g} Hz on fresh keypoints, {clock}"
         else:
-            self.pairing = StepPairing(self.control_per_step, self.k, self.bad, self.start_episode, self.decide_step)
+            self.pairing = StepPairing(self.control_per_step, self.k, self.bad, self.start_episode, self.decide_step,
+                                       points=self.points)
             topics = [(Keypoints, "/keypoints"), (JointState, "/joint_states"), (EpisodeStatus, "/visirl/episode")]
             self.sync = synced_subscriptions(
                 self, topics + ([(Image, "/wrist_camera/image_raw")] if self.uses_wrist else []), self.on_step,
@@ -186,7 +188,7 @@ class MpcNode(Node):
 
     def on_keypoints(self, msg: Keypoints) -> None:
         try:
-            kp = msg_to_keypoints(msg, expected_k=self.k)
+            kp = msg_to_observed(msg, expected_k=self.k, points=self.points)
         except MessageError as exc:
             self.bad(exc.kind, f"dropped keypoints: {exc}")
             return

@@ -17,7 +17,7 @@ from std_msgs.msg import Float64MultiArray
 
 from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
 from visirl_planner.policy_interface import CommandRamp
-from visirl_ros.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_keypoints
+from visirl_ros.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_observed
 
 
 class StepPairing:
@@ -26,16 +26,17 @@ class StepPairing:
     (None without one). A step whose messages do not decode is reported to `bad` (a LogOnce) and dropped."""
 
     def __init__(self, per_step: int, k: int, bad: Callable[..., None], reset: Callable[[np.ndarray, np.ndarray], None],
-                 decide: Callable[..., np.ndarray]):
+                 decide: Callable[..., np.ndarray], points: bool = False):
         self.ramp = CommandRamp(per_step)
         self.k, self.bad, self.reset, self.decide = k, bad, reset, decide
+        self.points = points  # decide from the messages' 3D keypoints (a controller of 3D keypoints)
         self.episode: int | None = None
         self.q_decided: np.ndarray | None = None  # the joints at the last decision
 
     def __call__(self, kp_msg, js_msg, status, wrist_msg=None) -> np.ndarray | None:
         """The command of the step these messages are of (None: they did not decode, the step is dropped)."""
         try:
-            kp = msg_to_keypoints(kp_msg, expected_k=self.k)
+            kp = msg_to_observed(kp_msg, expected_k=self.k, points=self.points)
             q = joint_state_to_arrays(js_msg, JOINT_NAMES).position
             wrist = None if wrist_msg is None else image_msg_to_rgb(wrist_msg)
         except MessageError as exc:

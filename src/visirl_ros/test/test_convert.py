@@ -35,6 +35,19 @@ def test_keypoints_wrong_count():
     assert err.value.kind == "count"
 
 
+def test_a_controller_of_3d_keypoints_reads_the_points_and_refuses_a_message_without_them():
+    from visirl_ros.convert import msg_to_observed
+
+    kp = np.random.default_rng(2).uniform(0, 64, size=(4, 3)).astype(np.float32)
+    pts = np.random.default_rng(3).uniform(-1, 1, size=(4, 3)).astype(np.float32)
+    msg = keypoints_to_msg(kp, 64, 64, points=pts, points_frame_id="panda_link0")
+    np.testing.assert_array_equal(msg_to_observed(msg, expected_k=4), kp)
+    np.testing.assert_allclose(msg_to_observed(msg, expected_k=4, points=True), pts)
+    with pytest.raises(MessageError) as err:
+        msg_to_observed(keypoints_to_msg(kp, 64, 64), expected_k=4, points=True)
+    assert err.value.kind == "missing" and "use_depth" in str(err.value)
+
+
 def test_image_round_trip_and_encodings():
     rgb = np.random.default_rng(1).integers(0, 255, size=(6, 5, 3), dtype=np.uint8)
     np.testing.assert_array_equal(image_msg_to_rgb(rgb_to_image_msg(rgb)), rgb)

@@ -64,6 +64,20 @@ def keypoints_to_msg(kp: np.ndarray, width: int, height: int, msg: Keypoints | N
     return out
 
 
+def msg_to_observed(msg: Keypoints, expected_k: int | None = None, points: bool = False) -> np.ndarray:
+    """What a controller decides from: the image keypoints (K, 3) (x px, y px, intensity), or with `points` the 3D
+    keypoints (K, 3) m (MessageError 'missing' for a message without them: keypoint_node runs without
+    use_depth)."""
+    kp = msg_to_keypoints(msg, expected_k=expected_k)
+    if not points:
+        return kp
+    pts = msg_to_points(msg)
+    if pts is None:
+        raise MessageError("missing", "keypoints without 3D points (run keypoint_node with use_depth:=true on an "
+                                      "RGB-D camera)")
+    return pts
+
+
 def msg_to_points(msg: Keypoints, expected_frame: str | None = None) -> np.ndarray | None:
     """The 3D keypoints of a Keypoints message as (K, 3) float32 m, or None where it carries none; checks
     their count against x, finiteness and (if given) the frame."""

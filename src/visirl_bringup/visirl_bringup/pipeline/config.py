@@ -78,6 +78,10 @@ class PipelineConfig:
     dynamics): a short horizon keeps the plan where one-step predictions hold; wrist_yaw: the fingers close
     square to the cube seen in the wrist image; 10 Adam iterations place as many as 30 at a third of the plan
     time (the measurements: docs/experiments/2026-12-16-keypoint-mpc.md, 2026-12-17-keypoint-posture.md)."""
+    points_frame_mpc: tuple[str, ...] = ("horizon=8", "iterations=8", "lr=0.1")
+    """MpcConfig fields (FIELD=VALUE) of the points_frame policies (end-effector actions in [-1, 1], so a larger
+    step than the joint-space default; progress instead of gates and holds). The same horizon, iterations and lr
+    are what their IRL plans with (inner_horizon, inner_steps, inner_lr)."""
     irl_iterations: int = 2000
     """Outer IRL iterations per cost (the paper's 5000 is `train irl`'s default; 2000 fits the time budget)."""
     fm_iterations: int = 20
@@ -126,6 +130,7 @@ class PipelineConfig:
                              f"(known: {', '.join(IMAGE_COSTS)}){hint}")
         self.mpc_for("irl:task_frame")  # FIELD=VALUE pairs that MpcConfig accepts
         self.mpc_for("irl:keypoint_frame")
+        self.mpc_for("irl:points_frame")
         bad = [f for f in self.task_frame_calibration if f not in ("heldout_demos", "explore")]
         if bad:
             raise ValueError(f"PipelineConfig.task_frame_calibration: unknown folder(s) {', '.join(bad)} "
@@ -195,6 +200,8 @@ class PipelineConfig:
         if name.startswith("irl:keypoint_frame"):  # and its weighted / time_dependent parameterisations
             return from_mapping(MpcConfig, parse_assignments(self.keypoint_frame_mpc,
                                                              "PipelineConfig.keypoint_frame_mpc"))
+        if name.startswith("irl:points_frame"):
+            return from_mapping(MpcConfig, parse_assignments(self.points_frame_mpc, "PipelineConfig.points_frame_mpc"))
         if name != "irl:task_frame":
             return MpcConfig()
         return from_mapping(MpcConfig, parse_assignments(self.task_frame_mpc, "PipelineConfig.task_frame_mpc"))
