@@ -189,18 +189,6 @@ def test_the_planners_reverse_pass_through_commanded_joints_equals_autograd():
     assert float(only_joints[0, -1, 1]) == 0.0 and float(only_joints[0, 0, 0]) == 4.0  # clamped; 4 later steps
 
 
-@pytest.fixture
-def no_kinematics(monkeypatch):
-    """The robot's kinematic model disabled: any use raises."""
-    from visirl_description import kinematics
-
-    def refuse(*_a, **_k):
-        raise AssertionError("forward kinematics used")
-
-    for name in ("forward", "frame", "yaw"):
-        monkeypatch.setattr(kinematics.PandaFK, name, refuse)
-
-
 def _run_everything(name, z, q):
     cost = make_cost(name, num_keypoints=K, centres=3)
     cost.prepare(z, q, 96)

@@ -104,17 +104,6 @@ def test_the_cost_reads_no_forward_kinematics_and_its_gradient_matches_finite_di
     assert float(gz[0, 2, 3, 1]) == pytest.approx(float(fd), rel=1e-4)
 
 
-@pytest.fixture
-def no_kinematics(monkeypatch):
-    from visirl_description import kinematics
-
-    def refuse(*_a, **_k):
-        raise AssertionError("forward kinematics used")
-
-    for name in ("forward", "frame", "yaw"):
-        monkeypatch.setattr(kinematics.PandaFK, name, refuse)
-
-
 @pytest.mark.parametrize("name", ["points_frame", "points_frame_weighted", "points_frame_time_dependent"])
 def test_the_points_frame_controller_plans_and_acts_with_forward_kinematics_disabled(no_kinematics, name):
     """Roles, goal, progress, plans and the command: none reads the robot's kinematic model in the cost (the
