@@ -21,6 +21,7 @@ costs: [weighted, time_dependent, rbf, relational, task_frame, keypoint_frame]
 task_frame_calibration: [heldout_demos]   # data folders calibrating task_frame's cube locator beside the demos
 task_frame_mpc: [iterations=30, lr=0.02, max_finger_step=0.08, track=true, wrist_position=true, grasp_yaw_weight=0.01]   # MpcConfig fields of the task_frame policy (it sees at every decision)
 keypoint_frame_mpc: [iterations=10, lr=0.02, max_finger_step=0.08, horizon=4, wrist_yaw=true]   # MpcConfig fields of the keypoint_frame policy (visual MPC through the learned dynamics; wrist_yaw: the wrist camera squares the fingers)
+points_frame_mpc: [horizon=8, iterations=8, lr=0.1]   # MpcConfig fields of the points_frame policies (3D keypoints, end-effector actions in [-1, 1]; their IRL plans the same way)
 irl_iterations: 2000       # train irl's default is the paper's 5000
 fm_iterations: 20
 bc_iterations: 3000
