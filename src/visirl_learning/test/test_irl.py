@@ -12,6 +12,7 @@ from visirl_planner.registry import make_cost
 from visirl_learning.irl import BilevelIrl, IrlConfig, train_irl
 from visirl_dynamics.data import DemoBatch, make_demo_batch
 from visirl_planner.registry import load_cost
+from visirl_testing.gradients import assert_gradient_matches_finite_differences
 from visirl_testing.linear_dynamics import LinearDynamics
 
 K = 3
@@ -46,18 +47,7 @@ def test_outer_gradient_through_inner_steps_matches_finite_differences(name, var
             p.add_(0.3 * torch.randn(p.shape, generator=torch.Generator().manual_seed(1), dtype=p.dtype))
     irl = BilevelIrl(dyn, cost, cfg, horizon=5)
     param = next(iter(cost.parameters()))
-    (grad,) = torch.autograd.grad(irl.loss(demos), param)
-    eps = 1e-6
-    flat = param.data.view(-1)
-    for i in np.linspace(0, flat.numel() - 1, 4).astype(int):
-        old = flat[i].item()
-        flat[i] = old + eps
-        up = irl.loss(demos, create_graph=False).item()
-        flat[i] = old - eps
-        down = irl.loss(demos, create_graph=False).item()
-        flat[i] = old
-        fd = (up - down) / (2 * eps)
-        assert abs(fd - grad.view(-1)[i].item()) <= 1e-5 * max(1.0, abs(fd)), (name, i, fd, grad.view(-1)[i].item())
+    assert_gradient_matches_finite_differences(lambda graph: irl.loss(demos, create_graph=graph), param, points=4)
 
 
 def test_window_irl_plans_the_controllers_problem_from_demo_steps():

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from visirl_planner.registry import make_cost
+from visirl_testing.gradients import assert_gradient_matches_finite_differences
 from visirl_testing.points_world import K, T, LinearPoints, demos as toy_demos
 
 
@@ -51,14 +52,5 @@ def test_the_outer_irl_gradient_through_the_inner_plans_matches_finite_differenc
     irl = BilevelIrl(LinearPoints(), cost, cfg, 3)
     demos_short = DemoBatch(z[:, :8], q[:, :8], [8] * len(z), demos.names)
     for param in (cost.psi, cost.psi_open):
-        (grad,) = torch.autograd.grad(irl.loss(demos_short), param)
-        flat, eps = param.data.view(-1), 1e-6
-        for i in np.linspace(0, flat.numel() - 1, 3).astype(int):
-            old = flat[i].item()
-            flat[i] = old + eps
-            up = irl.loss(demos_short, create_graph=False).item()
-            flat[i] = old - eps
-            down = irl.loss(demos_short, create_graph=False).item()
-            flat[i] = old
-            fd = (up - down) / (2 * eps)
-            assert abs(fd - grad.view(-1)[i].item()) <= 1e-5 * max(1.0, abs(fd)), (i, fd, grad.view(-1)[i].item())
+        assert_gradient_matches_finite_differences(lambda graph: irl.loss(demos_short, create_graph=graph), param,
+                                                   points=3)

@@ -7,5 +7,6 @@
 - linear_dynamics: a known, linear stand-in for the learned dynamics (the planner's and IRL's tests)
 - points_world:    a toy world of 3D keypoints with demonstrations and a known model under end-effector actions
                    (the points_frame costs' tests)
+- gradients:       central finite differences against autograd (IRL's outer gradients)
 - ray_cluster:     a `ray start --head` on the machine beside a test (the local-Ray tests)
 """
