@@ -63,7 +63,7 @@ def run_reach(dynamics, detector, cost_factory, mpc_cfg, seeds, steps: int = 40,
     from visirl_perception.keypoint_net import images_to_tensor
     from visirl_planner.costs import Goal
     from visirl_planner.mpc import MpcController
-    from visirl_planner.policy_interface import CommandRamp
+    from visirl_description.actions import CommandRamp
     from visirl_sim.panda_env import PandaPickPlaceEnv
     from visirl_sim.robot import PandaKinematics
 

@@ -224,7 +224,7 @@ def cartesian_response(model, detector, seeds=RESPONSE_SEEDS, poses=RESPONSE_POS
     pooled; 1 = full size) and cosine."""
     import torch
 
-    from visirl_description.actions import ActionSpace
+    from visirl_description.actions import ActionSpace, CommandRamp
     from visirl_description.panda import FINGER_OPEN
     from visirl_perception.keypoint_net import images_to_tensor
     from visirl_perception.keypoints_3d import lift_keypoints
@@ -257,10 +257,12 @@ def cartesian_response(model, detector, seeds=RESPONSE_SEEDS, poses=RESPONSE_POS
 
             def run(a):
                 env.client.restoreState(state)
-                command = space.command(a, q0)
+                ramp = CommandRamp(6)  # ramped from the last command, as the controllers stream it
+                ramp.reset(c_prev)
+                ramp.decide(space.command(a, q0))
                 o = obs
-                for k in range(6):  # ramped from the last command, as the controllers' CommandRamp streams it
-                    o, _ = env.step(c_prev + (k + 1) / 6 * (command - c_prev), render=k == 5)
+                for k in range(6):
+                    o, _ = env.step(ramp.command(k), render=k == 5)
                 return points(o)
 
             z_base = run(a0)

@@ -19,7 +19,7 @@ from visirl_learning.airl import AirlConfig, Run, load_airl, save_airl
 from visirl_learning.discriminator import Discriminator, DiscriminatorConfig
 from visirl_learning.tdmpc import TdmpcAgent, TdmpcConfig
 from visirl_msgs.msg import EpisodeStatus, Keypoints
-from visirl_planner.policy_interface import CommandRamp
+from visirl_description.actions import CommandRamp
 from visirl_ros.convert import arrays_to_joint_state, keypoints_to_msg
 
 K, SIZE = 4, 64

@@ -36,7 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from visirl_description.actions import ActionSpace
-from visirl_planner.policy_interface import CONTROL_PER_STEP, CommandRamp, KeypointPolicy
+from visirl_description.actions import CONTROL_PER_STEP, CommandRamp
+from visirl_planner.policy_interface import KeypointPolicy
 
 HAND_CENTRE = np.array([0.5, 0.0, 0.2])
 

@@ -145,7 +145,7 @@ def test_sim_steps_mode_answers_every_step_and_ramps_between_decisions(make_node
     from visirl_planner.registry import make_cost
     from visirl_planner.goals import load_goal
     from visirl_planner.mpc import MpcController
-    from visirl_planner.policy_interface import CommandRamp
+    from visirl_description.actions import CommandRamp
 
     node = _node(make_node, files, step_mode="sim_steps")
     got, pub_kp, pub_q = _io(make_node)
@@ -186,7 +186,7 @@ def test_sim_steps_mode_answers_every_step_and_ramps_between_decisions(make_node
 
 def test_command_ramp_and_nearest_relative_goal():
     from visirl_planner.costs import Goal
-    from visirl_planner.policy_interface import CommandRamp
+    from visirl_description.actions import CommandRamp
 
     ramp = CommandRamp(3)
     ramp.reset(np.zeros(8))

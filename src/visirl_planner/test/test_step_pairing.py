@@ -4,7 +4,7 @@ import numpy as np
 
 from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
 from visirl_msgs.msg import EpisodeStatus
-from visirl_planner.policy_interface import CommandRamp
+from visirl_description.actions import CommandRamp
 from visirl_planner.step_pairing import StepPairing, send_command
 from visirl_ros.convert import arrays_to_joint_state, keypoints_to_msg
 

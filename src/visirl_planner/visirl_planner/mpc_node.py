@@ -45,7 +45,7 @@ from visirl_planner.registry import COSTS, make_cost
 from visirl_planner.costs import Goal
 from visirl_planner.goals import load_goal_demos
 from visirl_planner.mpc import MpcController
-from visirl_planner.policy_interface import CommandRamp
+from visirl_description.actions import CommandRamp
 from visirl_planner.step_pairing import StepPairing, send_command
 from visirl_description.panda import JOINT_NAMES
 from visirl_ros.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_observed, stamp_to_ns

@@ -56,7 +56,8 @@ def point_roles(demos_z: torch.Tensor, demos_q: torch.Tensor, lengths=None) -> d
     z = torch.as_tensor(demos_z, dtype=torch.float64)
     d, _t, k = z.shape[:3]
     lengths = [z.shape[1]] * d if lengths is None else [int(n) for n in lengths]
-    spread = _first(z).std(0).norm(dim=-1) if d > 1 else torch.zeros(k, dtype=z.dtype)
+    first = _first(z)  # (D, K, 3)
+    spread = first.std(0).norm(dim=-1) if d > 1 else torch.zeros(k, dtype=z.dtype)
     cube = int(spread.argmax())
     motion = torch.stack([(z[i, 1:n] - z[i, :n - 1]).norm(dim=-1).median(0).values for i, n in enumerate(lengths)])
     static = [j for j in range(k) if j != cube and float(motion.mean(0)[j]) < STATIC_M]
@@ -66,7 +67,7 @@ def point_roles(demos_z: torch.Tensor, demos_q: torch.Tensor, lengths=None) -> d
         grasp_rel.append(z[i, tg] - z[i, tg, cube])
         release_at.append(z[i, tr, cube])
     release = torch.stack(release_at).median(0).values  # (3,) where the cube is let go
-    target = min(static, key=lambda j: float((_first(z)[:, j].median(0).values - release).norm())) if static else None
+    target = min(static, key=lambda j: float((first[:, j].median(0).values - release).norm())) if static else None
     moving = [j for j in range(k) if j != cube and j not in static]
     offsets = torch.stack(grasp_rel).std(0).norm(dim=-1) if d > 1 else torch.zeros(k, dtype=z.dtype)
     hand = sorted(moving, key=lambda j: float(offsets[j]))[:HAND_KEYPOINTS]

@@ -22,8 +22,7 @@ import time
 import numpy as np
 import torch
 
-CONTROL_PER_STEP = 6
-"""Control steps (30 Hz) per decision (5 Hz)."""
+from visirl_description.actions import CONTROL_PER_STEP, CommandRamp
 
 
 class Policy:
@@ -45,39 +44,6 @@ class PrivilegedPolicy(Policy):
     def reset_privileged(self, obs, scene, seed: int) -> None:
         """Instead of `reset`: `scene` is the simulator's Privileged state (object poses), `seed` the episode's."""
         raise NotImplementedError
-
-
-class CommandRamp:
-    """A 5 Hz decision streamed at the 30 Hz control rate: every `per_step` control steps a new command is
-    decided, and the steps in between move linearly from the previous command to it (like the expert's moving
-    target), so the arm is not jerked to each new command. Shared by the in-process policies, the nodes
-    (visirl_planner.step_pairing.StepPairing, mpc_node's timer mode) and the reach benchmark."""
-
-    def __init__(self, per_step: int = CONTROL_PER_STEP):
-        if per_step < 1:
-            raise ValueError("CommandRamp: per_step must be >= 1")
-        self.per_step = per_step
-        self.reset(None)
-
-    def reset(self, command: np.ndarray | None) -> None:
-        """Start an episode from the command in force (None: the first decision is applied at once)."""
-        self.prev = None if command is None else np.asarray(command, dtype=np.float64).copy()
-        self.ramp: list[np.ndarray] = []
-
-    def due(self, step: int) -> bool:
-        """Whether control step `step` of the episode takes a new decision."""
-        return step % self.per_step == 0 or not self.ramp
-
-    def decide(self, command: np.ndarray, ramp: bool = True) -> None:
-        """The new decision; ramp=False holds it from the first step (no interpolation)."""
-        command = np.asarray(command, dtype=np.float64)
-        prev = command if self.prev is None or not ramp else self.prev
-        self.ramp = [prev + (k + 1) / self.per_step * (command - prev) for k in range(self.per_step)]
-        self.prev = command
-
-    def command(self, step: int) -> np.ndarray:
-        """The command for control step `step` (after `decide` at the last due step)."""
-        return self.ramp[step % self.per_step]
 
 
 class KeypointPolicy(Policy):

@@ -16,7 +16,7 @@ import numpy as np
 from std_msgs.msg import Float64MultiArray
 
 from visirl_description.panda import COMMAND_LOWER, COMMAND_UPPER, JOINT_NAMES
-from visirl_planner.policy_interface import CommandRamp
+from visirl_description.actions import CommandRamp
 from visirl_ros.convert import MessageError, image_msg_to_rgb, joint_state_to_arrays, msg_to_observed
 
 

@@ -154,8 +154,8 @@ class ScriptedExpert:
         self.steps = 0
         self.joint_offset = np.zeros(7)
         self.excursion = None
-        self.ramp: list[np.ndarray] = []  # cartesian: the commands of the current 5 Hz step still to send
-        self.last_command = np.concatenate([np.asarray(joint_position[:7], float), [FINGER_UPPER]])
+        self.ramp = None  # cartesian: the 5 Hz decisions streamed as 30 Hz commands (CommandRamp)
+        self.start_command = np.concatenate([np.asarray(joint_position[:7], float), [FINGER_UPPER]])
         self.action_noise = np.zeros(5)
         if cfg.excursion_prob and self.rng.random() < cfg.excursion_prob:
             self.excursion = np.array([self.rng.uniform(*sim.region_x), self.rng.uniform(*sim.region_y),
@@ -197,14 +197,16 @@ class ScriptedExpert:
         """The end-effector action of this 5 Hz step, decided at its first control step: the one that reaches the
         joint command `_act_joint` arrives at 6 control steps on (ActionSpace.from_demo), plus noise, turned into
         a joint command by the IK (ActionSpace.command) and ramped to from the last command."""
-        from visirl_description.actions import ActionSpace
+        from visirl_description.actions import ActionSpace, CommandRamp
 
-        if not self.ramp:
-            if not hasattr(self, "space"):
-                self.space = ActionSpace()
+        if self.ramp is None:
+            self.space, self.ramp = ActionSpace(), CommandRamp(self.sim.control_hz // 5)
+            self.ramp.reset(self.start_command)
+            self.decisions = 0
+        k = self.decisions % self.ramp.per_step
+        if k == 0:
             q = np.asarray(joint_position, dtype=np.float64)
-            per_step = self.sim.control_hz // 5
-            for _ in range(per_step):
+            for _ in range(self.ramp.per_step):
                 target = self._act_joint(q)
                 if self.done:
                     break
@@ -214,11 +216,9 @@ class ScriptedExpert:
                 rho, std = cfg.action_noise_corr, cfg.action_noise_std * self.noise_scale
                 self.action_noise = rho * self.action_noise + math.sqrt(1 - rho**2) * self.rng.normal(0, std, 5)
                 a = np.clip(a + self.action_noise, -1.0, 1.0)
-            command = self.space.command(a, q)
-            prev = self.last_command
-            self.ramp = [prev + (k + 1) / per_step * (command - prev) for k in range(per_step)]
-        self.last_command = self.ramp.pop(0)
-        return self.last_command.copy()
+            self.ramp.decide(self.space.command(a, q))
+        self.decisions += 1
+        return self.ramp.command(k).copy()
 
     def _act_joint(self, joint_position: np.ndarray) -> np.ndarray:
         cfg = self.config
