@@ -20,6 +20,7 @@ action that reaches it (`model_inputs`, DynamicsConfig.actions).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 from dataclasses import dataclass, field
@@ -70,10 +71,16 @@ def model_inputs(seq: Sequence, state: str = "image", actions: str = "joint") ->
     else:
         z = seq.z
     if actions == "cartesian":
-        from visirl_description.actions import ActionSpace
-
-        return z, ActionSpace().demo_actions(seq.q, seq.u).astype(np.float32)
+        return z, _action_space().demo_actions(seq.q, seq.u).astype(np.float32)
     return z, relative_action(seq.u, seq.q)
+
+
+@functools.lru_cache(maxsize=1)
+def _action_space():
+    """The default end-effector action space, built once (it reads the URDF: ~35 ms)."""
+    from visirl_description.actions import ActionSpace
+
+    return ActionSpace()
 
 
 def _file_hash(path: Path) -> str:
