@@ -69,31 +69,40 @@ def keypoint_terms_off(cost):
 
 
 def ablated_policies(cost_name: str, models: Path, demos: Path, mpc_cfg, sim, rows=ROWS) -> dict:
-    """row -> policy: the irl:<cost_name> policy of `models` and its ablations (module docstring)."""
+    """row -> policy: the irl:<cost_name> policy of `models` and its ablations (module docstring). The models and
+    demonstrations are loaded once; each ablation is the trained policy with one part replaced."""
+    import copy
+
     from visirl_bringup.policy_registry import make_policy
+    from visirl_dynamics.train import load_dynamics
     from visirl_learning.irl import IrlConfig, build_cost
     from visirl_planner.mpc import MpcController
 
+    trained = make_policy(f"irl:{cost_name}", models, demos, mpc_cfg, sim)
+    model = load_dynamics(models / "dynamics.safetensors")
     out = {}
     for row in rows:
-        pol = make_policy(f"irl:{cost_name}", models, demos, mpc_cfg, sim)
-        pol.name = f"{cost_name}:{row}"
-        dynamics, cost = pol.ctrl.planner.dynamics, pol.cost
-        if row == "untrained":
-            horizon = pol.demos_z.shape[1] - 1
-            cost, _ = build_cost(IrlConfig(cost=cost_name), pol.demos_z.shape[2], horizon, dynamics.cfg.image_size)
-            cost.prepare(pol.demos_z, pol.demos_q, dynamics.cfg.image_size)
-            for p in cost.parameters():
-                p.requires_grad_(False)
-        elif row == "no_change":
-            dynamics = NoChangeDynamics(dynamics)
-        elif row == "shuffled":
-            dynamics = ShuffledActionDynamics(dynamics, seed=mpc_cfg.seed)
-        elif row == "no_keypoints":
-            keypoint_terms_off(cost)
-        if row != "trained":
+        if row == "trained":
+            pol = trained
+        else:
+            pol = copy.copy(trained)  # shares the detector and the demonstrations
+            dynamics, cost = model, copy.deepcopy(trained.cost)
+            if row == "untrained":
+                horizon = trained.demos_z.shape[1] - 1
+                cost, _ = build_cost(IrlConfig(cost=cost_name), trained.demos_z.shape[2], horizon, model.cfg.image_size)
+                cost.prepare(trained.demos_z, trained.demos_q, model.cfg.image_size)
+                for p in cost.parameters():
+                    p.requires_grad_(False)
+            elif row == "no_change":
+                dynamics = NoChangeDynamics(model)
+            elif row == "shuffled":
+                dynamics = ShuffledActionDynamics(model, seed=mpc_cfg.seed)
+            elif row == "no_keypoints":
+                keypoint_terms_off(cost)
             pol.cost = cost
             pol.ctrl = MpcController(dynamics, cost, mpc_cfg)
+            pol.ctrl.wrist_camera = trained.ctrl.wrist_camera
+        pol.name = f"{cost_name}:{row}"
         out[row] = pol
     return out
 
