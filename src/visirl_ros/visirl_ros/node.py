@@ -53,7 +53,8 @@ def main_for(node_factory: Callable[[], Node]) -> Callable[[Sequence[str] | None
     """A console-script `main(argv)` for a node class, in the Jazzy shape.
 
     init, build the node, spin; KeyboardInterrupt (Ctrl-C) and ExternalShutdownException (SIGTERM) end
-    the spin quietly, as does a callback failing because the context was shut down under it; finally destroy the node and `try_shutdown`. A `ValueError`/`FileNotFoundError`
+    the spin quietly, as does a callback or a take failing because the context was (or, within 0.5 s, is) shut
+    down under it; finally destroy the node and `try_shutdown`. A `ValueError`/`FileNotFoundError`
     raised while building the node (bad parameter, missing checkpoint) is printed as one line, exit 2.
     """
 
@@ -70,9 +71,10 @@ def main_for(node_factory: Callable[[], Node]) -> Callable[[Sequence[str] | None
             print(f"error: {exc}", file=sys.stderr)
             code = 2
         except Exception:
-            # A SIGTERM/SIGINT shuts the context down under a running callback (its publish then fails):
-            # that is a normal stop. Anything else is a real error.
-            if rclpy.ok():
+            # A SIGTERM/SIGINT shuts the context down under a running callback or a take (its publish, or the
+            # message's conversion, then fails): that is a normal stop. The shutdown completes a moment after
+            # the signal, so wait briefly for it before calling anything else a real error.
+            if _still_running(grace=0.5):
                 raise
         finally:
             if node is not None:
@@ -81,6 +83,16 @@ def main_for(node_factory: Callable[[], Node]) -> Callable[[Sequence[str] | None
         return code
 
     return main
+
+
+def _still_running(grace: float) -> bool:
+    """Whether rclpy's default context is still up after up to `grace` s (False as soon as it shuts down)."""
+    deadline = time.monotonic() + grace
+    while rclpy.ok():
+        if time.monotonic() >= deadline:
+            return True
+        time.sleep(0.02)
+    return False
 
 
 def qos_matching_publishers(node: Node, topic: str, depth: int = 10) -> QoSProfile:
