@@ -161,10 +161,15 @@ def test_depth_image_and_calibration_put_the_cubes_pixel_on_the_cubes_surface(ma
     calib: dict = {}
     probe.create_subscription(CameraInfo, "/camera/camera_info", lambda m: calib.update(info=m), latched)
     probe.create_subscription(TFMessage, "/tf_static", lambda m: calib.update(tf=m), latched)
-    assert spin_until(lambda: got["/camera/depth/image_raw"] and len(calib) == 2)
-    d = got["/camera/depth/image_raw"][-1]
+    def pair():  # a depth image and the privileged state of the same step (they arrive on their own topics)
+        stamps = {(p.header.stamp.sec, p.header.stamp.nanosec): p for p in got["/visirl/privileged"]}
+        return next(((d, stamps[(d.header.stamp.sec, d.header.stamp.nanosec)])
+                     for d in reversed(got["/camera/depth/image_raw"])
+                     if (d.header.stamp.sec, d.header.stamp.nanosec) in stamps), None)
+
+    assert spin_until(lambda: pair() is not None and len(calib) == 2)
+    d, priv = pair()
     assert d.encoding == "32FC1" and d.header.frame_id == calib["info"].header.frame_id == "camera"
-    priv = next(p for p in reversed(got["/visirl/privileged"]) if p.header.stamp == d.header.stamp)
     tf = StaticTransforms()
     tf.add(calib["tf"].transforms)
     camera = PinholeCamera(np.asarray(calib["info"].k).reshape(3, 3), tf.lookup("panda_link0", "camera"))
