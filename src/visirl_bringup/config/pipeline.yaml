@@ -17,7 +17,14 @@ foreground_weight: 0.0
 keypoint_precision: auto  # bf16 where the CPU has AMX / AVX512-BF16 (~2.5x faster keypoint training), else fp32
 device: cpu               # or cuda: the keypoint and dynamics trainings on a GPU (none needed)
 dynamics_iterations: 3000
-costs: [weighted, time_dependent, rbf, relational, task_frame, keypoint_frame]
+costs: [task_frame, keypoint_frame]   # costs on the image keypoints (also weighted, time_dependent, rbf, relational, ...)
+points_costs: [points_frame, points_frame_weighted, points_frame_time_dependent]   # the paper's three on 3D keypoints (OUT/points; [] for none)
+points_sim: ["render_depth=true", "camera_eye=[1.0,0.0,0.95]", "camera_target=[0.48,0.0,0.1]", camera_fov_deg=46.0]   # the points chain's RGB-D camera
+points_expert: [action_space=cartesian, joint_offset_std=0, joint_noise_std=0, action_noise_std=0.3]   # its exploration: the expert in end-effector actions, noisy
+points_dynamics_iterations: 4000
+points_irl_iterations: 1000
+points_irl: [outer_lr=0.01]   # further IrlConfig fields; the inner problem is points_frame_mpc's
+points_eval_scenes: [moved_target]   # each points cost is also evaluated on these scene families
 task_frame_calibration: [heldout_demos]   # data folders calibrating task_frame's cube locator beside the demos
 task_frame_mpc: [iterations=30, lr=0.02, max_finger_step=0.08, track=true, wrist_position=true, grasp_yaw_weight=0.01]   # MpcConfig fields of the task_frame policy (it sees at every decision)
 keypoint_frame_mpc: [iterations=10, lr=0.02, max_finger_step=0.08, horizon=4, wrist_yaw=true]   # MpcConfig fields of the keypoint_frame policy (visual MPC through the learned dynamics; wrist_yaw: the wrist camera squares the fingers)

@@ -3,6 +3,10 @@
 # learns nothing worth evaluating. The pipeline's tests run it. Fields not given keep PipelineConfig's defaults.
 costs: [weighted, time_dependent, rbf, relational, task_frame, keypoint_frame, keypoint_frame_weighted,
         keypoint_frame_time_dependent]
+points_costs: [points_frame, points_frame_weighted, points_frame_time_dependent]
+points_dynamics_iterations: 10
+points_irl_iterations: 3
+points_eval_scenes: []
 demos: 2
 heldout_demos: 1
 explore_episodes: 2

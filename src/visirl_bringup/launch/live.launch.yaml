@@ -3,6 +3,7 @@
 #   ./visirl launch --record runs/live_bag   ... and record every topic (but the overlay) to a bag
 #   ./visirl launch run:=runs/other seed:=500 target_jitter:=0.08
 #   ./visirl launch depth:=true              an RGB-D camera: /keypoints carry 3D points in panda_link0
+#   ./visirl launch policy:=irl:points_frame_weighted   the paper's chain on 3D keypoints (RUN/points; depth:=true by itself)
 # Watch it: Foxglove app > Open connection > Foxglove WebSocket > ws://localhost:8765 (foxglove:=false: no bridge).
 # In a second shell: ./visirl topic list | hz /camera/image_raw | echo /visirl/episode,
 # ./visirl service call /sim/reset "{seed: 7}", ./visirl param set /mpc_node iterations 20.
@@ -10,6 +11,7 @@
 # the pipeline, or by `./visirl launch` when it is missing (--prepare rewrites it).
 launch:
 - arg: {name: run, default: runs/pipeline, description: "a ./visirl pipeline output folder (models, data, live)"}
+- arg: {name: policy, default: "", description: "the policy that acts (./visirl launch writes RUN/live/ for it): irl:task_frame when none is given; irl:points_frame_weighted, ..."}
 - arg: {name: seed, default: "20000", description: "seed of the first scene (then +1 per episode)"}
 - arg: {name: recording, default: "false", description: "true: record every topic but the overlay (--record DIR sets it)"}
 - arg: {name: record, default: runs/live_bag, description: "bag folder the recorder writes (--record DIR)"}

@@ -13,6 +13,7 @@ import yaml
 from visirl_bringup.cli import main as cli_main
 from visirl_bringup.pipeline import CONFIG_DIR, PipelineConfig, Runner, load_pipeline_config, run_pipeline
 from visirl_learning.config import IMAGE_COSTS as LEARNABLE_COSTS  # the pipeline's (image keypoints)
+from visirl_learning.config import POINTS_COSTS
 from visirl_testing.processes import run_captured
 
 # Every stage at toy sizes: config/pipeline_smoke.yaml (what `./visirl pipeline --config` reads).
@@ -139,17 +140,19 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run):
     tmp_path, report, logs = tiny_run
     table = report["table"]
     for policy in ("expert", "bc", "replay", "fm", *(f"irl:{c}" for c in LEARNABLE_COSTS), "airl",
-                   "irl:task_frame@moved_target", "irl:task_frame@pushed_cube"):
+                   "irl:task_frame@moved_target", "irl:task_frame@pushed_cube", *(f"irl:{c}" for c in POINTS_COSTS)):
         assert f"| {policy} |" in table
     assert "| expert | 1/1" in table  # the expert succeeds on the held-out scene
     assert (tmp_path / "report" / "README.md").read_text().count("|") > 20
     assert (tmp_path / "report" / "irl_loss.png").stat().st_size > 1000
     assert (tmp_path / "report" / "expert_rollout.gif").stat().st_size > 1000
     ran = _ran(logs)
-    costs = len(LEARNABLE_COSTS)  # TINY learns every cost
+    costs, points = len(LEARNABLE_COSTS), len(POINTS_COSTS)  # TINY learns every cost
     # 3 data + keypoints + dynamics + the irl costs + fm + bc + replay + airl + evaluations (expert, bc, replay, fm,
-    # each cost, airl, task_frame on 2 more scene families) + live
-    assert len(ran) == 3 + 2 + costs + 4 + (4 + costs + 1 + 2) + 1
+    # each cost, airl, task_frame on 2 more scene families) + live; the points chain: 3 data + keypoints +
+    # dynamics + its costs + their evaluations
+    assert len(ran) == 3 + 2 + costs + 4 + (4 + costs + 1 + 2) + 1 + (3 + 2 + 2 * points)
+    _check_points_chain(tmp_path)
     moved = json.loads((tmp_path / "eval" / "irl_task_frame_moved_target.json").read_text())["episodes"][0]
     assert moved["target_xy"] != [0.5, 0.0]  # the moved-target row ran on moved-target scenes
     episodes = [json.loads(f.read_text())["episodes"][0] for f in (tmp_path / "eval").glob("*.json")]
@@ -164,13 +167,47 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run):
     plan = run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_seed": 20001}), dry_run=True, log=lambda _t: None)
     assert sorted(plan["would_run"]) == sorted(
         ["eval_expert", "eval_bc", "eval_replay", "eval_fm", *(f"eval_irl_{c}" for c in LEARNABLE_COSTS), "eval_airl",
-         "eval_irl_task_frame_moved_target", "eval_irl_task_frame_pushed_cube"])
+         "eval_irl_task_frame_moved_target", "eval_irl_task_frame_pushed_cube",
+         *(f"eval_irl_{c}" for c in POINTS_COSTS)])
     assert len(plan["cached"]) == len(ran) - len(plan["would_run"])
     assert {f.name: f.read_bytes() for f in (tmp_path / "stages").iterdir()} == records
     plan = run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_max_steps": 200}), dry_run=True, log=lambda _t: None)
-    assert len(plan["would_run"]) == 4 + costs + 1 + 2 and all(n.startswith("eval_") for n in plan["would_run"])
+    assert len(plan["would_run"]) == 4 + costs + 1 + 2 + points and all(n.startswith("eval_") for n in plan["would_run"])
     summary = json.loads((tmp_path / "eval" / "expert.json").read_text())["summary"]
     assert summary["episodes"] == 1
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_bench_decisions_times_both_chains_side_by_side(tiny_run, tmp_path):
+    """bench decisions runs task_frame (the image chain's models) and a points cost (RUN/points, the RGB-D camera)
+    on the same scene, one thread, and prints each one's decision times."""
+    status, out = _main("bench", "decisions", "--run", str(tiny_run[0]), "--episodes", "1", "--max-steps", "30",
+                        "--seed", "20000", "--json", str(tmp_path / "d.json"))
+    assert status == 0, out
+    rows = {r["policy"]: r for r in json.loads((tmp_path / "d.json").read_text())["rows"]}
+    assert set(rows) == {"irl:task_frame", "irl:points_frame_weighted"}
+    assert all(r["decisions"] >= 1 and r["p95_ms"] > 0 for r in rows.values())
+    assert "p95_ratio" in rows["irl:points_frame_weighted"] and "irl:points_frame_weighted: p50" in out
+
+
+def _check_points_chain(out: Path) -> None:
+    """The points chain's own folder: RGB-D recordings with its camera, its detector (trained on that camera), a
+    dynamics of 3D points under end-effector actions, its costs; its rows evaluated on its camera, with depth."""
+    from visirl_dynamics.train import load_dynamics
+    from visirl_perception.train import load_detector
+
+    cfg = PipelineConfig(**TINY)
+    models = out / "points" / "models"
+    assert (out / "points" / "data" / "explore" / "episodes.yaml").is_file()
+    detector = load_detector(models / "keypoints.safetensors")
+    assert detector.cameras["camera_eye"] == list(cfg.points_sim_config().camera_eye)
+    dyn = load_dynamics(models / "dynamics.safetensors")
+    assert (dyn.cfg.state, dyn.cfg.actions) == ("points", "cartesian")
+    assert all((models / f"irl_{c}.safetensors").is_file() for c in POINTS_COSTS)
+    for c in POINTS_COSTS:  # each cost has its row
+        summary = json.loads((out / "eval" / f"irl_{c}.json").read_text())["summary"]
+        assert summary["policy"] == f"irl:{c}" and summary["episodes"] == 1
 
 
 @pytest.mark.slow
@@ -195,6 +232,33 @@ def test_airl_through_ros_and_bench(tiny_run, ros_subprocess_env):
 @pytest.mark.timeout(600)
 def test_launch_runs_the_live_graph(tiny_run, ros_subprocess_env):
     _launch_runs_the_live_graph(tiny_run[0], ros_subprocess_env)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_launch_runs_a_points_policy_with_the_rgbd_camera(tiny_run, ros_subprocess_env, tmp_path):
+    """policy:=irl:points_frame_weighted: the live files are written for it from RUN/points, the graph runs the
+    RGB-D camera (depth:=true by itself) and its plans; asking for it without depth is a one-line error; the
+    default policy again rewrites them for irl:task_frame."""
+    import shutil
+
+    from visirl_bringup.live_files import read_live_meta
+
+    run = tmp_path / "run"  # a copy: the other launch test reads the pipeline's own live files
+    shutil.copytree(tiny_run[0], run)
+    text = _launch_runs_the_live_graph(run, ros_subprocess_env, "policy:=irl:points_frame_weighted",
+                                       ready_also=("/camera/depth/image_raw",))
+    assert "RGB-D camera: 3D keypoints" in text
+    meta = read_live_meta(run)
+    assert meta["policy"] == "irl:points_frame_weighted" and meta["depth"] is True
+    assert meta["models"] == str((run / "points" / "models").resolve())
+    status, out = _main("launch", f"run:={run}", "policy:=irl:points_frame_weighted", "depth:=false", "--duration", "1")
+    assert status == 2 and "needs the RGB-D camera" in out and "Traceback" not in out
+    from visirl_bringup.live import _live_overrides
+
+    overrides = {"run": str(run)}
+    _live_overrides(overrides, prepare=False)
+    assert read_live_meta(run)["policy"] == "irl:task_frame" and "depth" not in overrides
 
 
 def test_a_dry_run_of_a_new_folder_would_run_every_stage_and_writes_nothing(tmp_path):
@@ -578,10 +642,10 @@ def test_a_planted_policy_that_reads_the_simulator_fails(tiny_run):
                                    MpcConfig(iterations=2), sim), sim)[0].steps == 14
 
 
-def _launch_runs_the_live_graph(run: Path, env) -> None:
+def _launch_runs_the_live_graph(run: Path, env, *extra: str, ready_also: tuple[str, ...] = ()) -> str:
     """`./visirl launch` with the pipeline's live files: the nodes come up with the trained models, the simulator
     runs episodes (fast mode, so the tiny models' episodes end by the step limit); once the first episode has
-    started, Ctrl-C stops everything (status 130)."""
+    started, Ctrl-C stops everything (status 130). Returns the launcher's output."""
     import queue
     import subprocess
     import threading
@@ -590,13 +654,14 @@ def _launch_runs_the_live_graph(run: Path, env) -> None:
     from visirl_testing.processes import cli_command
 
     assert (run / "live" / "params.yaml").is_file() and (run / "live" / "goal.npz").is_file()
-    proc = subprocess.Popen(cli_command("launch", f"run:={run}", "mode:=fast", "foxglove:=false"), env=env,
+    proc = subprocess.Popen(cli_command("launch", f"run:={run}", "mode:=fast", "foxglove:=false", *extra), env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines: queue.Queue = queue.Queue()
     reader = threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True)
     reader.start()
     ready = ("[sim_node-1] process started", "[keypoint_node-2] process started", "[mpc_node-3] process started",
-             "sim_node: publishes", "mpc_node: publishes /joint_commands, /mpc/plan", "[launch] episode 0 (seed 20000)")
+             "sim_node: publishes", "mpc_node: publishes /joint_commands, /mpc/plan", "[launch] episode 0 (seed 20000)",
+             *ready_also)
     out, deadline = [], time.monotonic() + 180
     try:
         while not all(any(r in x for x in out) for r in ready) and time.monotonic() < deadline:
@@ -617,3 +682,4 @@ def _launch_runs_the_live_graph(run: Path, env) -> None:
     text = "".join(out)
     assert "[launch] stopping 3 process(es)" in text, text[-3000:]
     assert "Traceback" not in text, text[-3000:]
+    return text

@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_pipeline_parser(verbs)
     bench = verbs.add_parser("bench", help="benchmarks that print measured figures",
                              description="Benchmarks: each prints the figures it measures on this machine.")
-    bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim|keypoints|precision|dynamics|mpc|irl|irl-curve|ablate|airl|paired|wrist|live|soak|scale|threads>")
+    bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="<sim|keypoints|precision|dynamics|mpc|irl|irl-curve|ablate|decisions|airl|paired|wrist|live|soak|scale|threads>")
     from visirl_dynamics.bench import add_bench_parser as add_dynamics_bench
     from visirl_perception.bench import add_bench_parser as add_keypoints_bench
     from visirl_bringup.bench import add_bench_parser as add_mpc_bench
@@ -38,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     from visirl_bringup.bench_airl import add_airl_bench_parser
     from visirl_bringup.bench_paired import add_parser as add_paired_bench
     from visirl_bringup.bench_ablate import add_parser as add_ablate_bench
+    from visirl_bringup.bench_decisions import add_parser as add_decisions_bench
     from visirl_bringup.bench_wrist import add_parser as add_wrist_bench
     from visirl_bringup.bench_live import add_parsers as add_live_benches
     from visirl_sim.bench import add_bench_parser
@@ -50,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_irl_bench_parser(bench_verbs)
     add_irl_curve_bench_parser(bench_verbs)
     add_ablate_bench(bench_verbs)
+    add_decisions_bench(bench_verbs)
     add_airl_bench_parser(bench_verbs)
     add_paired_bench(bench_verbs)
     add_wrist_bench(bench_verbs)

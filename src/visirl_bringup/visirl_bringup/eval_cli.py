@@ -20,12 +20,13 @@ def add_parser(verbs) -> None:
     p.add_argument("--policy", required=True,
                    help=f"expert | bc | replay | fm | irl:<cost> ({', '.join(LEARNABLE_COSTS)}) | airl | airl:<name> "
                         "(models/airl_<name>.safetensors, e.g. airl:privileged)")
-    p.add_argument("--models", type=Path, default=Path("runs/pipeline/models"),
+    p.add_argument("--models", type=Path, default=None,
                    help="folder with keypoints.safetensors, dynamics.safetensors, bc.safetensors, replay.safetensors, "
-                        "fm.safetensors, "
-                        "irl_<cost>.safetensors (default %(default)s)")
-    p.add_argument("--demos", type=Path, default=Path("runs/pipeline/data/demos"),
-                   help="demonstrations the MPC policies take their relative goal from (default %(default)s)")
+                        "fm.safetensors, irl_<cost>.safetensors (default runs/pipeline/models; for the points costs "
+                        "runs/pipeline/points/models, the pipeline's points chain)")
+    p.add_argument("--demos", type=Path, default=None,
+                   help="demonstrations the MPC policies take their relative goal from (default "
+                        "runs/pipeline/data/demos; for the points costs runs/pipeline/points/data/demos)")
     p.add_argument("--episodes", type=int, default=100, help="number of scenes (default %(default)s)")
     p.add_argument("--seed", type=int, default=20000, help="first scene seed; held out: demos use 0.., exploration "
                                                            "1000.. (default %(default)s)")
@@ -92,6 +93,7 @@ def cmd_eval(args) -> int:
     problem = _bad_args(args)
     if problem:
         return _error(problem)
+    _default_folders(args)
     import torch
 
     torch.set_num_threads(args.threads)
@@ -116,6 +118,16 @@ def cmd_eval(args) -> int:
         return _error(f"the simulator's success and its re-check from the bags disagree on {len(disagree)} "
                       f"episode(s), seeds {', '.join(disagree)}: see visirl_sim.success")
     return 0
+
+
+def _default_folders(args) -> None:
+    """--models and --demos where not given: the pipeline run's, of the policy's chain (RUN/points for the points
+    costs)."""
+    from visirl_bringup.live_files import chain_root
+
+    root = chain_root(Path("runs/pipeline"), args.policy)
+    args.models = args.models or root / "models"
+    args.demos = args.demos or root / "data" / "demos"
 
 
 def _error(problem) -> int:

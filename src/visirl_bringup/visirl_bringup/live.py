@@ -121,6 +121,25 @@ class LiveMonitor:
         self._ctx.__exit__(None, None, None)
 
 
+def _live_overrides(overrides: dict, prepare: bool) -> None:
+    """The default launch file's RUN/live/ for the policy asked (policy:=, default LIVE_POLICY): (re)written when
+    missing, asked for (--prepare) or written for another policy; and
+    depth:=true where that policy decides from 3D keypoints (ValueError if depth:=false was given)."""
+    from visirl_bringup.live_files import read_live_meta
+
+    run = Path(overrides.get("run") or "runs/pipeline")
+    meta = read_live_meta(run)
+    policy = overrides.get("policy") or LIVE_POLICY
+    if prepare or not (run / "live" / "params.yaml").is_file() or meta.get("policy", LIVE_POLICY) != policy:
+        prepare_live(run, policy, log=lambda t: print(f"[launch] {t}", file=sys.stderr))
+        meta = read_live_meta(run)
+    if meta.get("depth"):
+        if overrides.get("depth", "true").lower() != "true":
+            raise ValueError(f"{policy} decides from 3D keypoints: it needs the RGB-D camera (leave out depth:=false)")
+        overrides["depth"] = "true"
+    overrides["policy"] = policy
+
+
 def add_parser(verbs) -> None:
     p = verbs.add_parser(
         "launch", help="start a graph from a ROS 2 YAML launch file (default: the trained system live)",
@@ -129,7 +148,7 @@ def add_parser(verbs) -> None:
                     "restart those with respawn: true, and stop them all on Ctrl-C / SIGTERM. The default file "
                     "runs the pipeline's trained policy live: sim_node in real time (a new scene after each "
                     "episode), keypoint_node, mpc_node, and with --record a bag recorder. Arguments of the file "
-                    "as NAME:=VALUE (e.g. run:=runs/pipeline seed:=100).",
+                    "as NAME:=VALUE (e.g. run:=runs/pipeline seed:=100 policy:=irl:points_frame_weighted).",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", nargs="?", type=Path, default=None,
                    help="launch file (default: src/visirl_bringup/launch/live.launch.yaml)")
@@ -172,11 +191,8 @@ def cmd_launch(args) -> int:
             for a in desc.args:
                 print(f"{a.name} (default {a.default!r}): {a.description}")
             return 0
-        run = overrides.get("run")
         if file == default_launch_file():
-            run = Path(run or "runs/pipeline")
-            if args.prepare or not (run / "live" / "params.yaml").is_file():
-                prepare_live(run, log=lambda t: print(f"[launch] {t}", file=sys.stderr))
+            _live_overrides(overrides, args.prepare)
         desc = load_launch_file(file, overrides)
     except (LaunchFileError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

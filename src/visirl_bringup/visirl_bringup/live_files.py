@@ -10,17 +10,40 @@ from dataclasses import asdict
 from pathlib import Path
 
 
-def write_live_files(run: Path, policy: str, mpc_cfg, log=print) -> Path:
-    """Write RUN/live/goal.npz and RUN/live/params.yaml for the live graph from RUN/models and RUN/data/demos;
-    returns the live folder. mpc_cfg: the policy's MpcConfig."""
+LIVE_META = "live.yaml"
+"""RUN/live/live.yaml: which policy the live files were written for, and whether it decides from 3D keypoints
+(then the graph runs the RGB-D camera: `./visirl launch` sets depth:=true)."""
+
+
+def chain_root(run: Path, policy: str) -> Path:
+    """Where a pipeline run keeps a policy's models and demos: RUN/points for the points costs (the points
+    chain: its own camera, detector and dynamics), RUN for the others."""
+    from visirl_bringup.pipeline.stages import chain_of
+
+    return Path(run) / "points" if chain_of(policy) == "points" else Path(run)
+
+
+def read_live_meta(run: Path) -> dict:
+    """RUN/live/live.yaml as a dict ({} when missing: live files of an older run, written for irl:task_frame)."""
     import yaml
 
+    path = Path(run) / "live" / LIVE_META
+    return (yaml.safe_load(path.read_text()) or {}) if path.is_file() else {}
+
+
+def write_live_files(run: Path, policy: str, mpc_cfg, log=print) -> Path:
+    """Write RUN/live/goal.npz, RUN/live/params.yaml and RUN/live/live.yaml for the live graph from the policy's
+    models and demonstrations (`chain_root`); returns the live folder. mpc_cfg: the policy's MpcConfig."""
+    import yaml
+
+    from visirl_bringup.evaluate import sim_for
     from visirl_bringup.policy_registry import make_policy
     from visirl_perception.train import load_detector, sim_config_for
     from visirl_planner.goals import save_goal
 
     run = Path(run)
-    models, demos = run / "models", run / "data" / "demos"
+    root = chain_root(run, policy)
+    models, demos = root / "models", root / "data" / "demos"
     for need in (models / "keypoints.safetensors", models / "dynamics.safetensors", demos):
         if not need.exists():
             raise FileNotFoundError(f"{need}: not found (run ./visirl pipeline first, or give the run folder)")
@@ -29,6 +52,7 @@ def write_live_files(run: Path, policy: str, mpc_cfg, log=print) -> Path:
     if mpc_cfg.uses_wrist:
         sim = sim.replace(wrist_camera=True)
     pol = make_policy(policy, models, demos, mpc_cfg, sim, detector)
+    depth = sim_for(pol, sim).render_depth
     live = run / "live"
     live.mkdir(parents=True, exist_ok=True)
     goal = save_goal(live / "goal.npz", pol.demos_z.numpy(), sim.image_size, source=str(demos),
@@ -51,8 +75,16 @@ def write_live_files(run: Path, policy: str, mpc_cfg, log=print) -> Path:
     header = (f"# The live graph's parameters for {policy}, written by `./visirl launch` / the pipeline from "
               f"{models}.\n# Used by src/visirl_bringup/launch/live.launch.yaml; regenerate with "
               f"`./visirl launch --prepare`.\n")
-    tmp = live / "params.yaml.tmp"
-    tmp.write_text(header + yaml.safe_dump(params, sort_keys=False))
-    os.replace(tmp, live / "params.yaml")
-    log(f"live: wrote {live / 'goal.npz'} and {live / 'params.yaml'} ({policy})")
+    _write_atomic(live / "params.yaml", header + yaml.safe_dump(params, sort_keys=False))
+    _write_atomic(live / LIVE_META, "# What RUN/live/ was written for (./visirl launch reads it).\n"
+                  + yaml.safe_dump({"policy": policy, "depth": bool(depth), "models": str(models.resolve())},
+                                   sort_keys=False))
+    log(f"live: wrote {live / 'goal.npz'} and {live / 'params.yaml'} ({policy}"
+        + (", RGB-D camera: 3D keypoints" if depth else "") + ")")
     return live
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)

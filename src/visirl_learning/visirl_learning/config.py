@@ -58,6 +58,9 @@ class IrlConfig:
     posture_weight: float = 15.0
     """keypoint_frame costs: the fixed factor on the posture term's softplus weight (the learned psi scales it
     further); stored with the cost."""
+    opening_lead: int = -1
+    """points_frame costs: goal rows the finger-opening target may look ahead of the plan's first step (-1: each
+    plan step its own row's; 0: the row after the scene's progress over the whole plan); stored with the cost."""
     batch_size: int = 0
     """Demos per outer iteration (0 = all of them)."""
     checkpoint_every: int = 250
@@ -72,6 +75,8 @@ class IrlConfig:
         if self.cost not in LEARNABLE_COSTS:
             learnable = sorted(LEARNABLE_COSTS)
             raise ValueError(f"IrlConfig: unknown cost {self.cost!r} (known: {', '.join(learnable)})")
+        if self.opening_lead < -1:
+            raise ValueError("IrlConfig: opening_lead >= -1 (-1: per row)")
         if not self.posture_weight >= 0:
             raise ValueError("IrlConfig: posture_weight >= 0")
         if self.iterations < 0 or self.inner_steps < 1 or self.checkpoint_every < 1 or self.rbf_centres < 1:

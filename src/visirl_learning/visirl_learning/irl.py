@@ -40,6 +40,8 @@ def build_cost(cfg: IrlConfig, num_keypoints: int, horizon: int, image_size: int
         kw["image_size"] = int(image_size)
     if cfg.cost.startswith("keypoint_frame"):
         kw["posture_weight"] = float(cfg.posture_weight)
+    if cfg.cost.startswith("points_frame"):
+        kw["opening_lead"] = int(cfg.opening_lead)
     return make_cost(cfg.cost, num_keypoints=num_keypoints, **kw), kw
 
 

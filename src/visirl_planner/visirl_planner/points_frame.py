@@ -87,10 +87,15 @@ class _PointsFrameCost(Cost):
     uses_keypoints = True
     scores = ("keypoints", "joints")
 
-    def __init__(self, num_keypoints: int, action_weight: float = 1e-3):
+    def __init__(self, num_keypoints: int, action_weight: float = 1e-3, opening_lead: int = -1):
         super().__init__()
         self.k = int(num_keypoints)
         self.action_weight = float(action_weight)
+        self.opening_lead = int(opening_lead)
+        """Goal rows the finger-opening target may look ahead of the plan's first: -1 every plan step has its own
+        row's opening (the demo's clock along the horizon); L >= 0: plan step s aims at row min(s, L) (0: the
+        opening of the demo step just after the scene's progress, over the whole plan: the fingers follow the
+        progress instead of leading it)."""
         self.register_buffer("mask", torch.ones(self.k))  # keypoints scored (static ones but the target: 0)
         self.register_buffer("roles", torch.full((3 + HAND_KEYPOINTS,), -1, dtype=torch.long))  # cube, target, n, hand
 
@@ -204,7 +209,10 @@ class _PointsFrameCost(Cost):
         w, w_open = self.weights(steps, *goal.step_index(steps))
         d = (traj.z[:, 1:] - goal.per_step(steps)).pow(2) / POINT_SCALE ** 2  # (B, T, K, 3)
         c = (d * w * self.mask[:, None]).sum((-1, -2, -3))
-        o = (finger_opening(traj.q[:, 1:]) - finger_opening(goal.joints_per_step(steps))).pow(2) / OPEN_SCALE ** 2
+        target = finger_opening(goal.joints_per_step(steps))  # (steps,) or (B, steps)
+        if self.opening_lead >= 0:
+            target = target[..., torch.clamp(torch.arange(steps), max=self.opening_lead)]
+        o = (finger_opening(traj.q[:, 1:]) - target).pow(2) / OPEN_SCALE ** 2
         return c + (o * w_open).sum(-1) + self.action_weight * traj.du.pow(2).sum((-1, -2))
 
     def forward(self, traj: Trajectory, goal: Goal) -> torch.Tensor:

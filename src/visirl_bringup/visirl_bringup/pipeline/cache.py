@@ -24,7 +24,9 @@ STAGE_CODE = {
 the stage's key (visirl_compute.code_version), so a change to the code a stage runs re-runs it."""
 
 NAMED_STAGE_KINDS = {"demos": "record", "heldout_demos": "record", "explore": "record", "fm": "baselines",
-                     "bc": "baselines", "replay": "baselines"}
+                     "bc": "baselines", "replay": "baselines", "points_demos": "record",
+                     "points_heldout_demos": "record", "points_explore": "record", "points_keypoints": "keypoints",
+                     "points_dynamics": "dynamics"}
 """The STAGE_CODE kind of the stages whose name does not start with it (the others: irl_<cost> is irl, ...)."""
 
 KEY_FIELDS_ADDED_LATER = {

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from visirl_learning.config import IMAGE_COSTS, LEARNABLE_COSTS
+from visirl_learning.config import IMAGE_COSTS, POINTS_COSTS
 
 
 @dataclass(frozen=True)
@@ -57,10 +57,34 @@ class PipelineConfig:
     CPU has AMX / AVX512-BF16: ~2.5x faster here; `./visirl bench precision`)."""
     dynamics_iterations: int = 3000
     """Dynamics model steps."""
-    costs: tuple[str, ...] = ("weighted", "time_dependent", "rbf", "relational", "task_frame", "keypoint_frame")
-    """IRL cost parameterisations to learn (each one more IRL stage and evaluation; IMAGE_COSTS lists all,
-    keypoint_frame_weighted and keypoint_frame_time_dependent are left out of the default to keep the pipeline's
-    wall time)."""
+    costs: tuple[str, ...] = ("task_frame", "keypoint_frame")
+    """IRL cost parameterisations on the image keypoints to learn (each one more IRL stage and evaluation;
+    IMAGE_COSTS lists all). The paper's weighted, time_dependent and rbf on image keypoints place no scene (0/100,
+    docs/benchmarks.md#heldout-success): the default learns them on 3D keypoints instead (`points_costs`)."""
+    points_costs: tuple[str, ...] = POINTS_COSTS
+    """The paper's three parameterisations on 3D keypoints (points_frame = rbf, points_frame_weighted,
+    points_frame_time_dependent; docs/methods.md#points-frame-the-papers-costs-on-3d-keypoints), each one IRL stage
+    and evaluation of the points chain: its own recordings with the RGB-D camera of `points_sim` (OUT/points/data),
+    its own detector and a dynamics of the 3D keypoints under end-effector actions (OUT/points/models). ()
+    for no points chain."""
+    points_sim: tuple[str, ...] = ("render_depth=true", "camera_eye=[1.0,0.0,0.95]", "camera_target=[0.48,0.0,0.1]",
+                                   "camera_fov_deg=46.0")
+    """SimConfig fields (FIELD=VALUE) of the points chain's recordings and evaluations: the depth image, and a
+    camera near enough that a keypoint's depth locates the cube to ~0.5 cm (docs/benchmarks.md#dynamics-3d)."""
+    points_expert: tuple[str, ...] = ("action_space=cartesian", "joint_offset_std=0", "joint_noise_std=0",
+                                      "action_noise_std=0.3")
+    """ExpertConfig fields (FIELD=VALUE) of the points chain's exploration over the collect defaults: the expert
+    acts in the end-effector action space the dynamics learns, with correlated action noise (joint-space
+    exploration does not cover it)."""
+    points_dynamics_iterations: int = 4000
+    """Steps of the points chain's dynamics model."""
+    points_irl_iterations: int = 1000
+    """Outer IRL iterations per points cost (each plans the controller's 8-step windows: ~0.35 s per iteration)."""
+    points_irl: tuple[str, ...] = ("outer_lr=0.01",)
+    """Further IrlConfig fields (FIELD=VALUE) of the points costs' IRL; its inner problem is the run-time MPC's
+    (`points_frame_mpc`: horizon, Adam iterations, step size and its decay)."""
+    points_eval_scenes: tuple[str, ...] = ("moved_target",)
+    """Further scene families each points cost is also evaluated on (rows of their own)."""
     task_frame_calibration: tuple[str, ...] = ("heldout_demos",)
     """Data folders (of this pipeline: heldout_demos, explore) whose grasps and releases calibrate task_frame's
     cube and target locators beside the 20 demos; () for the demos alone. The exploration episodes' grasp and
@@ -123,11 +147,21 @@ class PipelineConfig:
                              "heldout_demos >= 0")
         unknown = [c for c in self.costs if c not in IMAGE_COSTS]
         if unknown:
-            hint = (" (the points_frame costs need 3D keypoints and a dynamics of end-effector actions, which the "
-                    "pipeline does not train yet: see docs/benchmarks.md#points-frame)"
-                    if set(unknown) <= set(LEARNABLE_COSTS) else "")
-            raise ValueError(f"PipelineConfig: cost(s) {', '.join(unknown)} not trained by the pipeline "
+            hint = " (costs on 3D keypoints go in points_costs)" if set(unknown) <= set(POINTS_COSTS) else ""
+            raise ValueError(f"PipelineConfig.costs: unknown cost(s) {', '.join(unknown)} "
                              f"(known: {', '.join(IMAGE_COSTS)}){hint}")
+        unknown = [c for c in self.points_costs if c not in POINTS_COSTS]
+        if unknown:
+            raise ValueError(f"PipelineConfig.points_costs: unknown cost(s) {', '.join(unknown)} "
+                             f"(known: {', '.join(POINTS_COSTS)})")
+        bad = sorted(set(self.points_eval_scenes) - set(SCENES) | ({"default"} & set(self.points_eval_scenes)))
+        if bad:
+            raise ValueError(f"PipelineConfig: points_eval_scenes: unknown or default {', '.join(bad)}")
+        if min(self.points_dynamics_iterations, self.points_irl_iterations) < 1:
+            raise ValueError("PipelineConfig: points_dynamics_iterations and points_irl_iterations must be >= 1")
+        self.points_sim_config()  # FIELD=VALUE pairs that SimConfig accepts, with a depth image
+        self.points_expert_fields()
+        self.points_irl_config("points_frame")
         self.mpc_for("irl:task_frame")  # FIELD=VALUE pairs that MpcConfig accepts
         self.mpc_for("irl:keypoint_frame")
         self.mpc_for("irl:points_frame")
@@ -181,6 +215,38 @@ class PipelineConfig:
         from visirl_sim.config import SimConfig
 
         return SimConfig.from_mapping({**self.sim_overrides(), "image_size": self.image_size})
+
+    def points_sim_overrides(self) -> dict:
+        """The SimConfig fields of the points chain beyond the image size (`points_sim`)."""
+        return _assignments(self.points_sim, "points_sim", {"image_size", "camera_views"})
+
+    def points_sim_config(self):
+        """The SimConfig of the points chain's recordings and evaluations (ValueError without a depth image)."""
+        from visirl_sim.config import SimConfig
+
+        sim = SimConfig.from_mapping({**self.points_sim_overrides(), "image_size": self.image_size})
+        if self.points_costs and not sim.render_depth:
+            raise ValueError("PipelineConfig.points_sim: the points chain needs render_depth=true (3D keypoints)")
+        return sim
+
+    def points_expert_fields(self) -> dict:
+        """The points chain exploration's ExpertConfig fields (over COLLECT_EXPERT), typed."""
+        from visirl_sim.record import typed_expert_fields
+
+        return typed_expert_fields(_assignments(self.points_expert, "points_expert", {"seed"}))
+
+    def points_irl_config(self, cost: str):
+        """The IrlConfig of a points cost: the run-time MPC's horizon, iterations and lr as the inner problem,
+        `points_irl` for the rest."""
+        from visirl_compute.configs import from_mapping
+        from visirl_learning.config import IrlConfig
+
+        mpc = self.mpc_for(f"irl:{cost}")
+        inner = {"inner_horizon": mpc.horizon, "inner_steps": mpc.iterations, "inner_lr": mpc.lr,
+                 "inner_optimizer": "adam", "inner_lr_decay": mpc.lr_decay}
+        extra = _assignments(self.points_irl, "points_irl", {"cost", "iterations", "threads", "seed", *inner})
+        return from_mapping(IrlConfig, {**extra, **inner, "cost": cost, "iterations": self.points_irl_iterations,
+                                        "threads": 1, "seed": self.seed})
 
     def keypoint_config(self):
         """The detector's KeypointConfig: K, image size and views from their fields, `keypoint_model` for the rest."""

@@ -49,10 +49,14 @@ def _copy_curves(out: Path, rep: Path, cfg: PipelineConfig) -> None:
     """The IRL losses in one plot; the keypoints, dynamics and AIRL figures where their stages made them."""
     from visirl_learning.irl import plot_curves
 
-    curves = [out / "models" / f"irl_{c}.safetensors" for c in cfg.costs] + [out / "models" / "fm.safetensors"]
+    points = out / "points" / "models"  # the points chain's (PipelineConfig.points_costs)
+    curves = ([out / "models" / f"irl_{c}.safetensors" for c in cfg.costs] + [out / "models" / "fm.safetensors"]
+              + [points / f"irl_{c}.safetensors" for c in cfg.points_costs])
     plot_curves([c for c in curves if c.exists()], rep / "irl_loss.png")
     for src, name in ((out / "models" / "keypoints_keypoints.png", "keypoints.png"),
                       (out / "models" / "dynamics_loss.png", "dynamics_loss.png"),
+                      (points / "keypoints_keypoints.png", "points_keypoints.png"),
+                      (points / "dynamics_loss.png", "points_dynamics_loss.png"),
                       (out / "models" / "airl_curves.png", "airl_curves.png")):
         if src.exists():
             shutil.copy(src, rep / name)
@@ -79,4 +83,6 @@ def _markdown(cfg: PipelineConfig, rows: list, table: list[str], rep: Path, timi
              f"total {sum(timings.values()):.0f} s of stage time in {wall:.0f} s wall.")
     return ["# visirl pipeline report", "", scenes, "", STAGES_TEXT,
             "", *table, "", "![IRL loss](irl_loss.png)", "", "![keypoints](keypoints.png)", "",
+            *(["![keypoints of the points chain](points_keypoints.png)", ""]
+              if (rep / "points_keypoints.png").exists() else []),
             *airl, *[f"![{p}]({policy_tag(p)}_frames.png)" for p, _ in rows], "", times]

@@ -48,6 +48,20 @@ class Job:
         """The recordings the keypoint detector and the dynamics model learn from."""
         return [self.data / "explore", self.data / "demos"]
 
+    @property
+    def points(self) -> Path:
+        """The points chain's run folder: data/ (its RGB-D recordings) and models/ (detector, dynamics, costs)."""
+        return self.out / "points"
+
+
+def chain_of(policy: str) -> str:
+    """The chain a pipeline row's policy belongs to: "points" for the points costs (irl:points_frame...), else
+    "image"."""
+    from visirl_learning.config import POINTS_COSTS
+
+    name = policy.partition("@")[0]
+    return "points" if name.startswith("irl:") and name[4:] in POINTS_COSTS else "image"
+
 
 def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None, dry_run: bool = False) -> dict:
     """Every stage; `pool` (visirl_compute.workers.PoolConfig): run independent stages at once on worker
@@ -65,6 +79,7 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None, dry_run: 
     add_irl(r, job)
     add_baselines(r, job)
     add_airl(r, job)
+    add_points_chain(r, job, _recording_pool(pool))
     policies = eval_policies(cfg)
     add_evaluations(r, job, policies)
     add_live_files(r, job, log)
@@ -98,33 +113,38 @@ def add_recordings(r: Runner, job: Job, pool) -> None:
 
 
 def _recording(r: Runner, job: Job, pool, name: str, n: int, seed: int, kind: str, jitter: float = 0.0,
-               expert: dict | None = None) -> None:
+               expert: dict | None = None, chain: str = "image") -> None:
     """One recording stage: `n` episodes from `seed`, and at least one (with no held-out demos one is recorded
     all the same, and the IRL stages that would read them leave them out). `jitter`: the big cube's
-    (SimConfig.big_cube_jitter), a SimConfig field of this recording and of its key where set."""
+    (SimConfig.big_cube_jitter), a SimConfig field of this recording and of its key where set. `chain`
+    "points": the points chain's camera (`points_sim`), into OUT/points/data/<name>, stage points_<name>."""
     cfg = job.cfg
     extra = {"big_cube_jitter": jitter} if jitter else {}
+    overrides = cfg.points_sim_overrides() if chain == "points" else cfg.sim_overrides()
     key = {"n": n, "seed": seed, "size": cfg.image_size, **({"expert": expert} if expert else {}),
-           **key_fields({"sim": cfg.sim_overrides()}, "recording"), **extra}
-    folder = job.data / name
-    r.stage(name, key, [], [folder / "episodes.yaml"],
-            lambda: _record(job, folder, max(n, 1), seed, kind, expert, extra, pool),
+           **key_fields({"sim": overrides}, "recording"), **extra}
+    folder = (job.points if chain == "points" else job.out) / "data" / name
+    stage = f"points_{name}" if chain == "points" else name
+    r.stage(stage, key, [], [folder / "episodes.yaml"],
+            lambda: _record(job, folder, max(n, 1), seed, kind, expert, {**overrides, **extra}, pool),
             cpus=RECORDING_CPUS, episodes=max(n, 1))
 
 
-def _record(job: Job, folder: Path, n: int, seed: int, kind: str, expert: dict | None, extra: dict, pool) -> None:
+def _record(job: Job, folder: Path, n: int, seed: int, kind: str, expert: dict | None, sim_fields: dict,
+            pool) -> None:
     from visirl_sim.record import record_episodes, typed_sim_fields
 
     shutil.rmtree(folder, ignore_errors=True)  # a half-recorded folder is redone
-    sim = typed_sim_fields({**job.cfg.sim_overrides(), **extra}, job.cfg.image_size)
+    sim = typed_sim_fields(sim_fields, job.cfg.image_size)
     record_episodes(folder, n, seed, job.cfg.image_size, kind, expert_params=expert, sim=sim or None, pool=pool)
 
 
 # --- trainings -----------------------------------------------------------------------------------------------
 
 
-def add_keypoints(r: Runner, job: Job) -> None:
-    """keypoints: the detector, trained on the exploration episodes and the demos."""
+def add_keypoints(r: Runner, job: Job, chain: str = "image") -> None:
+    """keypoints: the detector, trained on the exploration episodes and the demos (`chain` "points":
+    points_keypoints, on the points chain's recordings, the same detector settings)."""
     from visirl_perception.config import TrainKeypointsConfig
 
     cfg = job.cfg
@@ -133,17 +153,18 @@ def add_keypoints(r: Runner, job: Job) -> None:
                                 foreground_weight=cfg.foreground_weight, threads=cfg.threads, seed=cfg.seed,
                                 precision=cfg.keypoint_precision, device=cfg.device)
     key = {"model": key_fields(asdict(kcfg), "keypoint_model"), "train": key_fields(asdict(tcfg), "training")}
-    r.stage("keypoints", key, ["demos", "explore"], [job.keypoints.with_suffix(".json")],
-            lambda: _train_keypoints(job, kcfg, tcfg), checkpoints=(job.keypoints,), cpus=cfg.threads)
+    root, prefix = (job.points, "points_") if chain == "points" else (job.out, "")
+    out = root / "models" / "keypoints.safetensors"
+    folders = [root / "data" / "explore", root / "data" / "demos"]
+    r.stage(f"{prefix}keypoints", key, [f"{prefix}demos", f"{prefix}explore"], [out.with_suffix(".json")],
+            lambda: _train_keypoints(folders, out, kcfg, tcfg), checkpoints=(out,), cpus=cfg.threads)
 
 
-def _train_keypoints(job: Job, kcfg, tcfg) -> None:
+def _train_keypoints(folders: list[Path], out: Path, kcfg, tcfg) -> None:
     from visirl_perception.train import load_frames, train_keypoints
     from visirl_sim.record import recorded_cameras
 
-    folders = job.training_data
-    train_keypoints(load_frames(folders, tcfg.frame_rate_hz), job.keypoints, kcfg, tcfg,
-                    cameras=recorded_cameras(folders))
+    train_keypoints(load_frames(folders, tcfg.frame_rate_hz), out, kcfg, tcfg, cameras=recorded_cameras(folders))
 
 
 def add_dynamics(r: Runner, job: Job) -> None:
@@ -266,16 +287,90 @@ def _train_airl(job: Job, acfg) -> None:
                asdict(actions.cfg), meta, resume=True, progress=False)
 
 
+# --- the points chain ----------------------------------------------------------------------------------------
+
+
+def add_points_chain(r: Runner, job: Job, pool) -> None:
+    """The paper's costs on 3D keypoints (PipelineConfig.points_costs; nothing when empty), in OUT/points: the
+    demos, held-out demos and exploration recorded with the RGB-D camera of `points_sim` (the exploration by the
+    expert acting in the end-effector action space, `points_expert`), the detector trained on them, the dynamics
+    of the lifted 3D keypoints under end-effector actions, and one IRL stage per cost on the controller's own
+    problem (`points_irl_config`)."""
+    from visirl_sim.record import COLLECT_EXPERT
+
+    cfg = job.cfg
+    if not cfg.points_costs:
+        return
+    expert = {**COLLECT_EXPERT, **cfg.points_expert_fields(), "seed": cfg.seed + 1000}
+    _recording(r, job, pool, "demos", cfg.demos, cfg.seed, "demo", chain="points")
+    _recording(r, job, pool, "heldout_demos", cfg.heldout_demos, cfg.seed + 5000, "demo",
+               jitter=cfg.heldout_big_cube_jitter, chain="points")
+    _recording(r, job, pool, "explore", cfg.explore_episodes, cfg.seed + 1000, "explore",
+               jitter=cfg.explore_big_cube_jitter, expert=expert, chain="points")
+    models, data = job.points / "models", job.points / "data"
+    if not r.dry_run:
+        models.mkdir(parents=True, exist_ok=True)
+    add_keypoints(r, job, chain="points")
+    _points_dynamics(r, job, models, data)
+    for cost in cfg.points_costs:
+        icfg = cfg.points_irl_config(cost)
+        path = models / f"irl_{cost}.safetensors"
+        r.stage(f"irl_{cost}", asdict(icfg), ["points_dynamics", "points_heldout_demos"],
+                [path.with_suffix(".json")], lambda icfg=icfg, path=path: _train_points_irl(job, icfg, path),
+                checkpoints=(path,))
+
+
+def _points_dynamics(r: Runner, job: Job, models: Path, data: Path) -> None:
+    """points_dynamics: the 3D keypoints (and joints) under end-effector actions, on the chain's exploration and
+    demos seen through its detector and lifted with their depth images."""
+    from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
+
+    cfg = job.cfg
+    dcfg = DynamicsConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size, state="points",
+                          actions="cartesian")
+    tcfg = TrainDynamicsConfig(iterations=cfg.points_dynamics_iterations, threads=cfg.threads, seed=cfg.seed,
+                               device=cfg.device)
+    out = models / "dynamics.safetensors"
+
+    def train() -> None:
+        from visirl_dynamics.data import load_sequences
+        from visirl_dynamics.train import train_dynamics
+
+        seqs = load_sequences([data / "explore", data / "demos"], models / "keypoints.safetensors", all_phases=True)
+        train_dynamics(seqs, out, dcfg, tcfg)
+
+    r.stage("points_dynamics", {"model": asdict(dcfg), "train": key_fields(asdict(tcfg), "training")},
+            ["points_keypoints"], [out.with_suffix(".json")], train, checkpoints=(out,), cpus=cfg.threads)
+
+
+def _train_points_irl(job: Job, icfg, path: Path) -> None:
+    from visirl_dynamics.data import load_sequences, make_demo_batch
+    from visirl_dynamics.train import load_dynamics
+    from visirl_learning.irl import train_irl
+
+    models, data = job.points / "models", job.points / "data"
+    dynamics = load_dynamics(models / "dynamics.safetensors")
+
+    def batch(folder: str):
+        seqs = load_sequences([data / folder], models / "keypoints.safetensors", progress=False)
+        return make_demo_batch(seqs, log=_quiet, state=dynamics.cfg.state)
+
+    train_irl(dynamics, batch("demos"), path, icfg, held_out=batch("heldout_demos") if job.cfg.heldout_demos else None)
+
+
 # --- evaluations and the live files --------------------------------------------------------------------------
 
 
 def eval_policies(cfg: PipelineConfig) -> list[str]:
-    """The report's rows: the expert, the baselines, each learned cost, airl, and task_frame on each further scene
-    family (irl:task_frame@moved_target)."""
+    """The report's rows: the expert, the baselines, each learned cost, airl, task_frame on each further scene
+    family (irl:task_frame@moved_target), then the points costs (on the default scenes, then on
+    `points_eval_scenes`)."""
     policies = ["expert", "bc", "replay", "fm"] + [f"irl:{c}" for c in cfg.costs] + (
         ["airl"] if cfg.airl_minutes > 0 else [])
     if "task_frame" in cfg.costs:
         policies += [f"irl:task_frame@{scenes}" for scenes in cfg.eval_scenes]
+    policies += [f"irl:{c}" for c in cfg.points_costs]
+    policies += [f"irl:{c}@{scenes}" for scenes in cfg.points_eval_scenes for c in cfg.points_costs]
     return policies
 
 
@@ -292,23 +387,28 @@ def _evaluation(r: Runner, job: Job, policy: str) -> None:
     tag, mpc = policy_tag(policy), cfg.mpc_for(policy)
     name, _, scenes = policy.partition("@")
     trained_by = [] if name == "expert" else [name.replace(":", "_")]  # bc, irl:rbf -> the stages bc, irl_rbf
+    points = chain_of(policy) == "points"
     key = {"episodes": cfg.eval_episodes, "seed": cfg.eval_seed, "mpc": asdict(mpc),
-           **key_fields({"scenes": scenes, "max_steps": cfg.eval_max_steps}, "evaluation")}
-    r.stage(f"eval_{tag}", key, trained_by + ["demos"], [job.ev / f"{tag}.json"],
+           **key_fields({"scenes": scenes, "max_steps": cfg.eval_max_steps}, "evaluation"),
+           **({"sim": cfg.points_sim_overrides()} if points else {})}
+    r.stage(f"eval_{tag}", key, trained_by + ["points_demos" if points else "demos"], [job.ev / f"{tag}.json"],
             lambda: _evaluate(job, policy, tag, mpc), episodes=cfg.eval_episodes)
 
 
 def _evaluate(job: Job, policy: str, tag: str, mpc) -> None:
-    """One evaluation row: `policy` is a policy name, or NAME@SCENES for another scene family."""
+    """One evaluation row: `policy` is a policy name, or NAME@SCENES for another scene family; the points costs
+    with the points chain's camera, models and demonstrations."""
     from visirl_bringup.evaluate import frame_strip, run_episodes, summarize, write_gif
     from visirl_bringup.policy_registry import make_policy
 
     cfg = job.cfg
     name, _, scenes = policy.partition("@")
-    sim = cfg.sim_config().with_scenes(scenes or "default").replace(max_steps=cfg.eval_max_steps)
+    run = job.points if chain_of(policy) == "points" else job.out
+    base = cfg.points_sim_config() if chain_of(policy) == "points" else cfg.sim_config()
+    sim = base.with_scenes(scenes or "default").replace(max_steps=cfg.eval_max_steps)
     if mpc.uses_wrist:
         sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
-    pol = make_policy(name, job.models, job.data / "demos", mpc, sim)
+    pol = make_policy(name, run / "models", run / "data" / "demos", mpc, sim)
     frames: list = []
     results = run_episodes(pol, range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes), sim, frames_of_first=frames)
     summary = {**summarize(results), "policy": policy}
