@@ -121,3 +121,28 @@ def test_the_points_frame_controller_plans_and_acts_with_forward_kinematics_disa
     for t in range(3):
         cmd = ctrl.act(z[0, t].numpy(), q0)
         assert cmd.shape == (8,) and np.all(np.isfinite(cmd))
+
+
+def test_opening_lead_holds_the_opening_target_at_the_rows_after_the_progress():
+    """-1: each plan step scores its own goal row's finger opening (the demo's clock along the horizon); 0: every
+    plan step the row just after the scene's progress, so a closing ahead in the goal does not close the fingers
+    now; L: rows up to L ahead."""
+    z, q = demos()
+    g = torch.Generator().manual_seed(1)
+    traj = Trajectory(z[0, :7][None], q[0, :7][None] + 0.01 * torch.rand(1, 7, 9, generator=g), torch.zeros(1, 6, 5))
+    costs = {}
+    for lead in (-1, 0, 2):
+        cost = make_cost("points_frame_weighted", num_keypoints=K, opening_lead=lead)
+        cost.prepare(z, q, 96)
+        cost.mask.zero_()  # the opening term alone
+        costs[lead] = cost
+    goal = costs[-1].demo_goal(z[:1], q[:1]).from_step(GRASP - 3)  # the closing is within the plan's 6 steps
+    from visirl_planner.task_frame import finger_opening
+
+    o = finger_opening(traj.q[0, 1:])
+    rows = finger_opening(goal.joints_per_step(6))[0]  # a batch of one demo
+    assert float(rows[0] - rows[-1]) > 0.01  # the goal closes within the horizon
+    w = float(torch.nn.functional.softplus(costs[0].psi_open.detach()))
+    for lead, idx in ((-1, [0, 1, 2, 3, 4, 5]), (0, [0] * 6), (2, [0, 1, 2, 2, 2, 2])):
+        want = w * ((o - rows[idx]) ** 2).sum() / 0.01 ** 2  # no action: no action penalty
+        assert float(costs[lead].per_candidate(traj, goal)[0]) == pytest.approx(float(want), rel=1e-5), lead
