@@ -130,9 +130,11 @@ def add_parser(bench_verbs) -> None:
     p = bench_verbs.add_parser("ablate", help="a learned MPC policy with each learned part replaced, paired scenes",
                                description=__doc__.split("\n\n")[0])
     p.add_argument("--cost", required=True, help="the learned cost: the policy irl:<cost> of --models")
-    p.add_argument("--models", type=Path, required=True,
-                   help="models folder (keypoints.safetensors, dynamics.safetensors, irl_<cost>.safetensors)")
-    p.add_argument("--demos", type=Path, required=True, help="the demonstrations the goals come from")
+    p.add_argument("--models", type=Path, default=None,
+                   help="models folder (keypoints.safetensors, dynamics.safetensors, irl_<cost>.safetensors; default "
+                        "the pipeline run's: runs/pipeline/models, for the points costs runs/pipeline/points/models)")
+    p.add_argument("--demos", type=Path, default=None,
+                   help="the demonstrations the goals come from (default the pipeline run's, of the cost's chain)")
     p.add_argument("--episodes", type=int, default=50, help="scenes per row (default %(default)s)")
     p.add_argument("--seed", type=int, default=60000, help="seed of the first scene (default %(default)s)")
     p.add_argument("--scenes", default="default", help="scene family (default %(default)s)")
@@ -151,8 +153,13 @@ def cmd_ablate(args) -> int:
     from visirl_planner.config import MpcConfig
     from visirl_ros.bag import BagError
 
+    from visirl_bringup.live_files import chain_root
+
     if "trained" not in args.rows:
         args.rows = ["trained", *args.rows]
+    root = chain_root(Path("runs/pipeline"), f"irl:{args.cost}")
+    args.models = args.models or root / "models"
+    args.demos = args.demos or root / "data" / "demos"
     try:
         from dataclasses import asdict
 

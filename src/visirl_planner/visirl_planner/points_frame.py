@@ -6,11 +6,13 @@ end-effector actions (grasp-frame step, yaw, finger opening) that the learned dy
 the predicted keypoints and the predicted finger opening (proprioception); no forward kinematics, no posture, no
 replayed joints or finger commands.
 
-- **Roles of the keypoints**, found once from the demonstrations (no labels): the *cube keypoint* is the one whose
-  first position varies most between demos (the one object placed at random); *static* keypoints move less than
+- **Roles of the keypoints**, found once from the demonstrations (no labels): the *cube keypoint* is, among those
+  that stay put until the grasp, the one whose first position varies most between demos (the one object placed at
+  random; a robust spread) times how far it travels between the grasp and the release (it is carried); *static* keypoints move less than
   STATIC_M per step on average; the *target keypoint* is the static one nearest to where the cube keypoint is when
-  the fingers open (the release, from the demos' finger opening); the *hand keypoints* are the moving ones whose
-  offset to the cube keypoint at the grasp varies least between demos.
+  the fingers open (the release, from the demos' finger opening); the *hand keypoints* are the moving ones (moving
+  before the grasp too, where there are such) whose offset to the cube keypoint varies least while the cube is
+  carried, from the grasp to the release in every demo (median distance from the median offset).
 - **The goal** (object frame): the keypoint path of the demonstration whose cube started nearest, every moving
   keypoint moved by (cube seen now - the demo's cube at its start) until the grasp, blending into (target seen
   now - the demo's target) by the release (`task_frame.frame_blend`, from the demo's finger opening); the
@@ -57,21 +59,49 @@ def point_roles(demos_z: torch.Tensor, demos_q: torch.Tensor, lengths=None) -> d
     d, _t, k = z.shape[:3]
     lengths = [z.shape[1]] * d if lengths is None else [int(n) for n in lengths]
     first = _first(z)  # (D, K, 3)
-    spread = first.std(0).norm(dim=-1) if d > 1 else torch.zeros(k, dtype=z.dtype)
-    cube = int(spread.argmax())
+    marks = [landmarks(np.asarray(demos_q[i]), n) for i, n in enumerate(lengths)]
+    still = _still_until_grasp(z, marks)
+    cube = _cube_keypoint(z, first, marks, still)
     motion = torch.stack([(z[i, 1:n] - z[i, :n - 1]).norm(dim=-1).median(0).values for i, n in enumerate(lengths)])
     static = [j for j in range(k) if j != cube and float(motion.mean(0)[j]) < STATIC_M]
-    grasp_rel, release_at = [], []
-    for i, n in enumerate(lengths):
-        tg, tr = landmarks(np.asarray(demos_q[i]), n)
-        grasp_rel.append(z[i, tg] - z[i, tg, cube])
+    carry_rel, release_at = [], []
+    for i, (tg, tr) in enumerate(marks):
+        carry_rel.append(z[i, tg:tr + 1] - z[i, tg:tr + 1, cube:cube + 1])  # (steps, K, 3) offsets while carried
         release_at.append(z[i, tr, cube])
     release = torch.stack(release_at).median(0).values  # (3,) where the cube is let go
     target = min(static, key=lambda j: float((first[:, j].median(0).values - release).norm())) if static else None
     moving = [j for j in range(k) if j != cube and j not in static]
-    offsets = torch.stack(grasp_rel).std(0).norm(dim=-1) if d > 1 else torch.zeros(k, dtype=z.dtype)
+    approach = [j for j in moving if float(still[j]) >= STATIC_M]  # the hand moves before the grasp
+    moving = approach or moving
+    rel = torch.cat(carry_rel)  # (N, K, 3); robust spread, as the cube's: the hand holds the cube rigidly
+    offsets = (rel - rel.median(0).values).norm(dim=-1).median(0).values
     hand = sorted(moving, key=lambda j: float(offsets[j]))[:HAND_KEYPOINTS]
     return {"cube": cube, "target": target, "static": static, "hand": hand}
+
+
+def _still_until_grasp(z: torch.Tensor, marks: list[tuple[int, int]]) -> torch.Tensor:
+    """(K,) each keypoint's median step (m) before the grasp, median over the demos: ~0 for what waits to be
+    picked up or stays, the hand's approach for the hand."""
+    steps = []
+    for i, (tg, _tr) in enumerate(marks):
+        n = max(tg, 2)
+        steps.append((z[i, 1:n] - z[i, :n - 1]).norm(dim=-1).median(0).values)
+    return torch.stack(steps).median(0).values
+
+
+def _cube_keypoint(z: torch.Tensor, first: torch.Tensor, marks: list[tuple[int, int]], still: torch.Tensor) -> int:
+    """The keypoint on the cube: among those that stay put until the grasp (`still` < STATIC_M), the one whose
+    start varies most between demos (median distance from the demos' median start: robust to a keypoint that
+    jumps at a depth edge in some demos) times how far it travels from the grasp to the release (the cube is
+    carried; the background is not). All keypoints are candidates if none stays put."""
+    d, k = first.shape[:2]
+    if d < 2:
+        return 0
+    spread = (first - first.median(0).values).norm(dim=-1).median(0).values  # (K,)
+    carried = torch.stack([(z[i, tr] - z[i, tg]).norm(dim=-1) for i, (tg, tr) in enumerate(marks)]).median(0).values
+    score = spread * carried
+    candidates = [j for j in range(k) if float(still[j]) < STATIC_M] or list(range(k))
+    return max(candidates, key=lambda j: float(score[j]))
 
 
 class _PointsFrameCost(Cost):
