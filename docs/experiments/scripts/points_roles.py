@@ -2,7 +2,9 @@
 
 Usage: python docs/experiments/scripts/points_roles.py MODELS DEMOS COST
 """
-import sys, torch, numpy as np
+import sys
+
+import numpy as np
 from pathlib import Path
 from visirl_bringup.pipeline import PipelineConfig
 from visirl_bringup.policy_registry import make_policy

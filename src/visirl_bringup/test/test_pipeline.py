@@ -287,6 +287,18 @@ def test_the_two_camera_yaml_file_is_a_valid_config():
     assert cfg.keypoint_config().heatmap_stride == 2
 
 
+def test_the_points_chain_detector_has_one_camera_whatever_the_image_chain_has():
+    cfg = PipelineConfig(keypoint_model=("heatmap_stride=2",), num_keypoints=20, camera_views=2)
+    k = cfg.points_keypoint_config()
+    assert (k.views, k.num_keypoints, k.heatmap_stride) == (1, 10, 2)
+    assert cfg.points_sim_config().render_depth and cfg.points_sim_config().camera_views == 1
+    with pytest.raises(ValueError, match="render_depth"):
+        PipelineConfig(points_sim=("camera_fov_deg=40",))
+    assert PipelineConfig(points_sim=("camera_fov_deg=40",), points_costs=()).points_costs == ()
+    with pytest.raises(ValueError, match="points_costs"):
+        PipelineConfig(points_costs=("weighted",))
+
+
 def test_keypoint_model_fields_are_validated():
     cfg = PipelineConfig(keypoint_model=("heatmap_stride=2", "channels=16"), num_keypoints=20, camera_views=2)
     k = cfg.keypoint_config()

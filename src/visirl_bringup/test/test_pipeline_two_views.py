@@ -12,9 +12,10 @@ def test_two_camera_pipeline_runs_through_to_the_evaluations(tmp_path):
     """camera_views 2: side-by-side images from recording to evaluation; K counts both views' keypoints."""
     from visirl_perception.train import load_detector
 
-    # No airl stage: the agent's two-view features have a unit test (test_airl.py).
+    # No airl stage: the agent's two-view features have a unit test (test_airl.py); no points chain (its one
+    # RGB-D camera does not depend on camera_views: test_pipeline.py).
     cfg = load_pipeline_config(CONFIG_DIR / "pipeline_smoke.yaml", camera_views=2, costs=("weighted",),
-                               sim=("camera_fov_deg=40",), airl_minutes=0.0)
+                               sim=("camera_fov_deg=40",), airl_minutes=0.0, points_costs=())
     report = run_pipeline(tmp_path, cfg, log=lambda _t: None)
     assert "| irl:weighted |" in report["table"] and "| expert | 1/1" in report["table"]
     det = load_detector(tmp_path / "models" / "keypoints.safetensors")

@@ -153,11 +153,11 @@ def cmd_ablate(args) -> int:
     from visirl_planner.config import MpcConfig
     from visirl_ros.bag import BagError
 
-    from visirl_bringup.live_files import chain_root
+    from visirl_bringup.chains import PIPELINE_RUN, chain_root
 
     if "trained" not in args.rows:
         args.rows = ["trained", *args.rows]
-    root = chain_root(Path("runs/pipeline"), f"irl:{args.cost}")
+    root = chain_root(PIPELINE_RUN, f"irl:{args.cost}")
     args.models = args.models or root / "models"
     args.demos = args.demos or root / "data" / "demos"
     try:

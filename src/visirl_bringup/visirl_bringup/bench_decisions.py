@@ -38,7 +38,7 @@ def decision_rows(times: dict[str, list[float]]) -> list[dict]:
 
 def _policies(run: Path, names, max_steps: int) -> dict:
     """name -> (policy, SimConfig) from the pipeline run's folders, each with its pipeline settings."""
-    from visirl_bringup.live_files import chain_root
+    from visirl_bringup.chains import chain_root
     from visirl_bringup.pipeline import PipelineConfig
     from visirl_bringup.policy_registry import make_policy
     from visirl_perception.train import load_detector, sim_config_for

@@ -123,9 +123,9 @@ def cmd_eval(args) -> int:
 def _default_folders(args) -> None:
     """--models and --demos where not given: the pipeline run's, of the policy's chain (RUN/points for the points
     costs)."""
-    from visirl_bringup.live_files import chain_root
+    from visirl_bringup.chains import PIPELINE_RUN, chain_root
 
-    root = chain_root(Path("runs/pipeline"), args.policy)
+    root = chain_root(PIPELINE_RUN, args.policy)
     args.models = args.models or root / "models"
     args.demos = args.demos or root / "data" / "demos"
 

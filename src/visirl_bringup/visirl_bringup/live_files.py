@@ -9,18 +9,12 @@ import os
 from dataclasses import asdict
 from pathlib import Path
 
+from visirl_bringup.chains import chain_root
+
 
 LIVE_META = "live.yaml"
 """RUN/live/live.yaml: which policy the live files were written for, and whether it decides from 3D keypoints
 (then the graph runs the RGB-D camera: `./visirl launch` sets depth:=true)."""
-
-
-def chain_root(run: Path, policy: str) -> Path:
-    """Where a pipeline run keeps a policy's models and demos: RUN/points for the points costs (the points
-    chain: its own camera, detector and dynamics), RUN for the others."""
-    from visirl_bringup.pipeline.stages import chain_of
-
-    return Path(run) / "points" if chain_of(policy) == "points" else Path(run)
 
 
 def read_live_meta(run: Path) -> dict:

@@ -257,6 +257,12 @@ class PipelineConfig:
         return from_mapping(KeypointConfig, {**extra, "num_keypoints": self.num_keypoints,
                                              "image_size": self.image_size, "views": self.camera_views})
 
+    def points_keypoint_config(self):
+        """The points chain's KeypointConfig: the detector's settings on its one RGB-D camera (K per view)."""
+        from dataclasses import replace
+
+        return replace(self.keypoint_config(), views=1, num_keypoints=self.num_keypoints // self.camera_views)
+
     def mpc_for(self, policy: str):
         """The MpcConfig a policy is evaluated with."""
         from visirl_compute.configs import from_mapping, parse_assignments

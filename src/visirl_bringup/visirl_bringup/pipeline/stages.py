@@ -8,6 +8,7 @@ import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from visirl_bringup.chains import chain_of
 from visirl_bringup.pipeline.cache import Runner, key_fields
 from visirl_bringup.pipeline.config import PipelineConfig
 from visirl_bringup.pipeline.report import policy_tag, write_report
@@ -53,14 +54,6 @@ class Job:
         """The points chain's run folder: data/ (its RGB-D recordings) and models/ (detector, dynamics, costs)."""
         return self.out / "points"
 
-
-def chain_of(policy: str) -> str:
-    """The chain a pipeline row's policy belongs to: "points" for the points costs (irl:points_frame...), else
-    "image"."""
-    from visirl_learning.config import POINTS_COSTS
-
-    name = policy.partition("@")[0]
-    return "points" if name.startswith("irl:") and name[4:] in POINTS_COSTS else "image"
 
 
 def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None, dry_run: bool = False) -> dict:
@@ -144,11 +137,11 @@ def _record(job: Job, folder: Path, n: int, seed: int, kind: str, expert: dict |
 
 def add_keypoints(r: Runner, job: Job, chain: str = "image") -> None:
     """keypoints: the detector, trained on the exploration episodes and the demos (`chain` "points":
-    points_keypoints, on the points chain's recordings, the same detector settings)."""
+    points_keypoints, on the points chain's recordings, the same detector settings on one camera)."""
     from visirl_perception.config import TrainKeypointsConfig
 
     cfg = job.cfg
-    kcfg = cfg.keypoint_config()
+    kcfg = cfg.points_keypoint_config() if chain == "points" else cfg.keypoint_config()
     tcfg = TrainKeypointsConfig(iterations=cfg.keypoint_iterations, batch_size=cfg.keypoint_batch_size,
                                 foreground_weight=cfg.foreground_weight, threads=cfg.threads, seed=cfg.seed,
                                 precision=cfg.keypoint_precision, device=cfg.device)
@@ -326,8 +319,8 @@ def _points_dynamics(r: Runner, job: Job, models: Path, data: Path) -> None:
     from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
 
     cfg = job.cfg
-    dcfg = DynamicsConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size, state="points",
-                          actions="cartesian")
+    dcfg = DynamicsConfig(num_keypoints=cfg.points_keypoint_config().num_keypoints, image_size=cfg.image_size,
+                          state="points", actions="cartesian")
     tcfg = TrainDynamicsConfig(iterations=cfg.points_dynamics_iterations, threads=cfg.threads, seed=cfg.seed,
                                device=cfg.device)
     out = models / "dynamics.safetensors"
