@@ -672,8 +672,8 @@ def _launch_runs_the_live_graph(run: Path, env, *extra: str, ready_also: tuple[s
     reader = threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True)
     reader.start()
     ready = ("[sim_node-1] process started", "[keypoint_node-2] process started", "[mpc_node-3] process started",
-             "sim_node: publishes", "mpc_node: publishes /joint_commands, /mpc/plan", "[launch] episode 0 (seed 20000)",
-             *ready_also)
+             "sim_node: publishes", "mpc_node: publishes /joint_commands, /mpc/plan", "[launch] episode ",
+             *ready_also)  # an episode's line: the monitor may join the graph after the first episode has ended
     out, deadline = [], time.monotonic() + 180
     try:
         while not all(any(r in x for x in out) for r in ready) and time.monotonic() < deadline:
@@ -681,7 +681,8 @@ def _launch_runs_the_live_graph(run: Path, env, *extra: str, ready_also: tuple[s
                 out.append(lines.get(timeout=1.0))
             except queue.Empty:
                 assert proc.poll() is None, "".join(out)[-3000:]
-        assert all(any(r in x for x in out) for r in ready), "".join(out)[-3000:]
+        missing = [r for r in ready if not any(r in x for x in out)]
+        assert not missing, f"not seen: {missing}\n" + "".join(out)[:2000] + "\n...\n" + "".join(out)[-2000:]
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=60) == 130, "".join(out)[-3000:]
     finally:
