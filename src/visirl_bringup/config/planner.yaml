@@ -31,7 +31,7 @@ trainer_node:
     dynamics: runs/pipeline/models/dynamics.safetensors
     output: runs/trainer/irl_rbf.safetensors
     cost: rbf
-    iterations: 5000               # the paper's; task_frame placed the cube best at 1500-2000 (README)
+    iterations: 5000               # the paper's; success against the count: docs/benchmarks.md#irl-curve
     inner_optimizer: gd            # gd (the paper's) | ngd
     joint_loss_weight: 0.0         # > 0: the arm joints' error in L_IRL too
     exit_when_done: true
