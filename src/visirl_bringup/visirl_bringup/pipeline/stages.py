@@ -203,14 +203,17 @@ def _train_irl(job: Job, icfg, path: Path) -> None:
               calibration=_demo_batch(job, cfg.task_frame_calibration) if icfg.cost == "task_frame" else None)
 
 
-def _demo_batch(job: Job, folders):
-    """The demonstrations of DATA/<folders> seen through the detector, as one batch (None for no folders)."""
+def _demo_batch(job: Job, folders, root: Path | None = None, state: str = "image"):
+    """The demonstrations of ROOT/data/<folders> (ROOT: the run folder, or the points chain's) seen through
+    ROOT's detector, as one batch of `state` (image keypoints, or the lifted 3D points); None for no folders."""
     from visirl_dynamics.data import load_sequences, make_demo_batch
 
     if not folders:
         return None
-    return make_demo_batch(load_sequences([job.data / f for f in folders], job.keypoints, progress=False),
-                           log=_quiet)
+    root = job.out if root is None else root
+    seqs = load_sequences([root / "data" / f for f in folders], root / "models" / "keypoints.safetensors",
+                          progress=False)
+    return make_demo_batch(seqs, log=_quiet, state=state)
 
 
 def _quiet(_text: str) -> None:
@@ -337,18 +340,13 @@ def _points_dynamics(r: Runner, job: Job, models: Path, data: Path) -> None:
 
 
 def _train_points_irl(job: Job, icfg, path: Path) -> None:
-    from visirl_dynamics.data import load_sequences, make_demo_batch
     from visirl_dynamics.train import load_dynamics
     from visirl_learning.irl import train_irl
 
-    models, data = job.points / "models", job.points / "data"
-    dynamics = load_dynamics(models / "dynamics.safetensors")
-
-    def batch(folder: str):
-        seqs = load_sequences([data / folder], models / "keypoints.safetensors", progress=False)
-        return make_demo_batch(seqs, log=_quiet, state=dynamics.cfg.state)
-
-    train_irl(dynamics, batch("demos"), path, icfg, held_out=batch("heldout_demos") if job.cfg.heldout_demos else None)
+    dynamics = load_dynamics(job.points / "models" / "dynamics.safetensors")
+    state = dynamics.cfg.state
+    train_irl(dynamics, _demo_batch(job, ("demos",), job.points, state), path, icfg,
+              held_out=_demo_batch(job, ("heldout_demos",) if job.cfg.heldout_demos else (), job.points, state))
 
 
 # --- evaluations and the live files --------------------------------------------------------------------------
@@ -396,8 +394,8 @@ def _evaluate(job: Job, policy: str, tag: str, mpc) -> None:
 
     cfg = job.cfg
     name, _, scenes = policy.partition("@")
-    run = job.points if chain_of(policy) == "points" else job.out
-    base = cfg.points_sim_config() if chain_of(policy) == "points" else cfg.sim_config()
+    points = chain_of(policy) == "points"
+    run, base = (job.points, cfg.points_sim_config()) if points else (job.out, cfg.sim_config())
     sim = base.with_scenes(scenes or "default").replace(max_steps=cfg.eval_max_steps)
     if mpc.uses_wrist:
         sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
