@@ -45,11 +45,6 @@ class Job:
         return self.models / "dynamics.safetensors"
 
     @property
-    def training_data(self) -> list[Path]:
-        """The recordings the keypoint detector and the dynamics model learn from."""
-        return [self.data / "explore", self.data / "demos"]
-
-    @property
     def points(self) -> Path:
         """The points chain's run folder: data/ (its RGB-D recordings) and models/ (detector, dynamics, costs)."""
         return self.out / "points"
@@ -160,24 +155,32 @@ def _train_keypoints(folders: list[Path], out: Path, kcfg, tcfg) -> None:
     train_keypoints(load_frames(folders, tcfg.frame_rate_hz), out, kcfg, tcfg, cameras=recorded_cameras(folders))
 
 
-def add_dynamics(r: Runner, job: Job) -> None:
-    """dynamics: the keypoint dynamics model, on the same episodes seen through the detector."""
+def add_dynamics(r: Runner, job: Job, chain: str = "image") -> None:
+    """dynamics: the keypoint dynamics model, on the same episodes seen through the detector (`chain` "points":
+    points_dynamics, the lifted 3D keypoints under end-effector actions on the points chain's episodes)."""
     from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
 
     cfg = job.cfg
-    dcfg = DynamicsConfig(num_keypoints=cfg.num_keypoints, image_size=cfg.image_size)
-    tcfg = TrainDynamicsConfig(iterations=cfg.dynamics_iterations, threads=cfg.threads, seed=cfg.seed,
-                               device=cfg.device)
-    r.stage("dynamics", {"model": asdict(dcfg), "train": key_fields(asdict(tcfg), "training")}, ["keypoints"],
-            [job.dynamics.with_suffix(".json")], lambda: _train_dynamics(job, dcfg, tcfg),
-            checkpoints=(job.dynamics,), cpus=cfg.threads)
+    points = chain == "points"
+    root, prefix = (job.points, "points_") if points else (job.out, "")
+    kind = {"state": "points", "actions": "cartesian"} if points else {}
+    k = (cfg.points_keypoint_config() if points else cfg.keypoint_config()).num_keypoints
+    dcfg = DynamicsConfig(num_keypoints=k, image_size=cfg.image_size, **kind)
+    tcfg = TrainDynamicsConfig(iterations=cfg.points_dynamics_iterations if points else cfg.dynamics_iterations,
+                               threads=cfg.threads, seed=cfg.seed, device=cfg.device)
+    out = root / "models" / "dynamics.safetensors"
+    folders = [root / "data" / "explore", root / "data" / "demos"]
+    r.stage(f"{prefix}dynamics", {"model": asdict(dcfg), "train": key_fields(asdict(tcfg), "training")},
+            [f"{prefix}keypoints"], [out.with_suffix(".json")],
+            lambda: _train_dynamics(folders, root / "models" / "keypoints.safetensors", out, dcfg, tcfg),
+            checkpoints=(out,), cpus=cfg.threads)
 
 
-def _train_dynamics(job: Job, dcfg, tcfg) -> None:
+def _train_dynamics(folders: list[Path], keypoints: Path, out: Path, dcfg, tcfg) -> None:
     from visirl_dynamics.data import load_sequences
     from visirl_dynamics.train import train_dynamics
 
-    train_dynamics(load_sequences(job.training_data, job.keypoints, all_phases=True), job.dynamics, dcfg, tcfg)
+    train_dynamics(load_sequences(folders, keypoints, all_phases=True), out, dcfg, tcfg)
 
 
 def add_irl(r: Runner, job: Job) -> None:
@@ -303,40 +306,17 @@ def add_points_chain(r: Runner, job: Job, pool) -> None:
                jitter=cfg.heldout_big_cube_jitter, chain="points")
     _recording(r, job, pool, "explore", cfg.explore_episodes, cfg.seed + 1000, "explore",
                jitter=cfg.explore_big_cube_jitter, expert=expert, chain="points")
-    models, data = job.points / "models", job.points / "data"
+    models = job.points / "models"
     if not r.dry_run:
         models.mkdir(parents=True, exist_ok=True)
     add_keypoints(r, job, chain="points")
-    _points_dynamics(r, job, models, data)
+    add_dynamics(r, job, chain="points")
     for cost in cfg.points_costs:
         icfg = cfg.points_irl_config(cost)
         path = models / f"irl_{cost}.safetensors"
         r.stage(f"irl_{cost}", asdict(icfg), ["points_dynamics", "points_heldout_demos"],
                 [path.with_suffix(".json")], lambda icfg=icfg, path=path: _train_points_irl(job, icfg, path),
                 checkpoints=(path,))
-
-
-def _points_dynamics(r: Runner, job: Job, models: Path, data: Path) -> None:
-    """points_dynamics: the 3D keypoints (and joints) under end-effector actions, on the chain's exploration and
-    demos seen through its detector and lifted with their depth images."""
-    from visirl_dynamics.config import DynamicsConfig, TrainDynamicsConfig
-
-    cfg = job.cfg
-    dcfg = DynamicsConfig(num_keypoints=cfg.points_keypoint_config().num_keypoints, image_size=cfg.image_size,
-                          state="points", actions="cartesian")
-    tcfg = TrainDynamicsConfig(iterations=cfg.points_dynamics_iterations, threads=cfg.threads, seed=cfg.seed,
-                               device=cfg.device)
-    out = models / "dynamics.safetensors"
-
-    def train() -> None:
-        from visirl_dynamics.data import load_sequences
-        from visirl_dynamics.train import train_dynamics
-
-        seqs = load_sequences([data / "explore", data / "demos"], models / "keypoints.safetensors", all_phases=True)
-        train_dynamics(seqs, out, dcfg, tcfg)
-
-    r.stage("points_dynamics", {"model": asdict(dcfg), "train": key_fields(asdict(tcfg), "training")},
-            ["points_keypoints"], [out.with_suffix(".json")], train, checkpoints=(out,), cpus=cfg.threads)
 
 
 def _train_points_irl(job: Job, icfg, path: Path) -> None:
