@@ -28,8 +28,9 @@ def add_parser(verbs) -> None:
                    help="demonstrations the MPC policies take their relative goal from (default "
                         "runs/pipeline/data/demos; for the points costs runs/pipeline/points/data/demos)")
     p.add_argument("--episodes", type=int, default=100, help="number of scenes (default %(default)s)")
-    p.add_argument("--seed", type=int, default=20000, help="first scene seed; held out: demos use 0.., exploration "
-                                                           "1000.. (default %(default)s)")
+    p.add_argument("--seed", type=int, default=20000, help="first scene seed (default %(default)s: the development "
+                                                           "scenes; no demo or training episode uses 20000 and up, and "
+                                                           "docs/benchmarks.md#seeds lists the ranges never run)")
     p.add_argument("--scenes", default="default", choices=["default", "moved_target", "pushed_cube"],
                    help="scene family (visirl_sim.config.SCENES): default; moved_target (the target cube within "
                         "+-8 cm of (0.5, 0) per episode); pushed_cube (the cube shifted 4-6 cm once the gripper comes "

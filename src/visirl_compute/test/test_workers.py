@@ -2,6 +2,7 @@
 errors keep their type, the graph keeps its order, Ray listens on loopback only and stops with the job."""
 
 import os
+import sys
 import random
 import signal
 import time
@@ -213,3 +214,17 @@ def test_ended_ray_sessions_are_pruned_to_the_newest_few(tmp_path):
     assert sorted(removed) == sorted(dead)
     assert all(p.exists() for p in (live, young, old, reused)) and not any(p.exists() for p in dead)
     assert (tmp_path / "session_latest").is_symlink()
+
+
+def test_a_local_graph_writes_each_tasks_log_and_still_prints(tmp_path, capsys):
+    def talk():
+        print("stage output")
+        print("stage warning", file=sys.stderr)
+        return 1
+
+    log = tmp_path / "a.log"
+    out = run_graph([GraphTask("a", talk, log=str(log))], PoolConfig(workers=1), progress=False)
+    assert out == {"a": 1}
+    assert log.read_text().splitlines() == ["stage output", "stage warning"]
+    seen = capsys.readouterr()
+    assert "stage output" in seen.out and "stage warning" in seen.err

@@ -397,7 +397,7 @@ class WorkerPool:
 @dataclass
 class GraphTask:
     """One node of `run_graph`: `fn()` once every task in `deps` is done, on `cpus` cores (its torch
-    threads); `log` (a path) gets its stdout / stderr when it runs on a worker."""
+    threads); `log` (a path) gets its stdout / stderr (run locally, they also reach the terminal)."""
 
     name: str
     fn: Callable[[], Any]
@@ -415,9 +415,28 @@ class GraphTask:
         return zlib.crc32(self.name.encode())
 
 
-def _run_task(fn: Callable, cpus: int, log: str | None, seed: int = 0):
-    """A graph task on a worker: its thread budget, seeded global generators, its output into `log`;
-    returns (result, seconds)."""
+class _Tee:
+    """A text stream that writes to two (the terminal and a stage's log)."""
+
+    def __init__(self, *streams):
+        self.streams = streams
+
+    def write(self, text: str) -> int:
+        for s in self.streams:
+            s.write(text)
+        return len(text)
+
+    def flush(self) -> None:
+        for s in self.streams:
+            s.flush()
+
+    def isatty(self) -> bool:
+        return bool(getattr(self.streams[0], "isatty", lambda: False)())
+
+
+def _run_task(fn: Callable, cpus: int, log: str | None, seed: int = 0, tee: bool = False):
+    """A graph task on a worker: its thread budget, seeded global generators, its output into `log` (with `tee`,
+    also where it went before: a local run's terminal); returns (result, seconds)."""
     import random
 
     import numpy as np
@@ -433,8 +452,10 @@ def _run_task(fn: Callable, cpus: int, log: str | None, seed: int = 0):
     try:
         if log is None:
             return fn(), time.monotonic() - t0
-        with open(log, "a", buffering=1) as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
-            return fn(), time.monotonic() - t0
+        with open(log, "a", buffering=1) as f:
+            out, err = (_Tee(sys.stdout, f), _Tee(sys.stderr, f)) if tee else (f, f)
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                return fn(), time.monotonic() - t0
     finally:
         release()  # an idle worker holds no share of the cores
 
@@ -469,7 +490,7 @@ def run_graph(tasks: list[GraphTask], cfg: PoolConfig | None = None, on_start: C
                 bar.set_postfix_str(t.name)
                 if on_start:
                     on_start(t.name)
-                results[t.name], dt = _run_task(t.fn, t.cpus, None, t.seed)
+                results[t.name], dt = _run_task(t.fn, t.cpus, t.log, t.seed, tee=True)
                 if on_done:
                     on_done(t.name, dt)
                 bar.update(1)

@@ -157,8 +157,8 @@ class Runner:
         pool = pool or PoolConfig(workers=1)
         (self.out / "logs").mkdir(exist_ok=True)
         self._running = {p.name: p for p in self.pending}
-        log = None if pool.local else (lambda name: str(self.out / "logs" / f"{name}.log"))
-        tasks = [GraphTask(p.name, p.run, tuple(p.deps), p.cpus, log and log(p.name)) for p in self.pending]
+        tasks = [GraphTask(p.name, p.run, tuple(p.deps), p.cpus, str(self.out / "logs" / f"{p.name}.log"))
+                 for p in self.pending]
         self.pending = []
         t0 = time.monotonic()
         (self.out / "stages" / "order.json").write_text(json.dumps(self.order))

@@ -122,9 +122,11 @@ class PipelineConfig:
     demos), e.g. `cube=false keypoints=true joints=true mirror=false` (raw features: the cube locator needs at
     least 3 demonstrated scenes)."""
     eval_episodes: int = 30
-    """Held-out scenes per policy (the README's table uses 100: `./visirl eval --episodes 100`)."""
+    """Scenes per policy of the report's evaluations (the README's table uses 100 fresh scenes per row:
+    `./visirl eval --episodes 100`, docs/benchmarks.md#heldout-success)."""
     eval_seed: int = 20000
-    """First evaluation scene."""
+    """First evaluation scene: 20000.. are the development scenes (no demonstration or training episode uses
+    them; the ranges never run are in docs/benchmarks.md#seeds)."""
     eval_max_steps: int = 480
     """Episode length of the evaluations (control steps at 30 Hz; the simulator's 480 = 16 s, in which the expert
     places the cube in ~5 s): fewer make a smoke run quicker (`./visirl eval --max-steps`)."""
