@@ -98,6 +98,13 @@ def test_relative_links_in_the_docs_resolve():
     assert not bad, "\n".join(bad)
 
 
+def test_every_experiment_note_is_in_the_index():
+    index = (ROOT / "docs" / "experiments" / "README.md").read_text()
+    notes = sorted(p.name for p in (ROOT / "docs" / "experiments").glob("*.md") if p.name != "README.md")
+    missing = [n for n in notes if f"]({n})" not in index]
+    assert not missing, f"docs/experiments/README.md does not list {missing}"
+
+
 def test_a_planted_broken_link_is_found(tmp_path):
     doc = tmp_path / "x.md"
     doc.write_text("[ok](x.md) [gone](missing.md#a) [web](https://example.com/y.md) [here](#anchor)")

@@ -62,7 +62,7 @@ STEPS = ("--max-steps", str(TINY["eval_max_steps"]))  # `eval` on the pipeline's
 # What the parallel test runs again on two workers: a recording, the chain from the images to an IRL policy, the
 # AIRL agent, and evaluations that read them (the other stages stay cached: the same hashes). The baselines' stages
 # (bc, replay, fm) run as the trainings above do; the serial run covers them.
-AGAIN = ("demos", "keypoints", "dynamics", "irl_weighted", "airl", "eval_irl_weighted", "eval_airl")
+AGAIN = ("demos", "keypoints", "dynamics", "irl_weighted", "airl", "eval_irl_weighted", "eval_airl", "eval_airl_prior")
 
 
 def _ran(logs: list[str]) -> list[str]:
@@ -139,9 +139,14 @@ def _parallel_runs(serial: Path, report: dict, run: Path, logs: list[str]) -> No
 def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run):
     tmp_path, report, logs = tiny_run
     table = report["table"]
-    for policy in ("expert", "bc", "replay", "fm", *(f"irl:{c}" for c in LEARNABLE_COSTS), "airl",
+    for policy in ("expert", "bc", "replay", "fm", *(f"irl:{c}" for c in LEARNABLE_COSTS), "airl (its prior alone)",
                    "irl:task_frame@moved_target", "irl:task_frame@pushed_cube", *(f"irl:{c}" for c in POINTS_COSTS)):
         assert f"| {policy} |" in table
+    # The tiny agent is inside its Q warm-up: the gate lets its prior act at every decision, and the report says
+    # so; its row is then its prior's, episode for episode.
+    assert "| airl (plan 0 % of " in table
+    assert _episodes(tmp_path / "eval" / "airl.json") == _episodes(tmp_path / "eval" / "airl_prior.json")
+    assert (tmp_path / "logs" / "keypoints.log").stat().st_size > 0  # a run in this process writes stage logs too
     assert "| expert | 1/1" in table  # the expert succeeds on the held-out scene
     assert (tmp_path / "report" / "README.md").read_text().count("|") > 20
     assert (tmp_path / "report" / "irl_loss.png").stat().st_size > 1000
@@ -149,9 +154,9 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run):
     ran = _ran(logs)
     costs, points = len(LEARNABLE_COSTS), len(POINTS_COSTS)  # TINY learns every cost
     # 3 data + keypoints + dynamics + the irl costs + fm + bc + replay + airl + evaluations (expert, bc, replay, fm,
-    # each cost, airl, task_frame on 2 more scene families) + live; the points chain: 3 data + keypoints +
-    # dynamics + its costs + their evaluations
-    assert len(ran) == 3 + 2 + costs + 4 + (4 + costs + 1 + 2) + 1 + (3 + 2 + 2 * points)
+    # each cost, airl and its prior, task_frame on 2 more scene families) + live; the points chain: 3 data +
+    # keypoints + dynamics + its costs + their evaluations
+    assert len(ran) == 3 + 2 + costs + 4 + (4 + costs + 2 + 2) + 1 + (3 + 2 + 2 * points)
     _check_points_chain(tmp_path)
     moved = json.loads((tmp_path / "eval" / "irl_task_frame_moved_target.json").read_text())["episodes"][0]
     assert moved["target_xy"] != [0.5, 0.0]  # the moved-target row ran on moved-target scenes
@@ -167,12 +172,12 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run):
     plan = run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_seed": 20001}), dry_run=True, log=lambda _t: None)
     assert sorted(plan["would_run"]) == sorted(
         ["eval_expert", "eval_bc", "eval_replay", "eval_fm", *(f"eval_irl_{c}" for c in LEARNABLE_COSTS), "eval_airl",
-         "eval_irl_task_frame_moved_target", "eval_irl_task_frame_pushed_cube",
+         "eval_airl_prior", "eval_irl_task_frame_moved_target", "eval_irl_task_frame_pushed_cube",
          *(f"eval_irl_{c}" for c in POINTS_COSTS)])
     assert len(plan["cached"]) == len(ran) - len(plan["would_run"])
     assert {f.name: f.read_bytes() for f in (tmp_path / "stages").iterdir()} == records
     plan = run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_max_steps": 200}), dry_run=True, log=lambda _t: None)
-    assert len(plan["would_run"]) == 4 + costs + 1 + 2 + points and all(n.startswith("eval_") for n in plan["would_run"])
+    assert len(plan["would_run"]) == 4 + costs + 2 + 2 + points and all(n.startswith("eval_") for n in plan["would_run"])
     summary = json.loads((tmp_path / "eval" / "expert.json").read_text())["summary"]
     assert summary["episodes"] == 1
 

@@ -57,7 +57,7 @@ def point_demos(n: int, steps: int) -> dict[str, np.ndarray]:
 
 
 TINY_AGENT = TdmpcConfig(latent_dim=16, enc_dim=32, mlp_dim=64, num_samples=64, num_pi_trajs=8, num_elites=16,
-                         iterations=3, bc_coef=0.0, q_warmup=0)
+                         iterations=3, bc_coef=0.0, q_warmup=0, plan_gate=False)  # the loop itself
 
 
 def tiny_cfg(**kw) -> AirlConfig:
@@ -106,7 +106,7 @@ def test_mppi_improves_a_known_cost_on_toy_dynamics():
 
     def planner(iterations: int) -> TdmpcAgent:
         cfg = TdmpcConfig(latent_dim=8, enc_dim=8, mlp_dim=8, num_samples=256, num_pi_trajs=0, num_elites=32,
-                          iterations=iterations, horizon=3, temperature=20.0)
+                          iterations=iterations, horizon=3, temperature=20.0, plan_gate=False)
         agent = TdmpcAgent(2, 2, cfg, seed=0)
         m = agent.model
         m.encoder = nn.Identity()
@@ -127,6 +127,44 @@ def test_mppi_improves_a_known_cost_on_toy_dynamics():
     best = cost(np.clip((goal.numpy() - z0) / 0.1, -1, 1))
     assert six < one < rand
     assert six - best < 0.05 * (rand - best)
+
+
+def _toy_gated(q_warmup: int, margin: float, gate: bool = True) -> TdmpcAgent:
+    """The toy world of the MPPI test (z' = z + 0.1 a, reward the closeness to a goal, no value) with a prior
+    whose mean is a fixed, poor action."""
+    goal = torch.tensor([0.05, -0.03])
+    cfg = TdmpcConfig(latent_dim=8, enc_dim=8, mlp_dim=8, num_samples=256, num_pi_trajs=0, num_elites=32,
+                      iterations=6, horizon=3, temperature=20.0, q_warmup=q_warmup, plan_margin=margin,
+                      plan_gate=gate)
+    agent = TdmpcAgent(2, 2, cfg, seed=0)
+    m = agent.model
+    m.encoder = nn.Identity()
+    m.next = lambda z, a: z + 0.1 * a
+    m.r = lambda z, a: -((z + 0.1 * a - goal) ** 2).sum(-1)
+    m.q_all = lambda z, a, target=False: torch.zeros(1, *z.shape[:-1])
+    poor = torch.tensor([-0.5, 0.5])
+    m.policy = lambda z, sample=True, generator=None: (poor.expand(*z.shape[:-1], 2),) * 3
+    return agent
+
+
+def test_the_plan_acts_only_after_the_warm_up_and_where_it_beats_the_prior():
+    z0 = np.zeros(2)
+    warm = _toy_gated(q_warmup=100, margin=0.0)
+    assert warm.q_weight == 0.0
+    np.testing.assert_allclose(warm.plan(z0), [-0.5, 0.5])  # in the warm-up: the prior's mean
+    assert warm.acted == {"plan": 0, "prior": 1} and warm.last_acted == "prior"
+    warm.updates = 100  # the warm-up over: the plan (near the goal) beats the poor prior
+    assert warm.q_weight == 1.0
+    a = warm.plan(z0)
+    assert warm.last_acted == "plan" and np.linalg.norm(a - [0.5, -0.3]) < 0.2
+    strict = _toy_gated(q_warmup=0, margin=10.0)  # a margin the plan cannot beat: the prior acts
+    np.testing.assert_allclose(strict.plan(z0), [-0.5, 0.5])
+    assert strict.last_acted == "prior"
+    ungated = _toy_gated(q_warmup=100, margin=10.0, gate=False)  # TD-MPC's planner: always the plan
+    ungated.plan(z0)
+    assert ungated.acted == {"plan": 1, "prior": 0}
+    with pytest.raises(ValueError, match="plan_margin"):
+        TdmpcConfig(plan_margin=-1.0)
 
 
 def test_a_trained_agent_can_plan_with_other_planner_settings_and_only_those():
@@ -293,7 +331,8 @@ def test_evaluate_agent_counts_successes():
 
 def test_the_pessimistic_planner_values_a_sequence_by_the_smallest_q():
     """plan_q=min: the last latent is valued by the ensemble's min, mean otherwise; anything else is refused."""
-    agent = TdmpcAgent(2, 2, TdmpcConfig(latent_dim=8, enc_dim=8, mlp_dim=8), seed=0)
+    agent = TdmpcAgent(2, 2, TdmpcConfig(latent_dim=8, enc_dim=8, mlp_dim=8, q_warmup=10), seed=0)
+    agent.updates = 10  # past the Q warm-up (until then the values at the end weigh less: below)
     m = agent.model
     m.encoder = nn.Identity()
     m.next = lambda z, a: z
@@ -306,6 +345,8 @@ def test_the_pessimistic_planner_values_a_sequence_by_the_smallest_q():
     assert torch.allclose(agent.estimate_value(z, actions), g2 * torch.tensor([1.0, 2.0, 0.0]))
     agent.cfg = dataclasses.replace(agent.cfg, plan_q="min")
     assert torch.allclose(agent.estimate_value(z, actions), g2 * torch.tensor([1.0, 1.0, -1.0]))
+    agent.updates = 5  # half-way through the warm-up: the planner weighs Q as the prior's loss does
+    assert torch.allclose(agent.estimate_value(z, actions), 0.5 * g2 * torch.tensor([1.0, 1.0, -1.0]))
     with pytest.raises(ValueError, match="plan_q is mean or min"):
         TdmpcConfig(plan_q="max")
 

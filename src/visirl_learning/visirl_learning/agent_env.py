@@ -359,13 +359,27 @@ class AirlPolicy(KeypointPolicy):
     def reset(self, obs) -> None:
         super().reset(obs)
         self.agent.reset()
+        self._acted_before = dict(self.agent.acted)
+        self._prior_only_decisions = 0
 
     def decide(self, z, q, q_prev) -> np.ndarray:
         if self.step == 0:  # the first decision sees the reset's image: the episode's first keypoints
             self.observer.start(z)
         f = self.observer.features(z, q, q_prev, self.step // CONTROL_PER_STEP)
-        a = self.agent.prior_action(f, sample=False) if self.prior_only else self.agent.plan(f, explore=False)
+        if self.prior_only:
+            self._prior_only_decisions += 1
+            a = self.agent.prior_action(f, sample=False)
+        else:
+            a = self.agent.plan(f, explore=False)
         return self.actions.command(a, q)
+
+    def episode_stats(self) -> dict:
+        """Which acted in this episode, decision by decision: {"acted": {"plan": n, "prior": m}} (the planner's
+        gate, TdmpcConfig.plan_gate; with prior_only every decision is the prior's)."""
+        before = getattr(self, "_acted_before", {"plan": 0, "prior": 0})
+        acted = {k: self.agent.acted[k] - before.get(k, 0) for k in ("plan", "prior")}
+        acted["prior"] += getattr(self, "_prior_only_decisions", 0)
+        return {"acted": acted}
 
 
 def panda_setup(demo_folders, keypoints_ckpt, action_cfg=None, episode_steps: int = 50, sim_overrides=None,

@@ -16,7 +16,10 @@ bins); Q targets use the minimum of the ensemble; there is no task embedding.
 Planning is MPPI in the latent space: `num_samples` action sequences of `horizon` steps (`num_pi_trajs` of them
 from the prior), scored by the sum of discounted predicted rewards plus the discounted value at the end;
 `iterations` rounds refit a Gaussian to the `num_elites` best (weights exp(temperature x (value - best))); the
-mean is warm-started from the previous decision's plan shifted by one step.
+mean is warm-started from the previous decision's plan shifted by one step. The values at the end are weighed
+by the same warm-up as the prior's loss (`q_warmup`), and the plan acts only where it is trusted
+(`plan_gate`): after the warm-up, and where its pessimistic value beats the prior's mean actions by a margin;
+elsewhere the prior acts, so the planner cannot do worse than the prior by the agent's own estimate.
 
 Any reward plugs in: `update(batch)` takes the batch's rewards, computed by the caller when the batch is sampled
 (the discriminator's, or a privileged reference) — never stored in the world model.
@@ -66,6 +69,15 @@ class TdmpcConfig:
     plan_q: str = "mean"
     """How the planner values a sequence's last latent: the Q ensemble's mean (TD-MPC2) or its min (pessimistic:
     actions on which the Q functions disagree, off the data, count less)."""
+    plan_gate: bool = True
+    """The executed action (outside training: `plan(explore=False)`) is the plan's only where the plan is trusted,
+    else the prior's mean: not before the Q warm-up has ended (`q_warmup`: until then the prior's own loss
+    ignores Q), and then only where the plan's pessimistic value (the Q ensemble's min, the prior's mean at the
+    end) beats that of the prior's mean action sequence by `plan_margin`. Training explores with the plan, as
+    TD-MPC does (the values learn about the planner's actions). False: always the plan."""
+    plan_margin: float = 0.0
+    """Margin by which the plan's pessimistic value must beat the prior's (plan_gate), in units of the running
+    size of Q (`TdmpcAgent.q_scale`): 0 asks only that it be higher; more trusts the values less."""
     discount: float = 0.95
     """Per-decision discount gamma."""
     rho: float = 0.5
@@ -107,6 +119,8 @@ class TdmpcConfig:
             raise ValueError("TdmpcConfig: discount in (0, 1), rho and tau in (0, 1]")
         if self.q_warmup < 0 or self.bc_coef < 0:
             raise ValueError("TdmpcConfig: q_warmup and bc_coef must be >= 0")
+        if self.plan_margin < 0:
+            raise ValueError("TdmpcConfig: plan_margin must be >= 0")
         if self.plan_q not in ("mean", "min"):
             raise ValueError(f"TdmpcConfig: plan_q is mean or min, not {self.plan_q!r}")
         if self.min_std <= 0 or self.max_std < self.min_std or self.temperature <= 0 or self.lr <= 0:
@@ -114,7 +128,7 @@ class TdmpcConfig:
 
 
 PLANNER_FIELDS = ("horizon", "num_samples", "num_pi_trajs", "iterations", "num_elites", "temperature", "min_std",
-                  "max_std", "plan_q")
+                  "max_std", "plan_q", "plan_gate", "plan_margin")
 """TdmpcConfig fields that only the planner reads: a trained agent can plan with other values (`./visirl eval
 --airl-planner`); the horizon also sets how far a decision looks ahead through the learned latent dynamics."""
 
@@ -228,6 +242,14 @@ class TdmpcAgent:
         self.updates = 0  # prior updates so far (the Q warm-up)
         self.generator = torch.Generator().manual_seed(seed + 1)
         self._prev_mean: torch.Tensor | None = None
+        self.acted = {"plan": 0, "prior": 0}  # which acted, decision by decision (plan_gate), since construction
+        self.last_acted = ""
+
+    @property
+    def q_weight(self) -> float:
+        """How far the Q warm-up has got: 0 at the start, 1 after `q_warmup` prior updates (1 with no warm-up).
+        The prior's loss and the planner's terminal values weigh Q by it."""
+        return min(1.0, self.updates / self.cfg.q_warmup) if self.cfg.q_warmup else 1.0
 
     # --- planning ---------------------------------------------------------------------------
 
@@ -247,7 +269,30 @@ class TdmpcAgent:
             disc *= gamma
         a, _, _ = m.policy(z, generator=self.generator)
         q = m.q_all(z, a)
-        return total + disc * (q.min(0).values if self.cfg.plan_q == "min" else q.mean(0))
+        return total + disc * self.q_weight * (q.min(0).values if self.cfg.plan_q == "min" else q.mean(0))
+
+    @torch.no_grad()
+    def pessimistic_value(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """(N,) estimate_value's return with the Q ensemble's min and the prior's mean at the end (no sampling):
+        what the gate (plan_gate) compares."""
+        m, gamma = self.model, self.cfg.discount
+        total, disc = torch.zeros(z.shape[0]), 1.0
+        for t in range(actions.shape[0]):
+            total = total + disc * m.r(z, actions[t])
+            z = m.next(z, actions[t])
+            disc *= gamma
+        _, _, mu = m.policy(z, generator=self.generator)
+        return total + disc * self.q_weight * m.q_all(z, mu).min(0).values
+
+    @torch.no_grad()
+    def _prior_sequence(self, z: torch.Tensor) -> torch.Tensor:
+        """(H, 1, A) the prior's mean actions rolled out through the latent dynamics from z (1, L)."""
+        seq = []
+        for _ in range(self.cfg.horizon):
+            _, _, mu = self.model.policy(z, generator=self.generator)
+            seq.append(mu)
+            z = self.model.next(z, mu)
+        return torch.stack(seq)
 
     @torch.no_grad()
     def plan(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
@@ -282,9 +327,30 @@ class TdmpcAgent:
         pick = torch.multinomial(score, 1, generator=g).item()
         action = elite_actions[0, pick]
         self._prev_mean = mean
+        if cfg.plan_gate and not explore and not self._plan_trusted(z[:1], elite_actions[:, pick:pick + 1]):
+            return self._act_with_prior(z[:1], explore)
+        self._note("plan")
         if explore:
             action = (action + std[0] * torch.randn(A, generator=g)).clamp(-1, 1)
         return action.numpy().astype(np.float64)
+
+    def _plan_trusted(self, z: torch.Tensor, plan: torch.Tensor) -> bool:
+        """The gate: the warm-up has ended and the plan (H, 1, A) beats the prior's mean sequence from z (1, L)
+        by plan_margin x q_scale in pessimistic value."""
+        if self.q_weight < 1.0:
+            return False
+        prior = self._prior_sequence(z)
+        gain = float(self.pessimistic_value(z, plan)[0] - self.pessimistic_value(z, prior)[0])
+        return gain > self.cfg.plan_margin * self.q_scale
+
+    def _act_with_prior(self, z: torch.Tensor, explore: bool) -> np.ndarray:
+        a, _, mu = self.model.policy(z, generator=self.generator)
+        self._note("prior")
+        return (a if explore else mu)[0].numpy().astype(np.float64)
+
+    def _note(self, who: str) -> None:
+        self.acted[who] += 1
+        self.last_acted = who
 
     @torch.no_grad()
     def prior_action(self, obs: np.ndarray, sample: bool = True) -> np.ndarray:
@@ -343,7 +409,7 @@ class TdmpcAgent:
         a, log_prob, mu = m.policy(zt)
         q = m.q_all(zt, a).mean(0)  # (B, H)
         self.q_scale = 0.99 * self.q_scale + 0.01 * max(float(q.detach().abs().mean()), 1.0)
-        q_weight = min(1.0, self.updates / cfg.q_warmup) if cfg.q_warmup else 1.0
+        q_weight = self.q_weight
         self.updates += 1
         pi_loss = ((-(cfg.entropy_coef * -log_prob + q_weight * q) / self.q_scale).mean(0) * weights).sum() / H
         bc = torch.zeros(())

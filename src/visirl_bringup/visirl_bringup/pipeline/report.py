@@ -18,8 +18,18 @@ STAGES_TEXT = ("Stages: episodes in which the grasp frame came within 3 cm of th
 
 def policy_tag(policy: str) -> str:
     """File-name tag of a pipeline policy row: irl:task_frame -> irl_task_frame, irl:task_frame@moved_target ->
-    irl_task_frame_moved_target."""
-    return policy.replace(":", "_").replace("@", "_")
+    irl_task_frame_moved_target, airl#prior -> airl_prior."""
+    return policy.replace(":", "_").replace("@", "_").replace("#", "_")
+
+
+def acted_note(summary: dict) -> str:
+    """Which acted in an airl evaluation (TdmpcConfig.plan_gate), from its summary: "plan 12 % of 430
+    decisions" ("" for policies without the count)."""
+    acted = summary.get("tracking", {}).get("acted")
+    if not isinstance(acted, dict) or not sum(acted.values()):
+        return ""
+    n = sum(acted.values())
+    return f"plan {100 * acted.get('plan', 0) / n:.0f} % of {n} decisions"
 
 
 def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: dict, wall: float = 0.0) -> dict:
@@ -67,7 +77,9 @@ def _table_line(policy: str, s: dict) -> str:
     st = s.get("stages", {})
     stages = " / ".join(str(st.get(k, "-")) for k in ("reached", "lifted", "over_target"))
     closest = s.get("min_gripper_to_cube_cm_median")
-    return (f"| {policy} | {s['successes']}/{s['episodes']} ({100 * s['success_rate']:.0f} %) | "
+    note = acted_note(s)
+    label = policy.replace("#prior", " (its prior alone)") + (f" ({note})" if note and "#" not in policy else "")
+    return (f"| {label} | {s['successes']}/{s['episodes']} ({100 * s['success_rate']:.0f} %) | "
             f"{100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} % | {stages} | "
             f"{'-' if closest is None else f'{closest} cm'} | {s['final_distance_cm_median']} cm | "
             f"{s['episode_steps_mean']} |")

@@ -332,12 +332,18 @@ def _train_points_irl(job: Job, icfg, path: Path) -> None:
 # --- evaluations and the live files --------------------------------------------------------------------------
 
 
+PRIOR_ONLY = "#prior"
+"""Suffix of the report row of an airl agent acting with its cloned prior alone (`eval --prior-only`): the
+reference the agent's own row is read against."""
+
+
 def eval_policies(cfg: PipelineConfig) -> list[str]:
-    """The report's rows: the expert, the baselines, each learned cost, airl, task_frame on each further scene
+    """The report's rows: the expert, the baselines, each learned cost, airl and airl#prior (its prior alone,
+    on the same scenes), task_frame on each further scene
     family (irl:task_frame@moved_target), then the points costs (on the default scenes, then on
     `points_eval_scenes`)."""
     policies = ["expert", "bc", "replay", "fm"] + [f"irl:{c}" for c in cfg.costs] + (
-        ["airl"] if cfg.airl_minutes > 0 else [])
+        ["airl", "airl" + PRIOR_ONLY] if cfg.airl_minutes > 0 else [])
     if "task_frame" in cfg.costs:
         policies += [f"irl:task_frame@{scenes}" for scenes in cfg.eval_scenes]
     policies += [f"irl:{c}" for c in cfg.points_costs]
@@ -357,6 +363,7 @@ def _evaluation(r: Runner, job: Job, policy: str) -> None:
     cfg = job.cfg
     tag, mpc = policy_tag(policy), cfg.mpc_for(policy)
     name, _, scenes = policy.partition("@")
+    name = name.removesuffix(PRIOR_ONLY)
     trained_by = [] if name == "expert" else [name.replace(":", "_")]  # bc, irl:rbf -> the stages bc, irl_rbf
     points = chain_of(policy) == "points"
     key = {"episodes": cfg.eval_episodes, "seed": cfg.eval_seed, "mpc": asdict(mpc),
@@ -374,12 +381,14 @@ def _evaluate(job: Job, policy: str, tag: str, mpc) -> None:
 
     cfg = job.cfg
     name, _, scenes = policy.partition("@")
+    prior_only = name.endswith(PRIOR_ONLY)
+    name = name.removesuffix(PRIOR_ONLY)
     points = chain_of(policy) == "points"
     run, base = (job.points, cfg.points_sim_config()) if points else (job.out, cfg.sim_config())
     sim = base.with_scenes(scenes or "default").replace(max_steps=cfg.eval_max_steps)
     if mpc.uses_wrist:
         sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
-    pol = make_policy(name, run / "models", run / "data" / "demos", mpc, sim)
+    pol = make_policy(name, run / "models", run / "data" / "demos", mpc, sim, prior_only=prior_only)
     frames: list = []
     results = run_episodes(pol, range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes), sim, frames_of_first=frames)
     summary = {**summarize(results), "policy": policy}
