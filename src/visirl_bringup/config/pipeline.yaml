@@ -35,8 +35,12 @@ bc_iterations: 3000
 airl_minutes: 4.0          # AIRL / TD-MPC training budget; 4 keeps the pipeline within 60 min here (0: no airl stage)
 airl: []                   # further AirlConfig fields, FIELD=VALUE (eval_episodes=5 ...; ./visirl train airl --help)
 airl_observation: []       # ObservationConfig fields of the agent, FIELD=VALUE (cube=false: without the located cube)
-eval_episodes: 30          # the README table uses 100 (./visirl eval --episodes 100)
-eval_seed: 20000
+eval_episodes: 30          # scenes per row of the baselines and other policies
+eval_seed: 70000           # the report's scenes, kept out of development (tune on 20000.. with ./visirl eval)
+headline_policies: [irl:task_frame, irl:points_frame_weighted, airl]   # with their scene families and airl's prior
+headline_episodes: 100     # scenes per headline row
+ablation_cost: points_frame_weighted   # the ablation table's cost (bench ablate's rows; "" for none)
+ablation_episodes: 30      # scenes per ablation row
 eval_max_steps: 480        # episode length of the evaluations (30 Hz steps; fewer for a quick smoke run)
 eval_scenes: [moved_target, pushed_cube]   # task_frame is also evaluated on these scene families (rows of their own)
 threads: 2

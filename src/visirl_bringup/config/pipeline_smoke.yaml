@@ -18,6 +18,8 @@ irl_iterations: 3
 fm_iterations: 2
 bc_iterations: 10
 eval_episodes: 1
+headline_episodes: 1
+ablation_episodes: 1
 threads: 1
 airl_minutes: 2.0
 airl: [steps=24, episode_steps=12, seed_steps=12, pretrain_iterations=10, model_pretrain_iterations=2,

@@ -56,7 +56,8 @@ def _episodes(path: Path) -> list[dict]:
     return [{k: v for k, v in e.items() if k != "plan_ms"} for e in json.loads(path.read_text())["episodes"]]
 
 
-STEPS = ("--max-steps", str(TINY["eval_max_steps"]))  # `eval` on the pipeline's episode length
+STEPS = ("--max-steps", str(TINY["eval_max_steps"]), "--seed", str(TINY["eval_seed"]))  # `eval` on the pipeline's
+# episode length and scenes
 
 
 # What the parallel test runs again on two workers: a recording, the chain from the images to an IRL policy, the
@@ -145,6 +146,9 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run):
     # The tiny agent is inside its Q warm-up: the gate lets its prior act at every decision, and the report says
     # so; its row is then its prior's, episode for episode.
     assert "| airl (plan 0 % of " in table
+    for row in ("trained", "untrained", "no_change", "shuffled", "no_keypoints"):  # the ablation table
+        assert f"| {row} | " in table, row
+    assert "Ablations of irl:points_frame_weighted" in table
     assert _episodes(tmp_path / "eval" / "airl.json") == _episodes(tmp_path / "eval" / "airl_prior.json")
     assert (tmp_path / "logs" / "keypoints.log").stat().st_size > 0  # a run in this process writes stage logs too
     assert "| expert | 1/1" in table  # the expert succeeds on the held-out scene
@@ -156,7 +160,7 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run):
     # 3 data + keypoints + dynamics + the irl costs + fm + bc + replay + airl + evaluations (expert, bc, replay, fm,
     # each cost, airl and its prior, task_frame on 2 more scene families) + live; the points chain: 3 data +
     # keypoints + dynamics + its costs + their evaluations
-    assert len(ran) == 3 + 2 + costs + 4 + (4 + costs + 2 + 2) + 1 + (3 + 2 + 2 * points)
+    assert len(ran) == 3 + 2 + costs + 4 + (4 + costs + 2 + 2) + 1 + (3 + 2 + 2 * points) + 1  # + the ablations
     _check_points_chain(tmp_path)
     moved = json.loads((tmp_path / "eval" / "irl_task_frame_moved_target.json").read_text())["episodes"][0]
     assert moved["target_xy"] != [0.5, 0.0]  # the moved-target row ran on moved-target scenes
@@ -172,12 +176,13 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run):
     plan = run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_seed": 20001}), dry_run=True, log=lambda _t: None)
     assert sorted(plan["would_run"]) == sorted(
         ["eval_expert", "eval_bc", "eval_replay", "eval_fm", *(f"eval_irl_{c}" for c in LEARNABLE_COSTS), "eval_airl",
-         "eval_airl_prior", "eval_irl_task_frame_moved_target", "eval_irl_task_frame_pushed_cube",
+         "eval_airl_prior", "ablate_points_frame_weighted", "eval_irl_task_frame_moved_target", "eval_irl_task_frame_pushed_cube",
          *(f"eval_irl_{c}" for c in POINTS_COSTS)])
     assert len(plan["cached"]) == len(ran) - len(plan["would_run"])
     assert {f.name: f.read_bytes() for f in (tmp_path / "stages").iterdir()} == records
     plan = run_pipeline(tmp_path, PipelineConfig(**{**TINY, "eval_max_steps": 200}), dry_run=True, log=lambda _t: None)
-    assert len(plan["would_run"]) == 4 + costs + 2 + 2 + points and all(n.startswith("eval_") for n in plan["would_run"])
+    assert len(plan["would_run"]) == 4 + costs + 2 + 2 + points + 1
+    assert all(n.startswith(("eval_", "ablate_")) for n in plan["would_run"])
     summary = json.loads((tmp_path / "eval" / "expert.json").read_text())["summary"]
     assert summary["episodes"] == 1
 
@@ -701,3 +706,28 @@ def _launch_runs_the_live_graph(run: Path, env, *extra: str, ready_also: tuple[s
     assert "[launch] stopping 3 process(es)" in text, text[-3000:]
     assert "Traceback" not in text, text[-3000:]
     return text
+
+
+def test_the_report_tables_the_ablations_and_says_which_acted(tmp_path):
+    """The ablation table from OUT/eval/ablate_<cost>.json (success, interval, the pairs, McNemar p), the share of
+    airl's decisions its plan made, and the machine line."""
+    from visirl_bringup.pipeline.report import ablation_table, acted_note
+    from visirl_compute.machine import machine_summary
+
+    (tmp_path / "eval").mkdir()
+    rows = [{"row": "trained", "successes": 8, "episodes": 30, "ci95": [0.14, 0.44]},
+            {"row": "no_change", "successes": 0, "episodes": 30, "ci95": [0.0, 0.114], "only_this": 0,
+             "only_trained": 8, "p": 0.0078}]
+    (tmp_path / "eval" / "ablate_points_frame_weighted.json").write_text(json.dumps({"seed": 70000, "rows": rows}))
+    lines = ablation_table(tmp_path, PipelineConfig(**TINY))
+    assert "| trained | 8/30 | 14-44 % | - | - |" in lines and "| no_change | 0/30 | 0-11 % | 0 / 8 | 0.0078 |" in lines
+    assert "seeds 70000-70029" in "\n".join(lines)
+    assert ablation_table(tmp_path, PipelineConfig(**{**TINY, "ablation_cost": ""})) == []
+    assert acted_note({"tracking": {"acted": {"plan": 30, "prior": 90}}}) == "plan 25 % of 120 decisions"
+    assert acted_note({"tracking": {}}) == "" and acted_note({}) == ""
+    assert "cores" in machine_summary()
+    with pytest.raises(ValueError, match="ablation_cost"):
+        PipelineConfig(ablation_cost="weighted", costs=("task_frame",))
+    cfg = PipelineConfig()
+    assert cfg.episodes_for("irl:task_frame@moved_target") == cfg.episodes_for("airl#prior") == 100
+    assert cfg.episodes_for("bc") == 30

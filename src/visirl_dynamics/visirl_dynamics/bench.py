@@ -127,11 +127,15 @@ def _probe_scenes(env, sim, seeds, poses):
 
 def _compare(real, pred) -> dict:
     """Responses (probes, K, D) of the simulator and the model: median total |dz| over the keypoints in each,
-    the gain (the model's response projected on the simulator's, pooled) and the pooled cosine."""
+    the gain (the model's response projected on the simulator's, pooled) and the pooled cosine; per keypoint,
+    the same gain and the simulator's median |dz| (a keypoint that hardly moves has an uninformative gain)."""
     dot, rr, pp = float((real * pred).sum()), float((real * real).sum()), float((pred * pred).sum())
+    dot_k, rr_k = (real * pred).sum((0, 2)), (real * real).sum((0, 2))
     return {"sim": round(float(np.median(np.linalg.norm(real, axis=-1).sum(-1))), 4),
             "model": round(float(np.median(np.linalg.norm(pred, axis=-1).sum(-1))), 4),
-            "gain": round(dot / max(rr, 1e-12), 2), "cosine": round(dot / (np.sqrt(rr * pp) + 1e-9), 2)}
+            "gain": round(dot / max(rr, 1e-12), 2), "cosine": round(dot / (np.sqrt(rr * pp) + 1e-9), 2),
+            "gain_per_keypoint": [round(float(d / max(r, 1e-12)), 2) for d, r in zip(dot_k, rr_k)],
+            "sim_per_keypoint": [round(float(v), 4) for v in np.median(np.linalg.norm(real, axis=-1), axis=0)]}
 
 
 def _rows(real_all, pred_all, poses, seeds, name, first) -> list[dict]:
@@ -371,6 +375,12 @@ def format_report(r: dict) -> str:
                 lines.append(f"    {title} " + "  ".join(f"{x['dimension']} {v['sim']:.2f}/{v['model']:.2f} gain "
                                                        f"{v['gain']:.2f} ({v['cosine']:+.2f})"
                                                        for x, v in zip(c["dimensions"], rows)))
+        lines.append("    per keypoint (all probes), gain with the simulator's median |dz| cm in brackets:")
+        for x in c["dimensions"]:
+            if "gain_per_keypoint" in x:
+                lines.append(f"      {x['dimension']:5s} " + "  ".join(
+                    f"k{k} {g:+.2f} ({m:.2f})" for k, (g, m) in enumerate(zip(x["gain_per_keypoint"],
+                                                                            x["sim_per_keypoint"]))))
         return "\n".join(lines + _tail(r))
     a = r["action_response"]
     lines.append(f"  keypoint response to a {a['delta_rad']} rad step of each arm joint, {len(a['seeds'])} scenes x "

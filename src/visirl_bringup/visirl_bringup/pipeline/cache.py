@@ -18,6 +18,7 @@ STAGE_CODE = {
     "baselines": ("visirl_learning.baselines", "visirl_dynamics.data"),
     "airl": ("visirl_learning.airl", "visirl_learning.agent_env"),
     "eval": ("visirl_bringup.evaluate", "visirl_bringup.policy_registry"),
+    "ablate": ("visirl_bringup.bench_ablate", "visirl_bringup.evaluate", "visirl_bringup.policy_registry"),
     "live": ("visirl_bringup.live_files",),
 }
 """The modules each kind of stage runs: their source, and that of every workspace module they import, is part of
@@ -132,7 +133,8 @@ class Runner:
         h = stage_hash({"config": config, "deps": [self.hashes[d] for d in deps], "code": self.code(name)})
         self.hashes[name] = h
         self.order.append(name)
-        kind = "eval" if name.startswith("eval_") else "record" if self.code_kind(name) == "record" else "train"
+        kind = ("eval" if name.startswith(("eval_", "ablate_")) else "record" if self.code_kind(name) == "record"
+                else "train")
         self.shape[name] = {"deps": list(deps), "cpus": cpus, "kind": kind, "episodes": episodes}
         return h
 

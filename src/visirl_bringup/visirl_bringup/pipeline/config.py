@@ -11,7 +11,7 @@ from visirl_learning.config import IMAGE_COSTS, POINTS_COSTS
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    """The main job's settings (defaults sized for <= 45 min on a 2-core CPU)."""
+    """The main job's settings."""
 
     seed: int = 0
     """Seed of the first demonstration; exploration uses seed + 1000, held-out demos seed + 5000."""
@@ -122,11 +122,21 @@ class PipelineConfig:
     demos), e.g. `cube=false keypoints=true joints=true mirror=false` (raw features: the cube locator needs at
     least 3 demonstrated scenes)."""
     eval_episodes: int = 30
-    """Scenes per policy of the report's evaluations (the README's table uses 100 fresh scenes per row:
-    `./visirl eval --episodes 100`, docs/benchmarks.md#heldout-success)."""
-    eval_seed: int = 20000
-    """First evaluation scene: 20000.. are the development scenes (no demonstration or training episode uses
-    them; the ranges never run are in docs/benchmarks.md#seeds)."""
+    """Scenes per row of the report's baselines and other policies (the headline rows: `headline_episodes`)."""
+    eval_seed: int = 70000
+    """First scene of the report's evaluations: 70000.. are the report's scenes, kept out of development (tune on
+    20000.. with `./visirl eval`; docs/benchmarks.md#seeds). Every row meets the same scenes."""
+    headline_policies: tuple[str, ...] = ("irl:task_frame", "irl:points_frame_weighted", "airl")
+    """The report's headline rows: these policies, their further scene families and airl's prior, are evaluated
+    on `headline_episodes` scenes each."""
+    headline_episodes: int = 100
+    """Scenes per headline row."""
+    ablation_cost: str = "points_frame_weighted"
+    """The learned cost whose parts the report's ablation table replaces one at a time, on the same scenes
+    (`./visirl bench ablate`: psi untrained, no-change dynamics, shuffled actions, keypoint terms off); "" for
+    none. It must be one of costs or points_costs."""
+    ablation_episodes: int = 30
+    """Scenes per ablation row (from eval_seed, the headline row's first scenes)."""
     eval_max_steps: int = 480
     """Episode length of the evaluations (control steps at 30 Hz; the simulator's 480 = 16 s, in which the expert
     places the cube in ~5 s): fewer make a smoke run quicker (`./visirl eval --max-steps`)."""
@@ -144,9 +154,13 @@ class PipelineConfig:
         if unknown:
             raise ValueError(f"PipelineConfig: eval_scenes: unknown or default {', '.join(unknown)} "
                              f"(one of {', '.join(k for k in SCENES if k != 'default')})")
-        if min(self.demos, self.explore_episodes, self.eval_episodes, self.eval_max_steps) < 1 or self.heldout_demos < 0:
-            raise ValueError("PipelineConfig: demos, explore_episodes, eval_episodes, eval_max_steps >= 1, "
-                             "heldout_demos >= 0")
+        if min(self.demos, self.explore_episodes, self.eval_episodes, self.eval_max_steps, self.headline_episodes,
+               self.ablation_episodes) < 1 or self.heldout_demos < 0:
+            raise ValueError("PipelineConfig: demos, explore_episodes, eval_episodes, eval_max_steps, "
+                             "headline_episodes, ablation_episodes >= 1, heldout_demos >= 0")
+        if self.ablation_cost and self.ablation_cost not in (*self.costs, *self.points_costs):
+            raise ValueError(f"PipelineConfig.ablation_cost: {self.ablation_cost!r} is not learned here (costs, "
+                             "points_costs); \"\" for no ablation table")
         unknown = [c for c in self.costs if c not in IMAGE_COSTS]
         if unknown:
             hint = " (costs on 3D keypoints go in points_costs)" if set(unknown) <= set(POINTS_COSTS) else ""
@@ -264,6 +278,12 @@ class PipelineConfig:
         from dataclasses import replace
 
         return replace(self.keypoint_config(), views=1, num_keypoints=self.num_keypoints // self.camera_views)
+
+    def episodes_for(self, policy: str) -> int:
+        """Scenes of a report row: headline_episodes for the headline policies (NAME@SCENES and NAME#prior
+        too), eval_episodes for the others."""
+        name = policy.partition("@")[0].partition("#")[0]
+        return self.headline_episodes if name in self.headline_policies else self.eval_episodes
 
     def mpc_for(self, policy: str):
         """The MpcConfig a policy is evaluated with."""

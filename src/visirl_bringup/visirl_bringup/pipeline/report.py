@@ -41,8 +41,30 @@ def write_report(out: Path, cfg: PipelineConfig, policies: list[str], timings: d
     rows = [(pol, _row(out, rep, pol)) for pol in policies]
     _copy_curves(out, rep, cfg)
     table = TABLE_HEAD + [_table_line(pol, s) for pol, s in rows]
-    (rep / "README.md").write_text("\n".join(_markdown(cfg, rows, table, rep, timings, wall)) + "\n")
-    return {"table": "\n".join(table), "report": str(rep / "README.md"), "seconds": sum(timings.values())}
+    ablation = ablation_table(out, cfg)
+    (rep / "README.md").write_text("\n".join(_markdown(cfg, rows, table + ablation, rep, timings, wall)) + "\n")
+    return {"table": "\n".join(table + ablation), "report": str(rep / "README.md"),
+            "seconds": sum(timings.values())}
+
+
+def ablation_table(out: Path, cfg: PipelineConfig) -> list[str]:
+    """The ablation rows of PipelineConfig.ablation_cost (OUT/eval/ablate_<cost>.json), paired with the trained
+    cost on the same scenes: success, 95 % interval, the scenes only each placed, exact McNemar p ([] without)."""
+    path = out / "eval" / f"ablate_{cfg.ablation_cost}.json"
+    if not cfg.ablation_cost or not path.is_file():
+        return []
+    data = json.loads(path.read_text())
+    first = data["rows"][0]
+    lines = ["", f"Ablations of irl:{cfg.ablation_cost}, each learned part replaced, on the same "
+                 f"{first['episodes']} scenes (seeds {data['seed']}-{data['seed'] + first['episodes'] - 1}; "
+                 "`./visirl bench ablate`):", "",
+             "| row | success | 95 % CI | placed by this row only / by trained only | McNemar p |", "|---|---|---|---|---|"]
+    for row in data["rows"]:
+        pair = f"{row['only_this']} / {row['only_trained']}" if "p" in row else "-"
+        p = f"{row['p']:.3g}" if "p" in row else "-"
+        lines.append(f"| {row['row']} | {row['successes']}/{row['episodes']} | {100 * row['ci95'][0]:.0f}-"
+                     f"{100 * row['ci95'][1]:.0f} % | {pair} | {p} |")
+    return lines
 
 
 def _row(out: Path, rep: Path, policy: str) -> dict:
@@ -89,10 +111,13 @@ def _markdown(cfg: PipelineConfig, rows: list, table: list[str], rep: Path, timi
     """The report's lines: the scenes and config, the table, the figures, the stage times."""
     config = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()}
     airl = ["![AIRL / TD-MPC](airl_curves.png)", ""] if (rep / "airl_curves.png").exists() else []
-    scenes = (f"Held-out scenes: seeds {cfg.eval_seed}-{cfg.eval_seed + cfg.eval_episodes - 1}; config: "
-              f"`{json.dumps(config)}`")
+    scenes = (f"Scenes: seeds from {cfg.eval_seed} (the report's range, kept out of development), "
+              f"{cfg.headline_episodes} per headline row ({', '.join(cfg.headline_policies)} and their variants), "
+              f"{cfg.eval_episodes} per other row; every row meets the same scenes. Config: `{json.dumps(config)}`")
+    from visirl_compute.machine import machine_summary
+
     times = (f"Stage times this run (cached stages 0): {json.dumps({k: round(v) for k, v in timings.items()})}, "
-             f"total {sum(timings.values()):.0f} s of stage time in {wall:.0f} s wall.")
+             f"total {sum(timings.values()):.0f} s of stage time in {wall:.0f} s wall. Machine: {machine_summary()}.")
     return ["# visirl pipeline report", "", scenes, "", STAGES_TEXT,
             "", *table, "", "![IRL loss](irl_loss.png)", "", "![keypoints](keypoints.png)", "",
             *(["![keypoints of the points chain](points_keypoints.png)", ""]

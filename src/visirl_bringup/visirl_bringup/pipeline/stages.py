@@ -70,6 +70,7 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None, dry_run: 
     add_points_chain(r, job, _recording_pool(pool))
     policies = eval_policies(cfg)
     add_evaluations(r, job, policies)
+    add_ablation(r, job)
     add_live_files(r, job, log)
     if dry_run:
         return r.plan()
@@ -366,11 +367,12 @@ def _evaluation(r: Runner, job: Job, policy: str) -> None:
     name = name.removesuffix(PRIOR_ONLY)
     trained_by = [] if name == "expert" else [name.replace(":", "_")]  # bc, irl:rbf -> the stages bc, irl_rbf
     points = chain_of(policy) == "points"
-    key = {"episodes": cfg.eval_episodes, "seed": cfg.eval_seed, "mpc": asdict(mpc),
+    episodes = cfg.episodes_for(policy)
+    key = {"episodes": episodes, "seed": cfg.eval_seed, "mpc": asdict(mpc),
            **key_fields({"scenes": scenes, "max_steps": cfg.eval_max_steps}, "evaluation"),
            **({"sim": cfg.points_sim_overrides()} if points else {})}
     r.stage(f"eval_{tag}", key, trained_by + ["points_demos" if points else "demos"], [job.ev / f"{tag}.json"],
-            lambda: _evaluate(job, policy, tag, mpc), episodes=cfg.eval_episodes)
+            lambda: _evaluate(job, policy, tag, mpc), episodes=episodes)
 
 
 def _evaluate(job: Job, policy: str, tag: str, mpc) -> None:
@@ -390,12 +392,46 @@ def _evaluate(job: Job, policy: str, tag: str, mpc) -> None:
         sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
     pol = make_policy(name, run / "models", run / "data" / "demos", mpc, sim, prior_only=prior_only)
     frames: list = []
-    results = run_episodes(pol, range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes), sim, frames_of_first=frames)
+    results = run_episodes(pol, range(cfg.eval_seed, cfg.eval_seed + cfg.episodes_for(policy)), sim,
+                           frames_of_first=frames)
     summary = {**summarize(results), "policy": policy}
     frame_strip(frames, job.ev / f"{tag}_frames.png", title=f"{policy}, seed {cfg.eval_seed}")
     write_gif(frames, job.ev / f"{tag}_rollout.gif")
     (job.ev / f"{tag}.json").write_text(json.dumps({"summary": summary, "episodes": [e.__dict__ for e in results]},
                                                    indent=1))
+
+
+def add_ablation(r: Runner, job: Job) -> None:
+    """ablate_<cost> (PipelineConfig.ablation_cost): the cost's policy with each learned part replaced, on the
+    same `ablation_episodes` scenes (visirl_bringup.bench_ablate), into OUT/eval/ablate_<cost>.json."""
+    cfg = job.cfg
+    if not cfg.ablation_cost:
+        return
+    policy = f"irl:{cfg.ablation_cost}"
+    points = chain_of(policy) == "points"
+    key = {"episodes": cfg.ablation_episodes, "seed": cfg.eval_seed, "mpc": asdict(cfg.mpc_for(policy)),
+           "max_steps": cfg.eval_max_steps, **({"sim": cfg.points_sim_overrides()} if points else {})}
+    out = job.ev / f"ablate_{cfg.ablation_cost}.json"
+    r.stage(f"ablate_{cfg.ablation_cost}", key, [f"irl_{cfg.ablation_cost}", "points_demos" if points else "demos"],
+            [out], lambda: _ablate(job, policy, out), episodes=5 * cfg.ablation_episodes)
+
+
+def _ablate(job: Job, policy: str, out: Path) -> None:
+    from visirl_bringup.bench_ablate import ablated_policies, ablation_rows
+    from visirl_bringup.evaluate import run_episodes
+
+    cfg = job.cfg
+    points = chain_of(policy) == "points"
+    run, base = (job.points, cfg.points_sim_config()) if points else (job.out, cfg.sim_config())
+    sim = base.replace(max_steps=cfg.eval_max_steps)
+    mpc = cfg.mpc_for(policy)
+    if mpc.uses_wrist:
+        sim = sim.replace(wrist_camera=True)
+    policies = ablated_policies(cfg.ablation_cost, run / "models", run / "data" / "demos", mpc, sim)
+    seeds = range(cfg.eval_seed, cfg.eval_seed + cfg.ablation_episodes)
+    results = {row: run_episodes(pol, seeds, sim, progress=False) for row, pol in policies.items()}
+    out.write_text(json.dumps({"cost": cfg.ablation_cost, "seed": cfg.eval_seed, "rows": ablation_rows(results),
+                               "episodes": {k: [e.__dict__ for e in v] for k, v in results.items()}}, indent=1))
 
 
 def add_live_files(r: Runner, job: Job, log) -> None:
