@@ -52,8 +52,11 @@ def _same_checkpoint(a: Path, b: Path) -> bool:
     return same_meta and set(ta) == set(tb) and all(np.array_equal(ta[k], tb[k]) for k in ta)
 
 
-def _episodes(path: Path) -> list[dict]:
-    return [{k: v for k, v in e.items() if k != "plan_ms"} for e in json.loads(path.read_text())["episodes"]]
+def _episodes(path: Path) -> list[dict] | dict:
+    """An evaluation's episodes without their plan times (an ablation's: per row)."""
+    strip = lambda eps: [{k: v for k, v in e.items() if k != "plan_ms"} for e in eps]  # noqa: E731
+    episodes = json.loads(path.read_text())["episodes"]
+    return {row: strip(v) for row, v in episodes.items()} if isinstance(episodes, dict) else strip(episodes)
 
 
 STEPS = ("--max-steps", str(TINY["eval_max_steps"]), "--seed", str(TINY["eval_seed"]))  # `eval` on the pipeline's
@@ -164,7 +167,8 @@ def test_tiny_pipeline_runs_every_stage_then_caches(tiny_run):
     _check_points_chain(tmp_path)
     moved = json.loads((tmp_path / "eval" / "irl_task_frame_moved_target.json").read_text())["episodes"][0]
     assert moved["target_xy"] != [0.5, 0.0]  # the moved-target row ran on moved-target scenes
-    episodes = [json.loads(f.read_text())["episodes"][0] for f in (tmp_path / "eval").glob("*.json")]
+    episodes = [json.loads(f.read_text())["episodes"][0] for f in (tmp_path / "eval").glob("*.json")
+                if not f.name.startswith("ablate_")]
     assert max(e["steps"] for e in episodes) == TINY["eval_max_steps"]  # the pipeline's episode length
     assert (tmp_path / "report" / "airl_curves.png").stat().st_size > 1000
     # Nothing changed: everything is cached. One eval setting changed: only the evaluations would run again
@@ -727,7 +731,8 @@ def test_the_report_tables_the_ablations_and_says_which_acted(tmp_path):
     assert acted_note({"tracking": {}}) == "" and acted_note({}) == ""
     assert "cores" in machine_summary()
     with pytest.raises(ValueError, match="ablation_cost"):
-        PipelineConfig(ablation_cost="weighted", costs=("task_frame",))
+        PipelineConfig(ablation_cost="no_such_cost")
+    assert not PipelineConfig(points_costs=()).ablated_cost()  # the default's cost not learned: no table
     cfg = PipelineConfig()
     assert cfg.episodes_for("irl:task_frame@moved_target") == cfg.episodes_for("airl#prior") == 100
     assert cfg.episodes_for("bc") == 30

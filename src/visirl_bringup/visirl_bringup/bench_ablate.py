@@ -163,7 +163,7 @@ def cmd_ablate(args) -> int:
     try:
         from dataclasses import asdict
 
-        from visirl_bringup.pipeline import PipelineConfig
+        from visirl_bringup.pipeline.config import PipelineConfig
 
         base = asdict(PipelineConfig().mpc_for(f"irl:{args.cost}"))  # the policy's own settings, as eval's
         mpc_cfg = from_mapping(MpcConfig, {**base, **parse_assignments(args.mpc, "--mpc")})

@@ -79,23 +79,43 @@ class LiveMonitor:
             self.say(f"episode {msg.episode} (seed {msg.seed}): {what} after {msg.step} steps, {secs:.1f} s; "
                      f"{ok}/{n} placed so far ({100 * ok / n:.0f} %)")
 
-    def print_graph(self) -> None:
+    def _endpoints(self, name: str, names: dict) -> tuple[str, str] | None:
+        """A node's own publishers and subscriptions, formatted (None while it is not on the graph)."""
+        base = name.rsplit("/", 1)[-1]
+        if base not in names:
+            return None
+        hide = ("/rosout", "/parameter_events")
+        fmt = lambda items: ", ".join(f"{t}" for t, _ty in sorted(items) if t not in hide) or "-"  # noqa: E731
+        return (fmt(self.node.get_publisher_names_and_types_by_node(base, names[base])),
+                fmt(self.node.get_subscriber_names_and_types_by_node(base, names[base])))
+
+    def print_graph(self, only: list[str] | None = None) -> None:
         names = dict((n, ns) for n, ns in self.node.get_node_names_and_namespaces())
-        for name in self.node_names:
-            base = name.rsplit("/", 1)[-1]
-            if base not in names:
+        self._printed = getattr(self, "_printed", {})
+        for name in only or self.node_names:
+            ends = self._endpoints(name, names)
+            if ends is None:
                 self.say(f"{name}: not on the graph (yet)")
                 continue
-            ns = names[base]
-            pubs = self.node.get_publisher_names_and_types_by_node(base, ns)
-            subs = self.node.get_subscriber_names_and_types_by_node(base, ns)
-            hide = ("/rosout", "/parameter_events")
-            fmt = lambda items: ", ".join(f"{t}" for t, _ty in sorted(items) if t not in hide) or "-"  # noqa: E731
-            self.say(f"{name}: publishes {fmt(pubs)}")
-            self.say(f"{' ' * len(name)}  subscribes {fmt(subs)}")
+            self._printed[name] = ends
+            self.say(f"{name}: publishes {ends[0]}")
+            self.say(f"{' ' * len(name)}  subscribes {ends[1]}")
+
+    def _reprint_changes(self) -> None:
+        """For discovery_timeout after the graph was printed: a node whose endpoints changed since (it creates them
+        one by one while it loads its models) is printed again."""
+        if time.monotonic() - self._printed_at > self.discovery_timeout:
+            return
+        names = dict((n, ns) for n, ns in self.node.get_node_names_and_namespaces())
+        changed = [n for n in self.node_names
+                   if (e := self._endpoints(n, names)) is not None and e != self._printed.get(n)]
+        if changed:
+            self.print_graph(changed)
 
     def tick(self, launcher) -> None:
         self.executor.spin_once(timeout_sec=0.05)
+        if self.graph_printed:
+            self._reprint_changes()
         if not self.graph_printed:
             up = dict(self.node.get_node_names_and_namespaces())
             hide = ("/rosout", "/parameter_events")
@@ -113,6 +133,7 @@ class LiveMonitor:
                 self.executor.spin_once(timeout_sec=0.2)
                 self.print_graph()
                 self.graph_printed = True
+                self._printed_at = time.monotonic()
 
     def close(self) -> None:
         n, ok = len(self.results), sum(r[2] for r in self.results)

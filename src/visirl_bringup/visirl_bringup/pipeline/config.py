@@ -134,7 +134,7 @@ class PipelineConfig:
     ablation_cost: str = "points_frame_weighted"
     """The learned cost whose parts the report's ablation table replaces one at a time, on the same scenes
     (`./visirl bench ablate`: psi untrained, no-change dynamics, shuffled actions, keypoint terms off); "" for
-    none. It must be one of costs or points_costs."""
+    none. No table either where costs and points_costs do not learn it."""
     ablation_episodes: int = 30
     """Scenes per ablation row (from eval_seed, the headline row's first scenes)."""
     eval_max_steps: int = 480
@@ -158,9 +158,9 @@ class PipelineConfig:
                self.ablation_episodes) < 1 or self.heldout_demos < 0:
             raise ValueError("PipelineConfig: demos, explore_episodes, eval_episodes, eval_max_steps, "
                              "headline_episodes, ablation_episodes >= 1, heldout_demos >= 0")
-        if self.ablation_cost and self.ablation_cost not in (*self.costs, *self.points_costs):
-            raise ValueError(f"PipelineConfig.ablation_cost: {self.ablation_cost!r} is not learned here (costs, "
-                             "points_costs); \"\" for no ablation table")
+        if self.ablation_cost and self.ablation_cost not in (*IMAGE_COSTS, *POINTS_COSTS):
+            raise ValueError(f"PipelineConfig.ablation_cost: unknown cost {self.ablation_cost!r}; \"\" for no "
+                             "ablation table")
         unknown = [c for c in self.costs if c not in IMAGE_COSTS]
         if unknown:
             hint = " (costs on 3D keypoints go in points_costs)" if set(unknown) <= set(POINTS_COSTS) else ""
@@ -278,6 +278,10 @@ class PipelineConfig:
         from dataclasses import replace
 
         return replace(self.keypoint_config(), views=1, num_keypoints=self.num_keypoints // self.camera_views)
+
+    def ablated_cost(self) -> str:
+        """The ablation table's cost: ablation_cost where this pipeline learns it, else "" (no table)."""
+        return self.ablation_cost if self.ablation_cost in (*self.costs, *self.points_costs) else ""
 
     def episodes_for(self, policy: str) -> int:
         """Scenes of a report row: headline_episodes for the headline policies (NAME@SCENES and NAME#prior

@@ -51,7 +51,7 @@ def ablation_table(out: Path, cfg: PipelineConfig) -> list[str]:
     """The ablation rows of PipelineConfig.ablation_cost (OUT/eval/ablate_<cost>.json), paired with the trained
     cost on the same scenes: success, 95 % interval, the scenes only each placed, exact McNemar p ([] without)."""
     path = out / "eval" / f"ablate_{cfg.ablation_cost}.json"
-    if not cfg.ablation_cost or not path.is_file():
+    if not cfg.ablated_cost() or not path.is_file():
         return []
     data = json.loads(path.read_text())
     first = data["rows"][0]

@@ -405,7 +405,7 @@ def add_ablation(r: Runner, job: Job) -> None:
     """ablate_<cost> (PipelineConfig.ablation_cost): the cost's policy with each learned part replaced, on the
     same `ablation_episodes` scenes (visirl_bringup.bench_ablate), into OUT/eval/ablate_<cost>.json."""
     cfg = job.cfg
-    if not cfg.ablation_cost:
+    if not cfg.ablated_cost():
         return
     policy = f"irl:{cfg.ablation_cost}"
     points = chain_of(policy) == "points"
