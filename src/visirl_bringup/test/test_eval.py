@@ -214,3 +214,17 @@ def test_eval_with_workers_runs_on_a_ray_of_its_own_beside_a_machine_cluster(mon
         head.kill()
         assert head.record.exists()  # the stale record of a cluster that is gone
         assert evaluate("stale") == local
+
+
+def test_json_folders_are_made_before_the_work_and_a_folder_is_refused(tmp_path):
+    import json
+
+    from visirl_bringup.cli import main
+    from visirl_testing.processes import run_captured
+
+    out = tmp_path / "new" / "deeper" / "e.json"
+    code, text = run_captured(main, "eval", "--policy", "expert", "--episodes", "1", "--seed", "20000",
+                              "--max-steps", "10", "--workers", "1", "--json", out)
+    assert code == 0 and json.loads(out.read_text())["summary"]["episodes"] == 1, text[-2000:]
+    code, text = run_captured(main, "eval", "--policy", "expert", "--episodes", "1", "--json", tmp_path)
+    assert code == 1 and "is a folder" in text and "Traceback" not in text

@@ -74,6 +74,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _prepare_json_folder(args) -> str | None:
+    """--json FILE of any verb: its folder is made before the work starts (not found missing after an hour of
+    episodes); the problem as one line where it cannot be."""
+    from pathlib import Path
+
+    path = getattr(args, "json", None)
+    if not isinstance(path, Path):
+        return None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return f"--json {path}: cannot make its folder ({exc.strerror or exc})"
+    if path.is_dir():
+        return f"--json {path}: is a folder, not a file"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
@@ -85,6 +102,10 @@ def main(argv: list[str] | None = None) -> int:
     from visirl_ros2cli.common import install_sigterm, interrupted_status
 
     install_sigterm()  # SIGTERM unwinds like Ctrl-C: checkpoints and bags are closed by their `finally`
+    problem = _prepare_json_folder(args)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 1
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt as exc:
