@@ -105,16 +105,7 @@ def test_mppi_improves_a_known_cost_on_toy_dynamics():
     goal = torch.tensor([0.05, -0.03])  # one step of a = (0.5, -0.3) reaches it
 
     def planner(iterations: int) -> TdmpcAgent:
-        cfg = TdmpcConfig(latent_dim=8, enc_dim=8, mlp_dim=8, num_samples=256, num_pi_trajs=0, num_elites=32,
-                          iterations=iterations, horizon=3, temperature=20.0, plan_gate=False)
-        agent = TdmpcAgent(2, 2, cfg, seed=0)
-        m = agent.model
-        m.encoder = nn.Identity()
-        m.next = lambda z, a: z + 0.1 * a
-        m.r = lambda z, a: -((z + 0.1 * a - goal) ** 2).sum(-1)
-        m.q_all = lambda z, a, target=False: torch.zeros(1, *z.shape[:-1])
-        m.policy = lambda z, sample=True, generator=None: (torch.zeros(*z.shape[:-1], 2),) * 3
-        return agent
+        return _toy_agent(goal, torch.zeros(2), iterations=iterations, plan_gate=False)
 
     z0 = np.array([0.0, 0.0])
 
@@ -129,22 +120,25 @@ def test_mppi_improves_a_known_cost_on_toy_dynamics():
     assert six - best < 0.05 * (rand - best)
 
 
-def _toy_gated(q_warmup: int, margin: float, gate: bool = True) -> TdmpcAgent:
-    """The toy world of the MPPI test (z' = z + 0.1 a, reward the closeness to a goal, no value) with a prior
-    whose mean is a fixed, poor action."""
-    goal = torch.tensor([0.05, -0.03])
-    cfg = TdmpcConfig(latent_dim=8, enc_dim=8, mlp_dim=8, num_samples=256, num_pi_trajs=0, num_elites=32,
-                      iterations=6, horizon=3, temperature=20.0, q_warmup=q_warmup, plan_margin=margin,
-                      plan_gate=gate)
-    agent = TdmpcAgent(2, 2, cfg, seed=0)
+def _toy_agent(goal: torch.Tensor, prior_mean: torch.Tensor, **cfg) -> TdmpcAgent:
+    """A hand-set world model: z' = z + 0.1 a, r = -|z' - goal|^2, no value, a prior whose mean is a fixed
+    action; `cfg`: TdmpcConfig fields over the toy planner's."""
+    base = dict(latent_dim=8, enc_dim=8, mlp_dim=8, num_samples=256, num_pi_trajs=0, num_elites=32, iterations=6,
+                horizon=3, temperature=20.0)
+    agent = TdmpcAgent(2, 2, TdmpcConfig(**{**base, **cfg}), seed=0)
     m = agent.model
     m.encoder = nn.Identity()
     m.next = lambda z, a: z + 0.1 * a
     m.r = lambda z, a: -((z + 0.1 * a - goal) ** 2).sum(-1)
     m.q_all = lambda z, a, target=False: torch.zeros(1, *z.shape[:-1])
-    poor = torch.tensor([-0.5, 0.5])
-    m.policy = lambda z, sample=True, generator=None: (poor.expand(*z.shape[:-1], 2),) * 3
+    m.policy = lambda z, sample=True, generator=None: (prior_mean.expand(*z.shape[:-1], 2),) * 3
     return agent
+
+
+def _toy_gated(q_warmup: int, margin: float, gate: bool = True) -> TdmpcAgent:
+    """The toy world of the MPPI test with a prior whose mean is a poor action."""
+    return _toy_agent(torch.tensor([0.05, -0.03]), torch.tensor([-0.5, 0.5]), q_warmup=q_warmup,
+                      plan_margin=margin, plan_gate=gate)
 
 
 def test_the_plan_acts_only_after_the_warm_up_and_where_it_beats_the_prior():

@@ -257,32 +257,33 @@ class TdmpcAgent:
         """A new episode: the planner is not warm-started from the last one."""
         self._prev_mean = None
 
-    @torch.no_grad()
-    def estimate_value(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """(N,) discounted predicted return of action sequences (H, N, A) from latents z (N, L), with the
-        Q of the prior's action at the end (the ensemble's mean, or its min: `plan_q`)."""
+    def _rewards_ahead(self, z: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, float]:
+        """The discounted predicted rewards (N,) of action sequences (H, N, A) from latents z (N, L), the last
+        latent and the discount at the end."""
         m, gamma = self.model, self.cfg.discount
         total, disc = torch.zeros(z.shape[0]), 1.0
         for t in range(actions.shape[0]):
             total = total + disc * m.r(z, actions[t])
             z = m.next(z, actions[t])
             disc *= gamma
-        a, _, _ = m.policy(z, generator=self.generator)
-        q = m.q_all(z, a)
+        return total, z, disc
+
+    @torch.no_grad()
+    def estimate_value(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """(N,) discounted predicted return of action sequences (H, N, A) from latents z (N, L), with the
+        Q of the prior's action at the end (the ensemble's mean, or its min: `plan_q`)."""
+        total, z, disc = self._rewards_ahead(z, actions)
+        a, _, _ = self.model.policy(z, generator=self.generator)
+        q = self.model.q_all(z, a)
         return total + disc * self.q_weight * (q.min(0).values if self.cfg.plan_q == "min" else q.mean(0))
 
     @torch.no_grad()
     def pessimistic_value(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """(N,) estimate_value's return with the Q ensemble's min and the prior's mean at the end (no sampling):
         what the gate (plan_gate) compares."""
-        m, gamma = self.model, self.cfg.discount
-        total, disc = torch.zeros(z.shape[0]), 1.0
-        for t in range(actions.shape[0]):
-            total = total + disc * m.r(z, actions[t])
-            z = m.next(z, actions[t])
-            disc *= gamma
-        _, _, mu = m.policy(z, generator=self.generator)
-        return total + disc * self.q_weight * m.q_all(z, mu).min(0).values
+        total, z, disc = self._rewards_ahead(z, actions)
+        _, _, mu = self.model.policy(z, generator=self.generator)
+        return total + disc * self.q_weight * self.model.q_all(z, mu).min(0).values
 
     @torch.no_grad()
     def _prior_sequence(self, z: torch.Tensor) -> torch.Tensor:
