@@ -98,6 +98,32 @@ def test_relative_links_in_the_docs_resolve():
     assert not bad, "\n".join(bad)
 
 
+def anchors(doc: Path) -> set[str]:
+    """The heading anchors of a markdown file, as GitHub makes them (lower case, punctuation dropped, spaces to
+    hyphens)."""
+    return {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-")
+            for h in re.findall(r"^#+\s+(.+)$", doc.read_text(), re.M)}
+
+
+def test_links_to_headings_resolve():
+    bad = []
+    for doc in doc_files():
+        for target in LINK.findall(doc.read_text()):
+            if re.match(r"^[a-z]+:", target) or "#" not in target:
+                continue
+            path, anchor = target.split("#", 1)
+            dest = doc.parent / path if path else doc
+            if dest.suffix == ".md" and dest.is_file() and anchor not in anchors(dest):
+                bad.append(f"{doc.relative_to(ROOT)}: {target}")
+    assert not bad, "\n".join(bad)
+
+
+def test_a_planted_broken_anchor_is_found(tmp_path):
+    doc = tmp_path / "x.md"
+    doc.write_text("## The live graph\n\n[ok](#the-live-graph) [gone](#the-dead-graph)\n")
+    assert anchors(doc) == {"the-live-graph"}
+
+
 def test_every_experiment_note_is_in_the_index():
     index = (ROOT / "docs" / "experiments" / "README.md").read_text()
     notes = sorted(p.name for p in (ROOT / "docs" / "experiments").glob("*.md") if p.name != "README.md")
