@@ -107,6 +107,14 @@ def ablated_policies(cost_name: str, models: Path, demos: Path, mpc_cfg, sim, ro
     return out
 
 
+def run_ablations(policies: dict, seeds, sim, progress: bool = True) -> dict:
+    """Each row's policy on the same seeds: {"rows": ablation_rows, "episodes": row -> the episodes as dicts}."""
+    from visirl_bringup.evaluate import run_episodes
+
+    results = {row: run_episodes(pol, seeds, sim, progress=progress) for row, pol in policies.items()}
+    return {"rows": ablation_rows(results), "episodes": {k: [e.__dict__ for e in v] for k, v in results.items()}}
+
+
 def ablation_rows(results: dict) -> list[dict]:
     """results: row -> [EpisodeResult] on the same seeds; the table rows (success, 95 % interval, McNemar p
     against the first row)."""
@@ -146,7 +154,6 @@ def add_parser(bench_verbs) -> None:
 
 
 def cmd_ablate(args) -> int:
-    from visirl_bringup.evaluate import run_episodes
     from visirl_compute.configs import from_mapping, parse_assignments
     from visirl_compute.checkpoint import CheckpointError
     from visirl_perception.train import load_detector, sim_config_for
@@ -174,8 +181,8 @@ def cmd_ablate(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     seeds = range(args.seed, args.seed + args.episodes)
-    results = {row: run_episodes(pol, seeds, sim) for row, pol in policies.items()}
-    rows = ablation_rows(results)
+    record = run_ablations(policies, seeds, sim)
+    rows = record["rows"]
     print(f"ablations of irl:{args.cost} ({args.models}), {args.episodes} {args.scenes} scenes from seed {args.seed}:")
     for r in rows:
         tail = "" if "p" not in r else (f"   only this {r['only_this']}, only trained {r['only_trained']}, "
@@ -184,7 +191,5 @@ def cmd_ablate(args) -> int:
               f"[{100 * r['ci95'][0]:.0f}-{100 * r['ci95'][1]:.0f} %]{tail}")
     if args.json:
         args.json.write_text(json.dumps({"cost": args.cost, "models": str(args.models), "seed": args.seed,
-                                         "scenes": args.scenes, "rows": rows,
-                                         "episodes": {k: [e.__dict__ for e in v] for k, v in results.items()}},
-                                        indent=1, default=str))
+                                         "scenes": args.scenes, **record}, indent=1, default=str))
     return 0

@@ -15,6 +15,17 @@ PIPELINE_RUN = Path("runs/pipeline")
 """Where `./visirl pipeline` writes by default (the commands' default run folder)."""
 
 
+PRIOR_ONLY = "#prior"
+"""Suffix of a pipeline report row whose airl agent acts with its cloned prior alone (`eval --prior-only`)."""
+
+
+def row_parts(policy: str) -> tuple[str, str, bool]:
+    """A pipeline report row (NAME, NAME@SCENES or NAME#prior) as (the policy name, its scene family, "" for the
+    default scenes, and whether the agent's prior acts alone)."""
+    name, _, scenes = policy.partition("@")
+    return name.removesuffix(PRIOR_ONLY), scenes, name.endswith(PRIOR_ONLY)
+
+
 def chain_of(policy: str) -> str:
     """"points" for the points costs (irl:points_frame..., NAME@SCENES too), else "image"."""
     name = policy.partition("@")[0]

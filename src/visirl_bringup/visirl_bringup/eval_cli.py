@@ -288,8 +288,9 @@ def _print_summary(args, summary: dict) -> None:
           + (f"; re-checked from bags: {summary['rechecked_from_bags']} successful" if args.record else ""))
     from visirl_bringup.pipeline.report import acted_note
 
-    if acted_note(summary):
-        print(f"  which acted: {acted_note(summary)} (the rest the prior's: TdmpcConfig.plan_gate)")
+    acted = acted_note(summary)
+    if acted:
+        print(f"  which acted: {acted} (the rest the prior's: TdmpcConfig.plan_gate)")
     if "success_by_cube_distance_from_base" in summary:
         print("  by the cube's distance from the robot's base: "
               + ", ".join(f"{k} {v}" for k, v in summary["success_by_cube_distance_from_base"].items()))

@@ -43,6 +43,10 @@ def prepare_live(run: Path, policy: str = LIVE_POLICY, log=print) -> Path:
     return write_live_files(run, policy, PipelineConfig().mpc_for(policy), log=log)
 
 
+HIDDEN_TOPICS = ("/rosout", "/parameter_events")
+"""Topics every node has: left out of the printed graph."""
+
+
 class LiveMonitor:
     """The launcher's eyes on the graph: prints the processes' topics once their nodes are up, and one line per
     finished episode. Spins a private node of its own; `tick()` is the launcher's run-loop callback."""
@@ -59,6 +63,8 @@ class LiveMonitor:
         self.t0 = time.monotonic()
         self.discovery_timeout = discovery_timeout
         self.graph_printed = False
+        self._printed: dict[str, tuple[str, str]] = {}  # node -> the endpoints last printed
+        self._printed_at = 0.0
         self.results: list[tuple[int, int, bool, int, str]] = []  # (episode, seed, success, steps, reason)
         self.current: tuple[int, float] | None = None  # (episode, start time)
         self._done_episodes: set[int] = set()
@@ -84,14 +90,12 @@ class LiveMonitor:
         base = name.rsplit("/", 1)[-1]
         if base not in names:
             return None
-        hide = ("/rosout", "/parameter_events")
-        fmt = lambda items: ", ".join(f"{t}" for t, _ty in sorted(items) if t not in hide) or "-"  # noqa: E731
+        fmt = lambda items: ", ".join(f"{t}" for t, _ty in sorted(items) if t not in HIDDEN_TOPICS) or "-"  # noqa: E731
         return (fmt(self.node.get_publisher_names_and_types_by_node(base, names[base])),
                 fmt(self.node.get_subscriber_names_and_types_by_node(base, names[base])))
 
     def print_graph(self, only: list[str] | None = None) -> None:
         names = dict((n, ns) for n, ns in self.node.get_node_names_and_namespaces())
-        self._printed = getattr(self, "_printed", {})
         for name in only or self.node_names:
             ends = self._endpoints(name, names)
             if ends is None:
@@ -116,19 +120,12 @@ class LiveMonitor:
         self.executor.spin_once(timeout_sec=0.05)
         if self.graph_printed:
             self._reprint_changes()
-        if not self.graph_printed:
+        else:
             up = dict(self.node.get_node_names_and_namespaces())
-            hide = ("/rosout", "/parameter_events")
-
-            def ready(name: str) -> bool:  # on the graph, and its own topics discovered (not only /rosout)
-                base = name.rsplit("/", 1)[-1]
-                if base not in up:
-                    return False
-                topics = (self.node.get_publisher_names_and_types_by_node(base, up[base])
-                          + self.node.get_subscriber_names_and_types_by_node(base, up[base]))
-                return any(t not in hide for t, _ty in topics)
-
-            if all(ready(n) for n in self.node_names) or time.monotonic() - self.t0 > self.discovery_timeout:
+            # ready: on the graph, and some of its own topics discovered (not only /rosout)
+            ends = [self._endpoints(n, up) for n in self.node_names]
+            ready = all(e is not None and e != ("-", "-") for e in ends)
+            if ready or time.monotonic() - self.t0 > self.discovery_timeout:
                 time.sleep(0.3)
                 self.executor.spin_once(timeout_sec=0.2)
                 self.print_graph()

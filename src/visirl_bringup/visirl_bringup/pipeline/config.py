@@ -286,7 +286,9 @@ class PipelineConfig:
     def episodes_for(self, policy: str) -> int:
         """Scenes of a report row: headline_episodes for the headline policies (NAME@SCENES and NAME#prior
         too), eval_episodes for the others."""
-        name = policy.partition("@")[0].partition("#")[0]
+        from visirl_bringup.chains import row_parts
+
+        name = row_parts(policy)[0]
         return self.headline_episodes if name in self.headline_policies else self.eval_episodes
 
     def mpc_for(self, policy: str):

@@ -58,7 +58,8 @@ def ablation_table(out: Path, cfg: PipelineConfig) -> list[str]:
     lines = ["", f"Ablations of irl:{cfg.ablation_cost}, each learned part replaced, on the same "
                  f"{first['episodes']} scenes (seeds {data['seed']}-{data['seed'] + first['episodes'] - 1}; "
                  "`./visirl bench ablate`):", "",
-             "| row | success | 95 % CI | placed by this row only / by trained only | McNemar p |", "|---|---|---|---|---|"]
+             "| row | success | 95 % CI | placed by this row only / by trained only | McNemar p |",
+             "|---|---|---|---|---|"]
     for row in data["rows"]:
         pair = f"{row['only_this']} / {row['only_trained']}" if "p" in row else "-"
         p = f"{row['p']:.3g}" if "p" in row else "-"
@@ -99,8 +100,12 @@ def _table_line(policy: str, s: dict) -> str:
     st = s.get("stages", {})
     stages = " / ".join(str(st.get(k, "-")) for k in ("reached", "lifted", "over_target"))
     closest = s.get("min_gripper_to_cube_cm_median")
+    from visirl_bringup.chains import PRIOR_ONLY
+
     note = acted_note(s)
-    label = policy.replace("#prior", " (its prior alone)") + (f" ({note})" if note and "#" not in policy else "")
+    prior_alone = policy.endswith(PRIOR_ONLY)
+    label = (policy.removesuffix(PRIOR_ONLY) + " (its prior alone)" if prior_alone
+             else policy + (f" ({note})" if note else ""))
     return (f"| {label} | {s['successes']}/{s['episodes']} ({100 * s['success_rate']:.0f} %) | "
             f"{100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} % | {stages} | "
             f"{'-' if closest is None else f'{closest} cm'} | {s['final_distance_cm_median']} cm | "

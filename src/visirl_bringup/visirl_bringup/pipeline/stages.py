@@ -8,7 +8,7 @@ import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from visirl_bringup.chains import chain_of
+from visirl_bringup.chains import PRIOR_ONLY, chain_of, row_parts
 from visirl_bringup.pipeline.cache import Runner, key_fields
 from visirl_bringup.pipeline.config import PipelineConfig
 from visirl_bringup.pipeline.report import policy_tag, write_report
@@ -333,11 +333,6 @@ def _train_points_irl(job: Job, icfg, path: Path) -> None:
 # --- evaluations and the live files --------------------------------------------------------------------------
 
 
-PRIOR_ONLY = "#prior"
-"""Suffix of the report row of an airl agent acting with its cloned prior alone (`eval --prior-only`): the
-reference the agent's own row is read against."""
-
-
 def eval_policies(cfg: PipelineConfig) -> list[str]:
     """The report's rows: the expert, the baselines, each learned cost, airl and airl#prior (its prior alone,
     on the same scenes), task_frame on each further scene
@@ -363,8 +358,7 @@ def add_evaluations(r: Runner, job: Job, policies: list[str]) -> None:
 def _evaluation(r: Runner, job: Job, policy: str) -> None:
     cfg = job.cfg
     tag, mpc = policy_tag(policy), cfg.mpc_for(policy)
-    name, _, scenes = policy.partition("@")
-    name = name.removesuffix(PRIOR_ONLY)
+    name, scenes, _prior = row_parts(policy)
     trained_by = [] if name == "expert" else [name.replace(":", "_")]  # bc, irl:rbf -> the stages bc, irl_rbf
     points = chain_of(policy) == "points"
     episodes = cfg.episodes_for(policy)
@@ -382,14 +376,8 @@ def _evaluate(job: Job, policy: str, tag: str, mpc) -> None:
     from visirl_bringup.policy_registry import make_policy
 
     cfg = job.cfg
-    name, _, scenes = policy.partition("@")
-    prior_only = name.endswith(PRIOR_ONLY)
-    name = name.removesuffix(PRIOR_ONLY)
-    points = chain_of(policy) == "points"
-    run, base = (job.points, cfg.points_sim_config()) if points else (job.out, cfg.sim_config())
-    sim = base.with_scenes(scenes or "default").replace(max_steps=cfg.eval_max_steps)
-    if mpc.uses_wrist:
-        sim = sim.replace(wrist_camera=True)  # the policy's wrist camera (the cube's yaw, position)
+    name, scenes, prior_only = row_parts(policy)
+    run, sim = _chain_setup(job, policy, mpc, scenes)
     pol = make_policy(name, run / "models", run / "data" / "demos", mpc, sim, prior_only=prior_only)
     frames: list = []
     results = run_episodes(pol, range(cfg.eval_seed, cfg.eval_seed + cfg.episodes_for(policy)), sim,
@@ -399,6 +387,17 @@ def _evaluate(job: Job, policy: str, tag: str, mpc) -> None:
     write_gif(frames, job.ev / f"{tag}_rollout.gif")
     (job.ev / f"{tag}.json").write_text(json.dumps({"summary": summary, "episodes": [e.__dict__ for e in results]},
                                                    indent=1))
+
+
+def _chain_setup(job: Job, policy: str, mpc, scenes: str = "") -> tuple[Path, object]:
+    """Where a row's policy finds its models and demos (the run folder, or the points chain's) and the SimConfig
+    it is evaluated in: its chain's camera, the scene family, the pipeline's episode length, and the wrist camera
+    where the policy reads it (the cube's yaw, position)."""
+    cfg = job.cfg
+    points = chain_of(policy) == "points"
+    run, base = (job.points, cfg.points_sim_config()) if points else (job.out, cfg.sim_config())
+    sim = base.with_scenes(scenes or "default").replace(max_steps=cfg.eval_max_steps)
+    return run, sim.replace(wrist_camera=True) if mpc.uses_wrist else sim
 
 
 def add_ablation(r: Runner, job: Job) -> None:
@@ -417,21 +416,15 @@ def add_ablation(r: Runner, job: Job) -> None:
 
 
 def _ablate(job: Job, policy: str, out: Path) -> None:
-    from visirl_bringup.bench_ablate import ablated_policies, ablation_rows
-    from visirl_bringup.evaluate import run_episodes
+    from visirl_bringup.bench_ablate import ablated_policies, run_ablations
 
     cfg = job.cfg
-    points = chain_of(policy) == "points"
-    run, base = (job.points, cfg.points_sim_config()) if points else (job.out, cfg.sim_config())
-    sim = base.replace(max_steps=cfg.eval_max_steps)
     mpc = cfg.mpc_for(policy)
-    if mpc.uses_wrist:
-        sim = sim.replace(wrist_camera=True)
+    run, sim = _chain_setup(job, policy, mpc)
     policies = ablated_policies(cfg.ablation_cost, run / "models", run / "data" / "demos", mpc, sim)
     seeds = range(cfg.eval_seed, cfg.eval_seed + cfg.ablation_episodes)
-    results = {row: run_episodes(pol, seeds, sim, progress=False) for row, pol in policies.items()}
-    out.write_text(json.dumps({"cost": cfg.ablation_cost, "seed": cfg.eval_seed, "rows": ablation_rows(results),
-                               "episodes": {k: [e.__dict__ for e in v] for k, v in results.items()}}, indent=1))
+    record = run_ablations(policies, seeds, sim, progress=False)
+    out.write_text(json.dumps({"cost": cfg.ablation_cost, "seed": cfg.eval_seed, **record}, indent=1))
 
 
 def add_live_files(r: Runner, job: Job, log) -> None:
