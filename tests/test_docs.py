@@ -118,10 +118,25 @@ def test_links_to_headings_resolve():
     assert not bad, "\n".join(bad)
 
 
+def duplicate_headings(doc: Path) -> list[str]:
+    """Heading anchors that a markdown file has more than once (a link to one reaches the first)."""
+    seen = [re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-")
+            for h in re.findall(r"^#+\s+(.+)$", doc.read_text(), re.M)]
+    return sorted({a for a in seen if seen.count(a) > 1})
+
+
+def test_benchmark_entries_and_manual_headings_are_unique():
+    docs = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    bad = [f"{d.relative_to(ROOT)}: {a}" for d in docs for a in duplicate_headings(d)]
+    assert not bad, "\n".join(bad)
+
+
 def test_a_planted_broken_anchor_is_found(tmp_path):
     doc = tmp_path / "x.md"
     doc.write_text("## The live graph\n\n[ok](#the-live-graph) [gone](#the-dead-graph)\n")
     assert anchors(doc) == {"the-live-graph"}
+    doc.write_text("### seeds\n\n### pipeline-report\n\nold\n\n### Pipeline report\n")
+    assert duplicate_headings(doc) == ["pipeline-report"]
 
 
 def test_every_experiment_note_is_in_the_index():

@@ -1,5 +1,7 @@
 """Evaluation: success counting agrees with the simulator's predicate, also re-checked from recorded bags."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -200,7 +202,10 @@ def test_eval_with_workers_runs_on_a_ray_of_its_own_beside_a_machine_cluster(mon
         return [(e["seed"], e["steps"], e["final_distance"]) for e in json.loads(out.read_text())["episodes"]]
 
     def local_sessions() -> set:
-        return set(local_ray_dir().glob("session_2*")) if local_ray_dir().exists() else set()
+        """The local Ray sessions this process started (a session's name ends with its driver's pid): tests
+        in other processes start theirs in the same folder."""
+        mine = f"session_2*_{os.getpid()}"
+        return set(local_ray_dir().glob(mine)) if local_ray_dir().exists() else set()
 
     with machine_ray_head(monkeypatch) as head:
         assert head.record.read_text().strip() == head.address

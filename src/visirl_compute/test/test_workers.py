@@ -136,6 +136,26 @@ def _boom():
     raise ValueError("bad input")
 
 
+def test_the_graph_starts_ready_multi_core_tasks_first_and_only_what_fits():
+    from visirl_compute.workers import startable
+
+    def names(waiting, done=(), used=0, running=False, cores=2):
+        return [t.name for t in startable(waiting, set(done), cores, used, running)]
+
+    eval_a, eval_b = GraphTask("eval_a", _boom), GraphTask("eval_b", _boom)
+    record = GraphTask("record", _boom, cpus=2)
+    train = GraphTask("train", _boom, cpus=2, deps=("record",))
+    # Listed after two one-core tasks, the two-core recording starts first and takes both cores.
+    assert names([eval_a, eval_b, record, train]) == ["record"]
+    # One core busy: the recording waits for both, a one-core task takes the free one.
+    assert names([eval_a, record], used=1, running=True) == ["eval_a"]
+    assert names([eval_a, eval_b, train], done={"record"}) == ["train"]  # its deps done
+    assert names([eval_a, eval_b, train]) == ["eval_a", "eval_b"]  # train waits on record: list order
+    # A task that needs more cores than there are runs alone on an idle machine.
+    assert names([GraphTask("big", _boom, cpus=4), eval_a]) == ["big"]
+    assert names([GraphTask("big", _boom, cpus=4)], used=1, running=True) == []
+
+
 def test_bad_graphs_are_refused():
     boom = _boom
     with pytest.raises(ValueError, match="not listed before"):

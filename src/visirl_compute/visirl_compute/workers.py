@@ -523,6 +523,22 @@ def _named(cause: BaseException, what: str, log: str | None) -> BaseException:
         return RuntimeError(msg)
 
 
+def startable(waiting: list[GraphTask], done, cores: int, used: int, running: bool) -> list[GraphTask]:
+    """The tasks of `waiting` to start now, given `done` (the finished tasks' names) and `used` of `cores`
+    busy: those whose deps are done, the ones that need the most cores first and otherwise in list order
+    (their priority), each while it fits (a task that needs more cores than there are runs alone). Multi-core
+    tasks first: listed after one-core tasks that keep becoming ready (evaluations), they would otherwise wait
+    for a moment when every core is free, which a stream of one-core tasks rarely leaves."""
+    chosen = []
+    for t in sorted(waiting, key=lambda t: -min(t.cpus, cores)):  # stable: list order among equals
+        need = min(t.cpus, cores)
+        if not all(d in done for d in t.deps) or (used + need > cores and (running or chosen)):
+            continue
+        chosen.append(t)
+        used += need
+    return chosen
+
+
 def _graph_ray(ray, tasks, cfg, results, bar, on_start, on_done) -> None:
     from ray.exceptions import RayTaskError, WorkerCrashedError, RayActorError
 
@@ -534,12 +550,8 @@ def _graph_ray(ray, tasks, cfg, results, bar, on_start, on_done) -> None:
     deaths: dict[str, int] = {}
     used = 0
     while waiting or running:
-        for t in list(waiting):
-            if not all(d in results for d in t.deps):
-                continue
+        for t in startable(waiting, results, cores, used, bool(running)):
             need = min(t.cpus, cores)
-            if used + need > cores and running:
-                continue
             waiting.remove(t)
             used += need
             if on_start:

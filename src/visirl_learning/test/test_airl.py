@@ -145,8 +145,10 @@ def test_the_plan_acts_only_after_the_warm_up_and_where_it_beats_the_prior():
     z0 = np.zeros(2)
     warm = _toy_gated(q_warmup=100, margin=0.0)
     assert warm.q_weight == 0.0
-    np.testing.assert_allclose(warm.plan(z0), [-0.5, 0.5])  # in the warm-up: the prior's mean
+    warm.estimate_value = lambda *_a: pytest.fail("MPPI ran although the gate cannot trust its plan")
+    np.testing.assert_allclose(warm.plan(z0), [-0.5, 0.5])  # in the warm-up: the prior's mean, no planning
     assert warm.acted == {"plan": 0, "prior": 1} and warm.last_acted == "prior"
+    del warm.estimate_value
     warm.updates = 100  # the warm-up over: the plan (near the goal) beats the poor prior
     assert warm.q_weight == 1.0
     a = warm.plan(z0)

@@ -302,6 +302,11 @@ class TdmpcAgent:
         cfg, m = self.cfg, self.model
         H, N, Np, A = cfg.horizon, cfg.num_samples, cfg.num_pi_trajs, m.act_dim
         z = m.encoder(torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1))
+        if cfg.plan_gate and not explore and self.q_weight < 1.0:
+            # Inside the Q warm-up the gate trusts no plan: the prior's mean acts, and MPPI is not run for it
+            # (the same action as planning and refusing, ~5x cheaper).
+            self._prev_mean = None
+            return self._act_with_prior(z, explore)
         actions = torch.empty(H, N, A)
         if Np:
             zp = z.expand(Np, -1)

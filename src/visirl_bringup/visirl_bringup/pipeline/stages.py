@@ -69,8 +69,8 @@ def run_pipeline(out: Path, cfg: PipelineConfig, log=print, pool=None, dry_run: 
     add_airl(r, job)
     add_points_chain(r, job, _recording_pool(pool))
     policies = eval_policies(cfg)
+    add_ablation(r, job)  # listed (so started) before the evaluations: its chain is the run's longest tail
     add_evaluations(r, job, policies)
-    add_ablation(r, job)
     add_live_files(r, job, log)
     if dry_run:
         return r.plan()
@@ -348,10 +348,11 @@ def eval_policies(cfg: PipelineConfig) -> list[str]:
 
 
 def add_evaluations(r: Runner, job: Job, policies: list[str]) -> None:
-    """eval_<tag>: one evaluation per policy row, into OUT/eval."""
+    """eval_<tag>: one evaluation per policy row, into OUT/eval; the rows of more scenes listed first (long
+    stages started first leave a shorter tail of one busy core)."""
     if not r.dry_run:
         job.ev.mkdir(exist_ok=True)
-    for policy in policies:
+    for policy in sorted(policies, key=lambda p: -job.cfg.episodes_for(p)):
         _evaluation(r, job, policy)
 
 
