@@ -19,9 +19,9 @@ for chain in image points; do
       --iterations "$n" --image-size 96 --num-keypoints 10 --threads 2 --seed 0 > "$out/${chain}_kp$n.log" 2>&1
     echo "$chain $n iterations: $(( $(date +%s) - start )) s" | tee -a "$out/times.txt"
     "$here/visirl" bench keypoints --checkpoint "$ckpt" --probe-data "$root/data/explore" "$root/data/demos" \
-      --test-data "$root/data/heldout_demos" --json "$out/${chain}_kp$n.json" > "$out/${chain}_kp$n.bench" 2>&1
+      --test-data "$root/data/heldout_demos" --json "$out/${chain}_kp${n}_bench.json" > "$out/${chain}_kp$n.bench" 2>&1
   done
   "$here/visirl" bench keypoints --checkpoint "$root/models/keypoints.safetensors" \
     --probe-data "$root/data/explore" "$root/data/demos" --test-data "$root/data/heldout_demos" \
-    --json "$out/${chain}_kp2500.json" > "$out/${chain}_kp2500.bench" 2>&1
+    --json "$out/${chain}_kp2500_bench.json" > "$out/${chain}_kp2500.bench" 2>&1
 done

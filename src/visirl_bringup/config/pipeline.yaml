@@ -32,7 +32,7 @@ points_frame_mpc: [horizon=8, iterations=8, lr=0.1]   # MpcConfig fields of the 
 irl_iterations: 2000       # train irl's default is the paper's 5000
 fm_iterations: 20
 bc_iterations: 3000
-airl_minutes: 4.0          # AIRL / TD-MPC training budget; 4 keeps the pipeline within 60 min here (0: no airl stage)
+airl_minutes: 4.0          # AIRL / TD-MPC training budget (wall clock); longer runs learn more (0: no airl stage)
 airl: []                   # further AirlConfig fields, FIELD=VALUE (eval_episodes=5 ...; ./visirl train airl --help)
 airl_observation: []       # ObservationConfig fields of the agent, FIELD=VALUE (cube=false: without the located cube)
 eval_episodes: 30          # scenes per row of the baselines and other policies

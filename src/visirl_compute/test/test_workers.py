@@ -156,6 +156,26 @@ def test_the_graph_starts_ready_multi_core_tasks_first_and_only_what_fits():
     assert names([GraphTask("big", _boom, cpus=4)], used=1, running=True) == []
 
 
+def test_a_stage_log_keeps_a_redrawn_progress_bar_to_a_line_every_interval():
+    import io
+
+    from visirl_compute.workers import LogLines
+
+    now = [0.0]
+    out = io.StringIO()
+    log = LogLines(out, interval=30.0, clock=lambda: now[0])
+    log.write("loading frames\n")
+    for step in range(1, 101):  # a bar redrawn every second for 100 s, as tqdm does: "\r" + its new state
+        now[0] = float(step)
+        log.write(f"\rtrain {step}/100")
+    log.write("done\n")
+    log.close()
+    lines = out.getvalue().splitlines()
+    # The bar's first state, then one every 30 s, then its last state with what followed on its line.
+    assert lines == ["loading frames", "train 1/100", "train 31/100", "train 61/100", "train 91/100",
+                     "train 100/100done"]
+
+
 def test_bad_graphs_are_refused():
     boom = _boom
     with pytest.raises(ValueError, match="not listed before"):

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import sys
 import time
 from collections import deque
@@ -434,6 +435,45 @@ class _Tee:
         return bool(getattr(self.streams[0], "isatty", lambda: False)())
 
 
+class LogLines:
+    """A text stream into a log file that keeps progress bars readable: a line that is rewritten in place
+    (carriage returns, as tqdm redraws its bar) is written when it ends, and meanwhile at most once every
+    `interval` seconds, as a line of its own; every other line is written as it comes."""
+
+    def __init__(self, stream, interval: float = 30.0, clock: Callable[[], float] = time.monotonic):
+        self.stream, self.interval, self.clock = stream, float(interval), clock
+        self.pending = ""  # the latest state of the line being redrawn
+        self.last = -float("inf")
+
+    def write(self, text: str) -> int:
+        for part in re.split(r"(\r|\n)", text):
+            if part == "\n":
+                self.stream.write(self.pending + "\n")
+                self.pending = ""
+            elif part == "\r":
+                now = self.clock()
+                if self.pending.strip() and now - self.last >= self.interval:
+                    self.stream.write(self.pending + "\n")
+                    self.last = now
+                self.pending = ""
+            else:
+                self.pending += part
+        return len(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+    def close(self) -> None:
+        """Write what the last redraw left (a bar's final state)."""
+        if self.pending.strip():
+            self.stream.write(self.pending + "\n")
+        self.pending = ""
+        self.stream.flush()
+
+    def isatty(self) -> bool:
+        return False
+
+
 def _run_task(fn: Callable, cpus: int, log: str | None, seed: int = 0, tee: bool = False):
     """A graph task on a worker: its thread budget, seeded global generators, its output into `log` (with `tee`,
     also where it went before: a local run's terminal); returns (result, seconds)."""
@@ -453,9 +493,13 @@ def _run_task(fn: Callable, cpus: int, log: str | None, seed: int = 0, tee: bool
         if log is None:
             return fn(), time.monotonic() - t0
         with open(log, "a", buffering=1) as f:
-            out, err = (_Tee(sys.stdout, f), _Tee(sys.stderr, f)) if tee else (f, f)
-            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-                return fn(), time.monotonic() - t0
+            lines = LogLines(f)
+            out, err = (_Tee(sys.stdout, lines), _Tee(sys.stderr, lines)) if tee else (lines, lines)
+            try:
+                with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                    return fn(), time.monotonic() - t0
+            finally:
+                lines.close()
     finally:
         release()  # an idle worker holds no share of the cores
 

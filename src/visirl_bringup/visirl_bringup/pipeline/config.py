@@ -113,8 +113,8 @@ class PipelineConfig:
     bc_iterations: int = 3000
     """Behaviour-cloning steps."""
     airl_minutes: float = 4.0
-    """Wall-clock budget (min) of the AIRL / TD-MPC stage (`train airl --minutes`); 4 keeps the whole pipeline
-    within 60 min on a 2-core machine, longer runs learn more (0: no airl stage)."""
+    """Wall-clock budget (min) of the AIRL / TD-MPC stage (`train airl --minutes`): 4 is a short run inside the
+    Q warm-up, whose planner the gate leaves to its prior; longer runs learn more (0: no airl stage)."""
     airl: tuple[str, ...] = ()
     """Further AirlConfig fields (FIELD=VALUE) of the airl stage, e.g. eval_episodes=5 seed_steps=500."""
     airl_observation: tuple[str, ...] = ()
