@@ -98,11 +98,15 @@ def test_relative_links_in_the_docs_resolve():
     assert not bad, "\n".join(bad)
 
 
+def heading_anchors(doc: Path) -> list[str]:
+    """The anchors of a markdown file's headings in order, as GitHub makes them (lower case, punctuation
+    dropped, spaces to hyphens)."""
+    return [re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-")
+            for h in re.findall(r"^#+\s+(.+)$", doc.read_text(), re.M)]
+
+
 def anchors(doc: Path) -> set[str]:
-    """The heading anchors of a markdown file, as GitHub makes them (lower case, punctuation dropped, spaces to
-    hyphens)."""
-    return {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-")
-            for h in re.findall(r"^#+\s+(.+)$", doc.read_text(), re.M)}
+    return set(heading_anchors(doc))
 
 
 def test_links_to_headings_resolve():
@@ -120,8 +124,7 @@ def test_links_to_headings_resolve():
 
 def duplicate_headings(doc: Path) -> list[str]:
     """Heading anchors that a markdown file has more than once (a link to one reaches the first)."""
-    seen = [re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-")
-            for h in re.findall(r"^#+\s+(.+)$", doc.read_text(), re.M)]
+    seen = heading_anchors(doc)
     return sorted({a for a in seen if seen.count(a) > 1})
 
 

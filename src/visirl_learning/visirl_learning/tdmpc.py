@@ -341,10 +341,8 @@ class TdmpcAgent:
         return action.numpy().astype(np.float64)
 
     def _plan_trusted(self, z: torch.Tensor, plan: torch.Tensor) -> bool:
-        """The gate: the warm-up has ended and the plan (H, 1, A) beats the prior's mean sequence from z (1, L)
-        by plan_margin x q_scale in pessimistic value."""
-        if self.q_weight < 1.0:
-            return False
+        """The gate past the Q warm-up (inside it `plan` acts with the prior and plans nothing): the plan
+        (H, 1, A) beats the prior's mean sequence from z (1, L) by plan_margin x q_scale in pessimistic value."""
         prior = self._prior_sequence(z)
         gain = float(self.pessimistic_value(z, plan)[0] - self.pessimistic_value(z, prior)[0])
         return gain > self.cfg.plan_margin * self.q_scale

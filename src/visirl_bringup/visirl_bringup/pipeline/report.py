@@ -100,11 +100,10 @@ def _table_line(policy: str, s: dict) -> str:
     st = s.get("stages", {})
     stages = " / ".join(str(st.get(k, "-")) for k in ("reached", "lifted", "over_target"))
     closest = s.get("min_gripper_to_cube_cm_median")
-    from visirl_bringup.chains import PRIOR_ONLY
+    from visirl_bringup.chains import PRIOR_ONLY, row_parts
 
     note = acted_note(s)
-    prior_alone = policy.endswith(PRIOR_ONLY)
-    label = (policy.removesuffix(PRIOR_ONLY) + " (its prior alone)" if prior_alone
+    label = (policy.replace(PRIOR_ONLY, "") + " (its prior alone)" if row_parts(policy)[2]
              else policy + (f" ({note})" if note else ""))
     return (f"| {label} | {s['successes']}/{s['episodes']} ({100 * s['success_rate']:.0f} %) | "
             f"{100 * s['ci95'][0]:.0f}-{100 * s['ci95'][1]:.0f} % | {stages} | "
